@@ -1,0 +1,27 @@
+"""Errors a user can act on. Every boundary (CLI, REST, gRPC, workers) maps these to its own status."""
+
+from __future__ import annotations
+
+
+class MocapError(Exception):
+    """Base class: the message is one readable line, safe to show to a user."""
+
+
+class TrialFormatError(MocapError):
+    """A C3D/TRC/2D-frames file could not be read (malformed, unsupported, or crashed the parser)."""
+
+
+class MarkerModelError(MocapError):
+    """A marker model is unknown, malformed, or does not fit a trial."""
+
+
+class ModelFormatError(MocapError):
+    """A stored labelling model is malformed, of an unknown version, or fails its checksum."""
+
+
+class CalibrationError(MocapError):
+    """A camera calibration is malformed (names the camera and field)."""
+
+
+class InvalidFrameError(MocapError):
+    """A candidate cloud is malformed (wrong shape, NaN/inf, too many points)."""

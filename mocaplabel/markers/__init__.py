@@ -1,0 +1,153 @@
+"""Marker models: which markers a labeller knows, what other labs call them, and how to derive missing ones.
+
+File format (JSON, ``format: mocaplabel-marker-model``, ``version: 1``)::
+
+    {
+      "format": "mocaplabel-marker-model", "version": 1,
+      "name": "helen-hayes-15",
+      "description": "free text",
+      "markers": ["LASI", "RASI", "SACR", ...],          # order = output channel order
+      "aliases": {"LASI": ["L.ASIS", "L_IAS"], ...},      # other labs' names, case-insensitive
+      "derived": {"SACR": {"mean_of": ["LPSI", "RPSI"]}}, # used only when the file lacks the marker
+      "vertical": null                                    # null: trust the file; or "x" | "y" | "z"
+    }
+
+Names are matched case-insensitively after stripping a Vicon ``Subject:`` prefix. The vertical axis is
+never assumed: it comes from the file (C3D ``POINT:Y_SCREEN``, TRC convention) unless the model pins it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import MarkerModelError
+from ..trial import Trial
+
+FORMAT = "mocaplabel-marker-model"
+VERSION = 1
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def _norm(name: str) -> str:
+    return name.split(":")[-1].strip().lower()
+
+
+@dataclass(frozen=True)
+class MarkerModel:
+    """An ordered marker set with aliases and derivation rules (see module docstring for the file)."""
+
+    name: str
+    markers: tuple[str, ...]
+    aliases: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    derived: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    vertical: str | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if len(self.markers) < 2:
+            raise MarkerModelError(f"marker model {self.name!r} needs at least 2 markers")
+        if len(set(map(_norm, self.markers))) != len(self.markers):
+            raise MarkerModelError(f"marker model {self.name!r} repeats a marker name")
+        if self.vertical is not None and self.vertical not in _AXES:
+            raise MarkerModelError(f"marker model {self.name!r}: vertical must be x, y, z or null")
+
+    @property
+    def n(self) -> int:
+        return len(self.markers)
+
+    def names_for(self, marker: str) -> tuple[str, ...]:
+        """Every accepted spelling of one marker, canonical first."""
+        return (marker, *self.aliases.get(marker, ()))
+
+    def _find(self, labels: dict[str, int], marker: str) -> int | None:
+        for name in self.names_for(marker):
+            idx = labels.get(_norm(name))
+            if idx is not None:
+                return idx
+        return None
+
+    def extract(self, trial: Trial) -> tuple[np.ndarray, int]:
+        """Points of the model's markers in model order, and the vertical axis to use.
+
+        Returns ((T, n, 3) float64 mm with NaN gaps, vertical axis). Raises MarkerModelError naming the
+        markers the trial lacks, so a user can add an alias instead of getting silent NaN channels.
+        """
+        labels = {_norm(lab): i for i, lab in enumerate(trial.labels)}
+        out = np.full((trial.n_frames, self.n, 3), np.nan)
+        missing = []
+        for j, marker in enumerate(self.markers):
+            idx = self._find(labels, marker)
+            if idx is not None:
+                out[:, j] = trial.points[:, idx]
+                continue
+            parts = [self._find(labels, p) for p in self.derived.get(marker, ())]
+            if parts and all(p is not None for p in parts):
+                out[:, j] = np.mean([trial.points[:, p] for p in parts], axis=0)
+            else:
+                missing.append(marker)
+        if missing:
+            raise MarkerModelError(
+                f"{Path(trial.source).name if trial.source else 'trial'} lacks markers "
+                f"{', '.join(missing)} of model {self.name!r} (add aliases to the marker model)"
+            )
+        vertical = _AXES[self.vertical] if self.vertical else trial.vertical_axis
+        return out, vertical
+
+    def to_dict(self) -> dict:
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "name": self.name,
+            "description": self.description,
+            "markers": list(self.markers),
+            "aliases": {k: list(v) for k, v in self.aliases.items()},
+            "derived": {k: {"mean_of": list(v)} for k, v in self.derived.items()},
+            "vertical": self.vertical,
+        }
+
+    @classmethod
+    def from_dict(cls, doc: dict) -> MarkerModel:
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            raise MarkerModelError(f"not a marker model (expected format {FORMAT!r})")
+        if doc.get("version") != VERSION:
+            raise MarkerModelError(f"marker model version {doc.get('version')!r} is not supported")
+        try:
+            return cls(
+                name=str(doc["name"]),
+                markers=tuple(str(m) for m in doc["markers"]),
+                aliases={str(k): tuple(map(str, v)) for k, v in doc.get("aliases", {}).items()},
+                derived={str(k): tuple(map(str, v["mean_of"])) for k, v in doc.get("derived", {}).items()},
+                vertical=doc.get("vertical"),
+                description=str(doc.get("description", "")),
+            )
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise MarkerModelError(f"malformed marker model: missing or wrong field {exc}") from None
+
+
+def builtin_names() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files(__package__).iterdir() if p.name.endswith(".json"))
+
+
+def load_marker_model(name_or_path: str | Path) -> MarkerModel:
+    """A built-in by name (``helen-hayes-15``, ``pig-lower-16``) or a JSON file by path."""
+    text: str | None = None
+    path = Path(name_or_path)
+    if str(name_or_path) in builtin_names():
+        text = resources.files(__package__).joinpath(f"{name_or_path}.json").read_text()
+    elif path.suffix == ".json" and path.is_file():
+        text = path.read_text()
+    if text is None:
+        raise MarkerModelError(
+            f"unknown marker model {str(name_or_path)!r}: use one of {', '.join(builtin_names())} "
+            "or a path to a marker-model JSON file"
+        )
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise MarkerModelError(f"marker model {str(name_or_path)!r} is not valid JSON: {exc}") from None
+    return MarkerModel.from_dict(doc)
