@@ -1,0 +1,1 @@
+"""Transports around the mocaplabel core: REST (api) and gRPC (rpc)."""

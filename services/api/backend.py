@@ -1,0 +1,234 @@
+"""What the routes need from the model store and the job queue, behind one object.
+
+The tables are ``models_store.schema``'s. The few queries the API needs that the store's own modules
+do not offer (a trial and its job created together, a trial's metadata without its blobs) are written
+here, on those tables; everything about model versions goes through the store's own functions.
+"""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from typing import Any
+
+import numpy as np
+import sqlalchemy as sa
+from fastapi import Request
+
+from models_store import db as store_db
+from models_store import errors as store_errors
+from models_store.schema import jobs, motion_types, trials
+from models_store.settings import Settings as StoreSettings
+
+from .config import ApiSettings
+from .problems import ApiProblem
+from .schemas import JobOut, ModelVersionOut, MotionOut, TrialOut
+from .uploads import StoredUpload
+
+_TRIAL_META = [c for c in trials.c if c.name not in ("input_data", "labelled_c3d", "corrected_c3d")]
+
+
+class Backend:
+    """Built once per app; thread-safe (routes run in the threadpool)."""
+
+    def __init__(self, api: ApiSettings, store: StoreSettings | None = None) -> None:
+        self.api = api
+        self.store_settings = store or StoreSettings()
+        self.store_settings.ensure_home()
+        self.engine = store_db.engine_for(self.store_settings.database_url)
+        self._models: dict[tuple[str, str], Any] = {}
+        self._models_lock = threading.Lock()
+
+    # -- links ------------------------------------------------------------------------------------
+    def _base(self, request: Request | None) -> str:
+        if self.api.public_url:
+            return self.api.public_url.rstrip("/")
+        return ""  # relative links: correct behind any proxy that keeps the path
+
+    def job_out(self, job: dict, request: Request | None) -> JobOut:
+        base = self._base(request)
+        links = {"self": f"{base}/v1/jobs/{job['id']}"}
+        result = job.get("result") or None
+        trial_id = (job.get("params") or {}).get("trial_id") or (result or {}).get("trial_id")
+        if trial_id:
+            links["trial"] = f"{base}/v1/trials/{trial_id}"
+            if job["status"] == "succeeded":
+                links["labelled_c3d"] = f"{base}/v1/trials/{trial_id}/labelled.c3d"
+                links["report"] = f"{base}/v1/trials/{trial_id}/report"
+                links["report_html"] = f"{base}/v1/trials/{trial_id}/report.html"
+        if job.get("motion"):
+            links["models"] = f"{base}/v1/models/{job['motion']}/versions"
+        return JobOut(
+            id=job["id"], kind=job["kind"], status=job["status"], progress=float(job.get("progress") or 0),
+            created_at=store_db.as_utc(job.get("created")),
+            updated_at=store_db.as_utc(job.get("finished") or job.get("started") or job.get("created")),
+            error=job.get("error"), links=links, result=result,
+        )
+
+    def trial_out(self, trial: dict, request: Request | None) -> TrialOut:
+        base = self._base(request)
+        tid = trial["id"]
+        links = {"self": f"{base}/v1/trials/{tid}"}
+        if trial.get("job_id"):
+            links["job"] = f"{base}/v1/jobs/{trial['job_id']}"
+        if trial["status"] == "labelled":
+            links.update(labelled_c3d=f"{base}/v1/trials/{tid}/labelled.c3d",
+                         report=f"{base}/v1/trials/{tid}/report",
+                         report_html=f"{base}/v1/trials/{tid}/report.html")
+        mv = trial.get("model_version")
+        return TrialOut(id=tid, motion=trial["motion"], status=trial["status"],
+                        original_name=trial.get("original_name"),
+                        model_version=None if mv is None else str(mv), verified=bool(trial.get("verified")),
+                        job_id=trial.get("job_id"), links=links)
+
+    # -- lookups ----------------------------------------------------------------------------------
+    def job(self, job_id: str) -> dict:
+        with self.engine.connect() as conn:
+            row = conn.execute(sa.select(jobs).where(jobs.c.id == job_id)).first()
+        if row is None:
+            raise ApiProblem(404, "job-not-found", f"no job {job_id}")
+        return dict(row._mapping)
+
+    def trial(self, trial_id: str) -> dict:
+        with self.engine.connect() as conn:
+            row = conn.execute(sa.select(*_TRIAL_META).where(trials.c.id == trial_id)).first()
+        if row is None:
+            raise ApiProblem(404, "trial-not-found", f"no trial {trial_id}")
+        return dict(row._mapping)
+
+    def _require_labelled(self, trial: dict) -> None:
+        if trial["status"] != "labelled":
+            state = "failed" if trial["status"] == "failed" else "not labelled yet"
+            raise ApiProblem(409, "trial-not-labelled",
+                             f"trial {trial['id']} is {state}; poll its job "
+                             f"/v1/jobs/{trial.get('job_id')} until 'succeeded'")
+
+    def labelled_c3d(self, trial_id: str) -> bytes:
+        trial = self.trial(trial_id)
+        self._require_labelled(trial)
+        with self.engine.connect() as conn:
+            data = conn.execute(sa.select(trials.c.labelled_c3d).where(trials.c.id == trial_id)).scalar()
+        if data is None:
+            raise ApiProblem(409, "trial-not-labelled", f"trial {trial_id} has no labelled C3D")
+        return bytes(data)
+
+    def motion_exists(self, conn: sa.Connection, motion: str) -> bool:
+        return conn.execute(sa.select(motion_types.c.name).where(motion_types.c.name == motion)).first() is not None
+
+    def _unknown_motion(self, motion: str) -> ApiProblem:
+        return ApiProblem(404, "motion-not-found",
+                          f"no motion type {motion!r}; GET /v1/models lists the known ones")
+
+    # -- report -----------------------------------------------------------------------------------
+    def report(self, trial_id: str, request: Request | None) -> tuple[dict, dict]:
+        """(report JSON, labels for the plots) of a labelled trial."""
+        from . import report as report_mod
+
+        trial = self.trial(trial_id)
+        self._require_labelled(trial)
+        stored = trial.get("report") or {}
+        labels = _labels_from_stored(stored)
+        about = {"trial_id": trial_id, "motion": trial["motion"], "original_name": trial["original_name"],
+                 "model_version": trial.get("model_version"), "verified": bool(trial.get("verified"))}
+        data = report_mod.build_report(labels["markers"], labels["assignment"], labels["confidence"],
+                                       labels["rate"], **about)
+        base = self._base(request)
+        data["links"] = {"trial": f"{base}/v1/trials/{trial_id}",
+                         "labelled_c3d": f"{base}/v1/trials/{trial_id}/labelled.c3d",
+                         "report_json": f"{base}/v1/trials/{trial_id}/report",
+                         "report_html": f"{base}/v1/trials/{trial_id}/report.html"}
+        return data, labels
+
+    # -- writes -----------------------------------------------------------------------------------
+    def submit_trial(self, upload: StoredUpload, motion: str, version: str | None) -> dict:
+        """Store the upload as a trial, create its labelling job and queue it."""
+        resolved = self.resolve_version(motion, version)
+        data = upload.path.read_bytes()
+        trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
+        now = store_db.utcnow()
+        params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind}
+        with self.engine.begin() as conn:
+            conn.execute(trials.insert().values(
+                id=trial_id, motion=motion, original_name=upload.original_name or f"upload.{upload.kind}",
+                input_data=data, input_sha256=upload.sha256, status="uploaded", model_version=resolved,
+                job_id=job_id, verified=False, corrected=False, created=now))
+            conn.execute(jobs.insert().values(
+                id=job_id, kind="label_trial", status="queued", progress=0.0, message="", motion=motion,
+                params=params, created=now, attempts=0))
+        self._enqueue("label_trial", job_id)
+        return self.job(job_id)
+
+    def submit_model_job(self, kind: str, motion: str, params: dict) -> dict:
+        with self.engine.connect() as conn:
+            if not self.motion_exists(conn, motion):
+                raise self._unknown_motion(motion)
+        job_id = str(uuid.uuid4())
+        with self.engine.begin() as conn:
+            conn.execute(jobs.insert().values(
+                id=job_id, kind=kind, status="queued", progress=0.0, message="", motion=motion,
+                params={"motion": motion, **params}, created=store_db.utcnow(), attempts=0))
+        self._enqueue(kind, job_id)
+        return self.job(job_id)
+
+    def verify(self, trial_id: str, corrected: bytes | None) -> dict:
+        trial = self.trial(trial_id)
+        self._require_labelled(trial)
+        values: dict[str, Any] = {"verified": True, "verified_at": store_db.utcnow()}
+        if corrected is not None:
+            values.update(corrected_c3d=corrected, corrected=True)
+        with self.engine.begin() as conn:
+            conn.execute(trials.update().where(trials.c.id == trial_id).values(**values))
+        return self.trial(trial_id)
+
+    # -- integration points with models_store / workers (filled in as they land) -----------------
+    def _enqueue(self, kind: str, job_id: str) -> None:
+        from workers import submit  # noqa: PLC0415 - the queue is only needed by write endpoints
+
+        submit.enqueue(kind, job_id)
+
+    def resolve_version(self, motion: str, version: str | None) -> int:
+        raise NotImplementedError
+
+    def model(self, motion: str, version: str | None) -> tuple[int, Any]:
+        raise NotImplementedError
+
+    def motions(self, request: Request | None) -> list[MotionOut]:
+        raise NotImplementedError
+
+    def versions(self, motion: str) -> list[ModelVersionOut]:
+        raise NotImplementedError
+
+    def promote(self, motion: str, version: str, who: str, request: Request | None) -> MotionOut:
+        raise NotImplementedError
+
+    def rollback(self, motion: str, who: str, request: Request | None) -> MotionOut:
+        raise NotImplementedError
+
+    def reconstructor(self, calibration: dict):
+        raise ApiProblem(501, "not-implemented", "2D labelling needs mocaplabel.cameras, not installed yet")
+
+    def readiness(self) -> dict[str, str]:
+        checks: dict[str, str] = {}
+        try:
+            with self.engine.connect() as conn:
+                conn.execute(sa.text("SELECT 1"))
+            checks["database"] = "ok"
+        except Exception as exc:  # readiness reports, it never raises
+            checks["database"] = f"error: {type(exc).__name__}"
+        return checks
+
+
+def _labels_from_stored(stored: dict) -> dict:
+    """The per-frame labelling the worker stored with the trial, as arrays."""
+    try:
+        markers = list(stored["markers"])
+        assignment = np.asarray(stored["assignment"], dtype=np.int64).reshape(-1, len(markers))
+        confidence = np.asarray(stored["confidence"], dtype=np.float64).reshape(-1, len(markers))
+        rate = float(stored.get("rate") or 0.0)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ApiProblem(409, "report-unavailable",
+                         f"the stored labelling of this trial has no per-frame data ({exc})") from None
+    return {"markers": markers, "assignment": assignment, "confidence": confidence, "rate": rate}
+
+
+_ = store_errors  # mapped to problems in problems.py

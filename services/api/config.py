@@ -1,0 +1,47 @@
+"""Settings of the REST API, from the environment (``MOCAPLABEL_*``) or a ``.env`` file.
+
+Only what the HTTP layer itself decides lives here (limits, storage folder, who may write). Database and
+broker URLs belong to the model store / job queue settings (``models_store.settings``), so one variable
+configures every process.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def _default_data_dir() -> Path:
+    return Path.home() / ".local" / "share" / "mocaplabel"
+
+
+class ApiSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="MOCAPLABEL_", env_file=".env", extra="ignore")
+
+    data_dir: Path = Field(
+        default_factory=_default_data_dir,
+        description="Folder shared by API and workers: uploads/ and results/ live under it.",
+    )
+    max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0, description="Cap on one uploaded trial (413).")
+    max_json_bytes: int = Field(2 * 1024 * 1024, gt=0, description="Cap on any other request body (413).")
+    max_frames_per_trial: int = Field(200_000, gt=0, description="Refuse trials longer than this (422).")
+    max_points_per_frame: int = Field(512, gt=0, description="Refuse C3D files with more POINT channels.")
+    max_sync_frames: int = Field(32, gt=0, description="Frames accepted by one POST /v1/label call.")
+    require_api_key: bool = Field(True, description="Write endpoints need 'Authorization: Bearer <key>'.")
+    public_url: str | None = Field(None, description="Base URL printed in links; default: the request's.")
+
+    @property
+    def upload_dir(self) -> Path:
+        return self.data_dir / "uploads"
+
+    @property
+    def results_dir(self) -> Path:
+        return self.data_dir / "results"
+
+
+@lru_cache
+def get_settings() -> ApiSettings:
+    return ApiSettings()

@@ -1,0 +1,56 @@
+"""The FastAPI application: ``create_app()`` wires settings, errors, limits and routes.
+
+Routes stay thin: they translate HTTP into calls on ``backend`` (model store + job queue) and the core,
+and results back. ``uvicorn services.api.main:app`` or ``mocaplabel serve`` runs it.
+"""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+
+from mocaplabel import __version__
+
+from . import problems
+from .backend import Backend
+from .config import ApiSettings, get_settings
+from .limits import BodyLimitMiddleware
+from .routes import health, jobs, label, models, trials
+
+UPLOAD_PATHS = ("/v1/trials",)
+
+
+def create_app(settings: ApiSettings | None = None, backend: Backend | None = None) -> FastAPI:
+    """The app; ``backend`` defaults to the store and queue the environment configures."""
+    settings = settings or get_settings()
+    app = FastAPI(
+        title="mocaplabel",
+        version=__version__,
+        summary="Label optical motion-capture trials: upload a C3D/TRC, get it back labelled with a QA report.",
+        description=(
+            "Every error is `application/problem+json` (RFC 9457). Write endpoints need "
+            "`Authorization: Bearer <key>`; create a key with `mocaplabel apikeys create NAME`."
+        ),
+        responses={422: problems.PROBLEM_RESPONSES[422]},
+    )
+    app.state.settings = settings
+    app.state.backend = backend or Backend(settings)
+    problems.install(app)
+
+    def cap_for(path: str) -> int:
+        # Multipart overhead is a few hundred bytes; the file itself is capped exactly while streaming.
+        if path in UPLOAD_PATHS:
+            return settings.max_upload_bytes + 64 * 1024
+        return settings.max_json_bytes
+
+    app.add_middleware(BodyLimitMiddleware, cap_for=cap_for)
+    for module in (health, trials, jobs, label, models):
+        app.include_router(module.router)
+    return app
+
+
+def __getattr__(name: str) -> FastAPI:
+    # ``uvicorn services.api.main:app`` builds the app on first access, not on import.
+    if name == "app":
+        globals()["app"] = create_app()
+        return globals()["app"]
+    raise AttributeError(name)

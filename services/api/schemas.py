@@ -1,0 +1,138 @@
+"""Request and response bodies of API v1 (what OpenAPI publishes)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+JobStatus = Literal["queued", "running", "succeeded", "failed"]
+
+# A coordinate a body of markers can have, in mm: large enough for any capture volume, small enough that
+# squares of differences stay finite.
+Coord = Field(ge=-1e7, le=1e7)
+Point3 = tuple[float, float, float]
+
+
+class JobOut(BaseModel):
+    id: str
+    kind: str = Field(description="label_trial, label_2d, train, mine, …")
+    status: JobStatus
+    progress: float = Field(ge=0, le=1)
+    created_at: datetime | None = None
+    updated_at: datetime | None = None
+    error: str | None = Field(None, description="why the job failed (status 'failed')")
+    links: dict[str, str] = Field(default_factory=dict, description="self, trial, labelled_c3d, report …")
+    result: dict | None = None
+
+
+class TrialOut(BaseModel):
+    id: str
+    motion: str
+    status: str
+    original_name: str | None = None
+    model_version: str | None = None
+    verified: bool = False
+    job_id: str | None = None
+    links: dict[str, str] = Field(default_factory=dict)
+
+
+class Frame3D(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    points: list[tuple[float, float, float]] = Field(
+        description="candidates of one frame: (m, 3) x, y, z in mm, in the capture's own axes", max_length=256)
+
+
+class LabelRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    motion: str = Field("gait", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    model_version: str | None = Field(
+        None, max_length=64, description="a version number or alias; default: production")
+    vertical_axis: int = Field(2, ge=0, le=2, description="0, 1, 2 = x, y, z points up")
+    frames: list[Frame3D] = Field(min_length=1, description="one or a few frames")
+
+
+class FrameResult(BaseModel):
+    labels: dict[str, int | None] = Field(description="marker -> index of its candidate, null if unlabelled")
+    assignment: list[int] = Field(description="(n_markers,) candidate index or -1, in 'markers' order")
+    confidence: list[float]
+
+
+class LabelResponse(BaseModel):
+    motion: str
+    model_version: str
+    markers: list[str]
+    frames: list[FrameResult]
+
+
+class Frame2D(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    cameras: dict[str, list[tuple[float, float]]] = Field(
+        description="camera name -> (k, 2) centroids in pixels seen by that camera in this frame")
+
+
+class Label2DRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    motion: str = Field("gait", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    model_version: str | None = Field(None, max_length=64)
+    vertical_axis: int = Field(2, ge=0, le=2)
+    calibration: dict = Field(description="camera calibration, the calibration.toml layout as JSON")
+    frames: list[Frame2D] = Field(min_length=1)
+
+
+class Label2DFrameResult(FrameResult):
+    points: list[tuple[float, float, float]] = Field(description="the reconstructed candidates, mm")
+
+
+class Label2DResponse(BaseModel):
+    motion: str
+    model_version: str
+    markers: list[str]
+    frames: list[Label2DFrameResult]
+
+
+class Correction(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    frame: int = Field(ge=0)
+    marker: str = Field(min_length=1, max_length=64)
+    candidate: int = Field(ge=-1, description="candidate index in that frame; -1: the marker is not there")
+
+
+class VerifyRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    corrections: list[Correction] = Field(default_factory=list, max_length=100_000)
+    note: str | None = Field(None, max_length=2000)
+
+
+class ModelVersionOut(BaseModel):
+    motion: str
+    version: str
+    aliases: list[str] = Field(default_factory=list)
+    created_at: datetime | None = None
+    parent: str | None = None
+    metrics: dict | None = None
+    sha256: str | None = None
+
+
+class MotionOut(BaseModel):
+    motion: str
+    production: str | None = None
+    candidate: str | None = None
+    versions: int = 0
+    links: dict[str, str] = Field(default_factory=dict)
+
+
+class PromoteRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    version: str = Field(min_length=1, max_length=64, description="version to make 'production'")
+
+
+class TrainRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    params: dict = Field(default_factory=dict, description="training parameters, passed to the worker")
+
+
+class Health(BaseModel):
+    status: Literal["ok", "unavailable"]
+    checks: dict[str, str] = Field(default_factory=dict)

@@ -1,0 +1,226 @@
+"""Streaming multipart upload of one trial file, written straight to storage under a server-chosen name.
+
+Nothing here parses the trial: the API process only checks the format's magic bytes and the C3D header's
+fixed fields (point and frame counts) with ``struct``. The real reader runs in a worker, because one file
+of the c3d.org corpus makes ezc3d kill the process that reads it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import struct
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from python_multipart.multipart import MultipartParser, parse_options_header
+from starlette.requests import Request
+
+from .problems import ApiProblem
+
+C3D_MAGIC = 0x50
+TRC_MAGIC = b"PathFileType"
+_SNIFF = 1024  # enough for the C3D header block and the first parameter block header
+_MAX_FIELD = 256  # bytes of any text field (motion, model_version)
+
+
+@dataclass(frozen=True)
+class StoredUpload:
+    """A trial file on disk. path: server-generated; original_name: the client's, for display only."""
+
+    path: Path
+    kind: str  # "c3d" or "trc"
+    size: int
+    sha256: str
+    original_name: str
+    fields: dict[str, str]
+
+
+@dataclass
+class _Part:
+    name: str | None = None
+    filename: str | None = None
+    headers: dict[bytes, bytes] = field(default_factory=dict)
+    text: bytearray = field(default_factory=bytearray)
+
+
+def sniff_kind(head: bytes) -> str | None:
+    """'c3d', 'trc' or None from a file's first bytes."""
+    if head.lstrip(b"\xef\xbb\xbf").startswith(TRC_MAGIC):
+        return "trc"
+    if len(head) >= 2 and head[1] == C3D_MAGIC and head[0] >= 1:
+        return "c3d"
+    return None
+
+
+def c3d_header_counts(head: bytes) -> tuple[int, int] | None:
+    """(points per frame, frames) from the C3D header block, or None when the header cannot tell.
+
+    The byte order comes from the processor type stored in the first parameter block (84 Intel, 85 DEC:
+    little-endian; 86 MIPS: big-endian); when that block lies beyond ``head`` little-endian is assumed,
+    which only matters for this sanity check, never for the data.
+    """
+    if len(head) < 512:
+        return None
+    param_at = (head[0] - 1) * 512
+    order = "<"
+    if param_at + 4 <= len(head) and head[param_at + 3] == 86:
+        order = ">"
+    n_points, _analog, first, last = struct.unpack_from(order + "HHHH", head, 2)
+    frames = last - first + 1 if last >= first else 0
+    return n_points, frames
+
+
+class _UploadWriter:
+    def __init__(self, upload_dir: Path, max_bytes: int) -> None:
+        self.upload_dir = upload_dir
+        self.max_bytes = max_bytes
+        self.part = _Part()
+        self.header_field = bytearray()
+        self.header_value = bytearray()
+        self.fields: dict[str, str] = {}
+        self.file_seen = False
+        self.head = bytearray()
+        self.kind: str | None = None
+        self.tmp_path: Path | None = None
+        self.fh = None
+        self.size = 0
+        self.digest = hashlib.sha256()
+        self.original_name = ""
+        self.error: ApiProblem | None = None
+
+    # python-multipart callbacks (synchronous; errors are recorded and raised by the caller)
+    def on_part_begin(self) -> None:
+        self.part = _Part()
+
+    def on_header_field(self, data: bytes, start: int, end: int) -> None:
+        self.header_field += data[start:end]
+
+    def on_header_value(self, data: bytes, start: int, end: int) -> None:
+        self.header_value += data[start:end]
+
+    def on_header_end(self) -> None:
+        self.part.headers[bytes(self.header_field).lower()] = bytes(self.header_value)
+        self.header_field.clear()
+        self.header_value.clear()
+
+    def on_headers_finished(self) -> None:
+        _, params = parse_options_header(self.part.headers.get(b"content-disposition", b""))
+        self.part.name = params.get(b"name", b"").decode("utf-8", "replace") or None
+        fname = params.get(b"filename")
+        self.part.filename = fname.decode("utf-8", "replace") if fname is not None else None
+        if self.part.name == "file":
+            if self.file_seen:
+                self._fail(422, "upload-fields", "send exactly one 'file' part")
+                return
+            self.file_seen = True
+            self.original_name = os.path.basename(self.part.filename or "")[:200]
+
+    def on_part_data(self, data: bytes, start: int, end: int) -> None:
+        if self.error is not None:
+            return
+        chunk = data[start:end]
+        if self.part.name == "file":
+            self._file_data(chunk)
+        elif self.part.name:
+            self.part.text += chunk
+            if len(self.part.text) > _MAX_FIELD:
+                self._fail(422, "upload-fields", f"field {self.part.name!r} is longer than {_MAX_FIELD} bytes")
+
+    def on_part_end(self) -> None:
+        if self.error is not None:
+            return
+        if self.part.name == "file":
+            if self.fh is None:  # file shorter than the sniff window
+                self._open_checked()
+        elif self.part.name:
+            try:
+                self.fields[self.part.name] = self.part.text.decode("utf-8").strip()
+            except UnicodeDecodeError:
+                self._fail(422, "upload-fields", f"field {self.part.name!r} is not UTF-8 text")
+
+    # file part
+    def _file_data(self, chunk: bytes) -> None:
+        self.size += len(chunk)
+        if self.size > self.max_bytes:
+            self._fail(413, "upload-too-large", f"the trial file exceeds the limit of {self.max_bytes} bytes")
+            return
+        self.digest.update(chunk)
+        if self.fh is None:
+            self.head += chunk
+            if len(self.head) >= _SNIFF:
+                self._open_checked()
+        else:
+            self.fh.write(chunk)
+
+    def _open_checked(self) -> None:
+        head = bytes(self.head)
+        self.kind = sniff_kind(head)
+        if self.kind is None:
+            self._fail(415, "unsupported-trial-format",
+                       "the file is neither C3D (byte 2 must be 0x50) nor TRC (must start with "
+                       "'PathFileType'); export the trial as C3D or TRC")
+            return
+        self.upload_dir.mkdir(parents=True, exist_ok=True)
+        self.tmp_path = self.upload_dir / f".{uuid.uuid4().hex}.part"
+        self.fh = open(self.tmp_path, "wb")  # noqa: SIM115 - closed in finish/abort
+        self.fh.write(head)
+
+    def _fail(self, status: int, slug: str, detail: str) -> None:
+        if self.error is None:
+            self.error = ApiProblem(status, slug, detail)
+
+    def abort(self) -> None:
+        if self.fh is not None:
+            self.fh.close()
+            self.fh = None
+        if self.tmp_path is not None:
+            self.tmp_path.unlink(missing_ok=True)
+
+    def finish(self) -> StoredUpload:
+        if not self.file_seen:
+            raise ApiProblem(422, "upload-fields", "multipart field 'file' (the C3D or TRC trial) is missing")
+        if self.fh is None or self.tmp_path is None or self.kind is None:
+            raise ApiProblem(422, "upload-fields", "the uploaded file is empty")
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+        self.fh.close()
+        self.fh = None
+        final = self.upload_dir / f"{uuid.uuid4().hex}.{self.kind}"
+        os.replace(self.tmp_path, final)  # atomic: a worker never sees a half-written upload
+        return StoredUpload(final, self.kind, self.size, self.digest.hexdigest(), self.original_name,
+                            dict(self.fields))
+
+
+async def receive_trial_upload(request: Request, upload_dir: Path, max_bytes: int) -> StoredUpload:
+    """Stream a ``multipart/form-data`` body to ``upload_dir``. Raises ApiProblem 413/415/422."""
+    ctype, params = parse_options_header(request.headers.get("content-type", ""))
+    boundary = params.get(b"boundary")
+    if ctype != b"multipart/form-data" or not boundary:
+        raise ApiProblem(415, "multipart-required",
+                         "send the trial as multipart/form-data with fields 'file' and 'motion'")
+    writer = _UploadWriter(upload_dir, max_bytes)
+    callbacks = {name: getattr(writer, name) for name in (
+        "on_part_begin", "on_part_data", "on_part_end", "on_header_field", "on_header_value",
+        "on_header_end", "on_headers_finished")}
+    try:
+        parser = MultipartParser(boundary, callbacks)  # type: ignore[arg-type]
+        async for chunk in request.stream():
+            parser.write(chunk)
+            if writer.error is not None:
+                raise writer.error
+        parser.finalize()
+        if writer.error is not None:
+            raise writer.error
+        return writer.finish()
+    except ApiProblem:
+        writer.abort()
+        raise
+    except Exception as exc:  # malformed multipart framing, client disconnect, ...
+        writer.abort()
+        from .limits import BodyTooLarge
+
+        if isinstance(exc, BodyTooLarge):
+            raise ApiProblem(413, "upload-too-large", exc.detail) from None
+        raise ApiProblem(422, "malformed-multipart", f"the multipart body cannot be read: {exc}") from None
