@@ -1,0 +1,291 @@
+"""Where the solver runs, so the server's event loop never does.
+
+The solver is CPU bound and holds the GIL for most of a frame, so running it on the event loop's thread
+(or in a thread beside it) stalls every other RPC of the process for that long. ``ProcessEngine`` runs it in
+worker processes, each holding its own copy of the models, and talks to them over pipes with a few bytes
+of header and the raw float64 cloud (no pickling per frame). ``ThreadEngine`` keeps everything in one
+process; it exists for comparison (see BENCHMARKS.md) and for debugging.
+
+Both engines share one contract: ``prepare(motion, version)`` loads a model wherever frames will be
+labelled and returns its marker names; ``submit(key, cloud, axis)`` returns an awaitable of
+``(assignment, confidence)``; ``release(key)`` frees the model.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+import multiprocessing as mp
+import os
+import pickle
+import signal
+import struct
+import traceback
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from mocaplabel.errors import InvalidFrameError, MocapError
+
+from .sources import ModelSource
+
+log = logging.getLogger(__name__)
+
+Result = tuple[np.ndarray, np.ndarray]  # assignment (n_markers,) int32, confidence (n_markers,) float32
+
+# Requests to a worker: 1 byte op, then op-specific payload. Every request gets exactly one reply, in order.
+_OP_LABEL, _OP_LOAD, _OP_RELEASE = 1, 2, 3
+_LABEL_HEAD = struct.Struct("<BIIB")  # op, model key, number of candidates, vertical axis
+# Replies: 1 byte status, then payload.
+_OK, _BAD_FRAME, _FAILED = 0, 1, 2
+
+
+class WorkerLost(RuntimeError):
+    """A labelling worker process died; its pending frames are failed and it is restarted."""
+
+
+class LabelFailed(RuntimeError):
+    """The solver raised something that is not the client's fault."""
+
+
+class Engine(Protocol):
+    async def start(self) -> None: ...
+    async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]: ...
+    def submit(self, key: int, cloud: np.ndarray, vertical_axis: int) -> asyncio.Future[Result]: ...
+    async def release(self, key: int) -> None: ...
+    async def close(self) -> None: ...
+
+
+def _label(model, cloud: np.ndarray, vertical_axis: int) -> Result:
+    labels = model.label(cloud, vertical_axis=vertical_axis)
+    return (
+        np.asarray(labels.assignment, dtype=np.int32),
+        np.asarray(labels.confidence, dtype=np.float32),
+    )
+
+
+# -- in-process ------------------------------------------------------------------------------------
+
+
+class ThreadEngine:
+    """The solver in a thread pool of this process (shares the GIL with the event loop)."""
+
+    def __init__(self, source: ModelSource, threads: int = 1) -> None:
+        self._source = source
+        self._pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="label")
+        self._models: dict[int, object] = {}
+
+    async def start(self) -> None:
+        return None
+
+    async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]:
+        model = await asyncio.get_running_loop().run_in_executor(None, self._source.load, motion, version)
+        self._models[key] = model
+        return tuple(model.marker_model.markers)
+
+    def submit(self, key: int, cloud: np.ndarray, vertical_axis: int) -> asyncio.Future[Result]:
+        return asyncio.get_running_loop().run_in_executor(
+            self._pool, _label, self._models[key], cloud, vertical_axis
+        )
+
+    async def release(self, key: int) -> None:
+        self._models.pop(key, None)
+
+    async def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+# -- worker processes ------------------------------------------------------------------------------
+
+
+def _worker_main(conn, source: ModelSource) -> None:
+    """Loop of one worker process: requests in, replies out, strictly in order."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle; it closes our pipe
+    models: dict[int, object] = {}
+    while True:
+        try:
+            msg = conn.recv_bytes()
+        except (EOFError, OSError):
+            return
+        op = msg[0]
+        try:
+            if op == _OP_LABEL:
+                _, key, m, axis = _LABEL_HEAD.unpack_from(msg)
+                cloud = np.frombuffer(msg, dtype="<f8", count=3 * m, offset=_LABEL_HEAD.size).reshape(m, 3)
+                assignment, confidence = _label(models[key], cloud, axis)
+                conn.send_bytes(
+                    bytes((_OK,)) + assignment.astype("<i4").tobytes() + confidence.astype("<f4").tobytes()
+                )
+            elif op == _OP_LOAD:
+                key, motion, version = pickle.loads(msg[1:])
+                model = source.load(motion, version)
+                models[key] = model
+                conn.send_bytes(bytes((_OK,)) + pickle.dumps(tuple(model.marker_model.markers)))
+            elif op == _OP_RELEASE:
+                models.pop(struct.unpack_from("<I", msg, 1)[0], None)
+                conn.send_bytes(bytes((_OK,)))
+        except InvalidFrameError as exc:
+            conn.send_bytes(bytes((_BAD_FRAME,)) + str(exc).encode())
+        except Exception as exc:
+            detail = str(exc) if isinstance(exc, MocapError) else traceback.format_exc(limit=5)
+            conn.send_bytes(bytes((_FAILED,)) + f"{type(exc).__name__}: {detail}".encode())
+
+
+@dataclass(eq=False)
+class _Worker:
+    process: mp.process.BaseProcess
+    conn: object
+    pending: collections.deque = field(default_factory=collections.deque)  # (future, decode)
+    models: set = field(default_factory=set)
+    busy_loading: bool = False
+    dead: bool = False
+
+
+def _decode_label(msg: bytes) -> Result:
+    n = (len(msg) - 1) // 8
+    return (
+        np.frombuffer(msg, dtype="<i4", count=n, offset=1),
+        np.frombuffer(msg, dtype="<f4", count=n, offset=1 + 4 * n),
+    )
+
+
+class ProcessEngine:
+    """The solver in ``workers`` processes started with ``spawn`` (never fork a process running gRPC).
+
+    Frames go to the worker with the fewest pending requests, so one stream is pipelined across workers
+    and its responses are put back in order by the caller. The event loop only packs and unpacks bytes.
+    """
+
+    def __init__(self, source: ModelSource, workers: int | None = None) -> None:
+        self._source = source
+        self._n = workers or max(1, (os.cpu_count() or 2) - 1)
+        self._ctx = mp.get_context("spawn")
+        self._workers: list[_Worker] = []
+        self._specs: dict[int, tuple[str, str]] = {}  # key -> (motion, version), replayed on a restart
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    @property
+    def n_workers(self) -> int:
+        return self._n
+
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._workers = [self._spawn() for _ in range(self._n)]
+
+    def _spawn(self) -> _Worker:
+        ours, theirs = self._ctx.Pipe(duplex=True)
+        proc = self._ctx.Process(
+            target=_worker_main, args=(theirs, self._source), daemon=True, name="label-worker"
+        )
+        proc.start()
+        theirs.close()
+        worker = _Worker(proc, ours)
+        self._loop.add_reader(ours.fileno(), self._on_readable, worker)
+        return worker
+
+    def _on_readable(self, worker: _Worker) -> None:
+        try:
+            while worker.conn.poll():
+                msg = worker.conn.recv_bytes()
+                fut, decode = worker.pending.popleft()
+                if fut.done():
+                    continue
+                status = msg[0]
+                if status == _OK:
+                    fut.set_result(decode(msg))
+                elif status == _BAD_FRAME:
+                    fut.set_exception(InvalidFrameError(msg[1:].decode()))
+                else:
+                    fut.set_exception(LabelFailed(msg[1:].decode()))
+        except (EOFError, OSError):
+            self._lost(worker)
+
+    def _lost(self, worker: _Worker) -> None:
+        if worker.dead:
+            return
+        worker.dead = True
+        self._loop.remove_reader(worker.conn.fileno())
+        worker.conn.close()
+        log.error(
+            "labelling worker pid %s died (exit %s); restarting it",
+            worker.process.pid,
+            worker.process.exitcode,
+        )
+        while worker.pending:
+            fut, _ = worker.pending.popleft()
+            if not fut.done():
+                fut.set_exception(WorkerLost("a labelling worker died while labelling this frame; retry"))
+        idx = self._workers.index(worker)
+        fresh = self._spawn()
+        self._workers[idx] = fresh
+        for key, (motion, version) in self._specs.items():
+            self._loop.create_task(self._load_on(fresh, key, motion, version))
+
+    def _request(self, worker: _Worker, payload: bytes, decode) -> asyncio.Future:
+        fut = self._loop.create_future()
+        worker.pending.append((fut, decode))
+        try:
+            worker.conn.send_bytes(payload)
+        except (BrokenPipeError, OSError):
+            self._lost(worker)
+        return fut
+
+    async def _load_on(self, worker: _Worker, key: int, motion: str, version: str) -> tuple[str, ...]:
+        worker.busy_loading = True
+        try:
+            markers = await self._request(
+                worker,
+                bytes((_OP_LOAD,)) + pickle.dumps((key, motion, version)),
+                lambda m: pickle.loads(m[1:]),
+            )
+        finally:
+            worker.busy_loading = False
+        worker.models.add(key)
+        return markers
+
+    async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]:
+        try:
+            results = await asyncio.gather(*(self._load_on(w, key, motion, version) for w in self._workers))
+        except BaseException:
+            await self.release(key)
+            raise
+        self._specs[key] = (motion, version)
+        return results[0]
+
+    def submit(self, key: int, cloud: np.ndarray, vertical_axis: int) -> asyncio.Future[Result]:
+        ready = [w for w in self._workers if key in w.models and not w.busy_loading] or [
+            w for w in self._workers if key in w.models
+        ]
+        if not ready:
+            fut = self._loop.create_future()
+            fut.set_exception(WorkerLost("no labelling worker has this model loaded (restarting); retry"))
+            return fut
+        worker = min(ready, key=lambda w: len(w.pending))
+        head = _LABEL_HEAD.pack(_OP_LABEL, key, cloud.shape[0], vertical_axis)
+        return self._request(worker, head + np.ascontiguousarray(cloud, dtype="<f8").tobytes(), _decode_label)
+
+    async def release(self, key: int) -> None:
+        self._specs.pop(key, None)
+        payload = bytes((_OP_RELEASE,)) + struct.pack("<I", key)
+        waits = []
+        for w in self._workers:
+            if key in w.models:
+                w.models.discard(key)
+                waits.append(self._request(w, payload, lambda m: None))
+        await asyncio.gather(*waits, return_exceptions=True)
+
+    async def close(self) -> None:
+        for w in self._workers:
+            try:
+                self._loop.remove_reader(w.conn.fileno())
+                w.conn.close()
+            except OSError:
+                pass
+        for w in self._workers:
+            w.process.join(timeout=2)
+            if w.process.is_alive():
+                w.process.kill()
+        self._workers = []

@@ -1,0 +1,344 @@
+"""The gRPC labelling server (``grpc.aio``): translation between protobuf and core calls, nothing more.
+
+The event loop parses requests, checks clouds, hands them to the engine and packs the answers; labelling
+itself runs in the engine (worker processes by default). Errors map to status codes one way everywhere:
+a bad frame is INVALID_ARGUMENT, an unknown motion or version NOT_FOUND, a motion with nothing promoted
+FAILED_PRECONDITION, a deadline that passed before labelling DEADLINE_EXCEEDED.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import signal
+import sys
+from collections.abc import AsyncIterator, Callable
+
+import grpc
+import numpy as np
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_health.v1.health import aio as health_aio
+from grpc_reflection.v1alpha import reflection
+
+from mocaplabel.errors import CalibrationError, InvalidFrameError
+from mocaplabel.trial import as_cloud
+
+from .engine import Engine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
+from .lag import LagMonitor
+from .registry import NoSuchMotion, NoSuchVersion, NothingPromoted, Registry, Served, SourceUnavailable
+from .settings import RpcSettings
+from .sources import PRODUCTION, FolderSource, ModelSource, StoreSource
+from .stubs import SERVICE_NAME, pb2, pb2_grpc
+
+log = logging.getLogger(__name__)
+
+_AXIS = {pb2.AXIS_UNSPECIFIED: 2, pb2.AXIS_X: 0, pb2.AXIS_Y: 1, pb2.AXIS_Z: 2}
+_AXIS_PB = {0: pb2.AXIS_X, 1: pb2.AXIS_Y, 2: pb2.AXIS_Z}
+
+_STATUS: tuple[tuple[type[BaseException], grpc.StatusCode], ...] = (
+    (InvalidFrameError, grpc.StatusCode.INVALID_ARGUMENT),
+    (CalibrationError, grpc.StatusCode.INVALID_ARGUMENT),
+    (NoSuchMotion, grpc.StatusCode.NOT_FOUND),
+    (NoSuchVersion, grpc.StatusCode.NOT_FOUND),
+    (NothingPromoted, grpc.StatusCode.FAILED_PRECONDITION),
+    (SourceUnavailable, grpc.StatusCode.UNAVAILABLE),
+    (WorkerLost, grpc.StatusCode.UNAVAILABLE),
+    (LabelFailed, grpc.StatusCode.INTERNAL),
+)
+
+
+class _Abort(Exception):
+    def __init__(self, code: grpc.StatusCode, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def _status_of(exc: BaseException) -> tuple[grpc.StatusCode, str] | None:
+    if isinstance(exc, _Abort):
+        return exc.code, str(exc)
+    for kind, code in _STATUS:
+        if isinstance(exc, kind):
+            return code, str(exc)
+    return None
+
+
+def _axis(value: int) -> int:
+    try:
+        return _AXIS[value]
+    except KeyError:
+        raise InvalidFrameError(f"vertical_axis {value} is not an Axis value") from None
+
+
+def _cloud(msg) -> tuple[np.ndarray, int]:
+    xyz = msg.xyz
+    if len(xyz) % 3:
+        raise InvalidFrameError(
+            f"cloud.xyz has {len(xyz)} numbers, not a multiple of 3 (x, y, z per candidate)"
+        )
+    return as_cloud(np.fromiter(xyz, dtype=np.float64, count=len(xyz)).reshape(-1, 3)), _axis(
+        msg.vertical_axis
+    )
+
+
+def _labels(assignment: np.ndarray, confidence: np.ndarray, n_candidates: int):
+    seen = assignment >= 0
+    if seen.any() and int(assignment.max()) >= n_candidates:
+        raise LabelFailed("solver returned a candidate index outside the cloud")
+    candidate_marker = np.full(n_candidates, -1, dtype=np.int32)
+    candidate_marker[assignment[seen]] = np.flatnonzero(seen)
+    return pb2.Labels(
+        candidate_marker=candidate_marker.tolist(),
+        marker_candidate=assignment.tolist(),
+        confidence=np.where(seen, confidence, 0.0).tolist(),
+        occluded_markers=np.flatnonzero(~seen).tolist(),
+    )
+
+
+def _check_deadline(context: grpc.aio.ServicerContext) -> None:
+    remaining = context.time_remaining()
+    if remaining is not None and remaining <= 0:
+        raise _Abort(grpc.StatusCode.DEADLINE_EXCEEDED, "deadline passed before the frame was labelled")
+
+
+class LabellingService(pb2_grpc.LabellingServiceServicer):
+    def __init__(self, registry: Registry, engine: Engine, settings: RpcSettings) -> None:
+        self._registry = registry
+        self._engine = engine
+        self._settings = settings
+        self._infos: dict[tuple[int, bool], object] = {}
+
+    def _info(self, served: Served):
+        production = self._registry.is_production(served)
+        info = self._infos.get((served.key, production))
+        if info is None:
+            if len(self._infos) > 64:
+                self._infos.clear()
+            info = pb2.ModelInfo(
+                motion=served.motion,
+                version=served.version,
+                markers=served.markers,
+                aliases=[PRODUCTION] if production else [],
+            )
+            self._infos[(served.key, production)] = info
+        return info
+
+    async def _fail(self, context: grpc.aio.ServicerContext, exc: BaseException):
+        status = _status_of(exc)
+        if status is None:
+            log.exception("unexpected error in an RPC", exc_info=exc)
+            status = (grpc.StatusCode.INTERNAL, f"{type(exc).__name__}: {exc}")
+        await context.abort(*status)
+
+    # -- unary ------------------------------------------------------------------------------------------
+
+    async def LabelFrame(self, request, context):
+        served = None
+        try:
+            cloud, axis = _cloud(request.cloud)
+            _check_deadline(context)
+            if request.model_version:
+                served = await self._registry.acquire(request.motion, request.model_version)
+            else:
+                served = self._registry.production(request.motion)
+            assignment, confidence = await self._engine.submit(served.key, cloud, axis)
+            return pb2.LabelFrameResponse(
+                model=self._info(served), labels=_labels(assignment, confidence, cloud.shape[0])
+            )
+        except Exception as exc:
+            await self._fail(context, exc)
+        finally:
+            if served is not None and request.model_version:
+                self._registry.release(served)
+
+    # -- stream -----------------------------------------------------------------------------------------
+
+    async def StreamLabels(self, request_iterator, context) -> AsyncIterator:
+        # A reader task keeps up to stream_depth frames in the engine while this generator writes the
+        # answers back in arrival order; a bounded queue is the back-pressure on a client that outpaces us.
+        queue: asyncio.Queue = asyncio.Queue(maxsize=self._settings.stream_depth)
+        held: list[Served] = []
+
+        async def read() -> None:
+            served = None
+            try:
+                async for req in request_iterator:
+                    if served is None:
+                        served = await self._registry.acquire(req.motion, req.model_version)
+                        held.append(served)
+                    elif (req.motion and req.motion != served.motion) or (
+                        req.model_version and req.model_version != served.version
+                    ):
+                        raise _Abort(
+                            grpc.StatusCode.INVALID_ARGUMENT,
+                            f"frame {req.frame_index}: a stream labels one motion with one model; "
+                            f"it was opened for {served.motion} version {served.version}",
+                        )
+                    try:
+                        cloud, axis = _cloud(req.cloud)
+                    except InvalidFrameError as exc:
+                        raise InvalidFrameError(f"frame {req.frame_index}: {exc}") from None
+                    fut = self._engine.submit(served.key, cloud, axis)
+                    await queue.put((req.frame_index, cloud.shape[0], fut))
+                await queue.put(None)
+            except Exception as exc:
+                await queue.put(exc)
+
+        reader = asyncio.create_task(read())
+        try:
+            first = True
+            while True:
+                item = await queue.get()
+                if item is None:
+                    return
+                if isinstance(item, Exception):
+                    raise item
+                frame_index, m, fut = item
+                assignment, confidence = await fut
+                resp = pb2.StreamLabelsResponse(
+                    frame_index=frame_index, labels=_labels(assignment, confidence, m)
+                )
+                if first:
+                    resp.model.CopyFrom(self._info(held[0]))
+                    first = False
+                yield resp
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            await self._fail(context, exc)
+        finally:
+            reader.cancel()
+            await asyncio.gather(reader, return_exceptions=True)
+            for served in held:
+                self._registry.release(served)
+
+    # -- 2D -----------------------------------------------------------------------------------------------
+
+    async def LabelFrame2D(self, request, context):
+        try:
+            from . import twod
+        except ImportError as exc:
+            await context.abort(grpc.StatusCode.UNIMPLEMENTED, f"2D input is not available here: {exc}")
+        served = None
+        try:
+            served = await self._registry.acquire(request.motion, request.model_version)
+            cloud = await asyncio.to_thread(
+                twod.reconstruct_request, request, self._settings.calibrations_dir
+            )
+            axis = _axis(request.vertical_axis)
+            _check_deadline(context)
+            assignment, confidence = await self._engine.submit(served.key, cloud, axis)
+            return pb2.LabelFrame2DResponse(
+                model=self._info(served),
+                cloud=pb2.Cloud(xyz=cloud.ravel().tolist(), vertical_axis=_AXIS_PB[axis]),
+                labels=_labels(assignment, confidence, cloud.shape[0]),
+            )
+        except Exception as exc:
+            await self._fail(context, exc)
+        finally:
+            if served is not None:
+                self._registry.release(served)
+
+    # -- listing --------------------------------------------------------------------------------------------
+
+    async def ListModels(self, request, context):
+        try:
+            versions = await self._registry.versions(request.motion)
+        except Exception as exc:
+            await self._fail(context, exc)
+        out = pb2.ListModelsResponse()
+        for v in versions:
+            out.models.add(
+                motion=v.motion,
+                version=v.version,
+                aliases=v.aliases,
+                markers=self._registry.markers_of(v.motion, v.version) or (),
+            )
+        return out
+
+
+# -- process ---------------------------------------------------------------------------------------------
+
+
+def make_source(settings: RpcSettings) -> ModelSource:
+    if settings.models_dir is not None:
+        return FolderSource(settings.models_dir)
+    return StoreSource(settings.store_url)
+
+
+def make_engine(settings: RpcSettings, source: ModelSource) -> Engine:
+    if settings.engine == "thread":
+        return ThreadEngine(source)
+    return ProcessEngine(source, settings.workers or None)
+
+
+async def serve(
+    settings: RpcSettings, on_ready: Callable[[int], None] | None = None, stop: asyncio.Event | None = None
+) -> None:
+    """Run the server until ``stop`` is set (or SIGINT/SIGTERM when ``stop`` is None)."""
+    source = make_source(settings)
+    engine = make_engine(settings, source)
+    registry = Registry(source, engine, poll_interval=settings.poll_interval)
+    lag = LagMonitor() if settings.lag_report else None
+    await engine.start()
+    await registry.start()
+
+    server = grpc.aio.server(
+        options=[
+            ("grpc.max_receive_message_length", settings.max_receive_message_bytes),
+            ("grpc.max_send_message_length", settings.max_receive_message_bytes),
+            ("grpc.so_reuseport", 0),  # a port already taken must fail loudly, not be shared
+        ]
+    )
+    pb2_grpc.add_LabellingServiceServicer_to_server(LabellingService(registry, engine, settings), server)
+    health = health_aio.HealthServicer()
+    health_pb2_grpc.add_HealthServicer_to_server(health, server)
+    reflection.enable_server_reflection(
+        (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME),
+        server,
+    )
+    port = server.add_insecure_port(f"{settings.host}:{settings.port}")
+    if port == 0:
+        raise OSError(f"cannot listen on {settings.host}:{settings.port} (port in use?)")
+    await server.start()
+    await health.set(SERVICE_NAME, health_pb2.HealthCheckResponse.SERVING)
+    if lag:
+        lag.start()
+    log.info(
+        "serving %s on %s:%d with %s from %s",
+        SERVICE_NAME,
+        settings.host,
+        port,
+        type(engine).__name__,
+        source.describe(),
+    )
+    if on_ready:
+        on_ready(port)
+
+    if stop is None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+    try:
+        await stop.wait()
+    finally:
+        await health.enter_graceful_shutdown()
+        await server.stop(settings.grace_s)
+        await registry.close()
+        await engine.close()
+        if lag:
+            await lag.stop()
+            report = lag.report() | {"engine": type(engine).__name__, "swaps": registry.swaps}
+            settings.lag_report.write_text(json.dumps(report, indent=2))
+
+
+def run(settings: RpcSettings) -> None:
+    """Blocking entry point of ``mocaplabel rpc``: prints ``listening on HOST:PORT`` once ready."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+    def ready(port: int) -> None:
+        print(f"mocaplabel rpc: listening on {settings.host}:{port}", flush=True)
+
+    asyncio.run(serve(settings, on_ready=ready))
+    sys.stdout.flush()

@@ -1,0 +1,30 @@
+"""Settings of the gRPC server, from the environment (prefix ``MOCAPLABEL_RPC_``) or the command line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class RpcSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="MOCAPLABEL_RPC_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(50051, description="0: any free port (the chosen one is printed)")
+    engine: Literal["process", "thread"] = Field(
+        "process", description="where the solver runs: worker processes, or a thread of the server process"
+    )
+    workers: int = Field(0, ge=0, description="solver worker processes; 0: one per core less one, at least 1")
+    store_url: str | None = Field(None, description="model store URL; None: the store's own settings")
+    models_dir: Path | None = Field(
+        None, description="serve a folder of model files (MOTION/VERSION.model, MOTION/production) instead"
+    )
+    calibrations_dir: Path | None = Field(None, description="folder of camera calibrations for LabelFrame2D")
+    poll_interval: float = Field(1.0, gt=0, description="seconds between two reads of the production aliases")
+    max_receive_message_bytes: int = Field(4 * 1024 * 1024, gt=0)
+    stream_depth: int = Field(8, ge=1, description="frames of one stream being labelled at once")
+    grace_s: float = Field(5.0, ge=0, description="seconds given to open RPCs on shutdown")
+    lag_report: Path | None = Field(None, description="write event-loop lag percentiles (JSON) here on exit")

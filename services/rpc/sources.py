@@ -1,0 +1,118 @@
+"""Where the server's labelling models come from: the model store, or a plain folder of model files.
+
+A source is picklable (it holds a URL or a path, never an open connection) because each labelling worker
+process opens its own. ``production_versions`` is called every poll interval, so it must be one cheap query.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
+
+if TYPE_CHECKING:
+    from mocaplabel.model_io import LabellingModel
+
+PRODUCTION = "production"
+
+
+class UnknownMotionError(LookupError):
+    """The source has no motion type of that name."""
+
+
+class UnknownVersionError(LookupError):
+    """The motion exists but has no version of that name."""
+
+
+@dataclass(frozen=True)
+class VersionInfo:
+    motion: str
+    version: str
+    aliases: tuple[str, ...]
+
+
+class ModelSource(Protocol):
+    def production_versions(self) -> dict[str, str | None]:
+        """Every motion type -> the version its ``production`` alias points at (None: nothing promoted)."""
+
+    def versions(self, motion: str | None = None) -> list[VersionInfo]:
+        """Versions of one motion (or all), for ListModels."""
+
+    def load(self, motion: str, version: str) -> LabellingModel:
+        """The model of one version; raises UnknownMotionError / UnknownVersionError."""
+
+    def describe(self) -> str:
+        """One line for logs: where the models come from."""
+
+
+@dataclass(frozen=True)
+class FolderSource:
+    """``ROOT/<motion>/<version>.model`` files; ``ROOT/<motion>/production`` names the promoted version.
+
+    For a server that runs without a model store (a lab PC next to the capture system). Promotion is an
+    atomic rename of a new ``production`` file over the old one.
+    """
+
+    root: Path
+
+    def _motion_dir(self, motion: str) -> Path:
+        path = self.root / motion
+        if not motion or "/" in motion or motion.startswith(".") or not path.is_dir():
+            raise UnknownMotionError(motion)
+        return path
+
+    def production_versions(self) -> dict[str, str | None]:
+        out: dict[str, str | None] = {}
+        for path in sorted(self.root.iterdir()):
+            if path.is_dir() and not path.name.startswith("."):
+                alias = path / PRODUCTION
+                out[path.name] = alias.read_text().strip() or None if alias.exists() else None
+        return out
+
+    def versions(self, motion: str | None = None) -> list[VersionInfo]:
+        prod = self.production_versions()
+        motions = [motion] if motion else list(prod)
+        out = []
+        for name in motions:
+            folder = self._motion_dir(name)
+            for file in sorted(folder.glob("*.model")):
+                aliases = (PRODUCTION,) if prod.get(name) == file.stem else ()
+                out.append(VersionInfo(name, file.stem, aliases))
+        return out
+
+    def load(self, motion: str, version: str) -> LabellingModel:
+        file = self._motion_dir(motion) / f"{version}.model"
+        if "/" in version or not file.exists():
+            raise UnknownVersionError(f"{motion} has no version {version!r}")
+        from mocaplabel import model_io
+
+        return model_io.load(file)
+
+    def describe(self) -> str:
+        return f"model folder {self.root}"
+
+
+@dataclass(frozen=True)
+class StoreSource:
+    """The model store of issue 5 (``models_store``), by database URL (None: the store's own settings)."""
+
+    url: str | None = None
+
+    def _store(self):
+        from models_store import open_store  # imported late: the folder source must work without it
+
+        return open_store(self.url)
+
+    def production_versions(self) -> dict[str, str | None]:
+        return self._store().production_versions()
+
+    def versions(self, motion: str | None = None) -> list[VersionInfo]:
+        raise NotImplementedError
+
+    def load(self, motion: str, version: str) -> LabellingModel:
+        from mocaplabel import model_io
+
+        return model_io.loads(self._store().artifact(motion, version))
+
+    def describe(self) -> str:
+        return f"model store {self.url or '(default settings)'}"
