@@ -1,0 +1,35 @@
+"""What the store refuses, as MocapError subclasses so every boundary maps them to its own status
+(REST: NotFoundError → 404, AliasNotSetError/VersionInUseError → 409;
+gRPC: NOT_FOUND, FAILED_PRECONDITION)."""
+
+from __future__ import annotations
+
+from mocaplabel.errors import MocapError, ModelFormatError
+
+
+class StoreError(MocapError):
+    """Base class of the store's refusals."""
+
+
+class NotFoundError(StoreError):
+    """A motion type, model version, job, trial or API key that does not exist."""
+
+
+class AliasNotSetError(StoreError):
+    """A motion has no version under the requested alias (e.g. nothing promoted to production yet)."""
+
+
+class VersionInUseError(StoreError):
+    """A version cannot be deleted while an alias points at it."""
+
+
+class RollbackError(StoreError):
+    """An alias has no earlier version to go back to."""
+
+
+class ArtifactCorruptError(StoreError, ModelFormatError):
+    """Stored model bytes do not match the sha256 recorded at registration: refuse to load them."""
+
+
+class LockHeldError(StoreError):
+    """Another process holds the named lock (e.g. a retraining of the same motion is running)."""

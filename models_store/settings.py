@@ -1,0 +1,82 @@
+"""Service settings, read from the environment (prefix ``MOCAPLABEL_``) or a ``.env`` file.
+
+The defaults run the whole product on one machine with nothing installed: SQLite for the store and
+kombu's SQLAlchemy transport (also SQLite) as the Celery broker. Production sets ``MOCAPLABEL_DATABASE_URL``
+to PostgreSQL and ``MOCAPLABEL_BROKER_URL`` to Redis. Other layers (REST, gRPC) add their own fields here.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def default_home() -> Path:
+    """Where the embedded databases live: ``$XDG_DATA_HOME/mocaplabel`` or ``~/.local/share/mocaplabel``."""
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "mocaplabel"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="MOCAPLABEL_", env_file=".env", extra="ignore")
+
+    # -- store ------------------------------------------------------------------------------------
+    home: Path = Field(default_factory=default_home, description="folder of the embedded SQLite files")
+    database_url: str = Field("", description="SQLAlchemy URL of the store; default SQLite under `home`")
+    artifact_dir: Path | None = Field(
+        None, description="shared folder for model artifacts (every node must see it); None: in the database"
+    )
+    data_dir: Path = Field(ROOT.parent / "shared" / "data", description="folder of the reference trials")
+    install_default_model: bool = Field(True, description="install the shipped gait model into a fresh store")
+
+    # -- job queue --------------------------------------------------------------------------------
+    broker_url: str = Field("", description="Celery broker; default kombu's SQLAlchemy transport on SQLite")
+    result_backend: str = Field("", description="Celery result backend; default derived from the broker")
+    label_queue: str = "label"
+    train_queue: str = "train"
+    label_soft_time_limit: float = 300.0
+    label_time_limit: float = 360.0
+    train_soft_time_limit: float = 6 * 3600.0
+    train_time_limit: float = 6 * 3600.0 + 600.0
+    visibility_timeout: float = Field(
+        0.0, description="seconds before an unacknowledged job is redelivered; 0: train_time_limit + 10 min"
+    )
+    broker_restore_interval: float = Field(10.0, description="seconds between sweeps for lost messages")
+    task_max_retries: int = 3
+
+    # -- scheduled retraining ---------------------------------------------------------------------
+    retrain_motions: list[str] = Field(default_factory=lambda: ["gait"])
+    retrain_interval: float = Field(24 * 3600.0, description="seconds between two retrainings of a motion")
+    retrain_min_trials: int = Field(4, description="verified trials needed before a retraining runs")
+    retrain_holdout: float = Field(0.25, description="fraction of verified trials held out for evaluation")
+
+    @model_validator(mode="after")
+    def _derive(self) -> Settings:
+        if not self.database_url:
+            self.database_url = f"sqlite:///{self.home / 'store.db'}"
+        if not self.broker_url:
+            self.broker_url = f"sqla+sqlite:///{self.home / 'broker.db'}"
+        if not self.result_backend:
+            if self.broker_url.startswith(("redis://", "rediss://")):
+                self.result_backend = self.broker_url
+            else:
+                self.result_backend = f"db+sqlite:///{self.home / 'results.db'}"
+        if self.visibility_timeout <= 0:
+            self.visibility_timeout = self.train_time_limit + 600.0
+        return self
+
+    def ensure_home(self) -> None:
+        """Create the folder of the embedded SQLite files when any URL points into it."""
+        urls = (self.database_url, self.broker_url, self.result_backend)
+        if any(str(self.home) in u for u in urls):
+            self.home.mkdir(parents=True, exist_ok=True)
+
+
+def get_settings() -> Settings:
+    """Fresh settings from the current environment (cheap; callers that care cache it themselves)."""
+    return Settings()

@@ -1,0 +1,190 @@
+"""Uploaded trials: the clinic's input, the labelled C3D and QA report the worker produced, and the
+clinic's verification, which makes a trial ground truth for its motion's retraining (thesis §6.3)."""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+from datetime import datetime
+
+import sqlalchemy as sa
+from sqlalchemy.engine import Connection, Engine
+
+from .artifacts import sha256_hex
+from .db import as_utc, run_with_retry, utcnow
+from .errors import NotFoundError
+from .registry import ModelRegistry, check_name
+from .schema import trials
+
+UPLOADED, LABELLED, FAILED = "uploaded", "labelled", "failed"
+
+_META = [c for c in trials.c if c.name not in ("input_data", "labelled_c3d", "corrected_c3d")]
+
+
+@dataclass(frozen=True)
+class Trial:
+    """A trial's record without its bytes (fetch those with ``input_bytes``/``labelled_bytes``)."""
+
+    id: str
+    motion: str
+    original_name: str
+    input_sha256: str
+    status: str
+    report: dict | None
+    model_version: int | None
+    job_id: str | None
+    verified: bool
+    corrected: bool
+    verified_at: datetime | None
+    created: datetime
+    has_labelled: bool
+
+
+def _trial(row) -> Trial:
+    return Trial(
+        id=row.id,
+        motion=row.motion,
+        original_name=row.original_name,
+        input_sha256=row.input_sha256,
+        status=row.status,
+        report=row.report,
+        model_version=row.model_version,
+        job_id=row.job_id,
+        verified=bool(row.verified),
+        corrected=bool(row.corrected),
+        verified_at=as_utc(row.verified_at),
+        created=as_utc(row.created),
+        has_labelled=bool(row.has_labelled),
+    )
+
+
+def _meta_query():
+    return sa.select(*_META, trials.c.labelled_c3d.is_not(None).label("has_labelled"))
+
+
+class TrialRepository:
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+
+    def create(self, motion: str, original_name: str, data: bytes, *, trial_id: str | None = None) -> Trial:
+        """Store an uploaded trial (the motion type is created if new)."""
+        check_name("motion", motion)
+        tid = str(uuid.UUID(trial_id)) if trial_id else str(uuid.uuid4())
+
+        def work(conn: Connection) -> None:
+            ModelRegistry._ensure_motion(conn, motion)
+            conn.execute(
+                trials.insert().values(
+                    id=tid,
+                    motion=motion,
+                    original_name=original_name[:255],
+                    input_data=bytes(data),
+                    input_sha256=sha256_hex(bytes(data)),
+                    status=UPLOADED,
+                    created=utcnow(),
+                )
+            )
+
+        run_with_retry(self.engine, work)
+        return self.get(tid)
+
+    def get(self, trial_id: str) -> Trial:
+        with self.engine.connect() as conn:
+            row = conn.execute(_meta_query().where(trials.c.id == str(trial_id))).first()
+        if row is None:
+            raise NotFoundError(f"no trial {trial_id}")
+        return _trial(row)
+
+    def _bytes(self, trial_id: str, column) -> bytes | None:
+        with self.engine.connect() as conn:
+            row = conn.execute(sa.select(column).where(trials.c.id == str(trial_id))).first()
+        if row is None:
+            raise NotFoundError(f"no trial {trial_id}")
+        return None if row[0] is None else bytes(row[0])
+
+    def input_bytes(self, trial_id: str) -> bytes:
+        return self._bytes(trial_id, trials.c.input_data)
+
+    def labelled_bytes(self, trial_id: str) -> bytes | None:
+        """The labelled C3D, or None while the trial is not labelled yet."""
+        return self._bytes(trial_id, trials.c.labelled_c3d)
+
+    def ground_truth_bytes(self, trial_id: str) -> bytes | None:
+        """What retraining learns from: the clinic's corrected C3D if any, else the confirmed labelled one."""
+        corrected = self._bytes(trial_id, trials.c.corrected_c3d)
+        return corrected if corrected is not None else self.labelled_bytes(trial_id)
+
+    def set_labelled(
+        self,
+        trial_id: str,
+        labelled_c3d: bytes,
+        report: dict,
+        model_version: int | None,
+        job_id: str | None = None,
+        conn: Connection | None = None,
+    ) -> None:
+        """Attach the worker's output; pass ``conn`` to commit it with the job's success."""
+        stmt = (
+            trials.update()
+            .where(trials.c.id == trial_id)
+            .values(
+                labelled_c3d=bytes(labelled_c3d),
+                report=report,
+                status=LABELLED,
+                model_version=model_version,
+                job_id=job_id,
+            )
+        )
+        if conn is not None:
+            conn.execute(stmt)
+        else:
+            with self.engine.begin() as c:
+                c.execute(stmt)
+
+    def set_failed(self, trial_id: str, report: dict | None = None, job_id: str | None = None) -> None:
+        with self.engine.begin() as conn:
+            conn.execute(
+                trials.update()
+                .where(trials.c.id == trial_id)
+                .values(status=FAILED, report=report, job_id=job_id)
+            )
+
+    def verify(self, trial_id: str, corrected_c3d: bytes | None = None) -> Trial:
+        """The clinic confirms the labelling (or sends a corrected C3D): the trial joins its motion's
+        retraining set. Refused while the trial has no labelled C3D and no correction."""
+        from .errors import StoreError
+
+        def work(conn: Connection) -> None:
+            row = conn.execute(
+                sa.select(trials.c.id, trials.c.labelled_c3d.is_not(None).label("has")).where(
+                    trials.c.id == trial_id
+                )
+            ).first()
+            if row is None:
+                raise NotFoundError(f"no trial {trial_id}")
+            if not row.has and corrected_c3d is None:
+                raise StoreError(
+                    f"trial {trial_id} is not labelled yet: wait for its job or send corrected labels"
+                )
+            values = {"verified": True, "verified_at": utcnow()}
+            if corrected_c3d is not None:
+                values.update(corrected_c3d=bytes(corrected_c3d), corrected=True)
+            conn.execute(trials.update().where(trials.c.id == trial_id).values(**values))
+
+        run_with_retry(self.engine, work)
+        return self.get(trial_id)
+
+    def list(
+        self, motion: str | None = None, *, verified: bool | None = None, limit: int = 1000
+    ) -> list[Trial]:
+        q = _meta_query().order_by(trials.c.created).limit(limit)
+        if motion:
+            q = q.where(trials.c.motion == motion)
+        if verified is not None:
+            q = q.where(trials.c.verified == verified)
+        with self.engine.connect() as conn:
+            return [_trial(r) for r in conn.execute(q)]
+
+    def list_verified(self, motion: str) -> list[Trial]:
+        """The retraining set of ``motion``, oldest first."""
+        return self.list(motion, verified=True, limit=1_000_000)
