@@ -7,7 +7,9 @@ here, on those tables; everything about model versions goes through the store's 
 
 from __future__ import annotations
 
+import re
 import threading
+import time
 import uuid
 from typing import Any
 
@@ -19,24 +21,28 @@ from models_store import db as store_db
 from models_store import errors as store_errors
 from models_store.schema import jobs, motion_types, trials
 from models_store.settings import Settings as StoreSettings
+from models_store.store import Store, open_store
 
 from .config import ApiSettings
 from .problems import ApiProblem
 from .schemas import JobOut, ModelVersionOut, MotionOut, TrialOut
 from .uploads import StoredUpload
 
+_ALIAS_TTL = 2.0  # seconds a resolved alias is trusted by the synchronous labeller
+_REF = re.compile(r"^(\d{1,9}|[a-z][a-z0-9_.-]{0,31})$")
 _TRIAL_META = [c for c in trials.c if c.name not in ("input_data", "labelled_c3d", "corrected_c3d")]
 
 
 class Backend:
     """Built once per app; thread-safe (routes run in the threadpool)."""
 
-    def __init__(self, api: ApiSettings, store: StoreSettings | None = None) -> None:
+    def __init__(self, api: ApiSettings, store: Store | None = None) -> None:
         self.api = api
-        self.store_settings = store or StoreSettings()
-        self.store_settings.ensure_home()
-        self.engine = store_db.engine_for(self.store_settings.database_url)
+        self.store = store or open_store()  # migrates and installs the shipped default model on first use
+        self.store_settings: StoreSettings = self.store.settings or StoreSettings()
+        self.engine = self.store.engine
         self._models: dict[tuple[str, str], Any] = {}
+        self._refs: dict[tuple[str, str], tuple[int, float]] = {}
         self._models_lock = threading.Lock()
 
     # -- links ------------------------------------------------------------------------------------
@@ -59,10 +65,15 @@ class Backend:
         if job.get("motion"):
             links["models"] = f"{base}/v1/models/{job['motion']}/versions"
         return JobOut(
-            id=job["id"], kind=job["kind"], status=job["status"], progress=float(job.get("progress") or 0),
+            id=job["id"],
+            kind=job["kind"],
+            status=job["status"],
+            progress=float(job.get("progress") or 0),
             created_at=store_db.as_utc(job.get("created")),
             updated_at=store_db.as_utc(job.get("finished") or job.get("started") or job.get("created")),
-            error=job.get("error"), links=links, result=result,
+            error=job.get("error"),
+            links=links,
+            result=result,
         )
 
     def trial_out(self, trial: dict, request: Request | None) -> TrialOut:
@@ -72,14 +83,22 @@ class Backend:
         if trial.get("job_id"):
             links["job"] = f"{base}/v1/jobs/{trial['job_id']}"
         if trial["status"] == "labelled":
-            links.update(labelled_c3d=f"{base}/v1/trials/{tid}/labelled.c3d",
-                         report=f"{base}/v1/trials/{tid}/report",
-                         report_html=f"{base}/v1/trials/{tid}/report.html")
+            links.update(
+                labelled_c3d=f"{base}/v1/trials/{tid}/labelled.c3d",
+                report=f"{base}/v1/trials/{tid}/report",
+                report_html=f"{base}/v1/trials/{tid}/report.html",
+            )
         mv = trial.get("model_version")
-        return TrialOut(id=tid, motion=trial["motion"], status=trial["status"],
-                        original_name=trial.get("original_name"),
-                        model_version=None if mv is None else str(mv), verified=bool(trial.get("verified")),
-                        job_id=trial.get("job_id"), links=links)
+        return TrialOut(
+            id=tid,
+            motion=trial["motion"],
+            status=trial["status"],
+            original_name=trial.get("original_name"),
+            model_version=None if mv is None else str(mv),
+            verified=bool(trial.get("verified")),
+            job_id=trial.get("job_id"),
+            links=links,
+        )
 
     # -- lookups ----------------------------------------------------------------------------------
     def job(self, job_id: str) -> dict:
@@ -99,9 +118,12 @@ class Backend:
     def _require_labelled(self, trial: dict) -> None:
         if trial["status"] != "labelled":
             state = "failed" if trial["status"] == "failed" else "not labelled yet"
-            raise ApiProblem(409, "trial-not-labelled",
-                             f"trial {trial['id']} is {state}; poll its job "
-                             f"/v1/jobs/{trial.get('job_id')} until 'succeeded'")
+            raise ApiProblem(
+                409,
+                "trial-not-labelled",
+                f"trial {trial['id']} is {state}; poll its job "
+                f"/v1/jobs/{trial.get('job_id')} until 'succeeded'",
+            )
 
     def labelled_c3d(self, trial_id: str) -> bytes:
         trial = self.trial(trial_id)
@@ -113,11 +135,15 @@ class Backend:
         return bytes(data)
 
     def motion_exists(self, conn: sa.Connection, motion: str) -> bool:
-        return conn.execute(sa.select(motion_types.c.name).where(motion_types.c.name == motion)).first() is not None
+        return (
+            conn.execute(sa.select(motion_types.c.name).where(motion_types.c.name == motion)).first()
+            is not None
+        )
 
     def _unknown_motion(self, motion: str) -> ApiProblem:
-        return ApiProblem(404, "motion-not-found",
-                          f"no motion type {motion!r}; GET /v1/models lists the known ones")
+        return ApiProblem(
+            404, "motion-not-found", f"no motion type {motion!r}; GET /v1/models lists the known ones"
+        )
 
     # -- report -----------------------------------------------------------------------------------
     def report(self, trial_id: str, request: Request | None) -> tuple[dict, dict]:
@@ -128,15 +154,23 @@ class Backend:
         self._require_labelled(trial)
         stored = trial.get("report") or {}
         labels = _labels_from_stored(stored)
-        about = {"trial_id": trial_id, "motion": trial["motion"], "original_name": trial["original_name"],
-                 "model_version": trial.get("model_version"), "verified": bool(trial.get("verified"))}
-        data = report_mod.build_report(labels["markers"], labels["assignment"], labels["confidence"],
-                                       labels["rate"], **about)
+        about = {
+            "trial_id": trial_id,
+            "motion": trial["motion"],
+            "original_name": trial["original_name"],
+            "model_version": trial.get("model_version"),
+            "verified": bool(trial.get("verified")),
+        }
+        data = report_mod.build_report(
+            labels["markers"], labels["assignment"], labels["confidence"], labels["rate"], **about
+        )
         base = self._base(request)
-        data["links"] = {"trial": f"{base}/v1/trials/{trial_id}",
-                         "labelled_c3d": f"{base}/v1/trials/{trial_id}/labelled.c3d",
-                         "report_json": f"{base}/v1/trials/{trial_id}/report",
-                         "report_html": f"{base}/v1/trials/{trial_id}/report.html"}
+        data["links"] = {
+            "trial": f"{base}/v1/trials/{trial_id}",
+            "labelled_c3d": f"{base}/v1/trials/{trial_id}/labelled.c3d",
+            "report_json": f"{base}/v1/trials/{trial_id}/report",
+            "report_html": f"{base}/v1/trials/{trial_id}/report.html",
+        }
         return data, labels
 
     # -- writes -----------------------------------------------------------------------------------
@@ -148,13 +182,34 @@ class Backend:
         now = store_db.utcnow()
         params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind}
         with self.engine.begin() as conn:
-            conn.execute(trials.insert().values(
-                id=trial_id, motion=motion, original_name=upload.original_name or f"upload.{upload.kind}",
-                input_data=data, input_sha256=upload.sha256, status="uploaded", model_version=resolved,
-                job_id=job_id, verified=False, corrected=False, created=now))
-            conn.execute(jobs.insert().values(
-                id=job_id, kind="label_trial", status="queued", progress=0.0, message="", motion=motion,
-                params=params, created=now, attempts=0))
+            conn.execute(
+                trials.insert().values(
+                    id=trial_id,
+                    motion=motion,
+                    original_name=upload.original_name or f"upload.{upload.kind}",
+                    input_data=data,
+                    input_sha256=upload.sha256,
+                    status="uploaded",
+                    model_version=resolved,
+                    job_id=job_id,
+                    verified=False,
+                    corrected=False,
+                    created=now,
+                )
+            )
+            conn.execute(
+                jobs.insert().values(
+                    id=job_id,
+                    kind="label_trial",
+                    status="queued",
+                    progress=0.0,
+                    message="",
+                    motion=motion,
+                    params=params,
+                    created=now,
+                    attempts=0,
+                )
+            )
         self._enqueue("label_trial", job_id)
         return self.job(job_id)
 
@@ -164,58 +219,145 @@ class Backend:
                 raise self._unknown_motion(motion)
         job_id = str(uuid.uuid4())
         with self.engine.begin() as conn:
-            conn.execute(jobs.insert().values(
-                id=job_id, kind=kind, status="queued", progress=0.0, message="", motion=motion,
-                params={"motion": motion, **params}, created=store_db.utcnow(), attempts=0))
+            conn.execute(
+                jobs.insert().values(
+                    id=job_id,
+                    kind=kind,
+                    status="queued",
+                    progress=0.0,
+                    message="",
+                    motion=motion,
+                    params={"motion": motion, **params},
+                    created=store_db.utcnow(),
+                    attempts=0,
+                )
+            )
         self._enqueue(kind, job_id)
         return self.job(job_id)
 
     def verify(self, trial_id: str, corrected: bytes | None) -> dict:
         trial = self.trial(trial_id)
-        self._require_labelled(trial)
-        values: dict[str, Any] = {"verified": True, "verified_at": store_db.utcnow()}
-        if corrected is not None:
-            values.update(corrected_c3d=corrected, corrected=True)
-        with self.engine.begin() as conn:
-            conn.execute(trials.update().where(trials.c.id == trial_id).values(**values))
+        if corrected is None:
+            self._require_labelled(trial)
+        self.store.trials.verify(trial_id, corrected)
         return self.trial(trial_id)
 
     # -- integration points with models_store / workers (filled in as they land) -----------------
     def _enqueue(self, kind: str, job_id: str) -> None:
-        from workers import submit  # noqa: PLC0415 - the queue is only needed by write endpoints
+        from workers import submit
 
         submit.enqueue(kind, job_id)
 
+    @property
+    def registry(self):
+        return self.store.models
+
     def resolve_version(self, motion: str, version: str | None) -> int:
-        raise NotImplementedError
+        """The version number ``version`` (a number or an alias; default production) names.
+        Unknown motion or version → 404; nothing promoted → 409."""
+        ref = version or "production"
+        if not _REF.match(ref):
+            raise ApiProblem(422, "model-version", f"model_version {ref!r} is neither a number nor an alias")
+        return self.registry.resolve(motion, ref).version
 
     def model(self, motion: str, version: str | None) -> tuple[int, Any]:
-        raise NotImplementedError
+        """(version number, LabellingModel), cached: a version is immutable, so its model is too. Which
+        version an alias names is re-read at most every ``_ALIAS_TTL`` seconds."""
+        ref = version or "production"
+        now = time.monotonic()
+        hit = self._refs.get((motion, ref))
+        if hit is None or now - hit[1] > _ALIAS_TTL or ref.isdigit():
+            number = self.resolve_version(motion, ref)
+            self._refs[(motion, ref)] = (number, now)
+        else:
+            number = hit[0]
+        key = (motion, str(number))
+        model = self._models.get(key)
+        if model is None:
+            with self._models_lock:
+                model = self._models.get(key)
+                if model is None:
+                    _mv, model = self.registry.load(motion, number)
+                    self._models[key] = model
+        return number, model
+
+    def _motion_out(self, mt, request: Request | None) -> MotionOut:
+        base = self._base(request)
+        return MotionOut(
+            motion=mt.name,
+            production=_s(mt.aliases.get("production")),
+            candidate=_s(mt.aliases.get("candidate")),
+            versions=mt.n_versions,
+            links={"versions": f"{base}/v1/models/{mt.name}/versions"},
+        )
 
     def motions(self, request: Request | None) -> list[MotionOut]:
-        raise NotImplementedError
+        return [self._motion_out(mt, request) for mt in self.registry.list_motions()]
+
+    def _motion(self, motion: str, request: Request | None) -> MotionOut:
+        for mt in self.registry.list_motions():
+            if mt.name == motion:
+                return self._motion_out(mt, request)
+        raise self._unknown_motion(motion)
 
     def versions(self, motion: str) -> list[ModelVersionOut]:
-        raise NotImplementedError
+        return [
+            ModelVersionOut(
+                motion=mv.motion,
+                version=str(mv.version),
+                aliases=list(mv.aliases),
+                created_at=mv.created,
+                parent=_s(mv.parent_version),
+                metrics=mv.metrics,
+                sha256=mv.artifact_sha256,
+                marker_model=mv.marker_model,
+            )
+            for mv in self.registry.list_versions(motion)
+        ]
 
     def promote(self, motion: str, version: str, who: str, request: Request | None) -> MotionOut:
-        raise NotImplementedError
+        if not version.isdigit():
+            raise ApiProblem(422, "model-version", f"promote needs a version number, got {version!r}")
+        self.registry.promote(motion, int(version), reason={"by": f"api:{who}"})
+        self._refs.clear()
+        return self._motion(motion, request)
 
     def rollback(self, motion: str, who: str, request: Request | None) -> MotionOut:
-        raise NotImplementedError
+        self.registry.rollback(motion, reason={"by": f"api:{who}"})
+        self._refs.clear()
+        return self._motion(motion, request)
 
     def reconstructor(self, calibration: dict):
         raise ApiProblem(501, "not-implemented", "2D labelling needs mocaplabel.cameras, not installed yet")
 
     def readiness(self) -> dict[str, str]:
+        """{'database', 'broker', 'model'}: 'ok' or what is wrong. Never raises."""
         checks: dict[str, str] = {}
         try:
             with self.engine.connect() as conn:
                 conn.execute(sa.text("SELECT 1"))
             checks["database"] = "ok"
-        except Exception as exc:  # readiness reports, it never raises
-            checks["database"] = f"error: {type(exc).__name__}"
+        except Exception as exc:
+            checks["database"] = f"error: {type(exc).__name__}: {exc}"[:300]
+        try:
+            from kombu import Connection
+
+            with Connection(self.store_settings.broker_url, connect_timeout=2) as conn:
+                conn.ensure_connection(max_retries=1, timeout=2)
+            checks["broker"] = "ok"
+        except Exception as exc:
+            checks["broker"] = f"error: {type(exc).__name__}: {exc}"[:300]
+        try:
+            motion = self.api.ready_motion
+            self.model(motion, None)
+            checks["model"] = "ok"
+        except Exception as exc:
+            checks["model"] = f"error: {type(exc).__name__}: {exc}"[:300]
         return checks
+
+
+def _s(value: object) -> str | None:
+    return None if value is None else str(value)
 
 
 def _labels_from_stored(stored: dict) -> dict:
@@ -226,8 +368,9 @@ def _labels_from_stored(stored: dict) -> dict:
         confidence = np.asarray(stored["confidence"], dtype=np.float64).reshape(-1, len(markers))
         rate = float(stored.get("rate") or 0.0)
     except (KeyError, TypeError, ValueError) as exc:
-        raise ApiProblem(409, "report-unavailable",
-                         f"the stored labelling of this trial has no per-frame data ({exc})") from None
+        raise ApiProblem(
+            409, "report-unavailable", f"the stored labelling of this trial has no per-frame data ({exc})"
+        ) from None
     return {"markers": markers, "assignment": assignment, "confidence": confidence, "rate": rate}
 
 

@@ -7,7 +7,6 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from . import keys
 from .backend import Backend
 from .config import ApiSettings
 from .problems import ApiProblem
@@ -27,20 +26,28 @@ SettingsDep = Annotated[ApiSettings, Depends(get_api_settings)]
 BackendDep = Annotated[Backend, Depends(get_backend)]
 
 
-def require_key(request: Request, backend: BackendDep, settings: SettingsDep,
-                creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> str:
+def require_key(
+    request: Request,
+    backend: BackendDep,
+    settings: SettingsDep,
+    creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> str:
     """Name of the caller's API key; 401 problem when it is missing, malformed or unknown."""
     if not settings.require_api_key:
         return "anonymous"
     challenge = {"WWW-Authenticate": 'Bearer realm="mocaplabel"'}
     if creds is None or creds.scheme.lower() != "bearer" or not creds.credentials:
-        raise ApiProblem(401, "api-key-required",
-                         "this endpoint needs 'Authorization: Bearer <key>'; create a key with "
-                         "'mocaplabel apikeys create NAME'", headers=challenge)
-    name = keys.check_key(backend.engine, creds.credentials)
-    if name is None:
+        raise ApiProblem(
+            401,
+            "api-key-required",
+            "this endpoint needs 'Authorization: Bearer <key>'; create a key with "
+            "'mocaplabel apikeys create NAME'",
+            headers=challenge,
+        )
+    key = backend.store.api_keys.verify(creds.credentials)
+    if key is None:
         raise ApiProblem(401, "api-key-invalid", "the API key is unknown or revoked", headers=challenge)
-    return name
+    return key.name
 
 
 KeyDep = Annotated[str, Depends(require_key)]

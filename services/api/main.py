@@ -25,7 +25,7 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
     app = FastAPI(
         title="mocaplabel",
         version=__version__,
-        summary="Label optical motion-capture trials: upload a C3D/TRC, get it back labelled with a QA report.",
+        summary="Label optical motion-capture trials: upload a C3D or TRC, get it labelled with a QA report.",
         description=(
             "Every error is `application/problem+json` (RFC 9457). Write endpoints need "
             "`Authorization: Bearer <key>`; create a key with `mocaplabel apikeys create NAME`."

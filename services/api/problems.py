@@ -35,8 +35,15 @@ class Problem(BaseModel):
 class ApiProblem(Exception):
     """Raise from a route to answer with a problem: ``ApiProblem(409, "no-production-model", "...")``."""
 
-    def __init__(self, status: int, slug: str, detail: str, title: str | None = None,
-                 headers: dict[str, str] | None = None, **extra: Any) -> None:
+    def __init__(
+        self,
+        status: int,
+        slug: str,
+        detail: str,
+        title: str | None = None,
+        headers: dict[str, str] | None = None,
+        **extra: Any,
+    ) -> None:
         super().__init__(detail)
         self.status = status
         self.slug = slug
@@ -69,9 +76,15 @@ PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-def problem_response(request: Request | None, status: int, title: str, detail: str | None,
-                     slug: str | None = None, headers: dict[str, str] | None = None,
-                     **extra: Any) -> JSONResponse:
+def problem_response(
+    request: Request | None,
+    status: int,
+    title: str,
+    detail: str | None,
+    slug: str | None = None,
+    headers: dict[str, str] | None = None,
+    **extra: Any,
+) -> JSONResponse:
     body: dict[str, Any] = {
         "type": TYPE_BASE + slug if slug else "about:blank",
         "title": title,
@@ -96,8 +109,9 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(ApiProblem)
     async def _api_problem(request: Request, exc: ApiProblem) -> JSONResponse:
-        return problem_response(request, exc.status, exc.title, exc.detail, exc.slug, exc.headers,
-                                **exc.extra)
+        return problem_response(
+            request, exc.status, exc.title, exc.detail, exc.slug, exc.headers, **exc.extra
+        )
 
     @app.exception_handler(errors.MocapError)
     async def _mocap(request: Request, exc: errors.MocapError) -> JSONResponse:
@@ -114,19 +128,24 @@ def install(app: FastAPI) -> None:
             detail = f"{request.method} is not allowed on {request.url.path}"
         elif exc.status_code == 413 and detail in (None, "Content Too Large"):
             detail = "the request body is larger than this server accepts"
-        return problem_response(request, exc.status_code, phrase, detail, None,
-                                dict(exc.headers) if exc.headers else None)
+        return problem_response(
+            request, exc.status_code, phrase, detail, None, dict(exc.headers) if exc.headers else None
+        )
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         found = [
-            {"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg", "")),
-             "type": str(e.get("type", ""))}
+            {
+                "loc": [str(p) for p in e.get("loc", ())],
+                "msg": str(e.get("msg", "")),
+                "type": str(e.get("type", "")),
+            }
             for e in exc.errors()
         ]
         summary = "; ".join(f"{'.'.join(e['loc'])}: {e['msg']}" for e in found[:5])
-        return problem_response(request, 422, "Request is invalid", summary or "request is invalid",
-                                "validation", errors=found)
+        return problem_response(
+            request, 422, "Request is invalid", summary or "request is invalid", "validation", errors=found
+        )
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
@@ -134,5 +153,10 @@ def install(app: FastAPI) -> None:
         import logging
 
         logging.getLogger("mocaplabel.api").exception("unhandled error on %s", request.url.path)
-        return problem_response(request, 500, "Internal Server Error",
-                                "the server failed on this request; it has been logged", "internal")
+        return problem_response(
+            request,
+            500,
+            "Internal Server Error",
+            "the server failed on this request; it has been logged",
+            "internal",
+        )

@@ -25,8 +25,9 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(s), int(e - s)) for s, e in zip(edges[::2], edges[1::2], strict=True)]
 
 
-def build_report(markers: list[str], assignment: np.ndarray, confidence: np.ndarray, rate: float,
-                 **about: Any) -> dict[str, Any]:
+def build_report(
+    markers: list[str], assignment: np.ndarray, confidence: np.ndarray, rate: float, **about: Any
+) -> dict[str, Any]:
     """JSON-ready summary. assignment, confidence: (T, n). ``about`` (trial id, motion, model version …) is
     copied into the result unchanged."""
     assignment = np.asarray(assignment)
@@ -38,16 +39,18 @@ def build_report(markers: list[str], assignment: np.ndarray, confidence: np.ndar
         seen = labelled[:, j]
         conf = confidence[seen, j] if n_frames else np.zeros(0)
         gaps = _runs(~seen)
-        per_marker.append({
-            "marker": name,
-            "coverage": float(seen.mean()) if n_frames else 0.0,
-            "labelled_frames": int(seen.sum()),
-            "mean_confidence": float(conf.mean()) if conf.size else None,
-            "min_confidence": float(conf.min()) if conf.size else None,
-            "low_confidence_frames": int((conf < LOW_CONFIDENCE).sum()),
-            "gaps": len(gaps),
-            "longest_gap_frames": max((g[1] for g in gaps), default=0),
-        })
+        per_marker.append(
+            {
+                "marker": name,
+                "coverage": float(seen.mean()) if n_frames else 0.0,
+                "labelled_frames": int(seen.sum()),
+                "mean_confidence": float(conf.mean()) if conf.size else None,
+                "min_confidence": float(conf.min()) if conf.size else None,
+                "low_confidence_frames": int((conf < LOW_CONFIDENCE).sum()),
+                "gaps": len(gaps),
+                "longest_gap_frames": max((g[1] for g in gaps), default=0),
+            }
+        )
     conf_all = confidence[labelled] if n_frames else np.zeros(0)
     return {
         **about,
@@ -75,11 +78,12 @@ def _svg(fig: Any) -> str:
     buf = io.StringIO()
     fig.savefig(buf, format="svg", bbox_inches="tight")
     text = buf.getvalue()
-    return text[text.index("<svg"):]
+    return text[text.index("<svg") :]
 
 
-def render_plots(markers: list[str], assignment: np.ndarray, confidence: np.ndarray,
-                 rate: float) -> dict[str, str]:
+def render_plots(
+    markers: list[str], assignment: np.ndarray, confidence: np.ndarray, rate: float
+) -> dict[str, str]:
     """{'coverage': svg, 'confidence': svg}: the coverage timeline per marker (one row per marker, dark
     where labelled, coloured by confidence) and the confidence distribution per marker."""
     import matplotlib
@@ -96,10 +100,16 @@ def render_plots(markers: list[str], assignment: np.ndarray, confidence: np.ndar
 
     fig = Figure(figsize=(10, 0.28 * n + 1.4))
     ax = fig.add_subplot()
-    cmap = matplotlib.colormaps["viridis"].copy()
-    cmap.set_bad("#f2dede")
-    im = ax.imshow(shown, aspect="auto", interpolation="nearest", cmap=cmap, vmin=0, vmax=1,
-                   extent=(0, t_end, n - 0.5, -0.5))
+    cmap = matplotlib.colormaps["viridis"].with_extremes(bad="#f2dede")
+    im = ax.imshow(
+        shown,
+        aspect="auto",
+        interpolation="nearest",
+        cmap=cmap,
+        vmin=0,
+        vmax=1,
+        extent=(0, t_end, n - 0.5, -0.5),
+    )
     ax.set_yticks(range(n), markers, fontsize=8)
     ax.set_xlabel("time (s)" if rate else "frame")
     ax.set_title("Coverage timeline per marker (pink: not labelled; colour: confidence)")
@@ -130,7 +140,7 @@ def render_html(report: dict[str, Any], plots: dict[str, str], links: dict[str, 
         low = m["coverage"] < 0.9 or (m["mean_confidence"] or 0) < LOW_CONFIDENCE
         mc = "–" if m["mean_confidence"] is None else f"{m['mean_confidence']:.2f}"
         rows.append(
-            f"<tr class=\"{'warn' if low else ''}\"><td>{e(m['marker'])}</td>"
+            f'<tr class="{"warn" if low else ""}"><td>{e(m["marker"])}</td>'
             f"<td>{100 * m['coverage']:.1f}%</td><td>{mc}</td><td>{m['low_confidence_frames']}</td>"
             f"<td>{m['gaps']}</td><td>{m['longest_gap_frames']}</td></tr>"
         )
@@ -139,10 +149,14 @@ def render_html(report: dict[str, Any], plots: dict[str, str], links: dict[str, 
     title = f"Labelling report — trial {report.get('trial_id', '')}"
     link_html = " · ".join(f'<a href="{e(url)}">{e(name)}</a>' for name, url in links.items())
     facts = [
-        ("motion", report.get("motion")), ("model version", report.get("model_version")),
-        ("file", report.get("original_name")), ("frames", report["n_frames"]),
-        ("rate", f"{report['rate']:g} Hz"), ("coverage", f"{100 * ov['coverage']:.1f}%"),
-        ("mean confidence", mean_conf), ("fully labelled frames", ov["frames_fully_labelled"]),
+        ("motion", report.get("motion")),
+        ("model version", report.get("model_version")),
+        ("file", report.get("original_name")),
+        ("frames", report["n_frames"]),
+        ("rate", f"{report['rate']:g} Hz"),
+        ("coverage", f"{100 * ov['coverage']:.1f}%"),
+        ("mean confidence", mean_conf),
+        ("fully labelled frames", ov["frames_fully_labelled"]),
     ]
     fact_html = "".join(f"<dt>{e(k)}</dt><dd>{e(str(v))}</dd>" for k, v in facts if v is not None)
     return f"""<!doctype html>
@@ -161,13 +175,13 @@ figure {{ margin: 16px 0; }} figure svg {{ max-width: 100%; height: auto; }}
 <h1>{e(title)}</h1>
 <p>{link_html}</p>
 <dl>{fact_html}</dl>
-<figure id="coverage-plot" class="plot">{plots['coverage']}<figcaption>Coverage timeline per marker
+<figure id="coverage-plot" class="plot">{plots["coverage"]}<figcaption>Coverage timeline per marker
 </figcaption></figure>
-<figure id="confidence-plot" class="plot">{plots['confidence']}<figcaption>Confidence per marker
+<figure id="confidence-plot" class="plot">{plots["confidence"]}<figcaption>Confidence per marker
 </figcaption></figure>
 <h2>Per marker</h2>
 <table id="markers"><thead><tr><th>marker</th><th>coverage</th><th>mean confidence</th>
 <th>low-confidence frames</th><th>gaps</th><th>longest gap (frames)</th></tr></thead>
-<tbody>{''.join(rows)}</tbody></table>
+<tbody>{"".join(rows)}</tbody></table>
 </body></html>
 """

@@ -41,14 +41,16 @@ class TrialOut(BaseModel):
 class Frame3D(BaseModel):
     model_config = ConfigDict(extra="forbid")
     points: list[tuple[float, float, float]] = Field(
-        description="candidates of one frame: (m, 3) x, y, z in mm, in the capture's own axes", max_length=256)
+        description="candidates of one frame: (m, 3) x, y, z in mm, in the capture's own axes", max_length=256
+    )
 
 
 class LabelRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    motion: str = Field("gait", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    motion: str = Field("gait", min_length=1, max_length=64, pattern=r"^[a-z][a-z0-9_.-]{0,63}$")
     model_version: str | None = Field(
-        None, max_length=64, description="a version number or alias; default: production")
+        None, max_length=64, description="a version number or alias; default: production"
+    )
     vertical_axis: int = Field(2, ge=0, le=2, description="0, 1, 2 = x, y, z points up")
     frames: list[Frame3D] = Field(min_length=1, description="one or a few frames")
 
@@ -69,12 +71,13 @@ class LabelResponse(BaseModel):
 class Frame2D(BaseModel):
     model_config = ConfigDict(extra="forbid")
     cameras: dict[str, list[tuple[float, float]]] = Field(
-        description="camera name -> (k, 2) centroids in pixels seen by that camera in this frame")
+        description="camera name -> (k, 2) centroids in pixels seen by that camera in this frame"
+    )
 
 
 class Label2DRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    motion: str = Field("gait", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    motion: str = Field("gait", min_length=1, max_length=64, pattern=r"^[a-z][a-z0-9_.-]{0,63}$")
     model_version: str | None = Field(None, max_length=64)
     vertical_axis: int = Field(2, ge=0, le=2)
     calibration: dict = Field(description="camera calibration, the calibration.toml layout as JSON")
@@ -113,6 +116,7 @@ class ModelVersionOut(BaseModel):
     parent: str | None = None
     metrics: dict | None = None
     sha256: str | None = None
+    marker_model: str | None = None
 
 
 class MotionOut(BaseModel):

@@ -126,7 +126,9 @@ class _UploadWriter:
         elif self.part.name:
             self.part.text += chunk
             if len(self.part.text) > _MAX_FIELD:
-                self._fail(422, "upload-fields", f"field {self.part.name!r} is longer than {_MAX_FIELD} bytes")
+                self._fail(
+                    422, "upload-fields", f"field {self.part.name!r} is longer than {_MAX_FIELD} bytes"
+                )
 
     def on_part_end(self) -> None:
         if self.error is not None:
@@ -158,9 +160,12 @@ class _UploadWriter:
         head = bytes(self.head)
         self.kind = sniff_kind(head)
         if self.kind is None:
-            self._fail(415, "unsupported-trial-format",
-                       "the file is neither C3D (byte 2 must be 0x50) nor TRC (must start with "
-                       "'PathFileType'); export the trial as C3D or TRC")
+            self._fail(
+                415,
+                "unsupported-trial-format",
+                "the file is neither C3D (byte 2 must be 0x50) nor TRC (must start with "
+                "'PathFileType'); export the trial as C3D or TRC",
+            )
             return
         self.upload_dir.mkdir(parents=True, exist_ok=True)
         self.tmp_path = self.upload_dir / f".{uuid.uuid4().hex}.part"
@@ -189,8 +194,9 @@ class _UploadWriter:
         self.fh = None
         final = self.upload_dir / f"{uuid.uuid4().hex}.{self.kind}"
         os.replace(self.tmp_path, final)  # atomic: a worker never sees a half-written upload
-        return StoredUpload(final, self.kind, self.size, self.digest.hexdigest(), self.original_name,
-                            dict(self.fields))
+        return StoredUpload(
+            final, self.kind, self.size, self.digest.hexdigest(), self.original_name, dict(self.fields)
+        )
 
 
 async def receive_trial_upload(request: Request, upload_dir: Path, max_bytes: int) -> StoredUpload:
@@ -198,12 +204,22 @@ async def receive_trial_upload(request: Request, upload_dir: Path, max_bytes: in
     ctype, params = parse_options_header(request.headers.get("content-type", ""))
     boundary = params.get(b"boundary")
     if ctype != b"multipart/form-data" or not boundary:
-        raise ApiProblem(415, "multipart-required",
-                         "send the trial as multipart/form-data with fields 'file' and 'motion'")
+        raise ApiProblem(
+            415, "multipart-required", "send the trial as multipart/form-data with fields 'file' and 'motion'"
+        )
     writer = _UploadWriter(upload_dir, max_bytes)
-    callbacks = {name: getattr(writer, name) for name in (
-        "on_part_begin", "on_part_data", "on_part_end", "on_header_field", "on_header_value",
-        "on_header_end", "on_headers_finished")}
+    callbacks = {
+        name: getattr(writer, name)
+        for name in (
+            "on_part_begin",
+            "on_part_data",
+            "on_part_end",
+            "on_header_field",
+            "on_header_value",
+            "on_header_end",
+            "on_headers_finished",
+        )
+    }
     try:
         parser = MultipartParser(boundary, callbacks)  # type: ignore[arg-type]
         async for chunk in request.stream():

@@ -16,8 +16,12 @@ def healthz() -> Health:
     return Health(status="ok")
 
 
-@router.get("/readyz", response_model=Health, summary="Database, broker and a production model are usable",
-            responses={503: {"model": Health, "description": "a dependency is not ready"}})
+@router.get(
+    "/readyz",
+    response_model=Health,
+    summary="Database, broker and a production model are usable",
+    responses={503: {"model": Health, "description": "a dependency is not ready"}},
+)
 def readyz(backend: BackendDep) -> JSONResponse:
     checks = backend.readiness()
     ok = all(v == "ok" for v in checks.values())

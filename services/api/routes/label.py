@@ -25,33 +25,51 @@ _RESPONSES = {c: PROBLEM_RESPONSES[c] for c in (401, 404, 409, 413, 422)}
 def _frame_result(markers: tuple[str, ...], labels) -> dict:
     assignment = [int(a) for a in np.asarray(labels.assignment)]
     confidence = [float(c) for c in np.asarray(labels.confidence)]
-    return {"labels": {m: (a if a >= 0 else None) for m, a in zip(markers, assignment, strict=True)},
-            "assignment": assignment, "confidence": confidence}
+    return {
+        "labels": {m: (a if a >= 0 else None) for m, a in zip(markers, assignment, strict=True)},
+        "assignment": assignment,
+        "confidence": confidence,
+    }
 
 
 def _check_count(n: int, settings) -> None:
     if n > settings.max_sync_frames:
-        raise ApiProblem(422, "too-many-frames",
-                         f"{n} frames in one call; the limit is {settings.max_sync_frames}: "
-                         "upload a trial (POST /v1/trials) for more")
+        raise ApiProblem(
+            422,
+            "too-many-frames",
+            f"{n} frames in one call; the limit is {settings.max_sync_frames}: "
+            "upload a trial (POST /v1/trials) for more",
+        )
 
 
 @router.post("", response_model=LabelResponse, summary="Label 3D frames now", responses=_RESPONSES)
-def label_frames(body: LabelRequest, backend: BackendDep, settings: SettingsDep, _key: KeyDep) -> LabelResponse:
+def label_frames(
+    body: LabelRequest, backend: BackendDep, settings: SettingsDep, _key: KeyDep
+) -> LabelResponse:
     _check_count(len(body.frames), settings)
     version, model = backend.model(body.motion, body.model_version)
     markers = tuple(model.marker_model.markers)
     clouds = [as_cloud(f.points) for f in body.frames]  # InvalidFrameError → 422 problem
-    results = [FrameResult(**_frame_result(markers, model.label(c, vertical_axis=body.vertical_axis)))
-               for c in clouds]
-    return LabelResponse(motion=body.motion, model_version=str(version), markers=list(markers), frames=results)
+    results = [
+        FrameResult(**_frame_result(markers, model.label(c, vertical_axis=body.vertical_axis)))
+        for c in clouds
+    ]
+    return LabelResponse(
+        motion=body.motion, model_version=str(version), markers=list(markers), frames=results
+    )
 
 
-@router.post("/2d", response_model=Label2DResponse, summary="Label frames from 2D centroids and a calibration",
-             description="Triangulates each frame's centroids with the calibration (thesis Algorithm 3.1, "
-             "3.2), then labels the reconstructed candidates.", responses={**_RESPONSES, 501: PROBLEM_RESPONSES[422]})
-def label_frames_2d(body: Label2DRequest, backend: BackendDep, settings: SettingsDep,
-                    _key: KeyDep) -> Label2DResponse:
+@router.post(
+    "/2d",
+    response_model=Label2DResponse,
+    summary="Label frames from 2D centroids and a calibration",
+    description="Triangulates each frame's centroids with the calibration (thesis Algorithm 3.1, "
+    "3.2), then labels the reconstructed candidates.",
+    responses={**_RESPONSES, 501: PROBLEM_RESPONSES[422]},
+)
+def label_frames_2d(
+    body: Label2DRequest, backend: BackendDep, settings: SettingsDep, _key: KeyDep
+) -> Label2DResponse:
     _check_count(len(body.frames), settings)
     reconstruct = backend.reconstructor(body.calibration)
     version, model = backend.model(body.motion, body.model_version)
@@ -61,5 +79,6 @@ def label_frames_2d(body: Label2DRequest, backend: BackendDep, settings: Setting
         cloud = as_cloud(reconstruct(frame.cameras))
         res = _frame_result(markers, model.label(cloud, vertical_axis=body.vertical_axis))
         results.append(Label2DFrameResult(points=[tuple(p) for p in cloud.tolist()], **res))
-    return Label2DResponse(motion=body.motion, model_version=str(version), markers=list(markers),
-                           frames=results)
+    return Label2DResponse(
+        motion=body.motion, model_version=str(version), markers=list(markers), frames=results
+    )

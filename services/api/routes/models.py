@@ -12,17 +12,23 @@ from ..problems import PROBLEM_RESPONSES
 from ..schemas import JobOut, ModelVersionOut, MotionOut, PromoteRequest, TrainRequest
 
 router = APIRouter(prefix="/v1/models", tags=["models"])
-Motion = Annotated[str, Path(pattern=r"^[A-Za-z0-9_.-]{1,64}$", description="motion type, e.g. gait")]
+Motion = Annotated[str, Path(pattern=r"^[a-z][a-z0-9_.-]{0,63}$", description="motion type, e.g. gait")]
 _R = {c: PROBLEM_RESPONSES[c] for c in (401, 404, 409, 422)}
 
 
-@router.get("", response_model=list[MotionOut], summary="Motion types and their production/candidate versions")
+@router.get(
+    "", response_model=list[MotionOut], summary="Motion types and their production/candidate versions"
+)
 def list_models(request: Request, backend: BackendDep) -> list[MotionOut]:
     return backend.motions(request)
 
 
-@router.get("/{motion}/versions", response_model=list[ModelVersionOut], summary="Versions of a motion",
-            responses={404: PROBLEM_RESPONSES[404]})
+@router.get(
+    "/{motion}/versions",
+    response_model=list[ModelVersionOut],
+    summary="Versions of a motion",
+    responses={404: PROBLEM_RESPONSES[404]},
+)
 def list_versions(motion: Motion, backend: BackendDep) -> list[ModelVersionOut]:
     return backend.versions(motion)
 
@@ -32,28 +38,61 @@ def _accepted(job, request: Request, backend) -> JSONResponse:
     return JSONResponse(out.model_dump(mode="json"), status_code=202, headers={"Location": out.links["self"]})
 
 
-@router.post("/{motion}/train", status_code=202, response_model=JobOut, responses=_R,
-             summary="Queue a retraining of the motion from its verified trials")
-def train(motion: Motion, request: Request, backend: BackendDep, _key: KeyDep,
-          body: Annotated[TrainRequest | None, Body()] = None) -> JSONResponse:
-    return _accepted(backend.submit_model_job("train", motion, (body or TrainRequest()).params), request, backend)
+@router.post(
+    "/{motion}/train",
+    status_code=202,
+    response_model=JobOut,
+    responses=_R,
+    summary="Queue a retraining of the motion from its verified trials",
+)
+def train(
+    motion: Motion,
+    request: Request,
+    backend: BackendDep,
+    _key: KeyDep,
+    body: Annotated[TrainRequest | None, Body()] = None,
+) -> JSONResponse:
+    return _accepted(
+        backend.submit_model_job("train", motion, (body or TrainRequest()).params), request, backend
+    )
 
 
-@router.post("/{motion}/mine", status_code=202, response_model=JobOut, responses=_R,
-             summary="Queue a genetic search for a better ensemble of the motion")
-def mine(motion: Motion, request: Request, backend: BackendDep, _key: KeyDep,
-         body: Annotated[TrainRequest | None, Body()] = None) -> JSONResponse:
-    return _accepted(backend.submit_model_job("mine", motion, (body or TrainRequest()).params), request, backend)
+@router.post(
+    "/{motion}/mine",
+    status_code=202,
+    response_model=JobOut,
+    responses=_R,
+    summary="Queue a genetic search for a better ensemble of the motion",
+)
+def mine(
+    motion: Motion,
+    request: Request,
+    backend: BackendDep,
+    _key: KeyDep,
+    body: Annotated[TrainRequest | None, Body()] = None,
+) -> JSONResponse:
+    return _accepted(
+        backend.submit_model_job("mine", motion, (body or TrainRequest()).params), request, backend
+    )
 
 
-@router.post("/{motion}/promote", response_model=MotionOut, responses=_R,
-             summary="Point the motion's 'production' alias at a version")
-def promote(motion: Motion, body: PromoteRequest, request: Request, backend: BackendDep,
-            key: KeyDep) -> MotionOut:
+@router.post(
+    "/{motion}/promote",
+    response_model=MotionOut,
+    responses=_R,
+    summary="Point the motion's 'production' alias at a version",
+)
+def promote(
+    motion: Motion, body: PromoteRequest, request: Request, backend: BackendDep, key: KeyDep
+) -> MotionOut:
     return backend.promote(motion, body.version, key, request)
 
 
-@router.post("/{motion}/rollback", response_model=MotionOut, responses=_R,
-             summary="Move 'production' back to the version it pointed at before")
+@router.post(
+    "/{motion}/rollback",
+    response_model=MotionOut,
+    responses=_R,
+    summary="Move 'production' back to the version it pointed at before",
+)
 def rollback(motion: Motion, request: Request, backend: BackendDep, key: KeyDep) -> MotionOut:
     return backend.rollback(motion, key, request)

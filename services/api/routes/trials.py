@@ -18,19 +18,26 @@ from ..uploads import c3d_header_counts, receive_trial_upload
 router = APIRouter(prefix="/v1/trials", tags=["trials"])
 
 TrialId = Annotated[str, Path(pattern=r"^[0-9a-f-]{36}$", description="trial id (UUID)")]
-_MOTION = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_MOTION = re.compile(r"^[a-z][a-z0-9_.-]{0,63}$")
 
 _UPLOAD_BODY = {
     "required": True,
-    "content": {"multipart/form-data": {"schema": {
-        "type": "object",
-        "required": ["file", "motion"],
-        "properties": {
-            "file": {"type": "string", "format": "binary", "description": "the trial, C3D or TRC"},
-            "motion": {"type": "string", "description": "motion type, e.g. gait", "example": "gait"},
-            "model_version": {"type": "string", "description": "version number or alias; default production"},
-        },
-    }}},
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "required": ["file", "motion"],
+                "properties": {
+                    "file": {"type": "string", "format": "binary", "description": "the trial, C3D or TRC"},
+                    "motion": {"type": "string", "description": "motion type, e.g. gait", "example": "gait"},
+                    "model_version": {
+                        "type": "string",
+                        "description": "version number or alias; default production",
+                    },
+                },
+            }
+        }
+    },
 }
 
 
@@ -39,20 +46,29 @@ def _responses(*codes: int) -> dict:
 
 
 @router.post(
-    "", status_code=202, response_model=JobOut, summary="Upload a trial to be labelled",
+    "",
+    status_code=202,
+    response_model=JobOut,
+    summary="Upload a trial to be labelled",
     description="Streams the file to storage (size cap enforced while it arrives, 413), checks the C3D or "
     "TRC magic (415) and queues a labelling job. Poll the `Location` (`/v1/jobs/{id}`).",
     openapi_extra={"requestBody": _UPLOAD_BODY},
     responses=_responses(401, 404, 409, 413, 415, 422),
 )
-async def upload_trial(request: Request, backend: BackendDep, settings: SettingsDep, _key: KeyDep) -> Response:
+async def upload_trial(
+    request: Request, backend: BackendDep, settings: SettingsDep, _key: KeyDep
+) -> Response:
     upload = await receive_trial_upload(request, settings.upload_dir, settings.max_upload_bytes)
     try:
         motion = upload.fields.get("motion", "")
         if not motion:
             raise ApiProblem(422, "upload-fields", "multipart field 'motion' (e.g. 'gait') is missing")
         if not _MOTION.match(motion):
-            raise ApiProblem(422, "upload-fields", "'motion' must be 1-64 letters, digits, '_', '.' or '-'")
+            raise ApiProblem(
+                422,
+                "upload-fields",
+                "'motion' must be 1-64 lower-case letters, digits, '_', '.' or '-', starting with a letter",
+            )
         version = upload.fields.get("model_version") or None
         if upload.kind == "c3d":
             with open(upload.path, "rb") as fh:
@@ -60,45 +76,54 @@ async def upload_trial(request: Request, backend: BackendDep, settings: Settings
             if counts is not None:
                 n_points, n_frames = counts
                 if n_points > settings.max_points_per_frame:
-                    raise ApiProblem(422, "too-many-points",
-                                     f"the C3D header declares {n_points} points per frame; the limit is "
-                                     f"{settings.max_points_per_frame}")
+                    raise ApiProblem(
+                        422,
+                        "too-many-points",
+                        f"the C3D header declares {n_points} points per frame; the limit is "
+                        f"{settings.max_points_per_frame}",
+                    )
                 if n_frames > settings.max_frames_per_trial:
-                    raise ApiProblem(422, "too-many-frames",
-                                     f"the C3D header declares {n_frames} frames; the limit is "
-                                     f"{settings.max_frames_per_trial}; split the trial")
+                    raise ApiProblem(
+                        422,
+                        "too-many-frames",
+                        f"the C3D header declares {n_frames} frames; the limit is "
+                        f"{settings.max_frames_per_trial}; split the trial",
+                    )
         job = await run_in_threadpool(backend.submit_trial, upload, motion, version)
     finally:
         upload.path.unlink(missing_ok=True)
     out = backend.job_out(job, request)
-    return JSONResponse(out.model_dump(mode="json"), status_code=202,
-                        headers={"Location": out.links["self"]})
+    return JSONResponse(out.model_dump(mode="json"), status_code=202, headers={"Location": out.links["self"]})
 
 
-@router.get("/{trial_id}", response_model=TrialOut, summary="A trial and its links",
-            responses=_responses(404))
+@router.get(
+    "/{trial_id}", response_model=TrialOut, summary="A trial and its links", responses=_responses(404)
+)
 def get_trial(trial_id: TrialId, request: Request, backend: BackendDep) -> TrialOut:
     return backend.trial_out(backend.trial(trial_id), request)
 
 
-@router.get("/{trial_id}/labelled.c3d", summary="The labelled C3D",
-            response_class=Response,
-            responses={200: {"content": {"application/octet-stream": {}}}, **_responses(404, 409)})
+@router.get(
+    "/{trial_id}/labelled.c3d",
+    summary="The labelled C3D",
+    response_class=Response,
+    responses={200: {"content": {"application/octet-stream": {}}}, **_responses(404, 409)},
+)
 def labelled_c3d(trial_id: TrialId, backend: BackendDep) -> Response:
     data = backend.labelled_c3d(trial_id)
-    return Response(data, media_type="application/octet-stream",
-                    headers={"Content-Disposition": f'attachment; filename="{trial_id}.labelled.c3d"'})
+    return Response(
+        data,
+        media_type="application/octet-stream",
+        headers={"Content-Disposition": f'attachment; filename="{trial_id}.labelled.c3d"'},
+    )
 
 
-def _report(trial_id: str, backend, request: Request) -> tuple[dict, dict | None]:
-    trial = backend.trial(trial_id)
-    labels = backend.trial_labels(trial)
-    return trial, labels
-
-
-@router.get("/{trial_id}/report", summary="QA report: per-marker coverage and confidence",
-            description="JSON by default; `Accept: text/html` (or `/report.html`) gives the page with plots.",
-            responses={200: {"content": {"application/json": {}, "text/html": {}}}, **_responses(404, 409)})
+@router.get(
+    "/{trial_id}/report",
+    summary="QA report: per-marker coverage and confidence",
+    description="JSON by default; `Accept: text/html` (or `/report.html`) gives the page with plots.",
+    responses={200: {"content": {"application/json": {}, "text/html": {}}}, **_responses(404, 409)},
+)
 def report(trial_id: TrialId, request: Request, backend: BackendDep) -> Response:
     accept = request.headers.get("accept", "")
     if "text/html" in accept and "application/json" not in accept.split(",")[0]:
@@ -106,31 +131,51 @@ def report(trial_id: TrialId, request: Request, backend: BackendDep) -> Response
     return JSONResponse(backend.report(trial_id, request)[0])
 
 
-@router.get("/{trial_id}/report.html", summary="QA report page with plots", response_class=HTMLResponse,
-            responses=_responses(404, 409))
+@router.get(
+    "/{trial_id}/report.html",
+    summary="QA report page with plots",
+    response_class=HTMLResponse,
+    responses=_responses(404, 409),
+)
 def report_html(trial_id: TrialId, request: Request, backend: BackendDep) -> HTMLResponse:
     data, labels = backend.report(trial_id, request)
-    plots = report_mod.render_plots(labels["markers"], labels["assignment"], labels["confidence"],
-                                    labels["rate"])
+    plots = report_mod.render_plots(
+        labels["markers"], labels["assignment"], labels["confidence"], labels["rate"]
+    )
     links = {k: v for k, v in data.get("links", {}).items() if k in ("labelled_c3d", "report_json", "trial")}
     return HTMLResponse(report_mod.render_html(data, plots, links))
 
 
 _VERIFY_BODY = {
     "required": False,
-    "content": {"multipart/form-data": {"schema": {
-        "type": "object",
-        "properties": {"file": {"type": "string", "format": "binary",
-                                "description": "the corrected labelled C3D; omit to confirm the labels"}},
-    }}},
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "properties": {
+                    "file": {
+                        "type": "string",
+                        "format": "binary",
+                        "description": "the corrected labelled C3D; omit to confirm the labels",
+                    }
+                },
+            }
+        }
+    },
 }
 
 
-@router.post("/{trial_id}/verify", response_model=TrialOut, summary="Mark a trial as ground truth",
-             description="The trial, as labelled or with a corrected C3D, joins its motion's retraining set.",
-             openapi_extra={"requestBody": _VERIFY_BODY}, responses=_responses(401, 404, 409, 413, 415, 422))
-async def verify(trial_id: TrialId, request: Request, backend: BackendDep, settings: SettingsDep,
-                 _key: KeyDep) -> TrialOut:
+@router.post(
+    "/{trial_id}/verify",
+    response_model=TrialOut,
+    summary="Mark a trial as ground truth",
+    description="The trial, as labelled or with a corrected C3D, joins its motion's retraining set.",
+    openapi_extra={"requestBody": _VERIFY_BODY},
+    responses=_responses(401, 404, 409, 413, 415, 422),
+)
+async def verify(
+    trial_id: TrialId, request: Request, backend: BackendDep, settings: SettingsDep, _key: KeyDep
+) -> TrialOut:
     corrected: bytes | None = None
     if request.headers.get("content-type", "").startswith("multipart/"):
         upload = await receive_trial_upload(request, settings.upload_dir, settings.max_upload_bytes)

@@ -1,0 +1,141 @@
+"""``mocaplabel serve``: the REST API, a labelling worker and (when built) the gRPC server, in one command.
+
+With no configuration everything is embedded: the store is SQLite and the job queue is Celery over
+kombu's SQLAlchemy transport on SQLite, both under ``MOCAPLABEL_HOME`` (default
+``~/.local/share/mocaplabel``); the shipped gait model is installed into a fresh store on first start.
+Set ``MOCAPLABEL_DATABASE_URL`` (PostgreSQL) and ``MOCAPLABEL_BROKER_URL`` (Redis) for production, or use
+docker-compose.yml, which runs each part as its own container.
+
+``--demo`` then labels the bundled sample trial over HTTP, exactly as a client would, and prints the
+summary and the report's URL; the server keeps running so the report can be opened.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import click
+
+from . import main
+
+_CLI = "from mocaplabel.cli import main; main()"
+
+
+def _child(args: list[str], name: str) -> subprocess.Popen:
+    click.echo(f"mocaplabel: starting {name}: mocaplabel {' '.join(args)}", err=True)
+    return subprocess.Popen([sys.executable, "-c", _CLI, *args])
+
+
+def worker_args(concurrency: int) -> list[str]:
+    """The labelling + training worker of the embedded setup (both queues, one process pool)."""
+    return ["worker", "--queues", "label,train", "--concurrency", str(concurrency)]
+
+
+def rpc_available() -> bool:
+    """True when this build has the gRPC server (services/rpc)."""
+    try:
+        import services.rpc.server  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _stop(children: list[subprocess.Popen]) -> None:
+    for proc in children:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + 15
+    for proc in children:
+        try:
+            proc.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@main.command("serve")
+@click.option("--host", default="127.0.0.1", show_default=True, help="address of the REST API")
+@click.option("--port", type=int, default=8000, show_default=True, help="port of the REST API")
+@click.option(
+    "--workers",
+    "n_workers",
+    type=int,
+    default=1,
+    show_default=True,
+    help="worker processes for labelling and training jobs (0: start none, use external ones)",
+)
+@click.option(
+    "--rpc-port",
+    type=int,
+    default=50051,
+    show_default=True,
+    help="port of the gRPC server (0: do not start it)",
+)
+@click.option(
+    "--demo", is_flag=True, help="label the bundled sample trial over HTTP and print the report URL"
+)
+@click.option(
+    "--sample",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="trial the demo uploads [default: the bundled gait sample]",
+)
+def serve(host: str, port: int, n_workers: int, rpc_port: int, demo: bool, sample: Path | None) -> None:
+    """Serve the REST API (and a worker, and gRPC) until Ctrl-C."""
+    import uvicorn
+
+    from models_store.store import open_store
+    from services.api import create_app
+    from services.api.config import get_settings
+
+    store = open_store()  # migrate + install the shipped gait model before anything else uses the store
+    click.echo(f"mocaplabel: store {store.url}", err=True)
+    click.echo(f"mocaplabel: broker {_redact(store.settings.broker_url)}", err=True)
+    children: list[subprocess.Popen] = []
+    if n_workers > 0:
+        children.append(_child(worker_args(n_workers), "worker"))
+    if rpc_port and rpc_available():
+        # Hook for services/rpc: the gRPC server runs as its own process on the same store.
+        children.append(_child(["rpc", "--host", host, "--port", str(rpc_port)], "gRPC server"))
+    app = create_app(get_settings())
+    config = uvicorn.Config(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=10)
+    server = uvicorn.Server(config)
+    if demo:
+        base = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}"
+        threading.Thread(target=_demo_thread, args=(server, base, sample, store), daemon=True).start()
+    try:
+        server.run()
+    finally:
+        _stop(children)
+
+
+def _redact(url: str) -> str:
+    import sqlalchemy as sa
+
+    with contextlib.suppress(Exception):
+        return sa.make_url(url.removeprefix("sqla+")).render_as_string(hide_password=True)
+    return url.split("@")[-1]
+
+
+def _demo_thread(server, base: str, sample: Path | None, store) -> None:
+    from services.api.demo import run_demo
+
+    while not server.started:
+        time.sleep(0.05)
+    try:
+        _record, key = store.api_keys.create("demo")
+        run_demo(base, key, sample, echo=lambda line: click.echo(line))
+        click.echo("mocaplabel: the server keeps running; press Ctrl-C to stop it.")
+    except Exception as exc:  # the demo failing must not take the server down: say why and keep serving
+        click.echo(f"mocaplabel: demo failed: {exc}", err=True)
+        if os.environ.get("MOCAPLABEL_DEMO_EXIT"):
+            server.should_exit = True
+    if os.environ.get("MOCAPLABEL_DEMO_EXIT"):
+        server.should_exit = True
