@@ -36,8 +36,8 @@ class ReconstructionSettings:
     """
 
     pixel_sensitivity: float = 1.0
-    max_residual_px: float = 1.5
-    epipolar_px: float = 3.0
+    max_residual_px: float = 1.0
+    epipolar_px: float = 2.0
     merge_factor: float = 3.0
     min_merge_mm: float = 2.0
     max_merge_mm: float = 20.0
