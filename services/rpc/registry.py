@@ -65,6 +65,7 @@ class Registry:
         self._refs: collections.Counter[int] = collections.Counter()
         self._recent: collections.OrderedDict[int, None] = collections.OrderedDict()
         self._failed: dict[tuple[str, str], float] = {}
+        self._load_errors: dict[str, str] = {}  # motion -> why its production version is not served
         self._source_error: str | None = None
         self._task: asyncio.Task | None = None
         self.swaps = 0
@@ -102,6 +103,7 @@ class Registry:
             current = self._production.get(motion)
             if version is None:
                 self._production.pop(motion, None)
+                self._load_errors.pop(motion, None)
                 continue
             if current is not None and current.version == version:
                 continue
@@ -112,6 +114,7 @@ class Registry:
                 served = await self._load(motion, version)
             except Exception as exc:
                 self._failed[(motion, version)] = time.monotonic()
+                self._load_errors[motion] = f"version {version} could not be loaded ({exc})"
                 log.error(
                     "cannot load %s version %s (still serving %s): %s",
                     motion,
@@ -121,6 +124,7 @@ class Registry:
                 )
                 continue
             self._production[motion] = served  # the swap: one assignment, on the event loop
+            self._load_errors.pop(motion, None)
             self.swaps += 1
             log.info(
                 "%s: production is now version %s (was %s)",
@@ -135,6 +139,8 @@ class Registry:
     # -- lookups ---------------------------------------------------------------------------------------
 
     def _missing(self, motion: str) -> Exception:
+        if motion in self._load_errors:
+            return NothingPromoted(f"motion {motion!r}: production {self._load_errors[motion]}")
         if motion in self._motions:
             return NothingPromoted(f"motion {motion!r} has no {PRODUCTION} model; promote a version first")
         if self._source_error is not None:

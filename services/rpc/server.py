@@ -273,10 +273,13 @@ def make_engine(settings: RpcSettings, source: ModelSource) -> Engine:
 
 
 async def serve(
-    settings: RpcSettings, on_ready: Callable[[int], None] | None = None, stop: asyncio.Event | None = None
+    settings: RpcSettings,
+    on_ready: Callable[[int], None] | None = None,
+    stop: asyncio.Event | None = None,
+    source: ModelSource | None = None,
 ) -> None:
     """Run the server until ``stop`` is set (or SIGINT/SIGTERM when ``stop`` is None)."""
-    source = make_source(settings)
+    source = source or make_source(settings)
     engine = make_engine(settings, source)
     registry = Registry(source, engine, poll_interval=settings.poll_interval)
     lag = LagMonitor() if settings.lag_report else None

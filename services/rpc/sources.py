@@ -92,27 +92,51 @@ class FolderSource:
         return f"model folder {self.root}"
 
 
+_STORES: dict[str | None, object] = {}  # one Store per URL per process (a worker opens its own)
+
+
 @dataclass(frozen=True)
 class StoreSource:
-    """The model store of issue 5 (``models_store``), by database URL (None: the store's own settings)."""
+    """The model store (``models_store``) by database URL; None: the store's own settings."""
 
     url: str | None = None
 
     def _store(self):
-        from models_store import open_store  # imported late: the folder source must work without it
+        store = _STORES.get(self.url)
+        if store is None:
+            from models_store import open_store  # late: a folder-backed server runs without the store
 
-        return open_store(self.url)
+            store = _STORES[self.url] = open_store(self.url)
+        return store
 
     def production_versions(self) -> dict[str, str | None]:
         return self._store().production_versions()
 
     def versions(self, motion: str | None = None) -> list[VersionInfo]:
-        raise NotImplementedError
+        from models_store import NotFoundError
+
+        store = self._store()
+        motions = [motion] if motion else [m.name for m in store.models.list_motions()]
+        out = []
+        for name in motions:
+            try:
+                listed = store.models.list_versions(name)
+            except NotFoundError:
+                raise UnknownMotionError(name) from None
+            out += [VersionInfo(v.motion, str(v.version), tuple(v.aliases)) for v in listed]
+        return out
 
     def load(self, motion: str, version: str) -> LabellingModel:
         from mocaplabel import model_io
+        from models_store import NotFoundError
 
-        return model_io.loads(self._store().artifact(motion, version))
+        if not version.isdigit():
+            raise UnknownVersionError(f"{motion} versions are numbers, not {version!r}")
+        try:
+            data = self._store().artifact(motion, int(version))
+        except NotFoundError as exc:
+            raise UnknownVersionError(str(exc)) from None
+        return model_io.loads(data)
 
     def describe(self) -> str:
-        return f"model store {self.url or '(default settings)'}"
+        return f"model store {self._store().url}"
