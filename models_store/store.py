@@ -43,12 +43,24 @@ class Store:
     def url(self) -> str:
         return self.engine.url.render_as_string(hide_password=True)
 
+    def production_versions(self) -> dict[str, str | None]:
+        """{motion: production version number as text, or None}: one cheap query, for pollers."""
+        return {mt.name: _text(mt.aliases.get("production")) for mt in self.models.list_motions()}
+
+    def artifact(self, motion: str, ref: int | str = "production") -> bytes:
+        """The verified model bytes of a version or alias (feed them to ``mocaplabel.model_io.loads``)."""
+        return self.models.load_bytes(motion, ref)[1]
+
     def ping(self) -> None:
         """Raise if the database does not answer (for readiness probes)."""
         import sqlalchemy as sa
 
         with self.engine.connect() as conn:
             conn.execute(sa.text("SELECT 1"))
+
+
+def _text(value: int | None) -> str | None:
+    return None if value is None else str(value)
 
 
 _installed: set[tuple[str, str]] = set()

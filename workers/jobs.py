@@ -1,0 +1,142 @@
+"""How every task runs a job: idempotent by job id, state in the database, progress via task state.
+
+``run_job(task, job_id, body)``:
+
+1. ``store.jobs.start`` marks the job running and counts the delivery, or returns None when the job has
+   already finished: a redelivered message then does nothing and is acknowledged.
+2. ``body(ctx)`` does the work, reporting progress with ``ctx.progress`` (database + Celery ``PROGRESS``
+   state), and returns a result dict. Writes that must happen exactly once (a labelled trial, a version)
+   go through ``ctx.succeed(result, also=...)``, which commits them in the transaction that marks the
+   job succeeded, and only if nobody marked it first.
+3. A MocapError (bad input, unknown model) fails the job at once; a transient database or broker error
+   is retried with exponential backoff up to ``task_max_retries``; anything else fails the job with the
+   exception text. A job whose worker died ``MAX_DELIVERIES`` times is failed instead of looping.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import kombu.exceptions
+import sqlalchemy.exc
+from celery import Task
+from celery.exceptions import Retry, SoftTimeLimitExceeded
+from sqlalchemy.engine import Connection
+
+from mocaplabel.errors import MocapError
+from models_store import Job, Store, open_store
+from models_store.settings import Settings
+
+log = logging.getLogger(__name__)
+
+MAX_DELIVERIES = 6  # crash redeliveries plus transient retries
+TRANSIENT = (
+    sqlalchemy.exc.OperationalError,
+    sqlalchemy.exc.InterfaceError,
+    kombu.exceptions.OperationalError,
+    ConnectionError,
+    TimeoutError,
+)
+
+
+class JobFailed(Exception):
+    """Raised after a job is marked failed, so Celery's task state says FAILURE too."""
+
+
+@lru_cache(maxsize=1)
+def _settings() -> Settings:
+    return Settings()
+
+
+def get_store() -> Store:
+    """This process's store (engines are per process, so this is safe after the prefork fork)."""
+    return open_store(settings=_settings())
+
+
+@dataclass
+class JobContext:
+    store: Store
+    job: Job
+    task: Task
+    on_failure: Callable[[str], None] | None = None
+    _last_progress: float = field(default=0.0, repr=False)
+    _done: dict | None = field(default=None, repr=False)
+
+    @property
+    def params(self) -> dict:
+        return self.job.params
+
+    def progress(self, fraction: float, message: str | None = None) -> None:
+        """Report progress (0..1). Throttled to a few writes per second."""
+        now = time.monotonic()
+        if now - self._last_progress < 0.25 and fraction < 1.0:
+            return
+        self._last_progress = now
+        self.store.jobs.update_progress(self.job.id, fraction, message)
+        if self.task.request.id:
+            self.task.update_state(
+                state="PROGRESS",
+                meta={"job_id": self.job.id, "progress": float(fraction), "message": message},
+            )
+
+    def succeed(self, result: dict, also: Callable[[Connection], None] | None = None) -> bool:
+        """Mark the job succeeded and run ``also(conn)`` in the same transaction, once. False (and no
+        write) when another delivery finished the job first."""
+        with self.store.engine.begin() as conn:
+            first = self.store.jobs.succeed(self.job.id, result, conn=conn)
+            if first and also is not None:
+                also(conn)
+        self._done = result
+        return first
+
+
+def worker_name(task: Task) -> str:
+    return f"{task.request.hostname or socket.gethostname()}:{os.getpid()}"
+
+
+def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict:
+    store = get_store()
+    job = store.jobs.start(job_id, worker=worker_name(task))
+    if job is None:
+        done = store.jobs.get(job_id)
+        log.info("job %s already %s; acknowledging the redelivered message", job_id, done.status)
+        return done.result or {"status": done.status}
+    ctx = JobContext(store, job, task)
+    if job.attempts > MAX_DELIVERIES:
+        return _fail(ctx, f"the worker running this job was lost {job.attempts - 1} times; giving up")
+    try:
+        result = body(ctx)
+        if ctx._done is None:
+            ctx.succeed(result)
+        return ctx._done if ctx._done is not None else result
+    except Retry:
+        raise
+    except MocapError as exc:
+        return _fail(ctx, str(exc))
+    except SoftTimeLimitExceeded:
+        return _fail(ctx, f"the job exceeded its time limit ({task.soft_time_limit or '?'} s)")
+    except TRANSIENT as exc:
+        if task.request.retries < _settings().task_max_retries:
+            store.jobs.requeue(job_id, f"transient error, retrying: {exc}")
+            raise task.retry(exc=exc, countdown=min(60.0, 2.0 ** (task.request.retries + 1))) from None
+        return _fail(ctx, f"{type(exc).__name__}: {exc}")
+    except Exception as exc:
+        log.exception("job %s failed", job_id)
+        return _fail(ctx, f"internal error: {type(exc).__name__}: {exc}")
+
+
+def _fail(ctx: JobContext, message: str) -> Any:
+    ctx.store.jobs.fail(ctx.job.id, message)
+    if ctx.on_failure is not None:
+        try:
+            ctx.on_failure(message)
+        except Exception:
+            log.exception("on_failure hook of job %s", ctx.job.id)
+    raise JobFailed(message)

@@ -1,0 +1,131 @@
+"""Labelling tasks (``label`` queue): a whole trial file, or 2D centroids of a few frames.
+
+``label_trial`` job params: ``trial_id`` (a row of ``trials``), optional ``model_version`` (a number or an
+alias; default ``production`` of the trial's motion). The labelled C3D and the report are written to the
+trial in the same transaction that marks the job succeeded, so a redelivered job labels the trial once.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import threading
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+from mocaplabel.errors import TrialFormatError
+
+from .app import app
+from .jobs import JobContext, _settings, get_store, run_job
+
+_SUFFIXES = {".c3d", ".trc"}
+_models: OrderedDict[tuple[str, int, str], object] = OrderedDict()
+_models_lock = threading.Lock()
+
+
+def cached_model(store, motion: str, ref: int | str):
+    """(version, model) of ``ref``; a version is immutable, so its loaded model is kept per process."""
+    mv = store.models.resolve(motion, ref)
+    key = (motion, mv.version, mv.artifact_sha256)
+    with _models_lock:
+        model = _models.get(key)
+    if model is None:
+        mv, model = store.models.load(motion, mv.version)
+        with _models_lock:
+            _models[key] = model
+            while len(_models) > 4:
+                _models.popitem(last=False)
+    return mv, model
+
+
+def trial_report(labels) -> dict:
+    """The report stored with a trial: per-frame assignment and confidence, per-marker summary.
+
+    ``labels`` is the core's ``TrialLabels``; the per-frame arrays are (T, n_markers).
+    """
+    markers = [str(m) for m in labels.markers]
+    assignment = np.asarray(labels.assignment, dtype=np.int64).reshape(-1, len(markers))
+    confidence = np.asarray(labels.confidence, dtype=np.float64).reshape(-1, len(markers))
+    n_frames = int(assignment.shape[0])
+    seen = assignment >= 0
+    coverage = seen.mean(axis=0) if n_frames else np.zeros(len(markers))
+    conf_mean = np.where(seen.any(axis=0), np.nanmean(np.where(seen, confidence, np.nan), axis=0), 0.0)
+    return {
+        "markers": markers,
+        "rate": float(getattr(labels, "rate", 0.0) or 0.0),
+        "n_frames": n_frames,
+        "assignment": assignment.tolist(),
+        "confidence": np.round(confidence, 4).tolist(),
+        "coverage": {m: float(c) for m, c in zip(markers, coverage, strict=True)},
+        "mean_confidence": {m: float(c) for m, c in zip(markers, np.nan_to_num(conf_mean), strict=True)},
+    }
+
+
+def _label_trial(ctx: JobContext) -> dict:
+    from mocaplabel import pipeline
+
+    store = ctx.store
+    trial_id = ctx.params["trial_id"]
+    trial = store.trials.get(trial_id)
+    ctx.on_failure = lambda msg: store.trials.set_failed(trial_id, {"error": msg}, job_id=ctx.job.id)
+    ref = ctx.params.get("model_version") or ctx.params.get("version") or "production"
+    mv, model = cached_model(store, trial.motion, ref)
+    suffix = Path(trial.original_name).suffix.lower()
+    if suffix not in _SUFFIXES:
+        suffix = "." + str(ctx.params.get("format", "c3d")).lower().lstrip(".")
+    if suffix not in _SUFFIXES:
+        raise TrialFormatError(f"{trial.original_name}: only C3D and TRC trials can be labelled")
+    ctx.progress(0.02, f"labelling with {trial.motion} v{mv.version}")
+    with tempfile.TemporaryDirectory(prefix="mocaplabel-job-") as tmp:
+        src, dst = Path(tmp) / f"input{suffix}", Path(tmp) / "labelled.c3d"
+        src.write_bytes(store.trials.input_bytes(trial_id))
+        labels = pipeline.label_file(src, dst, model, progress=lambda f, *m: ctx.progress(0.02 + 0.95 * f))
+        labelled = dst.read_bytes()
+    report = trial_report(labels)
+    result = {
+        "trial_id": trial_id,
+        "motion": trial.motion,
+        "model_version": mv.version,
+        "n_frames": report["n_frames"],
+        "coverage": float(np.mean(list(report["coverage"].values()))) if report["coverage"] else 0.0,
+    }
+    ctx.succeed(
+        result,
+        also=lambda conn: store.trials.set_labelled(
+            trial_id, labelled, report, mv.version, job_id=ctx.job.id, conn=conn
+        ),
+    )
+    return result
+
+
+@app.task(
+    bind=True,
+    name="mocaplabel.label_trial",
+    soft_time_limit=_settings().label_soft_time_limit,
+    time_limit=_settings().label_time_limit,
+)
+def label_trial(self, job_id: str) -> dict:
+    return run_job(self, job_id, _label_trial)
+
+
+def _label_frames_2d(ctx: JobContext) -> dict:
+    """params: ``motion``, optional ``model_version``, ``calibration`` (dict), ``frames`` (list of per-camera
+    centroid lists). Result: per frame the reconstructed candidates and their labelling."""
+    from mocaplabel import cameras
+
+    store = get_store()
+    motion = ctx.params["motion"]
+    mv, model = cached_model(store, motion, ctx.params.get("model_version") or "production")
+    out = cameras.label_frames_2d(ctx.params["calibration"], ctx.params["frames"], model)
+    return {"motion": motion, "model_version": mv.version, "frames": out}
+
+
+@app.task(
+    bind=True,
+    name="mocaplabel.label_frames_2d",
+    soft_time_limit=_settings().label_soft_time_limit,
+    time_limit=_settings().label_time_limit,
+)
+def label_frames_2d(self, job_id: str) -> dict:
+    return run_job(self, job_id, _label_frames_2d)

@@ -1,0 +1,1 @@
+"""Ensemble mining (thesis genetic search): written against ``mocaplabel.mining`` once it lands."""
