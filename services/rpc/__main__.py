@@ -1,6 +1,8 @@
-"""``python -m services.rpc``: the server on its own (same options as ``mocaplabel rpc``)."""
+"""``python -m services.rpc [OPTIONS]``: the same as ``mocaplabel rpc [OPTIONS]``, without an install."""
 
-from mocaplabel.cli.rpc import rpc
+import sys
+
+from mocaplabel.cli import main
 
 if __name__ == "__main__":
-    rpc(prog_name="python -m services.rpc")
+    main(args=["rpc", *sys.argv[1:]], prog_name="mocaplabel")

@@ -12,7 +12,6 @@ import asyncio
 import json
 import logging
 import signal
-import sys
 from collections.abc import AsyncIterator, Callable
 
 import grpc
@@ -21,7 +20,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1.health import aio as health_aio
 from grpc_reflection.v1alpha import reflection
 
-from mocaplabel.errors import CalibrationError, InvalidFrameError
+from mocaplabel.errors import CalibrationError, InvalidFrameError, MocapError
 from mocaplabel.trial import as_cloud
 
 from .engine import Engine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
@@ -272,6 +271,10 @@ def make_engine(settings: RpcSettings, source: ModelSource) -> Engine:
     return ProcessEngine(source, settings.workers or None)
 
 
+class ListenError(MocapError):
+    """The address cannot be listened on (port taken, bad host)."""
+
+
 async def serve(
     settings: RpcSettings,
     on_ready: Callable[[int], None] | None = None,
@@ -282,10 +285,6 @@ async def serve(
     source = source or make_source(settings)
     engine = make_engine(settings, source)
     registry = Registry(source, engine, poll_interval=settings.poll_interval)
-    lag = LagMonitor() if settings.lag_report else None
-    await engine.start()
-    await registry.start()
-
     server = grpc.aio.server(
         options=[
             ("grpc.max_receive_message_length", settings.max_receive_message_bytes),
@@ -293,6 +292,13 @@ async def serve(
             ("grpc.so_reuseport", 0),  # a port already taken must fail loudly, not be shared
         ]
     )
+    address = f"{settings.host}:{settings.port}"
+    try:  # bind first: a taken port fails in milliseconds, before any worker is spawned
+        port = server.add_insecure_port(address)
+    except RuntimeError:
+        port = 0
+    if port == 0:
+        raise ListenError(f"cannot listen on {address}: port in use or host not local; pick another --port")
     pb2_grpc.add_LabellingServiceServicer_to_server(LabellingService(registry, engine, settings), server)
     health = health_aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health, server)
@@ -300,30 +306,28 @@ async def serve(
         (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME),
         server,
     )
-    port = server.add_insecure_port(f"{settings.host}:{settings.port}")
-    if port == 0:
-        raise OSError(f"cannot listen on {settings.host}:{settings.port} (port in use?)")
-    await server.start()
-    await health.set(SERVICE_NAME, health_pb2.HealthCheckResponse.SERVING)
-    if lag:
-        lag.start()
-    log.info(
-        "serving %s on %s:%d with %s from %s",
-        SERVICE_NAME,
-        settings.host,
-        port,
-        type(engine).__name__,
-        source.describe(),
-    )
-    if on_ready:
-        on_ready(port)
-
+    lag = LagMonitor() if settings.lag_report else None
     if stop is None:
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
     try:
+        await engine.start()
+        await registry.start()
+        await server.start()
+        await health.set(SERVICE_NAME, health_pb2.HealthCheckResponse.SERVING)
+        if lag:
+            lag.start()
+        log.info(
+            "serving %s on %s with %s from %s",
+            SERVICE_NAME,
+            f"{settings.host}:{port}",
+            type(engine).__name__,
+            source.describe(),
+        )
+        if on_ready:
+            on_ready(port)
         await stop.wait()
     finally:
         await health.enter_graceful_shutdown()
@@ -344,4 +348,3 @@ def run(settings: RpcSettings) -> None:
         print(f"mocaplabel rpc: listening on {settings.host}:{port}", flush=True)
 
     asyncio.run(serve(settings, on_ready=ready))
-    sys.stdout.flush()
