@@ -25,7 +25,7 @@ def client(tmp_path_factory, monkeypatch_module):
     home = tmp_path_factory.mktemp("home")
     monkeypatch_module.setenv("MOCAPLABEL_HOME", str(home))
     monkeypatch_module.setenv("MOCAPLABEL_INSTALL_DEFAULT_MODEL", "false")
-    settings = ApiSettings(data_dir=home / "api", max_upload_bytes=4096, max_json_bytes=2048)
+    settings = ApiSettings(spool_dir=home / "spool", max_upload_bytes=4096, max_json_bytes=2048)
     app = create_app(settings)
     with TestClient(app, raise_server_exceptions=False) as c:
         _rec, key = app.state.backend.store.api_keys.create("unit")

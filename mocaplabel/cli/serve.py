@@ -28,14 +28,18 @@ from . import main
 _CLI = "from mocaplabel.cli import main; main()"
 
 
-def _child(args: list[str], name: str) -> subprocess.Popen:
-    click.echo(f"mocaplabel: starting {name}: mocaplabel {' '.join(args)}", err=True)
-    return subprocess.Popen([sys.executable, "-c", _CLI, *args])
+def _child(argv: list[str], name: str) -> subprocess.Popen:
+    click.echo(f"mocaplabel: starting {name}: {' '.join(argv[1:])}", err=True)
+    return subprocess.Popen([sys.executable, *argv])
 
 
-def worker_args(concurrency: int) -> list[str]:
-    """The labelling + training worker of the embedded setup (both queues, one process pool)."""
-    return ["worker", "--queues", "label,train", "--concurrency", str(concurrency)]
+def worker_argv(settings, concurrency: int) -> list[str]:
+    """The embedded setup's one Celery worker: both queues, and the retraining beat inside it (``-B``;
+    the schedule file lives in the store's home folder)."""
+    return ["-m", "celery", "-A", "workers.app:app", "worker",
+            "-Q", f"{settings.label_queue},{settings.train_queue}", "--concurrency", str(concurrency),
+            "-B", "--schedule", str(settings.home / "celerybeat-schedule"),
+            "-n", f"mocaplabel-serve-{os.getpid()}@%h", "-l", "INFO"]
 
 
 def rpc_available() -> bool:
@@ -100,10 +104,11 @@ def serve(host: str, port: int, n_workers: int, rpc_port: int, demo: bool, sampl
     click.echo(f"mocaplabel: broker {_redact(store.settings.broker_url)}", err=True)
     children: list[subprocess.Popen] = []
     if n_workers > 0:
-        children.append(_child(worker_args(n_workers), "worker"))
+        store.settings.home.mkdir(parents=True, exist_ok=True)
+        children.append(_child(worker_argv(store.settings, n_workers), "worker"))
     if rpc_port and rpc_available():
         # Hook for services/rpc: the gRPC server runs as its own process on the same store.
-        children.append(_child(["rpc", "--host", host, "--port", str(rpc_port)], "gRPC server"))
+        children.append(_child(["-c", _CLI, "rpc", "--host", host, "--port", str(rpc_port)], "gRPC server"))
     app = create_app(get_settings())
     config = uvicorn.Config(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=10)
     server = uvicorn.Server(config)

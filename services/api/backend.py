@@ -327,8 +327,22 @@ class Backend:
         self._refs.clear()
         return self._motion(motion, request)
 
-    def reconstructor(self, calibration: dict):
-        raise ApiProblem(501, "not-implemented", "2D labelling needs mocaplabel.cameras, not installed yet")
+    def reconstruct(self, calibration: dict, frames: list[dict[str, list]]) -> list[np.ndarray]:
+        """Candidate clouds (m, 3) mm of each frame from its 2D centroids per camera (thesis Algorithms
+        3.1 and 3.2 in ``mocaplabel.cameras``). A malformed calibration or an unknown camera → 422."""
+        from mocaplabel import cameras
+
+        group = cameras.group_from_dict(calibration)  # CalibrationError → 422 problem
+        names = tuple(group.names)
+        rows = []
+        for t, frame in enumerate(frames):
+            unknown = sorted(set(frame) - set(names))
+            if unknown:
+                raise ApiProblem(422, "unknown-camera",
+                                 f"frame {t} names cameras the calibration lacks: {', '.join(unknown)} "
+                                 f"(calibration has {', '.join(names)})")
+            rows.append([np.asarray(frame.get(c, []), dtype=np.float64).reshape(-1, 2) for c in names])
+        return [np.asarray(cloud) for cloud in cameras.reconstruct(rows, group)]
 
     def readiness(self) -> dict[str, str]:
         """{'database', 'broker', 'model'}: 'ok' or what is wrong. Never raises."""

@@ -14,16 +14,18 @@ from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
-def _default_data_dir() -> Path:
-    return Path.home() / ".local" / "share" / "mocaplabel"
+def _default_spool_dir() -> Path:
+    import tempfile
+
+    return Path(tempfile.gettempdir()) / "mocaplabel-uploads"
 
 
 class ApiSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="MOCAPLABEL_", env_file=".env", extra="ignore")
 
-    data_dir: Path = Field(
-        default_factory=_default_data_dir,
-        description="Folder shared by API and workers: uploads/ and results/ live under it.",
+    spool_dir: Path = Field(
+        default_factory=_default_spool_dir,
+        description="Folder where an upload is streamed before it goes into the store (then deleted).",
     )
     max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0, description="Cap on one uploaded trial (413).")
     max_json_bytes: int = Field(2 * 1024 * 1024, gt=0, description="Cap on any other request body (413).")
@@ -36,11 +38,7 @@ class ApiSettings(BaseSettings):
 
     @property
     def upload_dir(self) -> Path:
-        return self.data_dir / "uploads"
-
-    @property
-    def results_dir(self) -> Path:
-        return self.data_dir / "results"
+        return self.spool_dir
 
 
 @lru_cache

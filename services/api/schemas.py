@@ -80,7 +80,10 @@ class Label2DRequest(BaseModel):
     motion: str = Field("gait", min_length=1, max_length=64, pattern=r"^[a-z][a-z0-9_.-]{0,63}$")
     model_version: str | None = Field(None, max_length=64)
     vertical_axis: int = Field(2, ge=0, le=2)
-    calibration: dict = Field(description="camera calibration, the calibration.toml layout as JSON")
+    calibration: dict = Field(
+        description="camera calibration document: {format: mocaplabel-calibration, version: 1, units: mm, "
+        "cameras: [{name, size, K, dist, R, t}]} (mocaplabel.cameras.group_to_dict)"
+    )
     frames: list[Frame2D] = Field(min_length=1)
 
 

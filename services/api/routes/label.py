@@ -65,19 +65,18 @@ def label_frames(
     summary="Label frames from 2D centroids and a calibration",
     description="Triangulates each frame's centroids with the calibration (thesis Algorithm 3.1, "
     "3.2), then labels the reconstructed candidates.",
-    responses={**_RESPONSES, 501: PROBLEM_RESPONSES[422]},
+    responses={**_RESPONSES},
 )
 def label_frames_2d(
     body: Label2DRequest, backend: BackendDep, settings: SettingsDep, _key: KeyDep
 ) -> Label2DResponse:
     _check_count(len(body.frames), settings)
-    reconstruct = backend.reconstructor(body.calibration)
     version, model = backend.model(body.motion, body.model_version)
     markers = tuple(model.marker_model.markers)
+    clouds = backend.reconstruct(body.calibration, [f.cameras for f in body.frames])
     results = []
-    for frame in body.frames:
-        cloud = as_cloud(reconstruct(frame.cameras))
-        res = _frame_result(markers, model.label(cloud, vertical_axis=body.vertical_axis))
+    for cloud in clouds:
+        res = _frame_result(markers, model.label(as_cloud(cloud), vertical_axis=body.vertical_axis))
         results.append(Label2DFrameResult(points=[tuple(p) for p in cloud.tolist()], **res))
     return Label2DResponse(
         motion=body.motion, model_version=str(version), markers=list(markers), frames=results

@@ -1,0 +1,501 @@
+"""The REST API end to end, as a clinic uses it: real HTTP (uvicorn on a free port), real PostgreSQL and
+Redis of this machine, and a real Celery worker process (no eager mode).
+
+Each run gets its own PostgreSQL database and its own Celery queue names, so it shares the services with
+other test runs without seeing their jobs. Order matters only at the end: the corpus sweep and the
+schemathesis run come last because they send thousands of arbitrary requests.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from tests.conftest import ROOT, data_path
+
+pytestmark = pytest.mark.services
+
+PG = "postgresql+psycopg://postgres@127.0.0.1:5432/{db}"
+REDIS = "redis://127.0.0.1:6379/6"
+ARTIFACTS = ROOT / "tests" / "artifacts"
+GAIT_TRIAL = ("gait-walknorm", "walkNorm_NP1010a15.c3d")
+UPLOAD_CAP = 8 * 1024 * 1024
+LOWER_BODY = ("LASI", "RASI", "LPSI", "RPSI", "LTHI", "RTHI", "LKNE", "RKNE",
+              "LTIB", "RTIB", "LANK", "RANK", "LHEE", "RHEE", "LTOE", "RTOE")  # fmt: skip
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _admin(sql: str) -> None:
+    import psycopg
+
+    with psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True) as conn:
+        conn.execute(sql)
+
+
+class Stack:
+    """PostgreSQL database + Redis queues + worker + API server of one test module."""
+
+    def __init__(self, tmp: Path) -> None:
+        tag = uuid.uuid4().hex[:10]
+        self.db = f"mlapi_{tag}"
+        _admin(f'CREATE DATABASE "{self.db}"')
+        self.tmp = tmp
+        self.env = {
+            **os.environ,
+            "MOCAPLABEL_HOME": str(tmp / "home"),
+            "MOCAPLABEL_DATABASE_URL": PG.format(db=self.db),
+            "MOCAPLABEL_BROKER_URL": REDIS,
+            "MOCAPLABEL_RESULT_BACKEND": REDIS,
+            "MOCAPLABEL_LABEL_QUEUE": f"apitest-{tag}-label",
+            "MOCAPLABEL_TRAIN_QUEUE": f"apitest-{tag}-train",
+            "MOCAPLABEL_SPOOL_DIR": str(tmp / "spool"),
+            "MOCAPLABEL_MAX_UPLOAD_BYTES": str(UPLOAD_CAP),
+            "PYTHONPATH": str(ROOT),
+        }
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+        from models_store.settings import Settings
+        from models_store.store import open_store
+
+        settings = Settings(database_url=self.env["MOCAPLABEL_DATABASE_URL"], home=tmp / "home")
+        self.store = open_store(settings=settings)  # migrates and installs the shipped gait model
+        self.port = free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.start_worker()
+        self._start(
+            "api",
+            [
+                sys.executable,
+                "-m",
+                "uvicorn",
+                "services.api.main:app",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--log-level",
+                "warning",
+            ],
+        )
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(self.base + "/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        else:
+            raise RuntimeError("API did not start:\n" + self.log("api"))
+        _rec, self.key = self.store.api_keys.create("e2e")
+        self.client = httpx.Client(
+            base_url=self.base, timeout=60, headers={"Authorization": f"Bearer {self.key}"}
+        )
+
+    def start_worker(self) -> None:
+        self._start(
+            "worker",
+            [
+                sys.executable,
+                "-m",
+                "celery",
+                "-A",
+                "workers.app:app",
+                "worker",
+                "-Q",
+                self.env["MOCAPLABEL_LABEL_QUEUE"],
+                "--concurrency",
+                "1",
+                "-n",
+                f"{self.db}@%h",
+                "-l",
+                "WARNING",
+                "--without-gossip",
+                "--without-mingle",
+            ],
+        )
+
+    def _start(self, name: str, argv: list[str]) -> None:
+        log = self.tmp / f"{name}.log"
+        self.logs[name] = log
+        self.procs[name] = subprocess.Popen(
+            argv, env=self.env, cwd=ROOT, stdout=log.open("ab"), stderr=subprocess.STDOUT
+        )
+
+    def log(self, name: str) -> str:
+        return self.logs[name].read_text(errors="replace")[-5000:]
+
+    def close(self) -> None:
+        self.client.close()
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in self.procs.values():
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        from models_store import db
+
+        db.dispose_all()
+        _admin(f'DROP DATABASE IF EXISTS "{self.db}" WITH (FORCE)')
+
+    # client helpers
+    def upload(self, path: Path, motion: str = "gait", **kw) -> httpx.Response:
+        with path.open("rb") as fh:
+            return self.client.post(
+                "/v1/trials", files={"file": (path.name, fh)}, data={"motion": motion}, **kw
+            )
+
+    def wait(self, location: str, timeout: float = 240) -> dict:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            job = self.client.get(location).json()
+            if job["status"] in ("succeeded", "failed"):
+                return job
+            time.sleep(0.1)
+        raise AssertionError(
+            f"job {location} not finished after {timeout} s; worker log:\n{self.log('worker')}"
+        )
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    if shutil.which("redis-cli") is None:
+        pytest.skip("redis not installed")
+    s = Stack(tmp_path_factory.mktemp("api-e2e"))
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+@pytest.fixture(scope="module")
+def gait_trial() -> Path:
+    return data_path(*GAIT_TRIAL)
+
+
+@pytest.fixture(scope="module")
+def labelled(stack, gait_trial, tmp_path_factory):
+    """The gait trial uploaded, labelled by the worker and downloaded: (job, path of the labelled C3D)."""
+    r = stack.upload(gait_trial)
+    assert r.status_code == 202, r.text
+    assert r.headers["Location"].startswith("/v1/jobs/")
+    assert r.json()["status"] in ("queued", "running", "succeeded")
+    job = stack.wait(r.headers["Location"])
+    assert job["status"] == "succeeded", f"{job}\n{stack.log('worker')}"
+    out = tmp_path_factory.mktemp("labelled") / "labelled.c3d"
+    r = stack.client.get(job["links"]["labelled_c3d"])
+    assert r.status_code == 200 and r.headers["content-type"] == "application/octet-stream"
+    out.write_bytes(r.content)
+    return job, out
+
+
+def _problem(r: httpx.Response, status: int) -> dict:
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"].startswith("application/problem+json"), r.headers
+    body = r.json()
+    assert body["status"] == status and body["title"]
+    return body
+
+
+def test_readyz_checks_database_broker_and_model(stack):
+    r = stack.client.get("/readyz")
+    assert r.status_code == 200, r.text
+    assert r.json()["checks"] == {"database": "ok", "broker": "ok", "model": "ok"}
+
+
+def test_models_lists_the_shipped_gait_model(stack):
+    motions = {m["motion"]: m for m in stack.client.get("/v1/models").json()}
+    assert motions["gait"]["production"] is not None
+    versions = stack.client.get("/v1/models/gait/versions").json()
+    assert any("production" in v["aliases"] for v in versions)
+
+
+def test_upload_label_download_keeps_analogs_forceplates_events(labelled, gait_trial):
+    import ezc3d
+
+    _job, out = labelled
+    src, dst = (
+        ezc3d.c3d(str(gait_trial), extract_forceplat_data=True),
+        ezc3d.c3d(str(out), extract_forceplat_data=True),
+    )
+    np.testing.assert_array_equal(src["data"]["analogs"], dst["data"]["analogs"])
+    for group in ("ANALOG", "FORCE_PLATFORM", "EVENT"):
+        for name, param in src["parameters"][group].items():
+            if isinstance(param, dict) and "value" in param:
+                got = dst["parameters"][group][name]["value"]
+                assert np.array_equal(np.asarray(param["value"]), np.asarray(got)), f"{group}:{name} changed"
+    assert len(src["data"]["platform"]) == len(dst["data"]["platform"]) > 0
+    for a, b in zip(src["data"]["platform"], dst["data"]["platform"], strict=True):
+        np.testing.assert_allclose(a["force"], b["force"])
+    assert dst["header"]["points"]["frame_rate"] == src["header"]["points"]["frame_rate"]
+
+
+def test_report_json(stack, labelled):
+    job, _out = labelled
+    r = stack.client.get(job["links"]["report"])
+    assert r.status_code == 200 and r.headers["content-type"].startswith("application/json")
+    rep = r.json()
+    assert rep["n_frames"] > 300 and rep["rate"] == 150.0
+    assert len(rep["markers"]) >= 15
+    for m in rep["markers"]:
+        assert 0 <= m["coverage"] <= 1
+    assert rep["overall"]["coverage"] > 0.5, rep["overall"]
+    assert len(rep["timeline"]["coverage"]) == rep["n_frames"]
+
+
+def test_report_page_in_chromium(stack, labelled, tmp_path):
+    """The HTML report rendered by headless Chromium: a screenshot is kept under tests/artifacts/, and the
+    DOM Chromium built must hold both plots (inline SVG with drawn paths) and the per-marker table."""
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        msg = "chromium is not installed (apt-get install -y chromium)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    job, _out = labelled
+    url = stack.base + job["links"]["report_html"]
+    assert stack.client.get(url).headers["content-type"].startswith("text/html")
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shot = ARTIFACTS / "api_report.png"
+    shot.unlink(missing_ok=True)
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--no-first-run",
+        "--hide-scrollbars",
+        "--disable-dev-shm-usage",
+    ]
+    run = lambda *extra: subprocess.run(  # noqa: E731
+        [chromium, *flags, f"--user-data-dir={tmp_path / 'profile'}", *extra, url],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    res = run(f"--screenshot={shot}", "--window-size=1280,2000")
+    assert shot.is_file() and shot.stat().st_size > 20_000, res.stderr[-2000:]
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    dom = run("--dump-dom").stdout
+    for plot in ("coverage-plot", "confidence-plot"):
+        start = dom.index(f'id="{plot}"')
+        figure = dom[start : dom.index("</figure>", start)]
+        assert "<svg" in figure and figure.count("<path") > 10, f"{plot} has no drawn plot"
+    assert 'id="markers"' in dom and "LASI" in dom
+
+
+def test_verify_puts_the_trial_in_the_retraining_set(stack, labelled):
+    job, _out = labelled
+    trial_id = job["result"]["trial_id"]
+    assert trial_id not in {t.id for t in stack.store.trials.list_verified("gait")}
+    _problem(stack.client.post(f"/v1/trials/{trial_id}/verify", headers={"Authorization": ""}), 401)
+    r = stack.client.post(f"/v1/trials/{trial_id}/verify")
+    assert r.status_code == 200 and r.json()["verified"] is True, r.text
+    assert trial_id in {t.id for t in stack.store.trials.list_verified("gait")}
+
+
+def test_auth_refused_without_a_key(stack, gait_trial):
+    bad = {"Authorization": "Bearer mcl_not-a-key"}
+    with gait_trial.open("rb") as fh:
+        r = httpx.post(stack.base + "/v1/trials", files={"file": fh}, data={"motion": "gait"})
+    assert _problem(r, 401)["type"].endswith("api-key-required")
+    _problem(stack.client.post("/v1/label", json={"frames": [{"points": []}]}, headers=bad), 401)
+    _problem(stack.client.post("/v1/models/gait/rollback", headers=bad), 401)
+    n_jobs = len(stack.store.jobs.list(limit=1000))
+    assert stack.upload(gait_trial, headers=bad).status_code == 401
+    assert len(stack.store.jobs.list(limit=1000)) == n_jobs  # nothing was queued
+
+
+def test_label_frames_synchronously(stack, gait_trial):
+    import ezc3d
+
+    c = ezc3d.c3d(str(gait_trial))
+    labels = c["parameters"]["POINT"]["LABELS"]["value"]
+    pts = c["data"]["points"][:3, :, 100].T
+    keep = [i for i, n in enumerate(labels) if n.split(":")[-1] in LOWER_BODY]
+    cloud = pts[keep]
+    cloud = cloud[np.isfinite(cloud).all(axis=1)]
+    perm = np.random.default_rng(0).permutation(len(cloud))
+    r = stack.client.post("/v1/label", json={"motion": "gait", "frames": [{"points": cloud[perm].tolist()}]})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["model_version"] and len(body["frames"]) == 1
+    assert len(body["frames"][0]["assignment"]) == len(body["markers"])
+    _problem(stack.client.post("/v1/label", json={"frames": [{"points": [[0, 0, "x"]]}]}), 422)
+    _problem(stack.client.post("/v1/label", json={"frames": [{"points": [[1, 2, 3]]}] * 33}), 422)
+
+
+def test_promote_and_rollback(stack):
+    versions = stack.client.get("/v1/models/gait/versions").json()
+    prod = next(v["version"] for v in versions if "production" in v["aliases"])
+    _problem(stack.client.post("/v1/models/gait/promote", json={"version": "999"}), 404)
+    _problem(stack.client.post("/v1/models/nosuch/promote", json={"version": "1"}), 404)
+    r = stack.client.post("/v1/models/gait/promote", json={"version": prod})
+    assert r.status_code == 200 and r.json()["production"] == prod
+    r = stack.client.post("/v1/models/gait/rollback")
+    assert r.status_code in (200, 409), r.text
+    if r.status_code == 200:  # promote again so later tests keep a production model
+        stack.client.post("/v1/models/gait/promote", json={"version": prod}).raise_for_status()
+
+
+def test_train_and_mine_are_jobs(stack):
+    for kind in ("train", "mine"):
+        r = stack.client.post(f"/v1/models/gait/{kind}", json={"params": {}})
+        assert r.status_code == 202 and r.headers["Location"].startswith("/v1/jobs/"), r.text
+        job = stack.client.get(r.headers["Location"]).json()
+        assert job["kind"] == kind and job["status"] in ("queued", "running", "succeeded", "failed")
+    _problem(stack.client.post("/v1/models/nosuch/train"), 404)
+
+
+def test_no_promoted_model_is_409(stack, gait_trial):
+    stack.store.models.ensure_motion("running")
+    _problem(stack.upload(gait_trial, motion="running"), 409)
+    _problem(stack.upload(gait_trial, motion="no-such-motion"), 404)
+
+
+def test_upload_cap_enforced_while_streaming(stack):
+    """A chunked upload with no Content-Length is cut off with 413 once the cap is passed, long before
+    the client has finished sending."""
+    boundary = "xyzboundary"
+    head = (
+        (
+            f'--{boundary}\r\nContent-Disposition: form-data; name="motion"\r\n\r\ngait\r\n'
+            f'--{boundary}\r\nContent-Disposition: form-data; name="file"; filename="big.c3d"\r\n'
+            "Content-Type: application/octet-stream\r\n\r\n"
+        ).encode()
+        + bytes([2, 0x50])
+        + bytes(1022)
+    )
+    chunk = bytes(256 * 1024)
+    sent, answer = 0, b""
+    with socket.create_connection(("127.0.0.1", stack.port), timeout=30) as sock:
+        sock.sendall(
+            (
+                f"POST /v1/trials HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {stack.key}\r\n"
+                f"Content-Type: multipart/form-data; boundary={boundary}\r\n"
+                "Transfer-Encoding: chunked\r\n\r\n"
+            ).encode()
+        )
+        for piece in [head] + [chunk] * 400:  # up to 100 MiB
+            try:
+                sock.sendall(f"{len(piece):x}\r\n".encode() + piece + b"\r\n")
+            except (BrokenPipeError, ConnectionResetError):
+                break
+            sent += len(piece)
+            if select.select([sock], [], [], 0)[0]:
+                break
+        sock.settimeout(10)
+        try:
+            while b"\r\n\r\n" not in answer or not answer.rstrip().endswith(b"}"):
+                data = sock.recv(65536)
+                if not data:
+                    break
+                answer += data
+        except (TimeoutError, ConnectionResetError):
+            pass
+    assert answer.startswith(b"HTTP/1.1 413"), answer[:300]
+    assert b"application/problem+json" in answer
+    assert sent < 4 * UPLOAD_CAP, f"server read {sent} bytes before refusing"
+    assert stack.client.get("/healthz").status_code == 200
+
+
+def test_every_corpus_file_is_labelled_or_refused_with_a_problem(stack):
+    """Each file of the c3d.org corpus: a 4xx problem at upload, or a job that either succeeds (the
+    labelled C3D downloads) or fails with a reason (the download is a 409 problem). The file that makes
+    ezc3d kill its process must not take the API with it: /readyz stays 200."""
+    corpus = data_path("c3d-corpus")
+    files = sorted(p for p in corpus.iterdir() if p.suffix.lower() == ".c3d")
+    assert len(files) > 50
+    outcomes: dict[str, str] = {}
+    pending: dict[str, str] = {}
+    for path in files:
+        r = stack.upload(path)
+        if r.status_code == 202:
+            pending[path.name] = r.headers["Location"]
+        else:
+            body = _problem(r, r.status_code)
+            assert 400 <= r.status_code < 500, body
+            outcomes[path.name] = f"refused {r.status_code}"
+    for name, location in pending.items():
+        job = stack.wait(location, timeout=600)
+        trial = job["links"]["trial"]
+        r = stack.client.get(trial + "/labelled.c3d")
+        if job["status"] == "succeeded":
+            assert r.status_code == 200 and r.content[1] == 0x50, name
+            outcomes[name] = "labelled"
+        else:
+            assert job["error"], job
+            _problem(r, 409)
+            outcomes[name] = "failed: " + job["error"][:80]
+    (ARTIFACTS).mkdir(parents=True, exist_ok=True)
+    (ARTIFACTS / "api_corpus_outcomes.txt").write_text(
+        "\n".join(f"{k}\t{v}" for k, v in sorted(outcomes.items())) + "\n"
+    )
+    assert set(outcomes) == {p.name for p in files}
+    assert sum(v == "labelled" for v in outcomes.values()) > 10, outcomes
+    r = stack.client.get("/readyz")
+    assert r.status_code == 200, r.text
+
+
+def test_schemathesis_finds_no_server_error(stack, tmp_path):
+    exe = shutil.which("schemathesis") or shutil.which("st")
+    if exe is None:
+        msg = "schemathesis is not installed (pip install schemathesis)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    res = subprocess.run(
+        [
+            exe,
+            "run",
+            f"{stack.base}/openapi.json",
+            "--checks",
+            "not_a_server_error",
+            "--phases",
+            "examples,coverage,fuzzing",
+            "--max-examples",
+            "25",
+            "--workers",
+            "1",
+            "--seed",
+            "1",
+            "--no-color",
+            "--request-timeout",
+            "60",
+            "--generation-database",
+            "none",
+            "-H",
+            f"Authorization: Bearer {stack.key}",
+            "--report",
+            "junit",
+            "--report-junit-path",
+            str(ARTIFACTS / "api_schemathesis.xml"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=tmp_path,
+    )
+    tail = res.stdout[-6000:]
+    assert res.returncode == 0, tail + "\nAPI log:\n" + stack.log("api")
+    assert stack.client.get("/readyz").status_code == 200
