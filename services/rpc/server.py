@@ -20,7 +20,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1.health import aio as health_aio
 from grpc_reflection.v1alpha import reflection
 
-from mocaplabel.errors import CalibrationError, InvalidFrameError, MocapError
+from mocaplabel.errors import CalibrationError, InvalidFrameError, MocapError, TrialFormatError
 from mocaplabel.trial import as_cloud
 
 from .engine import Engine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
@@ -30,6 +30,11 @@ from .settings import RpcSettings
 from .sources import PRODUCTION, FolderSource, ModelSource, StoreSource
 from .stubs import SERVICE_NAME, pb2, pb2_grpc
 
+try:
+    from . import twod
+except ImportError:  # a build without mocaplabel.cameras: LabelFrame2D answers UNIMPLEMENTED
+    twod = None
+
 log = logging.getLogger(__name__)
 
 _AXIS = {pb2.AXIS_UNSPECIFIED: 2, pb2.AXIS_X: 0, pb2.AXIS_Y: 1, pb2.AXIS_Z: 2}
@@ -38,13 +43,14 @@ _AXIS_PB = {0: pb2.AXIS_X, 1: pb2.AXIS_Y, 2: pb2.AXIS_Z}
 _STATUS: tuple[tuple[type[BaseException], grpc.StatusCode], ...] = (
     (InvalidFrameError, grpc.StatusCode.INVALID_ARGUMENT),
     (CalibrationError, grpc.StatusCode.INVALID_ARGUMENT),
+    (TrialFormatError, grpc.StatusCode.INVALID_ARGUMENT),
     (NoSuchMotion, grpc.StatusCode.NOT_FOUND),
     (NoSuchVersion, grpc.StatusCode.NOT_FOUND),
     (NothingPromoted, grpc.StatusCode.FAILED_PRECONDITION),
     (SourceUnavailable, grpc.StatusCode.UNAVAILABLE),
     (WorkerLost, grpc.StatusCode.UNAVAILABLE),
     (LabelFailed, grpc.StatusCode.INTERNAL),
-)
+) + (((twod.UnknownCalibrationError, grpc.StatusCode.NOT_FOUND),) if twod else ())
 
 
 class _Abort(Exception):
@@ -214,10 +220,10 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
     # -- 2D -----------------------------------------------------------------------------------------------
 
     async def LabelFrame2D(self, request, context):
-        try:
-            from . import twod
-        except ImportError as exc:
-            await context.abort(grpc.StatusCode.UNIMPLEMENTED, f"2D input is not available here: {exc}")
+        if twod is None:
+            await context.abort(
+                grpc.StatusCode.UNIMPLEMENTED, "this build has no 2D input (mocaplabel.cameras)"
+            )
         served = None
         try:
             served = await self._registry.acquire(request.motion, request.model_version)
