@@ -94,7 +94,9 @@ def group_from_dict(doc: object) -> CameraGroup:
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise CalibrationError(f"not a calibration document: 'format' must be {FORMAT!r}")
     if doc.get("version") != VERSION:
-        raise CalibrationError(f"calibration version {doc.get('version')!r} is not supported (want {VERSION})")
+        raise CalibrationError(
+            f"calibration version {doc.get('version')!r} is not supported (want {VERSION})"
+        )
     scale = _scale(doc.get("units", "mm"), "calibration")
     cams_doc = doc.get("cameras")
     if not isinstance(cams_doc, list):
@@ -142,7 +144,8 @@ def _read_opencv(path: Path) -> CameraGroup:
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except cv2.error as exc:
-        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file ({exc.msg.strip()})") from None
+        msg = exc.msg.strip()
+        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file ({msg})") from None
     if not fs.isOpened():
         raise CalibrationError(f"{path}: cannot open as OpenCV FileStorage")
     try:

@@ -52,7 +52,9 @@ class Frames2D:
             raise TrialFormatError(f"2D frames: blob counts must be in 0..{MAX_BLOBS} per camera and frame")
         counts = counts.astype(np.int64)
         if int(counts.sum()) != len(xy):
-            raise TrialFormatError(f"2D frames: counts add up to {int(counts.sum())} blobs, xy holds {len(xy)}")
+            raise TrialFormatError(
+                f"2D frames: counts add up to {int(counts.sum())} blobs, xy holds {len(xy)}"
+            )
         if not np.isfinite(xy).all():
             raise TrialFormatError("2D frames: blob centroids contain NaN or infinity; send only seen blobs")
         if not (np.isfinite(self.rate) and self.rate > 0):
@@ -123,7 +125,9 @@ class Frames2D:
         try:
             idx = [self.cameras.index(n) for n in names]
         except ValueError:
-            raise TrialFormatError(f"2D frames have cameras {list(self.cameras)}; asked for {list(names)}") from None
+            raise TrialFormatError(
+                f"2D frames have cameras {list(self.cameras)}; asked for {list(names)}"
+            ) from None
         rank = np.full(len(self.cameras), -1)
         rank[idx] = np.arange(len(idx))
         r = rank[self.camera_of_blobs()]

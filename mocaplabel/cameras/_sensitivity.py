@@ -23,7 +23,9 @@ def _undistorted_px(group: CameraGroup, c: int, pts: np.ndarray) -> np.ndarray:
     return h[:, :2] / h[:, 2:3]
 
 
-def pair_sensitivity(group: CameraGroup, points: np.ndarray, a: int, b: int, delta_px: float = 1.0) -> np.ndarray:
+def pair_sensitivity(
+    group: CameraGroup, points: np.ndarray, a: int, b: int, delta_px: float = 1.0
+) -> np.ndarray:
     """(n,) OAT sensitivity in mm of the pair <a, b> at (n, 3) world points (visibility not checked)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     pa = _undistorted_px(group, a, pts)

@@ -37,7 +37,7 @@ def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray) -> tuple[n
 def ring_rig(
     centre: np.ndarray,
     n_cameras: int = 6,
-    radius_mm: float = 4500.0,
+    radius_mm: float = 4000.0,
     heights_mm: tuple[float, float] = (2200.0, 2600.0),
     size: tuple[int, int] = (800, 800),
     fov_deg: float = 70.0,
@@ -114,7 +114,7 @@ def simulate_capture(
         t_idx, m_idx = np.divmod(idx, N)
         keep = ~cam_off[t_idx, c]
         idx, t_idx, m_idx = idx[keep], t_idx[keep], m_idx[keep]
-        xy = cam.project(flat[idx]) + rng.normal(0, noise.noise_px, (len(idx), 2)) if len(idx) else np.zeros((0, 2))
+        xy = cam.project(flat[idx]) + rng.normal(0, noise.noise_px, (len(idx), 2))
         n_sp = rng.poisson(noise.spurious, T) * ~cam_off[:, c]
         t_sp = np.arange(T).repeat(n_sp)
         w, h = cam.size

@@ -1,5 +1,6 @@
-"""``mocaplabel triangulate``: 2D blobs + calibration -> unlabelled candidate C3D; ``mocaplabel simulate-rig``:
-a simulated camera rig over a real 3D trial (calibration + 2D frames), for trying the 2D path end to end."""
+"""``mocaplabel triangulate``: 2D blobs + calibration -> unlabelled candidate C3D.
+
+``mocaplabel simulate-rig``: a simulated camera rig over a real 3D trial (calibration + 2D frames), for trying the 2D path end to end."""
 
 from __future__ import annotations
 
