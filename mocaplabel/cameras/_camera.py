@@ -8,8 +8,8 @@ Conventions (thesis §3.3, eq. 3.1-3.5, which is the OpenCV model):
 - ``size`` is (width, height) in pixels.
 
 Undistortion goes through ``cv2.undistortPoints`` with a tight stopping rule (``criteria``): OpenCV's
-default five iterations leave tenths of a pixel of error near the image corners under strong distortion, which would
-already spend the whole 0.1 mm budget of a noise-free round trip.
+default five iterations leave tenths of a pixel of error near the image corners under strong
+distortion, which would already spend the whole 0.1 mm budget of a noise-free round trip.
 """
 
 from __future__ import annotations

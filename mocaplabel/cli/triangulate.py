@@ -1,6 +1,8 @@
 """``mocaplabel triangulate``: 2D blobs + calibration -> unlabelled candidate C3D.
 
-``mocaplabel simulate-rig``: a simulated camera rig over a real 3D trial (calibration + 2D frames), for trying the 2D path end to end."""
+``mocaplabel simulate-rig``: a simulated camera rig over a real 3D trial (calibration + 2D frames), to
+try the 2D path end to end.
+"""
 
 from __future__ import annotations
 
