@@ -328,9 +328,9 @@ class ModelRegistry:
 
     def load(self, motion: str, ref: int | str = PRODUCTION) -> tuple[ModelVersion, LabellingModel]:
         """The version and its model, ready to label. Corrupted bytes raise ArtifactCorruptError."""
+        mv, data = self.load_bytes(motion, ref)
         from mocaplabel import model_io
 
-        mv, data = self.load_bytes(motion, ref)
         return mv, model_io.loads(data)
 
     # -- aliases ----------------------------------------------------------------------------------
