@@ -46,7 +46,7 @@ from . import main
     "--lag-report",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="measure event-loop lag and write its percentiles (JSON) here on exit",
+    help="measure event-loop lag; write its percentiles (JSON) here on exit and on SIGUSR1",
 )
 def rpc(**options: object) -> None:
     """Serve LabellingService (gRPC) with health checks and reflection, until SIGINT/SIGTERM."""

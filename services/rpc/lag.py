@@ -29,6 +29,9 @@ class LagMonitor:
             self._task.cancel()
             await asyncio.gather(self._task, return_exceptions=True)
 
+    def reset(self) -> None:
+        self._lags = []
+
     def report(self) -> dict:
         lags = np.asarray(self._lags) * 1e3
         if lags.size == 0:

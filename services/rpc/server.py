@@ -325,6 +325,12 @@ async def serve(
         await health.set(SERVICE_NAME, health_pb2.HealthCheckResponse.SERVING)
         if lag:
             lag.start()
+
+            def dump_lag() -> None:  # SIGUSR1: write the lag since the last dump, then start afresh
+                _write_lag(settings, lag, engine, registry)
+                lag.reset()
+
+            asyncio.get_running_loop().add_signal_handler(signal.SIGUSR1, dump_lag)
         log.info(
             "serving %s on %s with %s from %s",
             SERVICE_NAME,
@@ -342,8 +348,14 @@ async def serve(
         await engine.close()
         if lag:
             await lag.stop()
-            report = lag.report() | {"engine": type(engine).__name__, "swaps": registry.swaps}
-            settings.lag_report.write_text(json.dumps(report, indent=2))
+            _write_lag(settings, lag, engine, registry)
+
+
+def _write_lag(settings: RpcSettings, lag: LagMonitor, engine: Engine, registry: Registry) -> None:
+    report = lag.report() | {"engine": type(engine).__name__, "swaps": registry.swaps}
+    tmp = settings.lag_report.with_suffix(".tmp")
+    tmp.write_text(json.dumps(report, indent=2))
+    tmp.replace(settings.lag_report)
 
 
 def run(settings: RpcSettings) -> None:

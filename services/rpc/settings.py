@@ -27,4 +27,6 @@ class RpcSettings(BaseSettings):
     max_receive_message_bytes: int = Field(4 * 1024 * 1024, gt=0)
     stream_depth: int = Field(8, ge=1, description="frames of one stream being labelled at once")
     grace_s: float = Field(5.0, ge=0, description="seconds given to open RPCs on shutdown")
-    lag_report: Path | None = Field(None, description="write event-loop lag percentiles (JSON) here on exit")
+    lag_report: Path | None = Field(
+        None, description="write event-loop lag percentiles (JSON) here on exit and on SIGUSR1 (then reset)"
+    )
