@@ -63,8 +63,6 @@ def trial_report(labels) -> dict:
 
 
 def _label_trial(ctx: JobContext) -> dict:
-    from mocaplabel import pipeline
-
     store = ctx.store
     trial_id = ctx.params["trial_id"]
     trial = store.trials.get(trial_id)
@@ -76,6 +74,8 @@ def _label_trial(ctx: JobContext) -> dict:
         suffix = "." + str(ctx.params.get("format", "c3d")).lower().lstrip(".")
     if suffix not in _SUFFIXES:
         raise TrialFormatError(f"{trial.original_name}: only C3D and TRC trials can be labelled")
+    from mocaplabel import pipeline
+
     ctx.progress(0.02, f"labelling with {trial.motion} v{mv.version}")
     with tempfile.TemporaryDirectory(prefix="mocaplabel-job-") as tmp:
         src, dst = Path(tmp) / f"input{suffix}", Path(tmp) / "labelled.c3d"

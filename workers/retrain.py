@@ -48,9 +48,6 @@ def not_worse(new: dict, old: dict | None, tolerance: float = TOLERANCE) -> tupl
 
 
 def _retrain(ctx: JobContext) -> dict:
-    from mocaplabel import model_io, training
-    from mocaplabel.markers import load_marker_model
-
     s = _settings()
     store = ctx.store
     motion = ctx.params["motion"]
@@ -62,6 +59,9 @@ def _retrain(ctx: JobContext) -> dict:
                     "motion": motion,
                     "skipped": f"{len(verified)} verified trials, need {s.retrain_min_trials}",
                 }
+            from mocaplabel import model_io, training
+            from mocaplabel.markers import load_marker_model
+
             train_ids, hold_ids = split_holdout(verified, s.retrain_holdout)
             try:
                 prod, prod_model = store.models.load(motion, PRODUCTION)
