@@ -13,21 +13,17 @@ import select
 import shutil
 import socket
 import subprocess
-import sys
-import time
-import uuid
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 
+from services.api.testing import ApiStack
 from tests.conftest import ROOT, data_path
 
 pytestmark = pytest.mark.services
 
-PG = "postgresql+psycopg://postgres@127.0.0.1:5432/{db}"
-REDIS = "redis://127.0.0.1:6379/6"
 ARTIFACTS = ROOT / "tests" / "artifacts"
 GAIT_TRIAL = ("gait-walknorm", "walkNorm_NP1010a15.c3d")
 UPLOAD_CAP = 8 * 1024 * 1024
@@ -35,151 +31,13 @@ LOWER_BODY = ("LASI", "RASI", "LPSI", "RPSI", "LTHI", "RTHI", "LKNE", "RKNE",
               "LTIB", "RTIB", "LANK", "RANK", "LHEE", "RHEE", "LTOE", "RTOE")  # fmt: skip
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _admin(sql: str) -> None:
-    import psycopg
-
-    with psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True) as conn:
-        conn.execute(sql)
-
-
-class Stack:
-    """PostgreSQL database + Redis queues + worker + API server of one test module."""
-
-    def __init__(self, tmp: Path) -> None:
-        tag = uuid.uuid4().hex[:10]
-        self.db = f"mlapi_{tag}"
-        _admin(f'CREATE DATABASE "{self.db}"')
-        self.tmp = tmp
-        self.env = {
-            **os.environ,
-            "MOCAPLABEL_HOME": str(tmp / "home"),
-            "MOCAPLABEL_DATABASE_URL": PG.format(db=self.db),
-            "MOCAPLABEL_BROKER_URL": REDIS,
-            "MOCAPLABEL_RESULT_BACKEND": REDIS,
-            "MOCAPLABEL_LABEL_QUEUE": f"apitest-{tag}-label",
-            "MOCAPLABEL_TRAIN_QUEUE": f"apitest-{tag}-train",
-            "MOCAPLABEL_SPOOL_DIR": str(tmp / "spool"),
-            "MOCAPLABEL_MAX_UPLOAD_BYTES": str(UPLOAD_CAP),
-            "PYTHONPATH": str(ROOT),
-        }
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.logs: dict[str, Path] = {}
-        from models_store.settings import Settings
-        from models_store.store import open_store
-
-        settings = Settings(database_url=self.env["MOCAPLABEL_DATABASE_URL"], home=tmp / "home")
-        self.store = open_store(settings=settings)  # migrates and installs the shipped gait model
-        self.port = free_port()
-        self.base = f"http://127.0.0.1:{self.port}"
-        self.start_worker()
-        self._start(
-            "api",
-            [
-                sys.executable,
-                "-m",
-                "uvicorn",
-                "services.api.main:app",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(self.port),
-                "--log-level",
-                "warning",
-            ],
-        )
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(self.base + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.2)
-        else:
-            raise RuntimeError("API did not start:\n" + self.log("api"))
-        _rec, self.key = self.store.api_keys.create("e2e")
-        self.client = httpx.Client(
-            base_url=self.base, timeout=60, headers={"Authorization": f"Bearer {self.key}"}
-        )
-
-    def start_worker(self) -> None:
-        self._start(
-            "worker",
-            [
-                sys.executable,
-                "-m",
-                "celery",
-                "-A",
-                "workers.app:app",
-                "worker",
-                "-Q",
-                self.env["MOCAPLABEL_LABEL_QUEUE"],
-                "--concurrency",
-                "1",
-                "-n",
-                f"{self.db}@%h",
-                "-l",
-                "WARNING",
-                "--without-gossip",
-                "--without-mingle",
-            ],
-        )
-
-    def _start(self, name: str, argv: list[str]) -> None:
-        log = self.tmp / f"{name}.log"
-        self.logs[name] = log
-        self.procs[name] = subprocess.Popen(
-            argv, env=self.env, cwd=ROOT, stdout=log.open("ab"), stderr=subprocess.STDOUT
-        )
-
-    def log(self, name: str) -> str:
-        return self.logs[name].read_text(errors="replace")[-5000:]
-
-    def close(self) -> None:
-        self.client.close()
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.terminate()
-        for proc in self.procs.values():
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        from models_store import db
-
-        db.dispose_all()
-        _admin(f'DROP DATABASE IF EXISTS "{self.db}" WITH (FORCE)')
-
-    # client helpers
-    def upload(self, path: Path, motion: str = "gait", **kw) -> httpx.Response:
-        with path.open("rb") as fh:
-            return self.client.post(
-                "/v1/trials", files={"file": (path.name, fh)}, data={"motion": motion}, **kw
-            )
-
-    def wait(self, location: str, timeout: float = 240) -> dict:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            job = self.client.get(location).json()
-            if job["status"] in ("succeeded", "failed"):
-                return job
-            time.sleep(0.1)
-        raise AssertionError(
-            f"job {location} not finished after {timeout} s; worker log:\n{self.log('worker')}"
-        )
-
-
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     if shutil.which("redis-cli") is None:
         pytest.skip("redis not installed")
-    s = Stack(tmp_path_factory.mktemp("api-e2e"))
+    s = ApiStack(
+        tmp_path_factory.mktemp("api-e2e"), extra_env={"MOCAPLABEL_MAX_UPLOAD_BYTES": str(UPLOAD_CAP)}
+    )
     try:
         yield s
     finally:

@@ -1,0 +1,220 @@
+"""A real API stack for tests and benchmarks: uvicorn on a free port + a Celery worker process, on a
+fresh PostgreSQL database and Redis queues of their own (or the embedded SQLite defaults).
+
+    with ApiStack(tmp_dir) as stack:          # PostgreSQL 127.0.0.1:5432 + Redis 127.0.0.1:6379
+        r = stack.upload(path); job = stack.wait(r.headers["Location"])
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[2]
+PG_ADMIN = os.environ.get("MOCAPLABEL_TEST_PG", "host=127.0.0.1 port=5432 user=postgres dbname=test")
+PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/{db}"
+REDIS_URL = os.environ.get("MOCAPLABEL_TEST_REDIS", "redis://127.0.0.1:6379") + "/6"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _admin(sql: str) -> None:
+    import psycopg
+
+    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+        conn.execute(sql)
+
+
+class ApiStack:
+    """Store + worker + API server. ``embedded=True`` uses SQLite and kombu's SQLAlchemy transport in
+    ``tmp`` instead of PostgreSQL and Redis. ``extra_env`` adds MOCAPLABEL_* settings for every process."""
+
+    def __init__(
+        self,
+        tmp: Path,
+        *,
+        embedded: bool = False,
+        worker_concurrency: int = 1,
+        extra_env: dict[str, str] | None = None,
+        api_workers: int = 1,
+    ) -> None:
+        tag = uuid.uuid4().hex[:10]
+        self.tmp = Path(tmp)
+        self.embedded = embedded
+        self.db = None if embedded else f"mlapi_{tag}"
+        home = self.tmp / "home"
+        env = {k: v for k, v in os.environ.items() if not k.startswith("MOCAPLABEL_")}
+        env.update(
+            {
+                "MOCAPLABEL_HOME": str(home),
+                "MOCAPLABEL_LABEL_QUEUE": f"apitest-{tag}-label",
+                "MOCAPLABEL_TRAIN_QUEUE": f"apitest-{tag}-train",
+                "MOCAPLABEL_SPOOL_DIR": str(self.tmp / "spool"),
+                "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+            }
+        )
+        if not embedded:
+            _admin(f'CREATE DATABASE "{self.db}"')
+            env.update(
+                {
+                    "MOCAPLABEL_DATABASE_URL": PG_URL.format(db=self.db),
+                    "MOCAPLABEL_BROKER_URL": REDIS_URL,
+                    "MOCAPLABEL_RESULT_BACKEND": REDIS_URL,
+                }
+            )
+        env.update(extra_env or {})
+        self.env = env
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+        self.worker_concurrency = worker_concurrency
+        try:
+            self.store = self._open_store()
+            self.start_worker()
+            self.port = free_port()
+            self.base = f"http://127.0.0.1:{self.port}"
+            self._start(
+                "api",
+                [
+                    sys.executable,
+                    "-m",
+                    "uvicorn",
+                    "services.api.main:app",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    str(self.port),
+                    "--log-level",
+                    "warning",
+                    "--workers",
+                    str(api_workers),
+                ],
+            )
+            self._wait_healthy()
+            _rec, self.key = self.store.api_keys.create("test")
+            self.client = httpx.Client(
+                base_url=self.base, timeout=120, headers={"Authorization": f"Bearer {self.key}"}
+            )
+        except BaseException:
+            self.close()
+            raise
+
+    def _open_store(self):
+        from models_store.settings import Settings
+        from models_store.store import open_store
+
+        old = dict(os.environ)
+        os.environ.update({k: v for k, v in self.env.items() if k.startswith("MOCAPLABEL_")})
+        try:
+            settings = Settings()
+        finally:
+            os.environ.clear()
+            os.environ.update(old)
+        self.settings = settings
+        return open_store(settings=settings)  # migrate, and install the shipped gait model
+
+    def _wait_healthy(self, timeout: float = 90) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.procs["api"].poll() is not None:
+                break
+            try:
+                if httpx.get(self.base + "/healthz", timeout=1).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise RuntimeError("API did not start:\n" + self.log("api"))
+
+    def start_worker(self) -> None:
+        self._start(
+            "worker",
+            [
+                sys.executable,
+                "-m",
+                "celery",
+                "-A",
+                "workers.app:app",
+                "worker",
+                "-Q",
+                self.env["MOCAPLABEL_LABEL_QUEUE"],
+                "--concurrency",
+                str(self.worker_concurrency),
+                "-n",
+                f"apitest-{uuid.uuid4().hex[:6]}@%h",
+                "-l",
+                "WARNING",
+                "--without-gossip",
+                "--without-mingle",
+            ],
+        )
+
+    def _start(self, name: str, argv: list[str]) -> None:
+        log = self.tmp / f"{name}.log"
+        self.logs[name] = log
+        self.procs[name] = subprocess.Popen(
+            argv,
+            env=self.env,
+            cwd=ROOT,
+            stdout=log.open("ab"),
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+
+    def log(self, name: str) -> str:
+        path = self.logs.get(name)
+        return path.read_text(errors="replace")[-6000:] if path and path.exists() else ""
+
+    def close(self) -> None:
+        if getattr(self, "client", None) is not None:
+            self.client.close()
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in self.procs.values():
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self.procs.clear()
+        from models_store import db
+
+        db.dispose_all()
+        if self.db:
+            _admin(f'DROP DATABASE IF EXISTS "{self.db}" WITH (FORCE)')
+            self.db = None
+
+    def __enter__(self) -> ApiStack:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- client helpers ---------------------------------------------------------------------------
+    def upload(self, path: Path, motion: str = "gait", **kw) -> httpx.Response:
+        with Path(path).open("rb") as fh:
+            return self.client.post(
+                "/v1/trials", files={"file": (Path(path).name, fh)}, data={"motion": motion}, **kw
+            )
+
+    def wait(self, location: str, timeout: float = 240, poll: float = 0.05) -> dict:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            job = self.client.get(location).json()
+            if job["status"] in ("succeeded", "failed"):
+                return job
+            time.sleep(poll)
+        raise TimeoutError(
+            f"job {location} not finished after {timeout} s; worker log:\n{self.log('worker')}"
+        )
