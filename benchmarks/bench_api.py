@@ -1,7 +1,7 @@
 """End-to-end latency of the REST API on loopback, with a real gait trial and real frames.
 
     python benchmarks/bench_api.py                 # PostgreSQL + Redis of this machine
-    python benchmarks/bench_api.py --embedded      # the `mocaplabel serve` defaults: SQLite + SQLAlchemy broker
+    python benchmarks/bench_api.py --embedded      # `mocaplabel serve` defaults: SQLite + SQLAlchemy broker
 
 It starts the stack of ``services.api.testing.ApiStack`` (uvicorn on a free port and one Celery worker
 process, concurrency 1, on a fresh database and queues), then measures:
