@@ -14,6 +14,7 @@ from .default import install_default, install_defaults
 from .errors import (
     AliasNotSetError,
     ArtifactCorruptError,
+    InvalidNameError,
     LockHeldError,
     NotFoundError,
     RollbackError,
@@ -50,6 +51,7 @@ __all__ = [
     "ApiKeyRepository",
     "ArtifactCorruptError",
     "ArtifactStore",
+    "InvalidNameError",
     "Job",
     "JobRepository",
     "LockHeldError",

@@ -33,3 +33,7 @@ class ArtifactCorruptError(StoreError, ModelFormatError):
 
 class LockHeldError(StoreError):
     """Another process holds the named lock (e.g. a retraining of the same motion is running)."""
+
+
+class InvalidNameError(StoreError, ValueError):
+    """A motion or alias name outside the allowed alphabet."""

@@ -22,7 +22,7 @@ from sqlalchemy.engine import Connection, Engine
 
 from .artifacts import ArtifactStore
 from .db import as_utc, run_with_retry, utcnow
-from .errors import AliasNotSetError, NotFoundError, RollbackError, VersionInUseError
+from .errors import AliasNotSetError, InvalidNameError, NotFoundError, RollbackError, VersionInUseError
 from .schema import alias_events, aliases, model_versions, motion_types
 
 if TYPE_CHECKING:
@@ -84,7 +84,7 @@ class AliasEvent:
 
 def check_name(kind: str, name: str) -> str:
     if not isinstance(name, str) or not _NAME.match(name):
-        raise ValueError(
+        raise InvalidNameError(
             f"{kind} name {name!r} is not allowed: use 1-64 lower-case letters, digits, '.', '_' or '-', "
             "starting with a letter"
         )

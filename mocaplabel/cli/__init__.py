@@ -13,7 +13,7 @@ import click
 from ..errors import MocapError
 
 # Sub-command modules; each defines commands with @main.command(). Add yours here.
-_COMMAND_MODULES: tuple[str, ...] = ("rpc", "triangulate", "serve", "apikeys")
+_COMMAND_MODULES: tuple[str, ...] = ("rpc", "triangulate", "serve", "apikeys", "models", "worker")
 
 
 class _Group(click.Group):
