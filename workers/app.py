@@ -32,7 +32,9 @@ ROUTES = {
 }
 
 
-def _transport_options(settings: Settings) -> dict:
+def _transport_options(settings: Settings, url: str) -> dict:
+    if not url.startswith(("redis://", "rediss://")):
+        return {}  # kombu's SQLAlchemy transport passes its options to create_engine
     return {
         "visibility_timeout": settings.visibility_timeout,
         "unacked_restore_interval": settings.broker_restore_interval,
@@ -62,8 +64,8 @@ def create_app(settings: Settings | None = None) -> Celery:
         task_queues=(Queue(s.label_queue), Queue(s.train_queue)),
         task_default_queue=s.label_queue,
         task_routes={name: {"queue": queue_of[role]} for name, role in ROUTES.items()},
-        broker_transport_options=_transport_options(s),
-        result_backend_transport_options=_transport_options(s),
+        broker_transport_options=_transport_options(s, s.broker_url),
+        result_backend_transport_options=_transport_options(s, s.result_backend),
         broker_connection_retry_on_startup=True,
         worker_cancel_long_running_tasks_on_connection_loss=True,
         worker_send_task_events=False,
