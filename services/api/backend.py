@@ -181,12 +181,16 @@ class Backend:
         trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
         now = store_db.utcnow()
         params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind}
+        # The worker picks the reader from the name's suffix: make it agree with the sniffed content.
+        name = upload.original_name or f"upload.{upload.kind}"
+        if not name.lower().endswith("." + upload.kind):
+            name = f"{name}.{upload.kind}"
         with self.engine.begin() as conn:
             conn.execute(
                 trials.insert().values(
                     id=trial_id,
                     motion=motion,
-                    original_name=upload.original_name or f"upload.{upload.kind}",
+                    original_name=name[-255:],
                     input_data=data,
                     input_sha256=upload.sha256,
                     status="uploaded",
