@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import logging
 import multiprocessing as mp
 import os
@@ -59,6 +60,15 @@ class Engine(Protocol):
     async def close(self) -> None: ...
 
 
+def _warm(model) -> None:
+    """Label one made-up cloud so compiled kernels are built before the first real frame arrives."""
+    rng = np.random.default_rng(0)
+    n = len(model.marker_model.markers)
+    cloud = rng.normal(scale=(150.0, 150.0, 400.0), size=(n + 2, 3)) + np.array([0.0, 0.0, 900.0])
+    with contextlib.suppress(Exception):  # a made-up cloud may be refused; compiling was the point
+        model.label(cloud, vertical_axis=2)
+
+
 def _label(model, cloud: np.ndarray, vertical_axis: int) -> Result:
     labels = model.label(cloud, vertical_axis=vertical_axis)
     return (
@@ -82,9 +92,14 @@ class ThreadEngine:
         return None
 
     async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]:
-        model = await asyncio.get_running_loop().run_in_executor(None, self._source.load, motion, version)
+        model = await asyncio.get_running_loop().run_in_executor(None, self._load, motion, version)
         self._models[key] = model
         return tuple(model.marker_model.markers)
+
+    def _load(self, motion: str, version: str):
+        model = self._source.load(motion, version)
+        _warm(model)
+        return model
 
     def submit(self, key: int, cloud: np.ndarray, vertical_axis: int) -> asyncio.Future[Result]:
         return asyncio.get_running_loop().run_in_executor(
@@ -122,6 +137,7 @@ def _worker_main(conn, source: ModelSource) -> None:
             elif op == _OP_LOAD:
                 key, motion, version = pickle.loads(msg[1:])
                 model = source.load(motion, version)
+                _warm(model)
                 models[key] = model
                 conn.send_bytes(bytes((_OK,)) + pickle.dumps(tuple(model.marker_model.markers)))
             elif op == _OP_RELEASE:
