@@ -23,9 +23,9 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-import cv2  # noqa: E402
-import ezc3d  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import ezc3d
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -135,7 +135,8 @@ def throughput(trial, n_cameras: int, n_markers: int, frames: slice, repeats: in
         rec = reconstruct(cap, group)
         times.append(time.perf_counter() - t0)
     dt = float(np.median(times))
-    return {"cameras": n_cameras, "markers": n_markers, "blobs_per_camera": round(float(cap.counts.mean()), 1),
+    return {"cameras": n_cameras, "markers": n_markers,
+            "blobs_per_camera": round(float(cap.counts.mean()), 1),
             "frames": cap.n_frames, "frames_per_s": round(cap.n_frames / dt),
             "raw_per_frame": round(float(rec.n_raw.mean()), 1),
             "candidates_per_frame": round(float(np.diff(rec.frame_starts).mean()), 1)}
@@ -146,7 +147,7 @@ def labelling(trials, model_path: Path, frames: slice, seed: int) -> dict:
     from mocaplabel.model_io import load
 
     model = load(model_path)
-    names = tuple(getattr(model, "markers", ()) or getattr(model.marker_model, "markers"))
+    names = tuple(getattr(model, "markers", ()) or model.marker_model.markers)
     out = {"true": [0, 0, 0], "reconstructed": [0, 0, 0]}  # FA, FO, visible markers
     for labels, pts_all, _ in trials:
         allp = pts_all[frames]
@@ -195,7 +196,8 @@ def main() -> None:
         report["labelling"] = labelling(trials, args.model, frames, args.seed)
         print(json.dumps(report["labelling"], indent=1))
     report["wall_s"] = round(time.perf_counter() - t0, 1)
-    out = ROOT / "benchmarks" / "results_triangulation.json"
+    out = ROOT / "artifacts" / "bench_triangulation.json"  # git-ignored
+    out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(report, indent=1, default=str))
     print(f"wrote {out} in {report['wall_s']} s")
 

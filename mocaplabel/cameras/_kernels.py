@@ -14,7 +14,8 @@ length. Per frame:
    a step this small (tests check it against the literal OAT of ``sensitivity``).
 2. clustering: raw points, best residual first, join the nearest cluster closer than
    ``merge_factor * S`` (clamped to [min_merge_mm, max_merge_mm]) unless that would give the cluster two
-   different blobs of the same camera (the thesis' rule 2); otherwise they seed a cluster.
+   different blobs of the same camera (the thesis' rule 2); otherwise they seed a cluster. Clusters
+   are found through a spatial hash of cell max_merge_mm, so the step is linear in the raw points.
 3. merging: each cluster is refined by Gauss-Newton over all its cameras; a camera whose reprojection
    error exceeds ``max_residual_px`` is dropped (then re-refined) while more than 2 remain.
 4. ghosts: clusters are taken by camera count then residual; with ``exclusive`` a cluster needs at least
@@ -231,30 +232,51 @@ def merge_frame(xn, off, C, Rs, ts, fs, nraw, rawX, rawRes, rawS, rawCam, rawBlo
     cN = np.zeros(nraw)
     cS = np.zeros(nraw)
     cBlob = np.full((nraw, C), -1, dtype=np.int64)
+    # Spatial hash of clusters by the cell (size max_merge) of their seed: a raw point only visits the
+    # clusters of its 27 neighbouring cells instead of all of them (ghost-heavy frames have thousands).
+    size = 64
+    while size < 4 * nraw:
+        size *= 2
+    mask = size - 1
+    head = np.full(size, -1, dtype=np.int64)
+    nxt = np.full(max(nraw, 1), -1, dtype=np.int64)
+    inv_cell = 1.0 / max_merge
     ncl = 0
     for q in order:
         a = rawCam[q, 0]
         b = rawCam[q, 1]
         i = rawBlob[q, 0]
         j = rawBlob[q, 1]
+        qx = int(np.floor(rawX[q, 0] * inv_cell))
+        qy = int(np.floor(rawX[q, 1] * inv_cell))
+        qz = int(np.floor(rawX[q, 2] * inv_cell))
         best = -1
         bestd = 1e300
-        for k in range(ncl):
-            dx = rawX[q, 0] - cCtr[k, 0]
-            dy = rawX[q, 1] - cCtr[k, 1]
-            dz = rawX[q, 2] - cCtr[k, 2]
-            d = np.sqrt(dx * dx + dy * dy + dz * dz)
-            tol = merge_factor * max(rawS[q], cS[k] / cN[k])
-            tol = min(max(tol, min_merge), max_merge)
-            if d < tol and d < bestd:
-                ba = cBlob[k, a]
-                bb = cBlob[k, b]
-                if (ba == -1 or ba == i) and (bb == -1 or bb == j):
-                    best = k
-                    bestd = d
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                for oz in range(-1, 2):
+                    h = ((qx + ox) * 73856093) ^ ((qy + oy) * 19349663) ^ ((qz + oz) * 83492791)
+                    k = head[h & mask]
+                    while k >= 0:
+                        dx = rawX[q, 0] - cCtr[k, 0]
+                        dy = rawX[q, 1] - cCtr[k, 1]
+                        dz = rawX[q, 2] - cCtr[k, 2]
+                        d = np.sqrt(dx * dx + dy * dy + dz * dz)
+                        tol = merge_factor * max(rawS[q], cS[k] / cN[k])
+                        tol = min(max(tol, min_merge), max_merge)
+                        if d < tol and d < bestd:
+                            ba = cBlob[k, a]
+                            bb = cBlob[k, b]
+                            if (ba == -1 or ba == i) and (bb == -1 or bb == j):
+                                best = k
+                                bestd = d
+                        k = nxt[k]
         if best < 0:
             best = ncl
             ncl += 1
+            h = (qx * 73856093) ^ (qy * 19349663) ^ (qz * 83492791)
+            nxt[best] = head[h & mask]
+            head[h & mask] = best
         for r in range(3):
             cSum[best, r] += rawX[q, r]
         cN[best] += 1.0
