@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 JobStatus = Literal["queued", "running", "succeeded", "failed"]
 
 # A coordinate a body of markers can have, in mm: large enough for any capture volume, small enough that
-# squares of differences stay finite.
-Coord = Field(ge=-1e7, le=1e7)
-Point3 = tuple[float, float, float]
+# squares of differences stay finite. Pixels likewise.
+Coord = Annotated[float, Field(ge=-1e7, le=1e7, allow_inf_nan=False)]
+Pixel = Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
+Point3 = tuple[Coord, Coord, Coord]
 
 
 class JobOut(BaseModel):
@@ -40,7 +41,7 @@ class TrialOut(BaseModel):
 
 class Frame3D(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    points: list[tuple[float, float, float]] = Field(
+    points: list[Point3] = Field(
         description="candidates of one frame: (m, 3) x, y, z in mm, in the capture's own axes", max_length=256
     )
 
@@ -70,7 +71,7 @@ class LabelResponse(BaseModel):
 
 class Frame2D(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    cameras: dict[str, list[tuple[float, float]]] = Field(
+    cameras: dict[str, list[tuple[Pixel, Pixel]]] = Field(
         description="camera name -> (k, 2) centroids in pixels seen by that camera in this frame"
     )
 
