@@ -15,7 +15,7 @@ from fastapi.testclient import TestClient
 from services.api import create_app
 from services.api.config import ApiSettings
 from services.api.report import build_report, render_html, render_plots
-from services.api.uploads import c3d_header_counts, sniff_kind
+from services.api.uploads import c3d_header_counts, sniff_kind, trc_header_counts
 
 PROBLEM = "application/problem+json"
 
@@ -69,6 +69,15 @@ def test_c3d_header_counts_both_byte_orders():
     assert c3d_header_counts(c3d_head(39, 1, 300)) == (39, 300)
     assert c3d_header_counts(c3d_head(39, 1, 300, processor=86)) == (39, 300)
     assert c3d_header_counts(b"\x02\x50") is None
+
+
+def test_trc_header_counts():
+    head = (
+        b"PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n"
+        b"100.0\t100.0\t240\t51\tmm\nFrame#\tTime\n"
+    )
+    assert trc_header_counts(head) == (51, 240)
+    assert trc_header_counts(b"PathFileType\t4\n") is None
 
 
 def test_framework_errors_are_problems(client):

@@ -342,9 +342,12 @@ class Backend:
         for t, frame in enumerate(frames):
             unknown = sorted(set(frame) - set(names))
             if unknown:
-                raise ApiProblem(422, "unknown-camera",
-                                 f"frame {t} names cameras the calibration lacks: {', '.join(unknown)} "
-                                 f"(calibration has {', '.join(names)})")
+                raise ApiProblem(
+                    422,
+                    "unknown-camera",
+                    f"frame {t} names cameras the calibration lacks: {', '.join(unknown)} "
+                    f"(calibration has {', '.join(names)})",
+                )
             rows.append([np.asarray(frame.get(c, []), dtype=np.float64).reshape(-1, 2) for c in names])
         return [np.asarray(cloud) for cloud in cameras.reconstruct(rows, group)]
 

@@ -72,6 +72,26 @@ def c3d_header_counts(head: bytes) -> tuple[int, int] | None:
     return n_points, frames
 
 
+def trc_header_counts(head: bytes) -> tuple[int, int] | None:
+    """(markers, frames) from a TRC header (line 2 names the fields, line 3 holds them), or None."""
+    lines = head.decode("utf-8", "replace").splitlines()
+    if len(lines) < 3:
+        return None
+    names = [n.strip().lower() for n in lines[1].split("\t")]
+    values = [v.strip() for v in lines[2].split("\t")]
+    try:
+        markers = int(float(values[names.index("nummarkers")]))
+        frames = int(float(values[names.index("numframes")]))
+    except (ValueError, IndexError):
+        return None
+    return markers, frames
+
+
+def header_counts(kind: str, head: bytes) -> tuple[int, int] | None:
+    """(points per frame, frames) a trial file declares in its header, for limits checked before queuing."""
+    return c3d_header_counts(head) if kind == "c3d" else trc_header_counts(head)
+
+
 class _UploadWriter:
     def __init__(self, upload_dir: Path, max_bytes: int) -> None:
         self.upload_dir = upload_dir

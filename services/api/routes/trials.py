@@ -13,7 +13,7 @@ from .. import report as report_mod
 from ..deps import BackendDep, KeyDep, SettingsDep
 from ..problems import PROBLEM_RESPONSES, ApiProblem
 from ..schemas import JobOut, TrialOut
-from ..uploads import c3d_header_counts, receive_trial_upload
+from ..uploads import header_counts, receive_trial_upload
 
 router = APIRouter(prefix="/v1/trials", tags=["trials"])
 
@@ -70,25 +70,24 @@ async def upload_trial(
                 "'motion' must be 1-64 lower-case letters, digits, '_', '.' or '-', starting with a letter",
             )
         version = upload.fields.get("model_version") or None
-        if upload.kind == "c3d":
-            with open(upload.path, "rb") as fh:
-                counts = c3d_header_counts(fh.read(1024))
-            if counts is not None:
-                n_points, n_frames = counts
-                if n_points > settings.max_points_per_frame:
-                    raise ApiProblem(
-                        422,
-                        "too-many-points",
-                        f"the C3D header declares {n_points} points per frame; the limit is "
-                        f"{settings.max_points_per_frame}",
-                    )
-                if n_frames > settings.max_frames_per_trial:
-                    raise ApiProblem(
-                        422,
-                        "too-many-frames",
-                        f"the C3D header declares {n_frames} frames; the limit is "
-                        f"{settings.max_frames_per_trial}; split the trial",
-                    )
+        with open(upload.path, "rb") as fh:
+            counts = header_counts(upload.kind, fh.read(4096))
+        if counts is not None:
+            n_points, n_frames = counts
+            if n_points > settings.max_points_per_frame:
+                raise ApiProblem(
+                    422,
+                    "too-many-points",
+                    f"the file declares {n_points} points per frame; the limit is "
+                    f"{settings.max_points_per_frame}",
+                )
+            if n_frames > settings.max_frames_per_trial:
+                raise ApiProblem(
+                    422,
+                    "too-many-frames",
+                    f"the file declares {n_frames} frames; the limit is "
+                    f"{settings.max_frames_per_trial}; split the trial",
+                )
         job = await run_in_threadpool(backend.submit_trial, upload, motion, version)
     finally:
         upload.path.unlink(missing_ok=True)
