@@ -37,3 +37,7 @@ class LockHeldError(StoreError):
 
 class InvalidNameError(StoreError, ValueError):
     """A motion or alias name outside the allowed alphabet."""
+
+
+class JobBusyError(StoreError):
+    """The job is running on another worker that is still alive (its heartbeat is fresh)."""

@@ -11,14 +11,14 @@ from __future__ import annotations
 import pickle
 import uuid
 from dataclasses import asdict, dataclass
-from datetime import datetime
+from datetime import datetime, timedelta
 from typing import Any
 
 import sqlalchemy as sa
 from sqlalchemy.engine import Connection, Engine
 
 from .db import as_utc, run_with_retry, utcnow
-from .errors import NotFoundError
+from .errors import JobBusyError, NotFoundError
 from .schema import job_checkpoints, jobs
 
 QUEUED, RUNNING, SUCCEEDED, FAILED = "queued", "running", "succeeded", "failed"
@@ -42,6 +42,7 @@ class Job:
     finished: datetime | None
     attempts: int
     worker: str | None = None
+    heartbeat: datetime | None = None
 
     @property
     def done(self) -> bool:
@@ -70,6 +71,7 @@ def _job(row) -> Job:
         finished=as_utc(row.finished),
         attempts=row.attempts,
         worker=row.worker,
+        heartbeat=as_utc(row.heartbeat),
     )
 
 
@@ -94,7 +96,8 @@ class JobRepository:
                         message="queued",
                         motion=motion,
                         params=params or {},
-                        created=utcnow(),
+                        created=(now := utcnow()),
+                        heartbeat=now,
                         attempts=0,
                     )
                 )
@@ -124,35 +127,83 @@ class JobRepository:
         with self.engine.connect() as conn:
             return [_job(r) for r in conn.execute(q)]
 
-    def start(self, job_id: str, worker: str | None = None) -> Job | None:
-        """Mark the job running and count the delivery; ``None`` when it already finished (do no work)."""
+    def start(self, job_id: str, worker: str | None = None, stale_after: float | None = None) -> Job | None:
+        """Mark the job running and count the delivery; ``None`` when it already finished (do no work).
+
+        With ``stale_after``, a job already running is taken over only when it has been silent that long
+        (its worker died); otherwise JobBusyError: a live worker has it, and a duplicate message must not
+        run it alongside."""
 
         def work(conn: Connection) -> bool:
             now = utcnow()
+            claimable = jobs.c.status == QUEUED
+            if stale_after is None:
+                claimable = jobs.c.status.in_((QUEUED, RUNNING))
+            else:
+                last = sa.func.coalesce(jobs.c.heartbeat, jobs.c.started, jobs.c.created)
+                cutoff = now - timedelta(seconds=stale_after)
+                claimable = sa.or_(claimable, sa.and_(jobs.c.status == RUNNING, last < cutoff))
             res = conn.execute(
                 jobs.update()
-                .where(jobs.c.id == job_id, jobs.c.status.in_((QUEUED, RUNNING)))
+                .where(jobs.c.id == job_id, claimable)
                 .values(
                     status=RUNNING,
                     attempts=jobs.c.attempts + 1,
                     started=sa.func.coalesce(jobs.c.started, now),
                     message="running",
                     worker=worker,
+                    heartbeat=now,
                 )
             )
             return res.rowcount == 1
 
         if run_with_retry(self.engine, work):
             return self.get(job_id)
-        self.get(job_id)  # NotFoundError for an unknown id
+        job = self.get(job_id)  # NotFoundError for an unknown id
+        if job.status == RUNNING:
+            raise JobBusyError(f"job {job_id} is running on {job.worker or 'another worker'}")
         return None
 
     def update_progress(self, job_id: str, progress: float, message: str | None = None) -> None:
-        values: dict[str, Any] = {"progress": max(0.0, min(1.0, float(progress)))}
+        values: dict[str, Any] = {"progress": max(0.0, min(1.0, float(progress))), "heartbeat": utcnow()}
         if message is not None:
             values["message"] = message[:2000]
         with self.engine.begin() as conn:
             conn.execute(jobs.update().where(jobs.c.id == job_id, jobs.c.status == RUNNING).values(**values))
+
+    def touch(self, job_id: str) -> None:
+        """A sign of life from the worker running the job (a heartbeat thread calls this)."""
+        with self.engine.begin() as conn:
+            conn.execute(
+                jobs.update().where(jobs.c.id == job_id, jobs.c.status == RUNNING).values(heartbeat=utcnow())
+            )
+
+    def claim_stale(self, older_than: float, limit: int = 100) -> list[Job]:
+        """Unfinished jobs with no sign of life for ``older_than`` seconds: their message or their worker was
+        lost. Each is claimed (its heartbeat bumped) so that only one sweeper sends it again per period."""
+        cutoff = utcnow() - timedelta(seconds=older_than)
+        last = sa.func.coalesce(jobs.c.heartbeat, jobs.c.started, jobs.c.created)
+        with self.engine.connect() as conn:
+            ids = (
+                conn.execute(
+                    sa.select(jobs.c.id)
+                    .where(jobs.c.status.in_((QUEUED, RUNNING)), last < cutoff)
+                    .limit(limit)
+                )
+                .scalars()
+                .all()
+            )
+        claimed = []
+        for jid in ids:
+            with self.engine.begin() as conn:
+                res = conn.execute(
+                    jobs.update()
+                    .where(jobs.c.id == jid, jobs.c.status.in_((QUEUED, RUNNING)), last < cutoff)
+                    .values(heartbeat=utcnow())
+                )
+            if res.rowcount == 1:
+                claimed.append(self.get(jid))
+        return claimed
 
     def succeed(self, job_id: str, result: dict | None = None, conn: Connection | None = None) -> bool:
         """Record success once; False when the job had already finished. Pass ``conn`` to commit the
@@ -181,7 +232,7 @@ class JobRepository:
             conn.execute(
                 jobs.update()
                 .where(jobs.c.id == job_id, jobs.c.status == RUNNING)
-                .values(status=QUEUED, message=message)
+                .values(status=QUEUED, message=message, heartbeat=utcnow())
             )
 
     # -- checkpoints of resumable jobs ------------------------------------------------------------

@@ -108,7 +108,9 @@ jobs = sa.Table(
     sa.Column("finished", sa.DateTime(timezone=True), nullable=True),
     sa.Column("attempts", sa.Integer, nullable=False, server_default="0"),
     sa.Column("worker", sa.String(255), nullable=True),
+    sa.Column("heartbeat", sa.DateTime(timezone=True), nullable=True),  # migration 0002
     sa.CheckConstraint("status IN ('queued', 'running', 'succeeded', 'failed')", name="status"),
+    sa.Index("ix_jobs_status_heartbeat", "status", "heartbeat"),
 )
 
 # One row per long job that can resume: the state after its last completed step (a GA generation).

@@ -48,6 +48,11 @@ class Settings(BaseSettings):
     )
     broker_restore_interval: float = Field(10.0, description="seconds between sweeps for lost messages")
     task_max_retries: int = 3
+    job_heartbeat_interval: float = Field(30.0, description="seconds between a running job's heartbeats")
+    job_stale_after: float = Field(
+        300.0, description="a job silent this long lost its worker or message: it may be run again"
+    )
+    recover_interval: float = Field(60.0, description="seconds between sweeps for lost jobs (beat)")
 
     # -- scheduled retraining ---------------------------------------------------------------------
     retrain_motions: list[str] = Field(default_factory=lambda: ["gait"])

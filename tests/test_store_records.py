@@ -140,3 +140,55 @@ def test_locks_exclusive_and_expiring(store):
     assert store.locks.holder("retrain:gait") is None
     stale = store.locks.acquire("retrain:squat", ttl=-1)  # a holder that crashed long ago
     assert stale and store.locks.acquire("retrain:squat", ttl=60) not in (None, stale)
+
+
+def test_stale_jobs_are_claimed_once(store):
+    fresh = store.jobs.create("label_trial", {})
+    lost = store.jobs.create("label_trial", {})
+    store.jobs.start(lost.id)
+    done = store.jobs.create("label_trial", {})
+    store.jobs.start(done.id)
+    store.jobs.succeed(done.id, {})
+    from models_store.schema import jobs
+
+    old = lost.created.replace(year=lost.created.year - 1)
+    with store.engine.begin() as conn:
+        conn.execute(jobs.update().where(jobs.c.id.in_([lost.id, done.id])).values(heartbeat=old))
+    assert [j.id for j in store.jobs.claim_stale(older_than=60)] == [lost.id]
+    assert store.jobs.claim_stale(older_than=60) == []  # claimed: not sent twice in one period
+    assert store.jobs.get(fresh.id).heartbeat is not None
+
+
+def test_upgrade_from_the_first_revision_keeps_jobs(tmp_path):
+    from alembic import command
+
+    from models_store.db import alembic_config, create_engine, current_revision, head_revision, migrate
+
+    engine = create_engine(f"sqlite:///{tmp_path / 'old.db'}")
+    with engine.begin() as conn:
+        command.upgrade(alembic_config(conn), "0001")
+        conn.exec_driver_sql(
+            "INSERT INTO jobs (id, kind, status, params, created, attempts) "
+            "VALUES ('11111111-1111-1111-1111-111111111111', 'train', 'queued', '{}', "
+            "'2025-01-01 00:00:00', 0)"
+        )
+    assert current_revision(engine) == "0001"
+    migrate(engine)
+    assert current_revision(engine) == head_revision() != "0001"
+    store = open_store(str(engine.url), install_default=False)
+    job = store.jobs.get("11111111-1111-1111-1111-111111111111")
+    assert job.status == "queued" and job.heartbeat == job.created
+
+
+def test_a_live_running_job_is_not_taken_over(store):
+    from models_store import JobBusyError
+    from models_store.schema import jobs
+
+    job = store.jobs.create("label_trial", {})
+    store.jobs.start(job.id, worker="a", stale_after=60)
+    with pytest.raises(JobBusyError, match="running on a"):
+        store.jobs.start(job.id, worker="b", stale_after=60)  # a duplicate message while "a" is alive
+    with store.engine.begin() as conn:  # "a" died: its heartbeat stops
+        conn.execute(jobs.update().values(heartbeat=job.created.replace(year=job.created.year - 1)))
+    taken = store.jobs.start(job.id, worker="b", stale_after=60)
+    assert (taken.worker, taken.attempts) == ("b", 2)

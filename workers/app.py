@@ -18,7 +18,7 @@ from kombu import Queue
 
 from models_store.settings import Settings
 
-TASK_MODULES = ("workers.label", "workers.train", "workers.mine", "workers.retrain")
+TASK_MODULES = ("workers.label", "workers.train", "workers.mine", "workers.retrain", "workers.recovery")
 
 # task name → which queue (by role) it goes to
 ROUTES = {
@@ -29,6 +29,7 @@ ROUTES = {
     "mocaplabel.mine": "train",
     "mocaplabel.evaluate": "train",
     "mocaplabel.retrain": "train",
+    "mocaplabel.recover_jobs": "label",
 }
 
 
@@ -77,8 +78,16 @@ def create_app(settings: Settings | None = None) -> Celery:
 
 
 def retrain_schedule(settings: Settings) -> dict:
-    """One beat entry per motion type: retrain it from its verified trials every ``retrain_interval``."""
-    return {
+    """One beat entry per motion type: retrain it from its verified trials every ``retrain_interval``;
+    and the sweep that sends lost jobs again."""
+    schedule = {
+        "recover-jobs": {
+            "task": "mocaplabel.recover_jobs",
+            "schedule": settings.recover_interval,
+            "options": {"queue": settings.label_queue, "expires": settings.recover_interval},
+        }
+    }
+    return schedule | {
         f"retrain-{motion}": {
             "task": "mocaplabel.retrain",
             "schedule": settings.retrain_interval,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,7 +32,7 @@ from celery.exceptions import Retry, SoftTimeLimitExceeded
 from sqlalchemy.engine import Connection
 
 from mocaplabel.errors import MocapError
-from models_store import Job, Store, open_store
+from models_store import Job, JobBusyError, Store, open_store
 from models_store.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -101,9 +102,40 @@ def worker_name(task: Task) -> str:
     return f"{task.request.hostname or socket.gethostname()}:{os.getpid()}"
 
 
+class Heartbeat:
+    """A daemon thread touching the job's heartbeat while the job runs, so sweepers and redeliveries can
+    tell a live job from one whose worker died."""
+
+    def __init__(self, store: Store, job_id: str, interval: float) -> None:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(store, job_id, interval), daemon=True)
+
+    def _run(self, store: Store, job_id: str, interval: float) -> None:
+        while not self._stop.wait(interval):
+            try:
+                store.jobs.touch(job_id)
+            except Exception:  # a missed beat only makes the job look older
+                log.warning("heartbeat of job %s failed", job_id, exc_info=True)
+
+    def __enter__(self) -> Heartbeat:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+
+
 def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict:
     store = get_store()
-    job = store.jobs.start(job_id, worker=worker_name(task))
+    s = _settings()
+    try:
+        job = store.jobs.start(job_id, worker=worker_name(task), stale_after=s.job_stale_after)
+    except JobBusyError as exc:
+        # A duplicate message while a live worker runs the job: look again once the job would have
+        # gone stale, so the job still runs if that worker dies without its message coming back.
+        log.info("%s; checking again in %.0f s", exc, s.job_stale_after)
+        task.apply_async(args=(job_id,), task_id=job_id, countdown=s.job_stale_after)
+        return {"status": "running elsewhere"}
     if job is None:
         done = store.jobs.get(job_id)
         log.info("job %s already %s; acknowledging the redelivered message", job_id, done.status)
@@ -112,9 +144,10 @@ def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict
     if job.attempts > MAX_DELIVERIES:
         return _fail(ctx, f"the worker running this job was lost {job.attempts - 1} times; giving up")
     try:
-        result = body(ctx)
-        if ctx._done is None:
-            ctx.succeed(result)
+        with Heartbeat(store, job_id, s.job_heartbeat_interval):
+            result = body(ctx)
+            if ctx._done is None:
+                ctx.succeed(result)
         return ctx._done if ctx._done is not None else result
     except Retry:
         raise

@@ -17,7 +17,7 @@ import numpy as np
 from mocaplabel.errors import TrialFormatError
 
 from .app import app
-from .jobs import JobContext, _settings, get_store, run_job
+from .jobs import JobContext, _settings, run_job
 
 _SUFFIXES = {".c3d", ".trc"}
 _models: OrderedDict[tuple[str, int, str], object] = OrderedDict()
@@ -109,15 +109,34 @@ def label_trial(self, job_id: str) -> dict:
     return run_job(self, job_id, _label_trial)
 
 
+def label_cloud(model, cloud: np.ndarray) -> dict:
+    """One frame's labelling as JSON: the marker of each candidate (None: ghost) and per-marker confidence."""
+    fl = model.label(cloud)
+    names = list(model.markers)
+    per_candidate = fl.marker_of_candidates(len(cloud))
+    return {
+        "candidates": np.round(cloud, 3).tolist(),
+        "labels": [names[m] if m >= 0 else None for m in per_candidate],
+        "confidence": {n: float(c) for n, c in zip(names, fl.confidence, strict=True)},
+        "occluded": [n for n, a in zip(names, fl.assignment, strict=True) if a < 0],
+    }
+
+
 def _label_frames_2d(ctx: JobContext) -> dict:
-    """params: ``motion``, optional ``model_version``, ``calibration`` (dict), ``frames`` (list of per-camera
-    centroid lists). Result: per frame the reconstructed candidates and their labelling."""
+    """params: ``motion``, optional ``model_version``, ``calibration`` (``cameras.group_to_dict``) and
+    ``frames2d`` (``cameras.frames2d_to_dict``). Result: per frame the reconstructed candidates (mm) and
+    their labelling (thesis chapter 3, then chapter 4)."""
     from mocaplabel import cameras
 
-    store = get_store()
-    motion = ctx.params["motion"]
-    mv, model = cached_model(store, motion, ctx.params.get("model_version") or "production")
-    out = cameras.label_frames_2d(ctx.params["calibration"], ctx.params["frames"], model)
+    motion = ctx.params.get("motion") or ctx.job.motion
+    mv, model = cached_model(ctx.store, motion, ctx.params.get("model_version") or "production")
+    group = cameras.group_from_dict(ctx.params["calibration"])
+    frames = cameras.frames2d_from_dict(ctx.params["frames2d"])
+    rec = cameras.reconstruct(frames, group)
+    out = []
+    for t in range(len(rec)):
+        out.append(label_cloud(model, np.asarray(rec[t], dtype=np.float64).reshape(-1, 3)))
+        ctx.progress((t + 1) / max(1, len(rec)))
     return {"motion": motion, "model_version": mv.version, "frames": out}
 
 
