@@ -212,6 +212,7 @@ class Backend:
                     params=params,
                     created=now,
                     attempts=0,
+                    heartbeat=now,
                 )
             )
         self._enqueue("label_trial", job_id)
@@ -221,23 +222,9 @@ class Backend:
         with self.engine.connect() as conn:
             if not self.motion_exists(conn, motion):
                 raise self._unknown_motion(motion)
-        job_id = str(uuid.uuid4())
-        with self.engine.begin() as conn:
-            conn.execute(
-                jobs.insert().values(
-                    id=job_id,
-                    kind=kind,
-                    status="queued",
-                    progress=0.0,
-                    message="",
-                    motion=motion,
-                    params={"motion": motion, **params},
-                    created=store_db.utcnow(),
-                    attempts=0,
-                )
-            )
-        self._enqueue(kind, job_id)
-        return self.job(job_id)
+        job = self.store.jobs.create(kind, {"motion": motion, **params}, motion=motion)
+        self._enqueue(kind, job.id)
+        return self.job(job.id)
 
     def verify(self, trial_id: str, corrected: bytes | None) -> dict:
         trial = self.trial(trial_id)
