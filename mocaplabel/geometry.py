@@ -1,0 +1,138 @@
+"""Geometric functions of thesis Table 4.1, for one point set (numba) and vectorised over frames (numpy).
+
+All inputs are in the *canonical frame*: the file's axes cyclically permuted so the vertical axis is the
+last one (index 2). A cyclic permutation keeps handedness, so the sign of g9 (a cross product) survives.
+
+=====  ======  =====================================================  ===========
+kind   points  value                                                  scale-free
+=====  ======  =====================================================  ===========
+g1     A B C   angle at A between AB and AC (rad)                     yes
+g2     A B     |AB| (mm)                                              no
+g3     A B C D 2(|AB|-|CD|)/(|AB|+|CD|)                               yes
+g4     A B     A_z - B_z, height difference (mm)                      no
+g5     A B C   |AB| / |AC|                                            yes
+g6     A B C D angle between AB and CD (rad)                          yes
+g7     A B     angle between AB and the vertical (rad)                yes
+g8     A B C   triangle area 1/2 |AB x AC| (mm^2)                     no
+g9     A B C   vertical component of AB x AC (mm^2)                   no
+=====  ======  =====================================================  ===========
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+N_POINTS = np.array([0, 3, 2, 4, 2, 3, 4, 2, 3, 3], dtype=np.int64)  # by kind 1..9
+SCALE_FREE = np.array([False, True, False, True, False, True, True, True, False, False])
+KIND_NAMES = ("", "Angle", "Dist", "SegRatio", "HeightDiff", "DistRatio", "SegAngle", "VertAngle",
+              "TriArea", "TriNormalZ")
+
+
+def to_canonical(points: np.ndarray, vertical_axis: int) -> np.ndarray:
+    """Cyclically permute the last axis so that ``vertical_axis`` becomes index 2."""
+    shift = (vertical_axis + 1) % 3
+    order = [(shift + k) % 3 for k in range(3)]
+    return points[..., order]
+
+
+def from_canonical(points: np.ndarray, vertical_axis: int) -> np.ndarray:
+    """Inverse of :func:`to_canonical`."""
+    shift = (vertical_axis + 1) % 3
+    order = [(shift + k) % 3 for k in range(3)]
+    inv = np.argsort(order)
+    return points[..., inv]
+
+
+def _angle(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    nu = np.linalg.norm(u, axis=-1)
+    nv = np.linalg.norm(v, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.einsum("...k,...k->...", u, v) / (nu * nv)
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def feature_values(kind: int, pts: tuple[np.ndarray, ...]) -> np.ndarray:
+    """Vectorised g_kind over any leading shape; ``pts`` holds the A, B, (C, D) arrays (..., 3)."""
+    a = pts[0]
+    if kind == 1:
+        return _angle(pts[1] - a, pts[2] - a)
+    if kind == 2:
+        return np.linalg.norm(pts[1] - a, axis=-1)
+    if kind == 3:
+        ab = np.linalg.norm(pts[1] - a, axis=-1)
+        cd = np.linalg.norm(pts[3] - pts[2], axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return 2.0 * (ab - cd) / (ab + cd)
+    if kind == 4:
+        return a[..., 2] - pts[1][..., 2]
+    if kind == 5:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.linalg.norm(pts[1] - a, axis=-1) / np.linalg.norm(pts[2] - a, axis=-1)
+    if kind == 6:
+        return _angle(pts[1] - a, pts[3] - pts[2])
+    if kind == 7:
+        d = pts[1] - a
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.arccos(np.clip(d[..., 2] / np.linalg.norm(d, axis=-1), -1.0, 1.0))
+    if kind == 8:
+        return 0.5 * np.linalg.norm(np.cross(pts[1] - a, pts[2] - a), axis=-1)
+    if kind == 9:
+        return np.cross(pts[1] - a, pts[2] - a)[..., 2]
+    raise ValueError(f"unknown geometric function g{kind}")
+
+
+@njit(cache=True, inline="always")
+def _norm3(x: float, y: float, z: float) -> float:
+    return (x * x + y * y + z * z) ** 0.5
+
+
+@njit(cache=True)
+def feature_value(kind: int, cloud: np.ndarray, ia: int, ib: int, ic: int, id_: int) -> float:
+    """g_kind on candidates ia..id_ of one canonical cloud (m, 3); the solver's inner loop."""
+    ax = cloud[ia, 0]
+    ay = cloud[ia, 1]
+    az = cloud[ia, 2]
+    ux = cloud[ib, 0] - ax
+    uy = cloud[ib, 1] - ay
+    uz = cloud[ib, 2] - az
+    if kind == 2:
+        return _norm3(ux, uy, uz)
+    if kind == 4:
+        return -uz
+    if kind == 7:
+        n = _norm3(ux, uy, uz)
+        c = uz / n if n > 0 else 1.0
+        c = min(1.0, max(-1.0, c))
+        return np.arccos(c)
+    if kind == 1 or kind == 5 or kind == 8 or kind == 9:
+        vx = cloud[ic, 0] - ax
+        vy = cloud[ic, 1] - ay
+        vz = cloud[ic, 2] - az
+        if kind == 5:
+            nv = _norm3(vx, vy, vz)
+            return _norm3(ux, uy, uz) / nv if nv > 0 else np.inf
+        if kind == 1:
+            n = _norm3(ux, uy, uz) * _norm3(vx, vy, vz)
+            c = (ux * vx + uy * vy + uz * vz) / n if n > 0 else 1.0
+            c = min(1.0, max(-1.0, c))
+            return np.arccos(c)
+        cz = ux * vy - uy * vx
+        if kind == 9:
+            return cz
+        cx = uy * vz - uz * vy
+        cy = uz * vx - ux * vz
+        return 0.5 * _norm3(cx, cy, cz)
+    # kinds 3 and 6 use segment CD
+    wx = cloud[id_, 0] - cloud[ic, 0]
+    wy = cloud[id_, 1] - cloud[ic, 1]
+    wz = cloud[id_, 2] - cloud[ic, 2]
+    nu = _norm3(ux, uy, uz)
+    nw = _norm3(wx, wy, wz)
+    if kind == 3:
+        s = nu + nw
+        return 2.0 * (nu - nw) / s if s > 0 else 0.0
+    n = nu * nw
+    c = (ux * wx + uy * wy + uz * wz) / n if n > 0 else 1.0
+    c = min(1.0, max(-1.0, c))
+    return np.arccos(c)

@@ -1,0 +1,157 @@
+"""Model files: a versioned, documented JSON format with a checksum. No pickles.
+
+Layout (``format: mocaplabel-model``, ``version: 1``)::
+
+    {
+      "format": "mocaplabel-model",
+      "version": 1,
+      "sha256": "<hex sha256 of the canonical JSON of payload>",
+      "payload": {
+        "motion": "gait",
+        "marker_model": {... marker-model document ...},
+        "decide_ratio": 0.1, "min_votes": 1,
+        "meta": {"code_version": ..., "created": ..., "training": {...}},
+        "solvers": [                       # solvers[0] is the full solver
+          {"markers": [model indices], "n_model": 15,
+           "kinds": [..], "idx": [[a, b, c, d], ..],   # Table 4.1 function and marker indices
+           "lo": [..], "hi": [..],                      # open acceptance interval per weak classifier
+           "gains": [..], "mean": [..], "std": [..],    # selection gain; training mean/std (scoring)
+           "hit_rates": [per model marker, null off the subset]}
+        ]
+      }
+    }
+
+Canonical JSON = ``json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False)``;
+floats round-trip exactly. A file whose checksum does not match is refused, never half-loaded.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MarkerModelError, ModelFormatError
+from .markers import MarkerModel
+from .model import LabellingModel
+from .solver import Solver
+
+FORMAT = "mocaplabel-model"
+VERSION = 1
+
+
+def _canonical(payload: dict) -> bytes:
+    return json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _nan_to_none(a: np.ndarray) -> list:
+    return [None if not np.isfinite(x) else float(x) for x in a]
+
+
+def to_payload(model: LabellingModel) -> dict:
+    solvers = []
+    for solver, rates in zip(model.solvers, model.hit_rates, strict=True):
+        solvers.append({
+            "markers": [int(x) for x in solver.markers_],
+            "n_model": int(solver.n_model_),
+            "kinds": [int(x) for x in solver.kinds_],
+            "idx": [[int(v) for v in row] for row in solver.idx_],
+            "lo": [float(x) for x in solver.lo_],
+            "hi": [float(x) for x in solver.hi_],
+            "gains": [float(x) for x in solver.gains_],
+            "mean": [float(x) for x in solver.mean_],
+            "std": [float(x) for x in solver.std_],
+            "hit_rates": _nan_to_none(np.asarray(rates, dtype=float)),
+        })
+    return {
+        "motion": model.motion,
+        "marker_model": model.marker_model.to_dict(),
+        "decide_ratio": float(model.decide_ratio),
+        "min_votes": int(model.min_votes),
+        "meta": model.meta,
+        "solvers": solvers,
+    }
+
+
+def dumps(model: LabellingModel) -> bytes:
+    payload = to_payload(model)
+    body = _canonical(payload)
+    digest = hashlib.sha256(body).hexdigest()
+    doc = {"format": FORMAT, "version": VERSION, "sha256": digest, "payload": payload}
+    return json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _solver_from(d: dict) -> tuple[Solver, np.ndarray]:
+    s = Solver(markers=list(d["markers"]))
+    s.markers_ = np.array(d["markers"], dtype=np.int64)
+    s.n_model_ = int(d["n_model"])
+    idx = np.array(d["idx"], dtype=np.int64).reshape(-1, 4)
+    s.set_fitted(np.array(d["kinds"], dtype=np.int64), idx, np.array(d["lo"], dtype=float),
+                 np.array(d["hi"], dtype=float), np.array(d["gains"], dtype=float),
+                 np.array(d["mean"], dtype=float), np.array(d["std"], dtype=float))
+    rates = np.array([np.nan if x is None else x for x in d["hit_rates"]], dtype=float)
+    return s, rates
+
+
+def loads(data: bytes) -> LabellingModel:
+    """Parse and verify a model; raises ModelFormatError with one readable line."""
+    try:
+        doc = json.loads(data)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelFormatError(f"model file is not valid JSON ({exc.__class__.__name__})") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise ModelFormatError(f"not a mocaplabel model (expected format {FORMAT!r})")
+    if doc.get("version") != VERSION:
+        raise ModelFormatError(
+            f"model format version {doc.get('version')!r} is not supported (this is {VERSION})"
+        )
+    payload = doc.get("payload")
+    if not isinstance(payload, dict):
+        raise ModelFormatError("model file has no payload")
+    if hashlib.sha256(_canonical(payload)).hexdigest() != doc.get("sha256"):
+        raise ModelFormatError("model checksum mismatch: the file is corrupted or was edited")
+    try:
+        marker_model = MarkerModel.from_dict(payload["marker_model"])
+        pairs = [_solver_from(d) for d in payload["solvers"]]
+        if not pairs:
+            raise ModelFormatError("model has no solver")
+        return LabellingModel(
+            marker_model=marker_model,
+            solvers=[p[0] for p in pairs],
+            hit_rates=[p[1] for p in pairs],
+            motion=str(payload["motion"]),
+            decide_ratio=float(payload.get("decide_ratio", 0.1)),
+            min_votes=int(payload.get("min_votes", 1)),
+            meta=dict(payload.get("meta", {})),
+        )
+    except (KeyError, TypeError, ValueError, MarkerModelError) as exc:
+        raise ModelFormatError(f"model payload is malformed: {exc}") from None
+
+
+def save(model: LabellingModel, path: str | Path) -> None:
+    """Write atomically: a crash mid-write never leaves a half model at ``path``."""
+    path = Path(path)
+    data = dumps(model)
+    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=".tmp-", suffix=".model")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load(path: str | Path) -> LabellingModel:
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ModelFormatError(f"cannot read model {path}: {exc.strerror}") from None
+    return loads(data)

@@ -1,0 +1,272 @@
+"""Solver = strong classifier + tree search over a set of markers (thesis §4.4-4.5.1).
+
+``Solver(markers=...)`` follows scikit-learn's contract: parameters in ``__init__``, learning in
+``fit(frames, groups)``, fitted state in attributes ending in ``_``. A solver over all markers of the
+model is the full solver; over a subset it is a partial solver.
+
+Training (``fit``):
+1. pool of features over the solver's markers, intervals with leave-one-subject-out margins;
+2. greedy boosted selection (§4.4.1) against wrong labellings made by permuting labels (severity 2..n)
+   until ``target_accuracy`` of them is rejected;
+3. hard-negative mining: run the search on shuffled training clouds with ghosts, take every wrong
+   labelling it accepts as a negative, select classifiers until all are rejected, repeat until the
+   search finds none. Random permutations alone leave most wrong labellings a search meets accepted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .corruption import corrupt, permuted_negatives
+from .pool import ALL_KINDS, FeaturePool, build_pool, evaluate_pool
+from .search import search, search_many
+from .weak import fit_intervals, loso_rejection
+
+Progress = Callable[[float, str], None]
+
+
+@dataclass(frozen=True, eq=False)
+class SolveResult:
+    """solutions (k, n_markers) candidate indices in the solver's marker order; nodes; status bits."""
+
+    solutions: np.ndarray
+    nodes: int
+    status: int
+
+
+def marker_order(n_model: int, markers: np.ndarray, idx_sets: list[set[int]]) -> np.ndarray:
+    """Order markers so classifiers complete as early as possible (earlier-selected ones count more)."""
+    weights = [1.0 / (1.0 + 0.02 * j) for j in range(len(idx_sets))]
+    order: list[int] = []
+    chosen: set[int] = set()
+    remaining = [int(m) for m in markers]
+    while remaining:
+        best, best_score = remaining[0], -1.0
+        for m in remaining:
+            trial = chosen | {m}
+            done = sum(w for s, w in zip(idx_sets, weights, strict=True) if m in s and s <= trial)
+            touch = sum(w for s, w in zip(idx_sets, weights, strict=True) if m in s)
+            score = done * 1000.0 + touch
+            if score > best_score:
+                best, best_score = m, score
+        order.append(best)
+        chosen.add(best)
+        remaining.remove(best)
+    return np.array(order, dtype=np.int64)
+
+
+class Solver:
+    """Strong classifier over ``markers`` (model indices) and the tree search that uses it."""
+
+    def __init__(
+        self,
+        markers: list[int] | None = None,
+        *,
+        kinds: tuple[int, ...] = ALL_KINDS,
+        max_per_kind: int | None = 1500,
+        n_negatives: int = 20000,
+        target_accuracy: float = 0.999,
+        max_classifiers: int = 400,
+        z: float = 4.0,
+        base_margin: float = 0.02,
+        max_loso_reject: float = 0.0,
+        mining_rounds: int = 10,
+        mining_frames: int = 1500,
+        mining_ghosts: int = 2,
+        mining_near_fraction: float = 0.0,
+        max_solutions: int = 16,
+        max_nodes: int = 200_000,
+        seed: int = 0,
+    ) -> None:
+        self.markers = markers
+        self.kinds = kinds
+        self.max_per_kind = max_per_kind
+        self.n_negatives = n_negatives
+        self.target_accuracy = target_accuracy
+        self.max_classifiers = max_classifiers
+        self.z = z
+        self.base_margin = base_margin
+        self.max_loso_reject = max_loso_reject
+        self.mining_rounds = mining_rounds
+        self.mining_frames = mining_frames
+        self.mining_ghosts = mining_ghosts
+        self.mining_near_fraction = mining_near_fraction
+        self.max_solutions = max_solutions
+        self.max_nodes = max_nodes
+        self.seed = seed
+
+    # ------------------------------------------------------------------ fitting
+    def fit(self, frames: np.ndarray, groups: np.ndarray, progress: Progress | None = None) -> Solver:
+        """Learn from correctly labelled canonical frames (F, n_model, 3) with subject ids (F,)."""
+        rng = np.random.default_rng(self.seed)
+        n_model = frames.shape[1]
+        markers = np.arange(n_model) if self.markers is None else np.array(sorted(self.markers))
+        complete = np.isfinite(frames[:, markers]).all(axis=(1, 2))
+        frames, groups = frames[complete], np.asarray(groups)[complete]
+        if len(frames) < 10:
+            raise ValueError(f"only {len(frames)} complete frames for markers {markers.tolist()}")
+        report = progress or (lambda _f, _m: None)
+
+        pool = build_pool(markers.tolist(), self.kinds, self.max_per_kind, self.seed)
+        pos = evaluate_pool(pool, frames)
+        worst = loso_rejection(pos, groups, z=self.z, base_margin=self.base_margin)
+        keep = worst <= self.max_loso_reject
+        pool, pos = pool.subset(keep), pos[:, keep]
+        lo, hi = fit_intervals(pos, groups, z=self.z, base_margin=self.base_margin)
+        self._pos_mean = np.nanmean(pos, axis=0).astype(np.float64)
+        self._pos_std = np.maximum(np.nanstd(pos, axis=0).astype(np.float64), 1e-9)
+        self.pool_screened_out_ = int((~keep).sum())
+        report(0.1, f"pool of {len(pool)} weak classifiers ({self.pool_screened_out_} dropped by LOSO)")
+
+        neg_pts, _ = permuted_negatives(frames, markers, self.n_negatives, rng)
+        rej_rand = ~self._accepts(evaluate_pool(pool, neg_pts), lo, hi)
+        alive_rand = np.ones(len(rej_rand), dtype=bool)
+        rej_hard = np.zeros((0, len(pool)), dtype=bool)
+        alive_hard = np.zeros(0, dtype=bool)
+        selected: list[int] = []
+        gains: list[float] = []
+        self.markers_ = markers
+        self.n_model_ = n_model
+        self.pool_size_ = len(pool) + self.pool_screened_out_
+        self.mining_log_: list[dict] = []
+        unrejectable = 0
+
+        for rnd in range(self.mining_rounds + 1):
+            while len(selected) < self.max_classifiers:
+                need_rand = alive_rand.mean() > 1.0 - self.target_accuracy
+                if not (need_rand or alive_hard.any()):
+                    break
+                gain = rej_rand[alive_rand].sum(axis=0).astype(np.float64)
+                if alive_hard.any():
+                    gain += (len(rej_rand) + 1.0) * rej_hard[alive_hard].sum(axis=0)
+                gain[selected] = -1.0
+                p = int(np.argmax(gain))
+                if gain[p] <= 0:
+                    unrejectable += int(alive_hard.sum())
+                    alive_hard[:] = False
+                    if not need_rand:
+                        break
+                    break
+                selected.append(p)
+                gains.append(float(rej_rand[alive_rand, p].sum()) / len(rej_rand))
+                alive_rand &= ~rej_rand[:, p]
+                alive_hard &= ~rej_hard[:, p]
+            self._set_classifiers(pool, lo, hi, selected, gains)
+            self.random_accuracy_ = float(1.0 - alive_rand.mean())
+            if rnd == self.mining_rounds:
+                break
+            hard = self._mine(frames, rng)
+            self.mining_log_.append({"round": rnd, "classifiers": len(selected), "wrong_found": len(hard)})
+            report(0.1 + 0.85 * (rnd + 1) / (self.mining_rounds + 1),
+                   f"mining round {rnd + 1}: {len(selected)} classifiers, {len(hard)} wrong labellings found")
+            if len(hard) == 0 or len(selected) >= self.max_classifiers:
+                break
+            rej_new = ~self._accepts(evaluate_pool(pool, hard), lo, hi)
+            rej_hard = np.concatenate([rej_hard[alive_hard], rej_new])
+            alive_hard = np.ones(len(rej_hard), dtype=bool)
+        self.unrejectable_ = unrejectable
+        self.train_acceptance_ = float(self.accepts(frames).mean())
+        report(1.0, f"{len(selected)} classifiers selected from {len(pool)}")
+        return self
+
+    @staticmethod
+    def _accepts(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        return (values > lo) & (values < hi)
+
+    def _set_classifiers(self, pool: FeaturePool, lo: np.ndarray, hi: np.ndarray, selected: list[int],
+                         gains: list[float]) -> None:
+        sel = np.array(selected, dtype=np.int64)
+        kinds = pool.kinds[sel]
+        idx = pool.idx[sel]
+        self.set_fitted(kinds, idx, lo[sel], hi[sel], np.array(gains), self._pos_mean[sel],
+                        self._pos_std[sel])
+
+    def set_fitted(self, kinds: np.ndarray, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                   gains: np.ndarray, mean: np.ndarray, std: np.ndarray) -> None:
+        """Install a strong classifier (in selection order) and derive the search plan from it."""
+        idx_sets = [set(map(int, r)) for r in idx]
+        order = marker_order(self.n_model_, self.markers_, idx_sets)
+        pos = {int(m): i for i, m in enumerate(order)}
+        level = np.array([max(pos[int(x)] for x in s) for s in idx_sets], dtype=np.int64)
+        by_level = np.argsort(level, kind="stable")
+        self.kinds_ = np.ascontiguousarray(kinds, dtype=np.int64)
+        self.idx_ = np.ascontiguousarray(idx, dtype=np.int64)
+        self.lo_ = np.ascontiguousarray(lo, dtype=np.float64)
+        self.hi_ = np.ascontiguousarray(hi, dtype=np.float64)
+        self.gains_ = np.asarray(gains, dtype=np.float64)
+        self.mean_ = np.asarray(mean, dtype=np.float64)
+        self.std_ = np.asarray(std, dtype=np.float64)
+        self.order_ = order
+        self._plan = (
+            self.kinds_[by_level], self.idx_[by_level], self.lo_[by_level], self.hi_[by_level],
+            np.searchsorted(level[by_level], np.arange(len(order) + 1)).astype(np.int64),
+        )
+
+    def _mine(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Wrong labellings the current search accepts, as labelled frames (K, n_model, 3)."""
+        pick = rng.choice(len(frames), size=min(self.mining_frames, len(frames)), replace=False)
+        clouds = corrupt(frames[pick], rng, n_ghosts=self.mining_ghosts, markers=self.markers_,
+                         near_fraction=self.mining_near_fraction)
+        sols, nsol, _, _ = self.solve_many(clouds.points, clouds.offsets)
+        out = []
+        for f in range(clouds.n_frames):
+            truth = clouds.truth[f, self.order_]
+            cloud = clouds.frame(f)
+            for s in range(nsol[f]):
+                if not np.array_equal(sols[f, s], truth):
+                    labelled = np.full((self.n_model_, 3), np.nan)
+                    labelled[self.order_] = cloud[sols[f, s]]
+                    out.append(labelled)
+        return np.array(out).reshape(-1, self.n_model_, 3)
+
+    # ------------------------------------------------------------------ using
+    def accepts(self, labelled: np.ndarray) -> np.ndarray:
+        """Strong classifier on labelled canonical frames (F, n_model, 3): all weak classifiers pass."""
+        pool = FeaturePool(self.kinds_, self.idx_)
+        return self._accepts(evaluate_pool(pool, labelled), self.lo_, self.hi_).all(axis=1)
+
+    def solve(self, cloud: np.ndarray, max_solutions: int | None = None) -> SolveResult:
+        """All accepted labellings of one canonical cloud (m, 3), up to ``max_solutions``."""
+        k = max_solutions or self.max_solutions
+        kinds, idx, lo, hi, ptr = self._plan
+        sols = np.full((k, len(self.order_)), -1, dtype=np.int64)
+        nsol, nodes, status = search(np.ascontiguousarray(cloud, dtype=np.float64), self.order_, ptr,
+                                     kinds, idx, lo, hi, self.n_model_, k, self.max_nodes, sols)
+        return SolveResult(sols[:nsol], int(nodes), int(status))
+
+    def solve_many(self, points: np.ndarray, offsets: np.ndarray, max_solutions: int | None = None):
+        """Batch search; see :func:`mocaplabel.search.search_many`."""
+        kinds, idx, lo, hi, ptr = self._plan
+        return search_many(np.ascontiguousarray(points, dtype=np.float64), offsets, self.order_, ptr,
+                           kinds, idx, lo, hi, self.n_model_, max_solutions or self.max_solutions,
+                           self.max_nodes)
+
+    def scores(self, cloud: np.ndarray, solutions: np.ndarray) -> np.ndarray:
+        """Mean squared standardised deviation of each solution's features from the training frames:
+        how typical a feasible labelling looks. Lower is more plausible."""
+        labelled = np.full((len(solutions), self.n_model_, 3), np.nan)
+        labelled[:, self.order_] = cloud[solutions]
+        vals = evaluate_pool(FeaturePool(self.kinds_, self.idx_), labelled).astype(np.float64)
+        return np.mean(((vals - self.mean_) / self.std_) ** 2, axis=1)
+
+    def decide(self, cloud: np.ndarray, solutions: np.ndarray, ratio: float = 0.0) -> np.ndarray:
+        """(n_model,) labelling from the feasible ones. One: take it. Several: take the most typical
+        when its score beats the runner-up by ``ratio`` (0 disables), else keep only what all agree on."""
+        if len(solutions) > 1 and ratio > 0:
+            sc = self.scores(cloud, solutions)
+            best = np.argsort(sc)[:2]
+            if sc[best[0]] * (1.0 + ratio) < sc[best[1]]:
+                solutions = solutions[best[:1]]
+        return self.consensus(solutions)
+
+    def consensus(self, solutions: np.ndarray) -> np.ndarray:
+        """(n_model,) candidate per model marker where every solution agrees, -1 elsewhere (the safe rule
+        for several feasible labellings); all -1 when there is none."""
+        out = np.full(self.n_model_, -1, dtype=np.int64)
+        if len(solutions):
+            agree = (solutions == solutions[0]).all(axis=0)
+            out[self.order_[agree]] = solutions[0, agree]
+        return out

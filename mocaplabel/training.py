@@ -1,0 +1,116 @@
+"""Train a labelling model from labelled trials: the full solver, its hit rates, optional partial solvers.
+
+``train`` is the one entry point for the CLI, the workers and the benchmarks, so every path trains the
+same way. Progress goes through a callback ``progress(fraction, message)``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from . import __version__
+from .corruption import corrupt
+from .dataset import labelled_frames, subject_id
+from .markers import MarkerModel
+from .model import LabellingModel
+from .solver import Solver
+from .trial import Trial
+
+Progress = Callable[[float, str], None]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of a training run; ``solver`` holds keyword arguments of :class:`Solver`."""
+
+    step: int = 4  # use every step-th frame: neighbouring frames add little but cost time
+    seed: int = 0
+    solver: dict = field(default_factory=dict)
+    partial_subsets: tuple[tuple[str, ...], ...] = ()  # partial solvers to train (marker names)
+    partial_solver: dict = field(default_factory=dict)
+    hit_rate_frames: int = 2000
+    hit_rate_occlusions: int = 0
+    hit_rate_ghosts: int = 2
+    decide_ratio: float = 0.1
+
+    @classmethod
+    def fast(cls, **kw: object) -> TrainConfig:
+        """Small settings for tests: seconds, not minutes; still a real model."""
+        solver = {"max_per_kind": 300, "n_negatives": 4000, "mining_rounds": 4, "mining_frames": 300}
+        return cls(step=8, solver=solver, partial_solver=dict(solver), hit_rate_frames=300, **kw)
+
+
+def measure_hit_rates(
+    solver: Solver, frames: np.ndarray, rng: np.random.Generator, *, n_frames: int, occlusions: int,
+    ghosts: int, decide_ratio: float,
+) -> np.ndarray:
+    """Per model marker: correct / assigned over corrupted frames (NaN off the solver's markers)."""
+    pick = rng.choice(len(frames), size=min(n_frames, len(frames)), replace=False)
+    clouds = corrupt(frames[pick], rng, n_occluded=occlusions, n_ghosts=ghosts)
+    correct = np.zeros(frames.shape[1])
+    assigned = np.zeros(frames.shape[1])
+    sols, nsol, _, _ = solver.solve_many(clouds.points, clouds.offsets)
+    for f in range(clouds.n_frames):
+        if nsol[f] == 0:
+            continue
+        a = solver.decide(clouds.frame(f), sols[f, : nsol[f]], decide_ratio)
+        on = a >= 0
+        assigned[on] += 1
+        correct[on & (a == clouds.truth[f])] += 1
+    rates = np.full(frames.shape[1], np.nan)
+    mk = solver.markers_
+    # Laplace-smoothed so a marker never seen assigned does not claim certainty
+    rates[mk] = (correct[mk] + 1.0) / (assigned[mk] + 2.0)
+    return rates
+
+
+def train(
+    trials: Sequence[Trial],
+    marker_model: MarkerModel,
+    config: TrainConfig | None = None,
+    progress: Progress | None = None,
+    motion: str = "gait",
+) -> LabellingModel:
+    """Fit a model on labelled ``trials`` (every marker of ``marker_model`` must be findable)."""
+    config = config or TrainConfig()
+    report = progress or (lambda _f, _m: None)
+    started = time.time()
+    frames, groups = labelled_frames(trials, marker_model, config.step)
+    report(0.02, f"{len(frames)} frames of {len(set(groups))} subjects")
+    n_solvers = 1 + len(config.partial_subsets)
+    rng = np.random.default_rng(config.seed)
+
+    def sub(k: int) -> Progress:
+        return lambda f, m: report(0.05 + 0.9 * (k + f) / n_solvers, m)
+
+    full = Solver(seed=config.seed, **config.solver).fit(frames, groups, progress=sub(0))
+    solvers = [full]
+    rates = [measure_hit_rates(full, frames, rng, n_frames=config.hit_rate_frames,
+                               occlusions=config.hit_rate_occlusions, ghosts=config.hit_rate_ghosts,
+                               decide_ratio=config.decide_ratio)]
+    for k, names in enumerate(config.partial_subsets, start=1):
+        idx = [marker_model.markers.index(n) for n in names]
+        s = Solver(markers=idx, seed=config.seed + k, **config.partial_solver).fit(frames, groups, sub(k))
+        solvers.append(s)
+        rates.append(measure_hit_rates(s, frames, rng, n_frames=config.hit_rate_frames, occlusions=4,
+                                       ghosts=config.hit_rate_ghosts, decide_ratio=config.decide_ratio))
+    meta = {
+        "code_version": __version__,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "training": {
+            "trials": [t.source for t in trials],
+            "subjects": sorted({subject_id(t) for t in trials}),
+            "frames": len(frames),
+            "config": asdict(config),
+            "seconds": round(time.time() - started, 1),
+            "full_solver": {"classifiers": len(full.kinds_), "pool": int(full.pool_size_),
+                            "mining": full.mining_log_},
+        },
+    }
+    report(1.0, f"trained {n_solvers} solver(s)")
+    return LabellingModel(marker_model, solvers, rates, motion=motion, decide_ratio=config.decide_ratio,
+                          meta=meta)
