@@ -109,9 +109,9 @@ def label_trial(self, job_id: str) -> dict:
     return run_job(self, job_id, _label_trial)
 
 
-def label_cloud(model, cloud: np.ndarray) -> dict:
+def label_cloud(model, cloud: np.ndarray, vertical_axis: int = 2) -> dict:
     """One frame's labelling as JSON: the marker of each candidate (None: ghost) and per-marker confidence."""
-    fl = model.label(cloud)
+    fl = model.label(cloud, vertical_axis)
     names = list(model.markers)
     per_candidate = fl.marker_of_candidates(len(cloud))
     return {
@@ -135,7 +135,8 @@ def _label_frames_2d(ctx: JobContext) -> dict:
     rec = cameras.reconstruct(frames, group)
     out = []
     for t in range(len(rec)):
-        out.append(label_cloud(model, np.asarray(rec[t], dtype=np.float64).reshape(-1, 3)))
+        cloud = np.asarray(rec[t], dtype=np.float64).reshape(-1, 3)
+        out.append(label_cloud(model, cloud, int(ctx.params.get("vertical_axis", 2))))
         ctx.progress((t + 1) / max(1, len(rec)))
     return {"motion": motion, "model_version": mv.version, "frames": out}
 

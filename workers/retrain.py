@@ -79,6 +79,7 @@ def _retrain(ctx: JobContext) -> dict:
                     load_marker_model(marker_name),
                     config=train_config(config),
                     progress=lambda f, *m: ctx.progress(0.02 + 0.8 * f, "training"),
+                    motion=motion,
                 )
                 ctx.progress(0.85, f"evaluating on {len(hold_ids)} held-out trials")
                 new_metrics = evaluate_on(model, ho_paths)

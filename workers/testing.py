@@ -171,3 +171,42 @@ class WorkerProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+class ServiceStack:
+    """A fresh PostgreSQL schema, unique Redis queues, and the producer side (store + Celery app) on them.
+
+    ``with ServiceStack() as stack:`` → ``stack.env`` (for WorkerProcess), ``stack.store``, ``stack.app``.
+    """
+
+    def __init__(self, redis_db: int = 5, **extra: object) -> None:
+        self.redis_db = redis_db
+        self.extra = extra
+
+    def __enter__(self) -> ServiceStack:
+        from models_store import open_store
+        from models_store.testing import postgres_schema
+
+        from .app import create_app
+
+        self._schema = postgres_schema(prefix="w")
+        url = self._schema.__enter__()
+        self.env = service_env(url, redis_db=self.redis_db, **self.extra)
+        self.settings = settings_from_env(self.env)
+        self.store = open_store(url, settings=self.settings, install_default=False)
+        self.app = create_app(self.settings)
+        return self
+
+    def wait(self, job_id: str, timeout: float = 120.0, until: tuple[str, ...] = ("succeeded", "failed")):
+        """The job once its status is in ``until``; AssertionError after ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            job = self.store.jobs.get(job_id)
+            if job.status in until:
+                return job
+            time.sleep(0.2)
+        raise AssertionError(f"job {job_id} still {self.store.jobs.get(job_id).status} after {timeout}s")
+
+    def __exit__(self, *exc: object) -> None:
+        self.app.close()
+        self._schema.__exit__(*exc)

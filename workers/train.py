@@ -72,9 +72,11 @@ def train_config(name: str | dict | None):
 
 
 def evaluate_on(model, paths: Sequence[Path]) -> dict:
+    if not paths:
+        return {}
     from mocaplabel.evaluation import evaluate
 
-    return dict(evaluate(model, read_trials(paths))) if paths else {}
+    return dict(evaluate(model, read_trials(paths)))
 
 
 @contextmanager
@@ -109,6 +111,7 @@ def _train(ctx: JobContext) -> dict:
             marker_model,
             config=config,
             progress=lambda f, *m: ctx.progress(0.02 + 0.8 * f, "training"),
+            motion=motion,
         )
         ctx.progress(0.85, "evaluating")
         metrics = evaluate_on(model, holdout)
