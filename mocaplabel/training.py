@@ -40,7 +40,7 @@ class TrainConfig:
     @classmethod
     def fast(cls, **kw: object) -> TrainConfig:
         """Small settings for tests: seconds, not minutes; still a real model."""
-        solver = {"max_per_kind": 300, "n_negatives": 4000, "mining_rounds": 4, "mining_frames": 300}
+        solver = {"max_per_kind": 300, "n_negatives": 4000, "mining_rounds": 8, "mining_frames": 400}
         return cls(step=8, solver=solver, partial_solver=dict(solver), hit_rate_frames=300, **kw)
 
 

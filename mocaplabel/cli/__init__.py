@@ -13,7 +13,9 @@ import click
 from ..errors import MocapError
 
 # Sub-command modules; each defines commands with @main.command(). Add yours here.
-_COMMAND_MODULES: tuple[str, ...] = ("rpc", "triangulate", "serve", "apikeys", "models", "worker")
+_COMMAND_MODULES: tuple[str, ...] = (
+    "train", "label", "rpc", "triangulate", "serve", "apikeys", "models", "worker",
+)
 
 
 class _Group(click.Group):

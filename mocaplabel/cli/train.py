@@ -1,0 +1,48 @@
+"""``mocaplabel train``: fit a model on labelled trials and write a model file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+from tqdm import tqdm
+
+from ..errors import MocapError
+from . import main
+
+
+@main.command()
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--motion", default="gait", show_default=True, help="Motion type the model is for.")
+@click.option("--markers", "marker_model", default="helen-hayes-15", show_default=True,
+              help="Built-in marker model name or a marker-model JSON file.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="Model file to write.")
+@click.option("--fast", is_flag=True, help="Small settings (tests, trials): seconds instead of minutes.")
+@click.option("--seed", default=0, show_default=True)
+def train(files: tuple[str, ...], motion: str, marker_model: str, output: str, fast: bool, seed: int) -> None:
+    """Train a labelling model on labelled C3D/TRC FILES."""
+    from .. import model_io
+    from ..io import read_trial
+    from ..markers import load_marker_model
+    from ..training import TrainConfig
+    from ..training import train as fit
+
+    mm = load_marker_model(marker_model)
+    for f in files:
+        if not Path(f).is_file():
+            raise MocapError(f"no such file: {f}")
+    trials = [read_trial(f) for f in tqdm(files, desc="reading", unit="trial", leave=False)]
+    for t in trials:
+        mm.extract(t)  # fail early, naming the file, when a marker cannot be found
+    config = TrainConfig.fast(seed=seed) if fast else TrainConfig(seed=seed)
+    with tqdm(total=100, desc="training", unit="%", bar_format="{l_bar}{bar}| {postfix}") as bar:
+        def progress(frac: float, msg: str) -> None:
+            bar.n = round(100 * frac)
+            bar.set_postfix_str(msg[:60])
+            bar.refresh()
+
+        model = fit(trials, mm, config, progress, motion=motion)
+    model_io.save(model, output)
+    full = model.solvers[0]
+    click.echo(f"wrote {output}: {len(full.kinds_)} weak classifiers from a pool of {full.pool_size_}, "
+               f"{len(model.solvers)} solver(s), {len(trials)} trial(s)")

@@ -1,0 +1,97 @@
+"""Whole trials: anonymous candidates in, labelled channels out. Shared by the CLI, workers and services.
+
+The input's point channels are the candidates of each frame (its names are ignored: a labelled file is
+labelled again from scratch). Each input channel that is not given to a marker in some frame keeps its
+identity in the output as an extra channel ``*k``, so anonymous trajectories stay continuous.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .model import LabellingModel
+from .trial import Trial
+
+Progress = Callable[[float, str], None]
+
+
+@dataclass(frozen=True, eq=False)
+class TrialLabels:
+    """assignment (T, n): input channel given to each model marker, -1 where unlabelled.
+    confidence (T, n) in [0, 1]. markers: the model's marker names, in output order."""
+
+    markers: tuple[str, ...]
+    assignment: np.ndarray
+    confidence: np.ndarray
+
+    @property
+    def coverage(self) -> np.ndarray:
+        """(n,) fraction of frames in which each marker was labelled."""
+        return (self.assignment >= 0).mean(axis=0) if len(self.assignment) else np.zeros(len(self.markers))
+
+    def summary(self) -> dict:
+        labelled = self.assignment >= 0
+        return {
+            "frames": int(self.assignment.shape[0]),
+            "markers": list(self.markers),
+            "coverage": [round(float(c), 4) for c in self.coverage],
+            "mean_confidence": [
+                round(float(self.confidence[labelled[:, j], j].mean()), 4) if labelled[:, j].any() else 0.0
+                for j in range(len(self.markers))
+            ],
+        }
+
+
+def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None = None) -> TrialLabels:
+    """Label every frame of ``trial`` independently (its channels are the anonymous candidates)."""
+    n = model.marker_model.n
+    t_count = trial.n_frames
+    assignment = np.full((t_count, n), -1, dtype=np.int64)
+    confidence = np.zeros((t_count, n))
+    seen = np.isfinite(trial.points).all(axis=2)
+    step = max(1, t_count // 50)
+    for t in range(t_count):
+        channels = np.flatnonzero(seen[t])
+        if len(channels):
+            res = model.label(trial.points[t, channels], trial.vertical_axis)
+            ok = res.assignment >= 0
+            assignment[t, ok] = channels[res.assignment[ok]]
+            confidence[t] = res.confidence
+        if progress and (t % step == 0 or t == t_count - 1):
+            progress((t + 1) / t_count, f"frame {t + 1}/{t_count}")
+    return TrialLabels(model.marker_model.markers, assignment, confidence)
+
+
+def labelled_points(trial: Trial, labels: TrialLabels) -> tuple[np.ndarray, np.ndarray]:
+    """(labelled (T, n, 3), extra (T, k, 3)): marker channels, and the input channels' leftovers."""
+    t_count, n = labels.assignment.shape
+    labelled = np.full((t_count, n, 3), np.nan)
+    rest = trial.points.copy()
+    rows = np.arange(t_count)
+    for j in range(n):
+        a = labels.assignment[:, j]
+        ok = a >= 0
+        labelled[rows[ok], j] = trial.points[rows[ok], a[ok]]
+        rest[rows[ok], a[ok]] = np.nan
+    keep = np.isfinite(rest).all(axis=2).any(axis=0)
+    return labelled, rest[:, keep]
+
+
+def label_file(
+    in_path: str | Path, out_path: str | Path, model: LabellingModel, progress: Progress | None = None
+) -> TrialLabels:
+    """Read a C3D/TRC (parsed in a child process), label it, write the labelled C3D atomically."""
+    from .io import read_trial, write_labelled_c3d
+
+    trial = read_trial(in_path)
+    labels = label_trial(trial, model, progress)
+    labelled, extra = labelled_points(trial, labels)
+    write_labelled_c3d(
+        out_path, marker_names=model.marker_model.markers, labelled=labelled, extra=extra,
+        rate=trial.rate, source=in_path, vertical_axis=trial.vertical_axis,
+    )
+    return labels
