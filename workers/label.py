@@ -7,6 +7,7 @@ trial in the same transaction that marks the job succeeded, so a redelivered job
 
 from __future__ import annotations
 
+import struct
 import tempfile
 import threading
 from collections import OrderedDict
@@ -39,7 +40,19 @@ def cached_model(store, motion: str, ref: int | str):
     return mv, model
 
 
-def trial_report(labels) -> dict:
+def c3d_rate(data: bytes) -> float:
+    """The frame rate in a C3D header (float32 at byte 20; little-endian as our own writer emits), or 0."""
+    if len(data) < 512 or data[1] != 0x50:
+        return 0.0
+    try:
+        proc = data[(data[0] - 1) * 512 + 3]
+        rate = struct.unpack("<f" if proc == 84 else ">f", data[20:24])[0]
+    except (IndexError, struct.error):
+        return 0.0
+    return float(rate) if np.isfinite(rate) and rate > 0 else 0.0
+
+
+def trial_report(labels, rate: float = 0.0) -> dict:
     """The report stored with a trial: per-frame assignment and confidence, per-marker summary.
 
     ``labels`` is the core's ``TrialLabels``; the per-frame arrays are (T, n_markers).
@@ -53,7 +66,7 @@ def trial_report(labels) -> dict:
     conf_mean = np.where(seen.any(axis=0), np.nanmean(np.where(seen, confidence, np.nan), axis=0), 0.0)
     return {
         "markers": markers,
-        "rate": float(getattr(labels, "rate", 0.0) or 0.0),
+        "rate": float(getattr(labels, "rate", 0.0) or rate),
         "n_frames": n_frames,
         "assignment": assignment.tolist(),
         "confidence": np.round(confidence, 4).tolist(),
@@ -82,7 +95,7 @@ def _label_trial(ctx: JobContext) -> dict:
         src.write_bytes(store.trials.input_bytes(trial_id))
         labels = pipeline.label_file(src, dst, model, progress=lambda f, *m: ctx.progress(0.02 + 0.95 * f))
         labelled = dst.read_bytes()
-    report = trial_report(labels)
+    report = trial_report(labels, c3d_rate(labelled))
     result = {
         "trial_id": trial_id,
         "motion": trial.motion,

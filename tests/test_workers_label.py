@@ -1,0 +1,115 @@
+"""Labelling through the queue with real Redis, PostgreSQL and ``celery worker`` processes: a trial goes
+queue → worker → labelled C3D → store, and survives its worker being SIGKILLed in the middle."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+
+from models_store.testing import postgres_available
+from tests.conftest import data_path
+from workers.testing import ServiceStack, WorkerProcess, redis_available
+
+pytestmark = pytest.mark.services
+
+TRAIN = ["walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d", "walkNorm_NP1003a09.c3d"]
+LABEL = "walkNorm_NP1005a05.c3d"  # another subject, the largest walkNorm trial (a few seconds to label)
+
+
+@pytest.fixture(scope="module")
+def model_bytes():
+    pytest.importorskip("mocaplabel.pipeline", reason="mocaplabel.pipeline (core) has not landed")
+    from mocaplabel import model_io, training
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+
+    trials = [read_trial(data_path("gait-walknorm", f)) for f in TRAIN]
+    model = training.train(trials, load_marker_model("helen-hayes-15"), training.TrainConfig.fast())
+    return model_io.dumps(model)
+
+
+@pytest.fixture
+def stack(model_bytes):
+    if not (postgres_available() and redis_available()):
+        pytest.skip("needs PostgreSQL on 127.0.0.1:5432 and Redis on 127.0.0.1:6379")
+    with ServiceStack() as s:
+        s.store.models.register("gait", model_bytes, marker_model="helen-hayes-15", alias="production")
+        yield s
+
+
+def _upload(stack):
+    from workers.submit import submit_label_trial
+
+    path = data_path("gait-walknorm", LABEL)
+    trial = stack.store.trials.create("gait", LABEL, path.read_bytes())
+    return trial, submit_label_trial(stack.store, trial.id, app=stack.app)
+
+
+def _check_labelled(stack, trial, job, tmp_path):
+    from mocaplabel.io import read_trial
+
+    stored = stack.store.trials.get(trial.id)
+    assert (stored.status, stored.model_version, stored.job_id) == ("labelled", 1, job.id)
+    out = tmp_path / "labelled.c3d"
+    out.write_bytes(stack.store.trials.labelled_bytes(trial.id))
+    labelled = read_trial(out)
+    src = read_trial(data_path("gait-walknorm", LABEL))
+    assert labelled.labels[:15] == ("LASI", "RASI", "SACR", "LTHI", "RTHI", "LKNE", "RKNE", "LTIB", "RTIB",
+                                   "LANK", "RANK", "LHEE", "RHEE", "LTOE", "RTOE")
+    assert (labelled.n_frames, labelled.rate) == (src.n_frames, src.rate)
+    report = stored.report
+    assert report["markers"][0] == "LASI" and report["rate"] == src.rate
+    assert len(report["assignment"]) == src.n_frames and len(report["assignment"][0]) == 15
+    assert set(report["coverage"]) == set(report["markers"])
+
+
+def test_trial_goes_queue_worker_labelled_c3d_store(stack, tmp_path):
+    with WorkerProcess(stack.env, "label", log_dir=tmp_path) as worker:
+        trial, job = _upload(stack)
+        assert stack.store.jobs.get(job.id).status == "queued"
+        done = stack.wait(job.id, timeout=180)
+        assert done.status == "succeeded", (done.error, worker.log_tail())
+        assert stack.app.AsyncResult(job.id).get(timeout=30)["trial_id"] == trial.id
+    assert done.attempts == 1 and done.progress == 1.0
+    assert done.result["model_version"] == 1 and done.result["n_frames"] > 0
+    _check_labelled(stack, trial, done, tmp_path)
+
+
+def _wait_mid_job(stack, job_id: str, timeout: float = 120.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = stack.store.jobs.get(job_id)
+        if job.status == "running" and 0.1 <= job.progress < 0.8:
+            return job
+        assert job.status in ("queued", "running"), f"job ended before it could be killed: {job}"
+        time.sleep(0.05)
+    raise AssertionError("the job never got under way")
+
+
+@pytest.mark.parametrize("victim", ["whole-worker", "pool-process"])
+def test_sigkill_mid_labelling_then_it_completes_exactly_once(stack, tmp_path, victim):
+    worker = WorkerProcess(stack.env, "label", log_dir=tmp_path).start()
+    try:
+        trial, job = _upload(stack)
+        _wait_mid_job(stack, job.id)
+        if victim == "whole-worker":
+            worker.kill()  # SIGKILL to the main process and its pool: the message stays unacknowledged
+            killed = stack.store.jobs.get(job.id)
+            assert killed.status == "running" and killed.finished is None
+            assert stack.store.trials.labelled_bytes(trial.id) is None  # nothing half-written
+            worker.start()  # the restarted worker gets the message back after the visibility timeout
+        else:
+            (child,) = worker.pool_pids()
+            os.kill(child, signal.SIGKILL)  # the worker sees its process lost and requeues the message
+        done = stack.wait(job.id, timeout=180)
+        assert done.status == "succeeded", (done.error, worker.log_tail())
+        assert done.attempts == 2  # delivered twice, completed once
+        time.sleep(3)  # no third delivery sneaks in afterwards
+        assert stack.store.jobs.get(job.id).attempts == 2
+        assert stack.store.jobs.get(job.id).finished == done.finished
+    finally:
+        worker.stop()
+    _check_labelled(stack, trial, done, tmp_path)
