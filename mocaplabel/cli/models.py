@@ -30,6 +30,39 @@ def open_cli_store(url: str | None):
     return open_store(url or None)
 
 
+def load_from_store(motion: str, ref: str = "production", store_url: str | None = None):
+    """(ModelVersion, LabellingModel) of MOTION's ``ref`` (alias or number), checksum-verified: what
+    ``mocaplabel label IN --motion gait`` labels with."""
+    return open_cli_store(store_url).models.load(motion, ref)
+
+
+def register_in_store(
+    model,
+    *,
+    motion: str,
+    marker_model: str,
+    files,
+    params: dict | None = None,
+    alias: str | None = None,
+    store_url: str | None = None,
+):
+    """Register a freshly trained model (what ``mocaplabel train`` does besides ``-o FILE``): the next
+    version of ``motion`` with the sha256 of each training file as lineage."""
+    from mocaplabel import model_io
+    from models_store import file_hashes
+
+    return open_cli_store(store_url).models.register(
+        motion,
+        model_io.dumps(model),
+        marker_model=marker_model,
+        params=params or {},
+        training_files=file_hashes(files),
+        metrics=dict(model.meta.get("metrics", {})),
+        alias=alias,
+        reason={"by": "cli train"},
+    )
+
+
 @main.group()
 def models() -> None:
     """List, inspect, promote and roll back the versioned labelling models of each motion type."""
