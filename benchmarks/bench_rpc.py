@@ -45,8 +45,10 @@ MOTION = "gait"
 # -- frames and model ------------------------------------------------------------------------------------
 
 
-def real_frames(trial_path: Path, model, n_frames: int, seed: int = 7) -> tuple[list[np.ndarray], int]:
-    """Clouds of a real trial with 4 occlusions + 2 ghosts per frame, in the file's own axes."""
+def real_frames(
+    trial_path: Path, model, n_frames: int, occluded: int = 4, ghosts: int = 2, seed: int = 7
+) -> tuple[list[np.ndarray], int]:
+    """Clouds of a real trial with ``occluded`` markers hidden and ``ghosts`` added per frame, file axes."""
     from mocaplabel.corruption import corrupt
     from mocaplabel.io import read_trial
 
@@ -55,16 +57,31 @@ def real_frames(trial_path: Path, model, n_frames: int, seed: int = 7) -> tuple[
     full = pts[np.isfinite(pts).all(axis=(1, 2))]
     reps = int(np.ceil(n_frames / max(1, len(full))))
     frames = np.concatenate([full] * reps)[:n_frames]
-    clouds = corrupt(frames, np.random.default_rng(seed), n_occluded=4, n_ghosts=2)
+    clouds = corrupt(frames, np.random.default_rng(seed), n_occluded=occluded, n_ghosts=ghosts)
     return [clouds.frame(f) for f in range(clouds.n_frames)], int(vertical)
 
 
-def load_model(path: Path | None):
+TRAIN_TRIALS = ("walkNorm_NP1002a07.c3d", "walkNorm_NP1003a09.c3d")
+
+
+def load_model(path: Path | None, data: Path):
+    """The given model file, else the shipped gait model, else one trained now (TrainConfig.fast())."""
     from mocaplabel import model_io
 
-    if path is None:
-        path = ROOT / "mocaplabel" / "data" / "gait-default.model"
-    return model_io.load(path), path
+    shipped = ROOT / "mocaplabel" / "data" / "gait-default.model"
+    if path is None and shipped.exists():
+        path = shipped
+    if path is not None:
+        return model_io.load(path), path
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+    from mocaplabel.training import TrainConfig, train
+
+    trials = [read_trial(data / "gait-walknorm" / name) for name in TRAIN_TRIALS]
+    model = train(trials, load_marker_model("helen-hayes-15"), TrainConfig.fast())
+    path = Path(tempfile.mkdtemp(prefix="bench-rpc-")) / "fast.model"
+    path.write_bytes(model_io.dumps(model))
+    return model, path
 
 
 # -- measurements ------------------------------------------------------------------------------------------
@@ -126,6 +143,50 @@ def measure_concurrent(target: str, clouds: list[np.ndarray], axis: int, k: int)
     return asyncio.run(_streams(target, clouds, axis, k))
 
 
+async def _paced(target: str, clouds: list[np.ndarray], axis: int, k: int, rate: float) -> np.ndarray:
+    """k streams each sending at ``rate`` frames/s (capture systems); each frame's latency, send to answer."""
+    reqs = [
+        pb2.StreamLabelsRequest(frame_index=i, cloud=cloud_pb(c, axis), motion=MOTION if i == 0 else "")
+        for i, c in enumerate(clouds)
+    ]
+    lat: list[float] = []
+    async with grpc.aio.insecure_channel(target) as channel:
+        stub = pb2_grpc.LabellingServiceStub(channel)
+
+        async def one(offset: float) -> None:
+            sent = np.zeros(len(reqs))
+            clock = time.perf_counter
+
+            async def gen():
+                t0 = clock() + offset
+                for i, req in enumerate(reqs):
+                    await asyncio.sleep(max(0.0, t0 + i / rate - clock()))
+                    sent[i] = clock()
+                    yield req
+
+            async for resp in stub.StreamLabels(gen()):
+                lat.append(clock() - sent[resp.frame_index])
+
+        await asyncio.gather(*(one(j / (rate * k)) for j in range(k)))
+    return np.asarray(lat) * 1e3
+
+
+def measure_paced(target: str, clouds: list[np.ndarray], axis: int, k: int, rate: float) -> np.ndarray:
+    return asyncio.run(_paced(target, clouds, axis, k, rate))
+
+
+def _pcts(values: np.ndarray) -> dict:
+    p = np.percentile(values, [50, 99, 99.9]).round(3).tolist()
+    return dict(zip(("p50", "p99", "p99.9"), p, strict=True))
+
+
+def _lag_of_phase(srv: ServerProcess, lag_file: Path) -> dict:
+    os.kill(srv.proc.pid, signal.SIGUSR1)
+    time.sleep(0.3)
+    lag = json.loads(lag_file.read_text())
+    return {k: round(v, 3) for k, v in lag.items() if k.startswith("lag_ms")}
+
+
 def local_labels(model, clouds: list[np.ndarray], axis: int) -> list[np.ndarray]:
     """(m,) marker index per candidate, computed in this process by the same model."""
     return [model.label(c, vertical_axis=axis).marker_of_candidates(len(c)) for c in clouds]
@@ -147,46 +208,57 @@ def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> di
             for r, e in zip(out, expected, strict=True)
         )
         in_order = all(r.frame_index == i for i, r in enumerate(out))
-        os.kill(srv.proc.pid, signal.SIGUSR1)  # lag so far is discarded: measure the concurrent phase only
-        time.sleep(0.3)
+        _lag_of_phase(srv, lag_file)  # discard the lag so far
         per_stream = measure_concurrent(srv.target, clouds[: args.frames // 2], axis, args.streams)
-        os.kill(srv.proc.pid, signal.SIGUSR1)
-        time.sleep(0.3)
-        lag = json.loads(lag_file.read_text())
+        lag_flat_out = _lag_of_phase(srv, lag_file)
+        n_paced = int(args.paced_seconds * args.rate)
+        paced = measure_paced(srv.target, clouds[:n_paced], axis, args.streams, args.rate)
+        lag_paced = _lag_of_phase(srv, lag_file)
     return {
         "engine": engine,
-        "unary_ms": dict(
-            zip(("p50", "p99", "p99.9"), np.percentile(unary, [50, 99, 99.9]).round(3).tolist(), strict=True)
-        ),
+        "unary_ms": _pcts(unary),
         "stream_fps": round(fps),
         "stream_identical": f"{same}/{len(out)}",
         "stream_in_order": in_order,
         "concurrent_fps_per_stream": [round(x) for x in per_stream],
         "concurrent_fps_total": round(sum(per_stream)),
-        "lag_ms": {k: round(v, 3) for k, v in lag.items() if k.startswith("lag_ms")},
+        "lag_ms_flat_out": lag_flat_out,
+        "paced_latency_ms": _pcts(paced),
+        "lag_ms_paced": lag_paced,
         "load_before": os.getloadavg()[0],
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", type=Path, default=None, help="model file [default: the shipped gait model]")
     ap.add_argument(
-        "--trial",
+        "--model",
         type=Path,
-        default=ROOT.parent / "shared" / "data" / "gait-walknorm" / "walkNorm_NP1027a18.c3d",
-        help="a gait trial not used to train the model",
+        default=None,
+        help="model file [default: the shipped gait model, "
+        "or one trained now with TrainConfig.fast() when none is shipped]",
     )
+    ap.add_argument(
+        "--data", type=Path, default=Path(os.environ.get("MOCAPLABEL_DATA", ROOT.parent / "shared" / "data"))
+    )
+    ap.add_argument(
+        "--trial", default="walkNorm_NP1027a18.c3d", help="a walkNorm trial the model was not trained on"
+    )
+    ap.add_argument("--occluded", type=int, default=4, help="markers hidden per frame")
+    ap.add_argument("--ghosts", type=int, default=2, help="ghosts added per frame")
     ap.add_argument("--engines", default="process,thread")
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--unary", type=int, default=5000, help="unary calls measured")
     ap.add_argument("--frames", type=int, default=6000, help="frames sent over one stream")
     ap.add_argument("--streams", type=int, default=4)
+    ap.add_argument("--rate", type=float, default=250.0, help="frames/s of each paced stream")
+    ap.add_argument("--paced-seconds", type=float, default=6.0)
     ap.add_argument("--json", action="store_true", help="print JSON instead of markdown")
     args = ap.parse_args()
 
-    model, model_path = load_model(args.model)
-    clouds, axis = real_frames(args.trial, model, args.frames)
+    model, model_path = load_model(args.model, args.data)
+    trial = args.data / "gait-walknorm" / args.trial
+    clouds, axis = real_frames(trial, model, args.frames, args.occluded, args.ghosts)
     expected = local_labels(model, clouds, axis)
     t0 = time.perf_counter()
     local_labels(model, clouds[:1000], axis)
@@ -202,7 +274,7 @@ def main() -> None:
         results.append(run_engine(args, engine, model_dir, clouds, axis, expected))
     meta = {
         "model": str(model_path.relative_to(ROOT) if model_path.is_relative_to(ROOT) else model_path),
-        "trial": args.trial.name,
+        "trial": args.trial,
         "frames": len(clouds),
         "candidates_per_frame": float(np.mean([len(c) for c in clouds])),
         "solver_ms_in_process": round(solver_ms, 3),
@@ -215,23 +287,42 @@ def main() -> None:
         return
     print(
         f"model {meta['model']}, trial {meta['trial']} ({meta['frames']} frames, "
-        f"{meta['candidates_per_frame']:.1f} candidates/frame: 4 occluded + 2 ghosts), "
+        f"{meta['candidates_per_frame']:.1f} candidates/frame: {args.occluded} occluded + "
+        f"{args.ghosts} ghosts), "
         f"solver alone {meta['solver_ms_in_process']} ms/frame in-process, {meta['cpus']} cores, "
         f"Python {meta['python']}, grpcio {meta['grpc']}\n"
     )
-    print(
-        "| engine | unary p50 / p99 / p99.9 ms | 1 stream frames/s | identical to local | "
-        f"{args.streams} streams frames/s each (total) | loop lag p50 / p99 / max ms | load avg |"
-    )
-    print("|---|---|---|---|---|---|---|")
-    for r in results:
-        u, lag = r["unary_ms"], r["lag_ms"]
-        print(
-            f"| {r['engine']} | {u['p50']} / {u['p99']} / {u['p99.9']} | {r['stream_fps']} | "
-            f"{r['stream_identical']} | {', '.join(map(str, r['concurrent_fps_per_stream']))} "
-            f"({r['concurrent_fps_total']}) | {lag.get('lag_ms_p50')} / {lag.get('lag_ms_p99')} / "
-            f"{lag.get('lag_ms_max')} | {r['load_before']:.1f} |"
-        )
+    k, hz = args.streams, f"{args.rate:g}"
+
+    def trio(d: dict, a: str = "p50", b: str = "p99", c: str = "p99.9") -> str:
+        return f"{d.get(a)} / {d.get(b)} / {d.get(c)}"
+
+    rows = [
+        ("unary LabelFrame latency p50 / p99 / p99.9, ms", lambda r: trio(r["unary_ms"])),
+        ("1 stream flat out, frames/s", lambda r: str(r["stream_fps"])),
+        ("1 stream: labels identical to in-process labelling", lambda r: r["stream_identical"]),
+        (
+            f"{k} streams flat out, frames/s each (total)",
+            lambda r: f"{', '.join(map(str, r['concurrent_fps_per_stream']))} ({r['concurrent_fps_total']})",
+        ),
+        (
+            "  event-loop lag meanwhile p50 / p99 / max, ms",
+            lambda r: trio(r["lag_ms_flat_out"], "lag_ms_p50", "lag_ms_p99", "lag_ms_max"),
+        ),
+        (
+            f"{k} streams at {hz} Hz each: frame latency p50 / p99 / p99.9, ms",
+            lambda r: trio(r["paced_latency_ms"]),
+        ),
+        (
+            "  event-loop lag meanwhile p50 / p99 / max, ms",
+            lambda r: trio(r["lag_ms_paced"], "lag_ms_p50", "lag_ms_p99", "lag_ms_max"),
+        ),
+        ("1-min load average at the end", lambda r: f"{r['load_before']:.1f}"),
+    ]
+    print("| | " + " | ".join(f"engine={r['engine']}" for r in results) + " |")
+    print("|---|" + "---|" * len(results))
+    for title, cell in rows:
+        print(f"| {title} | " + " | ".join(cell(r) for r in results) + " |")
 
 
 if __name__ == "__main__":
