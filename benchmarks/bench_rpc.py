@@ -187,9 +187,18 @@ def _lag_of_phase(srv: ServerProcess, lag_file: Path) -> dict:
     return {k: round(v, 3) for k, v in lag.items() if k.startswith("lag_ms")}
 
 
-def local_labels(model, clouds: list[np.ndarray], axis: int) -> list[np.ndarray]:
-    """(m,) marker index per candidate, computed in this process by the same model."""
-    return [model.label(c, vertical_axis=axis).marker_of_candidates(len(c)) for c in clouds]
+def local_labels(model, clouds: list[np.ndarray], axis: int) -> np.ndarray:
+    """(T, n_markers) candidate of each marker, by ``mocaplabel.pipeline`` (what ``mocaplabel label`` runs)
+    on a trial whose channels are the candidates of each frame, NaN-padded at the end."""
+    from mocaplabel.pipeline import label_trial
+    from mocaplabel.trial import Trial
+
+    width = max(len(c) for c in clouds)
+    points = np.full((len(clouds), width, 3), np.nan)
+    for t, cloud in enumerate(clouds):
+        points[t, : len(cloud)] = cloud
+    trial = Trial(tuple(f"C{i}" for i in range(width)), points, rate=250.0, vertical_axis=axis)
+    return label_trial(trial, model).assignment
 
 
 # -- driver ------------------------------------------------------------------------------------------------
@@ -204,7 +213,7 @@ def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> di
         unary = measure_unary(srv.target, clouds, axis, args.unary)
         fps, out = measure_stream(srv.target, clouds, axis)
         same = sum(
-            np.array_equal(np.asarray(r.labels.candidate_marker), e)
+            np.array_equal(np.asarray(r.labels.marker_candidate), e)
             for r, e in zip(out, expected, strict=True)
         )
         in_order = all(r.frame_index == i for i, r in enumerate(out))
@@ -261,8 +270,10 @@ def main() -> None:
     clouds, axis = real_frames(trial, model, args.frames, args.occluded, args.ghosts)
     expected = local_labels(model, clouds, axis)
     t0 = time.perf_counter()
-    local_labels(model, clouds[:1000], axis)
-    solver_ms = (time.perf_counter() - t0) / 1000 * 1e3
+    for cloud in clouds[:1000]:
+        model.label(cloud, vertical_axis=axis)
+    solver_ms = (time.perf_counter() - t0) / min(1000, len(clouds)) * 1e3
+    labelled = float((expected >= 0).mean())
 
     model_dir = Path(tempfile.mkdtemp(prefix="bench-rpc-models-"))
     (model_dir / MOTION).mkdir()
@@ -278,6 +289,7 @@ def main() -> None:
         "frames": len(clouds),
         "candidates_per_frame": float(np.mean([len(c) for c in clouds])),
         "solver_ms_in_process": round(solver_ms, 3),
+        "markers_labelled": round(labelled, 3),
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
         "grpc": grpc.__version__,
@@ -289,7 +301,8 @@ def main() -> None:
         f"model {meta['model']}, trial {meta['trial']} ({meta['frames']} frames, "
         f"{meta['candidates_per_frame']:.1f} candidates/frame: {args.occluded} occluded + "
         f"{args.ghosts} ghosts), "
-        f"solver alone {meta['solver_ms_in_process']} ms/frame in-process, {meta['cpus']} cores, "
+        f"solver alone {meta['solver_ms_in_process']} ms/frame in-process labelling "
+        f"{100 * meta['markers_labelled']:.0f}% of marker slots, {meta['cpus']} cores, "
         f"Python {meta['python']}, grpcio {meta['grpc']}\n"
     )
     k, hz = args.streams, f"{args.rate:g}"
@@ -300,7 +313,7 @@ def main() -> None:
     rows = [
         ("unary LabelFrame latency p50 / p99 / p99.9, ms", lambda r: trio(r["unary_ms"])),
         ("1 stream flat out, frames/s", lambda r: str(r["stream_fps"])),
-        ("1 stream: labels identical to in-process labelling", lambda r: r["stream_identical"]),
+        ("1 stream: frames labelled identically to `mocaplabel.pipeline`", lambda r: r["stream_identical"]),
         (
             f"{k} streams flat out, frames/s each (total)",
             lambda r: f"{', '.join(map(str, r['concurrent_fps_per_stream']))} ({r['concurrent_fps_total']})",

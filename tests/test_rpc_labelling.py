@@ -74,6 +74,20 @@ def frames(models) -> tuple[list[np.ndarray], int]:
     return clouds, int(vertical)
 
 
+def _pipeline(model, clouds, axis) -> np.ndarray:
+    """(T, n_markers) candidate of each marker per frame, by ``mocaplabel.pipeline`` (what the CLI runs):
+    the clouds become a trial whose channels are the candidates, NaN-padded at the end."""
+    from mocaplabel.pipeline import label_trial
+    from mocaplabel.trial import Trial
+
+    width = max(len(c) for c in clouds)
+    points = np.full((len(clouds), width, 3), np.nan)
+    for t, cloud in enumerate(clouds):
+        points[t, : len(cloud)] = cloud
+    trial = Trial(tuple(f"C{i}" for i in range(width)), points, rate=150.0, vertical_axis=axis)
+    return label_trial(trial, model).assignment
+
+
 def _local(model, clouds, axis) -> list[np.ndarray]:
     return [model.label(c, vertical_axis=axis).marker_of_candidates(len(c)) for c in clouds]
 
@@ -132,13 +146,16 @@ def test_unary_labels_equal_local_labelling(model_dir, frames, expected, engine)
             assert len(result.markers) == len(result.marker_candidate)
 
 
-def test_stream_preserves_order_and_labels(model_dir, frames, expected):
+def test_stream_preserves_order_and_labels_identical_to_the_cli_pipeline(models, model_dir, frames, expected):
     clouds, axis = frames
     with _server(model_dir, "--workers", "2") as srv, Labeller(srv.target) as labeller:
         results = list(labeller.stream(clouds, MOTION, vertical_axis=axis))
     assert [r.frame_index for r in results] == list(range(len(clouds)))
     for r, e in zip(results, expected["1"], strict=True):
         np.testing.assert_array_equal(r.candidate_marker, e)
+    cli = _pipeline(models["1"], clouds, axis)
+    np.testing.assert_array_equal(np.stack([r.marker_candidate for r in results]), cli)
+    assert (cli >= 0).any(), "the model labels nothing here: the comparison would prove little"
 
 
 def test_stream_bad_frame_is_invalid_argument_after_the_good_ones(model_dir, frames, expected):
