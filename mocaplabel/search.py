@@ -127,3 +127,20 @@ def search_many(
         nodes[f] = b
         status[f] = c
     return sols, nsol, nodes, status
+
+
+@njit(cache=True)
+def strong_accepts(
+    labelled: np.ndarray, kinds: np.ndarray, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray:
+    """(K,) bool: does every weak classifier accept labelled frame k of (K, n_model, 3)? Stops at the
+    first rejection, which makes scoring millions of wrong labellings cheap."""
+    out = np.ones(labelled.shape[0], dtype=np.bool_)
+    for k in range(labelled.shape[0]):
+        cloud = labelled[k]
+        for j in range(kinds.shape[0]):
+            v = feature_value(kinds[j], cloud, idx[j, 0], idx[j, 1], idx[j, 2], idx[j, 3])
+            if not (v > lo[j] and v < hi[j]):
+                out[k] = False
+                break
+    return out

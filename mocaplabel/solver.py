@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .corruption import corrupt, permuted_negatives
+from .geometry import SCALE_FREE
 from .pool import ALL_KINDS, FeaturePool, build_pool, evaluate_pool
 from .search import search, search_many
 from .weak import fit_intervals, loso_rejection
@@ -71,6 +72,7 @@ class Solver:
         target_accuracy: float = 0.999,
         max_classifiers: int = 400,
         z: float = 4.0,
+        z_scaled: float = 6.0,
         base_margin: float = 0.02,
         max_loso_reject: float = 0.0,
         mining_rounds: int = 10,
@@ -88,6 +90,7 @@ class Solver:
         self.target_accuracy = target_accuracy
         self.max_classifiers = max_classifiers
         self.z = z
+        self.z_scaled = z_scaled
         self.base_margin = base_margin
         self.max_loso_reject = max_loso_reject
         self.mining_rounds = mining_rounds
@@ -112,10 +115,11 @@ class Solver:
 
         pool = build_pool(markers.tolist(), self.kinds, self.max_per_kind, self.seed)
         pos = evaluate_pool(pool, frames)
-        worst = loso_rejection(pos, groups, z=self.z, base_margin=self.base_margin)
+        z = np.where(SCALE_FREE[pool.kinds], self.z, self.z_scaled)
+        worst = loso_rejection(pos, groups, z=z, base_margin=self.base_margin)
         keep = worst <= self.max_loso_reject
-        pool, pos = pool.subset(keep), pos[:, keep]
-        lo, hi = fit_intervals(pos, groups, z=self.z, base_margin=self.base_margin)
+        pool, pos, z = pool.subset(keep), pos[:, keep], z[keep]
+        lo, hi = fit_intervals(pos, groups, z=z, base_margin=self.base_margin)
         self._pos_mean = np.nanmean(pos, axis=0).astype(np.float64)
         self._pos_std = np.maximum(np.nanstd(pos, axis=0).astype(np.float64), 1e-9)
         self.pool_screened_out_ = int((~keep).sum())

@@ -27,7 +27,7 @@ def _subject_extremes(values: np.ndarray, groups: np.ndarray) -> tuple[np.ndarra
 
 
 def _interval(
-    mins: np.ndarray, maxs: np.ndarray, z: float, base_margin: float
+    mins: np.ndarray, maxs: np.ndarray, z: float | np.ndarray, base_margin: float
 ) -> tuple[np.ndarray, np.ndarray]:
     lo = mins.min(axis=0)
     hi = maxs.max(axis=0)
@@ -42,15 +42,17 @@ def _interval(
 
 
 def fit_intervals(
-    values: np.ndarray, groups: np.ndarray, *, z: float = 4.0, base_margin: float = 0.02
+    values: np.ndarray, groups: np.ndarray, *, z: float | np.ndarray = 4.0, base_margin: float = 0.02
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Intervals (lo, hi), each (P,), from correct frames ``values`` (F, P) of subjects ``groups`` (F,)."""
+    """Intervals (lo, hi), each (P,), from correct frames ``values`` (F, P) of subjects ``groups`` (F,).
+    ``z`` may be per feature: scale-dependent features (distances, heights, areas) vary more between
+    people than angles and ratios do, and get a larger one."""
     _, mins, maxs = _subject_extremes(values, groups)
     return _interval(mins, maxs, z, base_margin)
 
 
 def loso_rejection(
-    values: np.ndarray, groups: np.ndarray, *, z: float = 4.0, base_margin: float = 0.02
+    values: np.ndarray, groups: np.ndarray, *, z: float | np.ndarray = 4.0, base_margin: float = 0.02
 ) -> np.ndarray:
     """(P,) worst held-out-subject rejection rate of each feature under leave-one-subject-out."""
     uniq, mins, maxs = _subject_extremes(values, groups)

@@ -1,0 +1,53 @@
+"""Model files: exact round trip, checksum and version enforced, no half writes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mocaplabel import model_io
+from mocaplabel.errors import ModelFormatError
+
+
+def test_round_trip_labels_identically(small_model, small_model_path: Path, tmp_path: Path) -> None:
+    out = tmp_path / "copy.model"
+    model_io.save(small_model, out)
+    again = model_io.load(out)
+    assert model_io.dumps(again) == model_io.dumps(small_model)
+    a, b = small_model.solvers[0], again.solvers[0]
+    for name in ("kinds_", "idx_", "lo_", "hi_", "order_", "mean_", "std_"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    rng = np.random.default_rng(0)
+    cloud = rng.uniform(-500, 500, size=(15, 3))
+    assert np.array_equal(small_model.label(cloud).assignment, again.label(cloud).assignment)
+    doc = json.loads(small_model_path.read_bytes())
+    assert doc["format"] == "mocaplabel-model" and doc["version"] == 1 and len(doc["sha256"]) == 64
+
+
+def test_corrupted_model_is_refused(small_model_path: Path, tmp_path: Path) -> None:
+    doc = json.loads(small_model_path.read_bytes())
+    doc["payload"]["solvers"][0]["lo"][0] -= 1.0
+    bad = tmp_path / "bad.model"
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(ModelFormatError, match="checksum"):
+        model_io.load(bad)
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [(b"\x00\x01pickle", "not valid JSON"), (b'{"format": "other"}', "not a mocaplabel model"),
+     (b'{"format": "mocaplabel-model", "version": 99}', "version 99")],
+)
+def test_foreign_files_are_refused(tmp_path: Path, content: bytes, message: str) -> None:
+    path = tmp_path / "x.model"
+    path.write_bytes(content)
+    with pytest.raises(ModelFormatError, match=message):
+        model_io.load(path)
+
+
+def test_missing_model_file_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ModelFormatError, match="cannot read model"):
+        model_io.load(tmp_path / "absent.model")

@@ -1,0 +1,73 @@
+"""Strong classifier and tree search on real trials of subjects the model never saw."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mocaplabel.corruption import corrupt
+from mocaplabel.dataset import labelled_frames
+from mocaplabel.io import read_trial
+from mocaplabel.markers import load_marker_model
+
+from conftest import HELD_OUT_TRIALS, data_path
+
+
+def _held_out_frames(step: int = 3) -> np.ndarray:
+    mm = load_marker_model("helen-hayes-15")
+    trials = [read_trial(data_path("gait-walknorm", n)) for n in HELD_OUT_TRIALS]
+    frames, groups = labelled_frames(trials, mm, step)
+    assert set(groups) == {"NP1022", "NP1026"}
+    return frames[np.isfinite(frames).all(axis=(1, 2))]
+
+
+def test_full_solver_recovers_truth_on_unseen_subjects(small_model) -> None:
+    solver = small_model.solvers[0]
+    frames = _held_out_frames()
+    clouds = corrupt(frames, np.random.default_rng(3))
+    exact = wrong = 0
+    for f in range(clouds.n_frames):
+        res = solver.solve(clouds.frame(f))
+        assert res.nodes > 0
+        a = solver.decide(clouds.frame(f), res.solutions, small_model.decide_ratio)
+        exact += np.array_equal(a, clouds.truth[f])
+        wrong += np.any((a >= 0) & (a != clouds.truth[f]))
+    # a small model (8 subjects, fast settings); the full model's numbers are in BENCHMARKS.md
+    assert exact / clouds.n_frames >= 0.85
+    assert wrong / clouds.n_frames <= 0.01
+
+
+def test_ghosts_do_not_take_markers(small_model) -> None:
+    solver = small_model.solvers[0]
+    clouds = corrupt(_held_out_frames(6), np.random.default_rng(4), n_ghosts=2, near_fraction=0.0)
+    n_ghost_taken = 0
+    for f in range(clouds.n_frames):
+        res = solver.solve(clouds.frame(f))
+        a = solver.decide(clouds.frame(f), res.solutions, small_model.decide_ratio)
+        truth_candidates = set(clouds.truth[f][clouds.truth[f] >= 0].tolist())
+        n_ghost_taken += sum(1 for c in a if c >= 0 and c not in truth_candidates)
+    assert n_ghost_taken <= clouds.n_frames * 15 * 0.002
+
+
+def test_strong_classifier_rejects_permuted_labels(small_model) -> None:
+    solver = small_model.solvers[0]
+    frames = _held_out_frames(10)
+    assert solver.accepts(frames).mean() >= 0.85
+    swapped = frames.copy()
+    swapped[:, [5, 6]] = frames[:, [6, 5]]  # LKNE <-> RKNE
+    assert not solver.accepts(swapped).any()
+
+
+def test_search_is_pruned_far_below_brute_force(small_model) -> None:
+    solver = small_model.solvers[0]
+    clouds = corrupt(_held_out_frames(10), np.random.default_rng(5), n_ghosts=2)
+    _, _, nodes, status = solver.solve_many(clouds.points, clouds.offsets)
+    assert np.median(nodes) < 1e5  # brute force: 17!/2! > 10^14 complete labellings
+    assert (status == 0).mean() > 0.95
+
+
+def test_occluded_frame_yields_no_full_labelling(small_model) -> None:
+    """Without partial solvers, a frame missing a marker has no full labelling: the model says so."""
+    frames = _held_out_frames(20)
+    cloud = np.delete(frames[0], 3, axis=0)
+    res = small_model.solvers[0].solve(cloud)
+    assert len(res.solutions) == 0
