@@ -339,3 +339,70 @@ def test_store_backed_server_follows_promote_and_rollback(model_bytes, frames, e
 
             store.models.rollback(MOTION)
             _wait_version(labeller, clouds[0], axis, "1")
+
+
+@pytest.fixture(scope="session")
+def rig(models):
+    """A simulated 6-camera ring around real walkNorm frames: calibration and 2D blobs per frame."""
+    from mocaplabel import cameras
+
+    pts, vertical = models["1"].marker_model.extract(_read(TEST_TRIAL))
+    pts = pts[np.isfinite(pts).all(axis=(1, 2))][:12]
+    group = cameras.rig_for_trial(pts, vertical_axis=vertical)
+    frames2d = cameras.simulate_capture(pts, group, seed=1)
+    return group, frames2d, int(vertical)
+
+
+def _request_2d(group, blobs, axis, calibration) -> object:
+    return pb2.LabelFrame2DRequest(
+        motion=MOTION,
+        calibration=calibration,
+        cameras=[
+            pb2.CameraCentroids(camera=name, uv=b.ravel().tolist())
+            for name, b in zip(group.names, blobs, strict=True)
+        ],
+        vertical_axis=axis + 1,
+    )
+
+
+def test_label_frame_2d_named_and_inline_calibration(model_dir, models, rig, tmp_path):
+    from mocaplabel import cameras
+
+    group, frames2d, axis = rig
+    cal_dir = tmp_path / "calibrations"
+    cal_dir.mkdir()
+    cameras.write_calibration(group, cal_dir / "lab.json")
+    inline = (cal_dir / "lab.json").read_bytes()
+    with (
+        _server(model_dir, "--calibrations-dir", str(cal_dir)) as srv,
+        Labeller(srv.target) as labeller,
+    ):
+        for t in range(frames2d.n_frames):
+            blobs = frames2d.frame(t)
+            local_cloud = np.asarray(cameras.reconstruct([blobs], group)[0]).reshape(-1, 3)
+            for ref in (pb2.CalibrationRef(name="lab"), pb2.CalibrationRef(inline_file=inline)):
+                resp = labeller.stub.LabelFrame2D(_request_2d(group, blobs, axis, ref))
+                cloud = np.asarray(resp.cloud.xyz).reshape(-1, 3)
+                np.testing.assert_allclose(cloud, local_cloud, atol=1e-9)
+                want = models["1"].label(cloud, vertical_axis=axis).marker_of_candidates(len(cloud))
+                np.testing.assert_array_equal(np.asarray(resp.labels.candidate_marker), want)
+                assert resp.model.version == "1"
+
+        blobs = frames2d.frame(0)
+        for ref, code in (
+            (pb2.CalibrationRef(name="elsewhere"), grpc.StatusCode.NOT_FOUND),
+            (
+                pb2.CalibrationRef(inline_file=b'{"format": "mocaplabel-calibration"'),
+                grpc.StatusCode.INVALID_ARGUMENT,
+            ),
+            (pb2.CalibrationRef(), grpc.StatusCode.INVALID_ARGUMENT),
+        ):
+            with pytest.raises(grpc.RpcError) as info:
+                labeller.stub.LabelFrame2D(_request_2d(group, blobs, axis, ref))
+            assert info.value.code() == code, info.value.details()
+        bad = _request_2d(group, blobs, axis, pb2.CalibrationRef(name="lab"))
+        bad.cameras[0].camera = "no-such-camera"
+        with pytest.raises(grpc.RpcError) as info:
+            labeller.stub.LabelFrame2D(bad)
+        assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert "no-such-camera" in info.value.details()
