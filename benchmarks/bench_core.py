@@ -120,7 +120,7 @@ def main() -> None:
             "test_subjects": test_subjects,
             "train_subjects": sorted({subject_id(t) for t in train_trials}),
             "fit_seconds": round(fit_s, 1),
-            "classifiers": int(len(solver.kinds_)),
+            "classifiers": len(solver.kinds_),
             "pool": int(solver.pool_size_),
             "pool_dropped_by_loso": int(solver.pool_screened_out_),
             "classifiers_by_kind": {f"g{k}": int((solver.kinds_ == k).sum()) for k in range(1, 10)},

@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import data_path
 
 from mocaplabel.geometry import feature_value, feature_values, from_canonical, to_canonical
 from mocaplabel.pool import build_pool, evaluate_pool
-
-from conftest import data_path
 
 # A right triangle in the horizontal plane plus a point 2 above A: canonical frame, z up.
 A, B, C, D = (0.0, 0.0, 0.0), (3.0, 0.0, 0.0), (0.0, 4.0, 0.0), (0.0, 0.0, 2.0)

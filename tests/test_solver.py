@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+from conftest import HELD_OUT_TRIALS, data_path
 
 from mocaplabel.corruption import corrupt
 from mocaplabel.dataset import labelled_frames
 from mocaplabel.io import read_trial
 from mocaplabel.markers import load_marker_model
-
-from conftest import HELD_OUT_TRIALS, data_path
 
 
 def _held_out_frames(step: int = 3) -> np.ndarray:
