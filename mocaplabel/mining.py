@@ -28,11 +28,15 @@ from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from itertools import combinations
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .corruption import Clouds, corrupt
 from .solver import Solver
+
+if TYPE_CHECKING:
+    from .model import LabellingModel, LabellingRules
 
 Subset = tuple[int, ...]
 Progress = Callable[[float, str], None]
@@ -567,3 +571,70 @@ def _write_json(path: Path, doc: dict) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+# --------------------------------------------------------------------------- ensemble assembly
+def select_ensemble(results: Iterable[CandidateResult], target: float | Sequence[float], n_model: int, *,
+                    per_marker: int = 3, floor: float = 0.0, max_solvers: int | None = None,
+                    ) -> list[CandidateResult]:
+    """Pick mined solvers so every marker has up to ``per_marker`` voters: per marker, those reaching
+    its target first (smallest, then best rate: small solvers survive more occlusions), then the best
+    remaining ones above ``floor`` so a marker no solver masters still gets votes the rules can weigh."""
+    tau = _targets(target, n_model)
+    pool = [r for r in results if r.error is None]
+    chosen: dict[Subset, CandidateResult] = {}
+    for m in range(n_model):
+        have = [r for r in pool if m in r.markers]
+        meeting = sorted((r for r in have if r.rate_of(m) >= tau[m]), key=lambda r: (r.size, -r.rate_of(m)))
+        rest = sorted((r for r in have if floor <= r.rate_of(m) < tau[m]), key=lambda r: -r.rate_of(m))
+        for r in (meeting + rest)[:per_marker]:
+            chosen[r.markers] = r
+    out = sorted(chosen.values(), key=lambda r: (r.size, -r.fitness, r.markers))
+    return out[:max_solvers] if max_solvers else out
+
+
+def assemble_model(full_model: LabellingModel, chosen: Sequence[CandidateResult], data: MiningData | dict,
+                   settings: MiningSettings | dict | None = None, *, rules: LabellingRules | None = None,
+                   remeasure_frames: int | None = None, progress: Progress | None = None) -> LabellingModel:
+    """A :class:`LabellingModel`: ``full_model``'s full solver plus the ``chosen`` partial solvers.
+
+    Solvers come from the results when they carry one (``keep_solver``), else they are refitted with the
+    same settings (deterministic, so it is the solver that was measured). ``remeasure_frames`` measures
+    the hit rates again on that many held-out clouds: resolving a 99.99 % target needs >> 10^4 answers.
+    Hit rates stay those of held-out subjects: the partial solvers are never refitted on them.
+    """
+    from .model import LabellingModel, LabellingRules
+
+    data = data if isinstance(data, MiningData) else MiningData.from_spec(data)
+    if settings is None:
+        settings = MiningSettings()
+    elif isinstance(settings, dict):
+        settings = MiningSettings.from_dict(settings)
+    keep = MiningSettings(**{**settings.to_dict(), "keep_solver": True})
+    measure_with = keep if remeasure_frames is None else MiningSettings(
+        **{**keep.to_dict(), "n_frames": remeasure_frames, "seed": settings.seed + 1})
+    solvers, rates = [full_model.solvers[0]], [full_model.hit_rates[0]]
+    for i, r in enumerate(chosen):
+        if r.solver is None:
+            r = evaluate_candidate(r.markers, data, keep)
+        solver = solver_from_dict(r.solver)
+        hit = np.full(data.n_model, np.nan)
+        if remeasure_frames is None:
+            hit[list(r.markers)] = r.hit_rates
+        else:
+            correct, assigned, _, _ = measure(solver, data.clouds(measure_with), settings.decide_ratio)
+            mk = list(r.markers)
+            hit[mk] = (correct[mk] + 1.0) / (assigned[mk] + 2.0)
+        solvers.append(solver)
+        rates.append(hit)
+        if progress:
+            progress((i + 1) / len(chosen), f"partial solver {list(r.markers)}")
+    rules = rules or LabellingRules()
+    meta = dict(full_model.meta)
+    meta["labelling_rules"] = rules.to_dict()
+    meta["ensemble"] = {"partial_solvers": [list(r.markers) for r in chosen], "settings": settings.to_dict(),
+                        "remeasure_frames": remeasure_frames,
+                        "held_subjects": sorted({str(x) for x in (data.spec or {}).get("held_subjects", [])})}
+    return LabellingModel(full_model.marker_model, solvers, rates, motion=full_model.motion,
+                          decide_ratio=full_model.decide_ratio, min_votes=full_model.min_votes, meta=meta,
+                          rules=rules)

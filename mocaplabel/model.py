@@ -5,18 +5,49 @@ answers when every marker is present (fast path). Otherwise, the partial solvers
 labellings of their own markers; their votes fill the labelling matrix (candidates x markers) and the
 safe rules of §4.5.4 decide: a marker column with one proposed candidate gets it, an empty column or an
 ambiguous one is occluded, and a candidate proposed for two markers leaves both occluded.
+
+:class:`LabellingRules` holds the measured refinements (all off by default, each switchable so
+``mocaplabel eval`` can measure it): a vote counts only from a solver whose hit rate for that marker
+reaches ``min_hit_rate`` (the thesis' target hit rate), an assignment needs ``min_confidence``, and
+``full_check`` tests the assembled labelling against the full solver's weak classifiers whose markers
+are all assigned, dropping the markers that break them. Rules ride in ``meta["labelling_rules"]`` so a
+model file keeps them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from .geometry import to_canonical
 from .markers import MarkerModel
+from .pool import FeaturePool, evaluate_pool
 from .solver import Solver
 from .trial import FrameLabels, as_cloud
+
+
+@dataclass(frozen=True)
+class LabellingRules:
+    """Switchable labelling-matrix rules (defaults = the thesis' safe rules, nothing more).
+
+    min_hit_rate: ignore a solver's vote for a marker whose measured hit rate is below it (a solver
+    trusted for its pelvis markers may still be poor at its foot markers); NaN rates never vote.
+    min_confidence: leave a marker unassigned when 1 - prod(1 - hit rate) of its voters is below it.
+    full_check: drop assembled markers that make the full solver's completed weak classifiers fail,
+    worst offender first, until all pass (a wrong partial labelling rarely fits the whole body).
+    """
+
+    min_hit_rate: float = 0.0
+    min_confidence: float = 0.0
+    full_check: bool = False
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LabellingRules:
+        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
 
 
 @dataclass
@@ -31,6 +62,11 @@ class LabellingModel:
     decide_ratio: float = 0.1
     min_votes: int = 1
     meta: dict = field(default_factory=dict)
+    rules: LabellingRules | None = None
+
+    def __post_init__(self) -> None:
+        if self.rules is None:
+            self.rules = LabellingRules.from_dict(self.meta.get("labelling_rules", {}))
 
     @property
     def markers(self) -> tuple[str, ...]:
@@ -39,44 +75,119 @@ class LabellingModel:
     def label(self, cloud: np.ndarray, vertical_axis: int = 2) -> FrameLabels:
         """Label one frame: ``cloud`` (m, 3) candidates in mm, ``vertical_axis`` the axis that is up."""
         pts = to_canonical(as_cloud(cloud), vertical_axis)
-        n = self.marker_model.n
         full = self.solvers[0]
         res = full.solve(pts)
-        if len(res.solutions):
-            assignment = full.decide(pts, res.solutions, self.decide_ratio)
-            conf = np.where(assignment >= 0, self.hit_rates[0], 0.0)
-            if (assignment >= 0).all() or len(self.solvers) == 1:
-                return FrameLabels(assignment, np.nan_to_num(conf))
-        return self._ensemble(pts, n)
+        fast = self._full_answer(pts, res.solutions)
+        if fast is not None:
+            return fast
+        proposals = np.full((len(self.solvers) - 1, self.marker_model.n), -1, dtype=np.int64)
+        for k, solver in enumerate(self.solvers[1:]):
+            res = solver.solve(pts)
+            if len(res.solutions):
+                proposals[k] = solver.decide(pts, res.solutions, self.decide_ratio)
+        return self.combine(pts, proposals)
 
-    def _ensemble(self, pts: np.ndarray, n: int) -> FrameLabels:
+    def label_batch(self, points: np.ndarray, offsets: np.ndarray, rules: LabellingRules | None = None,
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Label many canonical clouds (frame f = points[offsets[f]:offsets[f+1]]) with one batched
+        search per solver. Returns (assignment (F, n), confidence (F, n)); same answers as ``label``."""
+        proposals = self.proposals_batch(points, offsets)
+        return self.combine_batch(points, offsets, proposals, rules)
+
+    def proposals_batch(self, points: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """(F, n_solvers, n) each solver's decided labelling per frame (-1 = none). Row 0 is the full
+        solver's. Rules act only on these, so one batch of proposals serves every rule variant."""
+        n_frames, n = len(offsets) - 1, self.marker_model.n
+        out = np.full((n_frames, len(self.solvers), n), -1, dtype=np.int64)
+        for k, solver in enumerate(self.solvers):
+            sols, nsol, _, _ = solver.solve_many(points, offsets)
+            for f in np.flatnonzero(nsol):
+                pts = points[offsets[f]:offsets[f + 1]]
+                out[f, k] = solver.decide(pts, sols[f, : nsol[f]], self.decide_ratio)
+        return out
+
+    def combine_batch(self, points: np.ndarray, offsets: np.ndarray, proposals: np.ndarray,
+                      rules: LabellingRules | None = None) -> tuple[np.ndarray, np.ndarray]:
+        n_frames, _, n = proposals.shape
+        assignment = np.full((n_frames, n), -1, dtype=np.int64)
+        confidence = np.zeros((n_frames, n))
+        for f in range(n_frames):
+            pts = points[offsets[f]:offsets[f + 1]]
+            full = proposals[f, 0]
+            if (full >= 0).all() or len(self.solvers) == 1:
+                assignment[f] = full
+                confidence[f] = np.where(full >= 0, np.nan_to_num(self.hit_rates[0]), 0.0)
+                continue
+            res = self.combine(pts, proposals[f, 1:], rules)
+            assignment[f], confidence[f] = res.assignment, res.confidence
+        return assignment, confidence
+
+    def _full_answer(self, pts: np.ndarray, solutions: np.ndarray) -> FrameLabels | None:
+        """The full solver's labelling when it labels every marker (fast path), else None."""
+        if not len(solutions):
+            return None
+        full = self.solvers[0]
+        assignment = full.decide(pts, solutions, self.decide_ratio)
+        if (assignment >= 0).all() or len(self.solvers) == 1:
+            conf = np.where(assignment >= 0, self.hit_rates[0], 0.0)
+            return FrameLabels(assignment, np.nan_to_num(conf))
+        return None
+
+    def combine(self, pts: np.ndarray, proposals: np.ndarray, rules: LabellingRules | None = None,
+                ) -> FrameLabels:
+        """The labelling matrix: ``proposals`` (n_partial, n) candidate per marker from each partial
+        solver (-1 = none), ``pts`` the canonical cloud; ``rules`` default to the model's."""
+        rules = rules or self.rules or LabellingRules()
+        n = self.marker_model.n
         m = len(pts)
         miss = np.ones((m, n))  # labelling matrix: product of (1 - hit rate) of the proposing solvers
         count = np.zeros((m, n), dtype=np.int64)
-        for solver, rates in zip(self.solvers[1:], self.hit_rates[1:], strict=True):
-            res = solver.solve(pts)
-            if not len(res.solutions):
-                continue
-            proposal = solver.decide(pts, res.solutions, self.decide_ratio)
-            for mk in solver.markers_:
-                c = proposal[mk]
-                if c >= 0:
+        for proposal, rates in zip(proposals, self.hit_rates[1:], strict=True):
+            for mk in np.flatnonzero(proposal >= 0):
+                if rates[mk] >= rules.min_hit_rate:  # NaN rate: not trusted, no vote
+                    c = proposal[mk]
                     miss[c, mk] *= 1.0 - rates[mk]
                     count[c, mk] += 1
         assignment = np.full(n, -1, dtype=np.int64)
         confidence = np.zeros(n)
         col_hits = (count > 0).sum(axis=0)
         row_hits = (count > 0).sum(axis=1)
-        for mk in range(n):
-            if col_hits[mk] != 1:
-                continue  # empty or ambiguous column -> occluded
+        for mk in np.flatnonzero(col_hits == 1):  # empty or ambiguous column -> occluded
             c = int(np.flatnonzero(count[:, mk])[0])
             if row_hits[c] != 1 or count[c, mk] < self.min_votes:
                 continue  # candidate claimed by two markers -> both occluded
             assignment[mk] = c
             # agreeing solvers taken as failing independently: confidence = 1 - prod(1 - hit rate)
             confidence[mk] = 1.0 - miss[c, mk]
+        if rules.min_confidence > 0:
+            low = confidence < rules.min_confidence
+            assignment[low], confidence[low] = -1, 0.0
+        if rules.full_check and (assignment >= 0).any():
+            self._full_check(pts, assignment, confidence)
         return FrameLabels(assignment, confidence)
+
+    def _full_check(self, pts: np.ndarray, assignment: np.ndarray, confidence: np.ndarray) -> None:
+        """In place: unassign markers until every weak classifier of the full solver whose markers are
+        all assigned accepts the labelling. Removes the marker in most failing classifiers (ties: the
+        least confident), since one wrong marker breaks every classifier it is in."""
+        full = self.solvers[0]
+        pool = FeaturePool(full.kinds_, full.idx_)
+        while (assignment >= 0).sum() >= 2:
+            labelled = np.full((1, len(assignment), 3), np.nan)
+            on = assignment >= 0
+            labelled[0, on] = pts[assignment[on]]
+            vals = evaluate_pool(pool, labelled)[0]
+            complete = on[full.idx_].all(axis=1)
+            failing = complete & ~((vals > full.lo_) & (vals < full.hi_))
+            if not failing.any():
+                return
+            blame = np.zeros(len(assignment))
+            for row in full.idx_[failing]:
+                blame[np.unique(row)] += 1.0
+            blame -= 1e-3 * confidence  # tie-break towards the least confident
+            blame[~on] = -np.inf
+            worst = int(np.argmax(blame))
+            assignment[worst], confidence[worst] = -1, 0.0
 
     def label_many(self, clouds: list[np.ndarray], vertical_axis: int = 2) -> list[FrameLabels]:
         return [self.label(c, vertical_axis) for c in clouds]
