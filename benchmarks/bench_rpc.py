@@ -84,6 +84,18 @@ def load_model(path: Path | None, data: Path):
     return model, path
 
 
+def held_out_trial(model, data: Path) -> str:
+    from mocaplabel.dataset import subject_id
+    from mocaplabel.trial import Trial
+
+    seen = set(model.meta.get("training", {}).get("subjects", []))
+    for path in sorted((data / "gait-walknorm").glob("*.c3d")):
+        stub = Trial((), np.zeros((0, 0, 3)), rate=1.0, source=str(path))
+        if subject_id(stub) not in seen:
+            return path.name
+    raise SystemExit("every walkNorm subject was used to train this model; pass --trial")
+
+
 # -- measurements ------------------------------------------------------------------------------------------
 
 
@@ -251,7 +263,7 @@ def main() -> None:
         "--data", type=Path, default=Path(os.environ.get("MOCAPLABEL_DATA", ROOT.parent / "shared" / "data"))
     )
     ap.add_argument(
-        "--trial", default="walkNorm_NP1027a18.c3d", help="a walkNorm trial the model was not trained on"
+        "--trial", default=None, help="walkNorm file [default: the first of a subject the model never saw]"
     )
     ap.add_argument("--occluded", type=int, default=4, help="markers hidden per frame")
     ap.add_argument("--ghosts", type=int, default=2, help="ghosts added per frame")
@@ -266,7 +278,7 @@ def main() -> None:
     args = ap.parse_args()
 
     model, model_path = load_model(args.model, args.data)
-    trial = args.data / "gait-walknorm" / args.trial
+    trial = args.data / "gait-walknorm" / (args.trial or held_out_trial(model, args.data))
     clouds, axis = real_frames(trial, model, args.frames, args.occluded, args.ghosts)
     expected = local_labels(model, clouds, axis)
     t0 = time.perf_counter()
@@ -285,7 +297,7 @@ def main() -> None:
         results.append(run_engine(args, engine, model_dir, clouds, axis, expected))
     meta = {
         "model": str(model_path.relative_to(ROOT) if model_path.is_relative_to(ROOT) else model_path),
-        "trial": args.trial,
+        "trial": trial.name,
         "frames": len(clouds),
         "candidates_per_frame": float(np.mean([len(c) for c in clouds])),
         "solver_ms_in_process": round(solver_ms, 3),
