@@ -19,16 +19,14 @@ import httpx
 import numpy as np
 import pytest
 
-from services.api.testing import ApiStack
+from services.api.testing import ApiStack, unlabelled_capture
 from tests.conftest import ROOT, data_path
 
 pytestmark = pytest.mark.services
 
 ARTIFACTS = ROOT / "tests" / "artifacts"
-GAIT_TRIAL = ("gait-walknorm", "walkNorm_NP1010a15.c3d")
+GAIT_TRIAL = ("gait-walknorm", "walkNorm_NP1022a05.c3d")  # a subject held out of the training split
 UPLOAD_CAP = 8 * 1024 * 1024
-LOWER_BODY = ("LASI", "RASI", "LPSI", "RPSI", "LTHI", "RTHI", "LKNE", "RKNE",
-              "LTIB", "RTIB", "LANK", "RANK", "LHEE", "RHEE", "LTOE", "RTOE")  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +43,10 @@ def stack(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def gait_trial() -> Path:
-    return data_path(*GAIT_TRIAL)
+def gait_trial(tmp_path_factory) -> Path:
+    """An unlabelled Helen Hayes capture (anonymous shuffled trajectories, analogs, force plates, events)
+    made from a labelled walkNorm trial: what a clinic sends."""
+    return unlabelled_capture(data_path(*GAIT_TRIAL), tmp_path_factory.mktemp("trial") / "NP1022a05.c3d")
 
 
 @pytest.fixture(scope="module")
@@ -111,11 +111,12 @@ def test_report_json(stack, labelled):
     r = stack.client.get(job["links"]["report"])
     assert r.status_code == 200 and r.headers["content-type"].startswith("application/json")
     rep = r.json()
-    assert rep["n_frames"] > 300 and rep["rate"] == 150.0
-    assert len(rep["markers"]) >= 15
+    assert rep["n_frames"] == 431 and rep["rate"] == 150.0
+    assert [m["marker"] for m in rep["markers"]][:3] == ["LASI", "RASI", "SACR"]
     for m in rep["markers"]:
         assert 0 <= m["coverage"] <= 1
-    assert rep["overall"]["coverage"] > 0.5, rep["overall"]
+    assert rep["overall"]["coverage"] > 0.9, rep["overall"]
+    assert rep["overall"]["mean_confidence"] > 0.5, rep["overall"]
     assert len(rep["timeline"]["coverage"]) == rep["n_frames"]
 
 
@@ -184,21 +185,23 @@ def test_auth_refused_without_a_key(stack, gait_trial):
     assert len(stack.store.jobs.list(limit=1000)) == n_jobs  # nothing was queued
 
 
-def test_label_frames_synchronously(stack, gait_trial):
-    import ezc3d
+def test_label_frames_synchronously(stack):
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
 
-    c = ezc3d.c3d(str(gait_trial))
-    labels = c["parameters"]["POINT"]["LABELS"]["value"]
-    pts = c["data"]["points"][:3, :, 100].T
-    keep = [i for i, n in enumerate(labels) if n.split(":")[-1] in LOWER_BODY]
-    cloud = pts[keep]
-    cloud = cloud[np.isfinite(cloud).all(axis=1)]
+    pts, _vertical = load_marker_model("helen-hayes-15").extract(read_trial(data_path(*GAIT_TRIAL)))
+    cloud = pts[200]
     perm = np.random.default_rng(0).permutation(len(cloud))
     r = stack.client.post("/v1/label", json={"motion": "gait", "frames": [{"points": cloud[perm].tolist()}]})
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["model_version"] and len(body["frames"]) == 1
-    assert len(body["frames"][0]["assignment"]) == len(body["markers"])
+    frame = body["frames"][0]
+    assert len(frame["assignment"]) == len(body["markers"]) == 15
+    # the candidate given to marker j is the point that was marker j before the shuffle
+    hits = sum(perm[a] == j for j, a in enumerate(frame["assignment"]) if a >= 0)
+    assert hits >= 13, frame
+    assert frame["labels"]["LASI"] == frame["assignment"][0]
     _problem(stack.client.post("/v1/label", json={"frames": [{"points": [[0, 0, "x"]]}]}), 422)
     _problem(stack.client.post("/v1/label", json={"frames": [{"points": [[1, 2, 3]]}] * 33}), 422)
 

@@ -36,6 +36,51 @@ def _admin(sql: str) -> None:
         conn.execute(sql)
 
 
+def unlabelled_capture(
+    src: Path, dst: Path, marker_model: str = "helen-hayes-15", n_frames: int | None = None, seed: int = 0
+) -> Path:
+    """Write what a capture of ``marker_model``'s marker set looks like before labelling: the model's
+    markers of a labelled trial (derived ones such as SACR computed), as anonymous trajectories ``*0``,
+    ``*1`` … in a shuffled order, with the source's analogs, force plates and events kept, optionally cut
+    to the first ``n_frames`` frames. ``src`` must be a trusted file (it is read in this process)."""
+    import re
+
+    import ezc3d
+    import numpy as np
+
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+
+    model = load_marker_model(marker_model)
+    pts, _vertical = model.extract(read_trial(src))  # (T, n, 3) mm
+    c = ezc3d.c3d(str(src))
+    total = c["data"]["points"].shape[2]
+    t_count = min(n_frames or total, total)
+    order = np.random.default_rng(seed).permutation(model.n)
+    chosen = pts[:t_count, order]
+    ok = np.isfinite(chosen).all(axis=2)
+    data = np.ones((4, model.n, t_count))
+    data[:3] = np.where(ok[..., None], chosen, 0.0).transpose(2, 1, 0)
+    point = c["parameters"]["POINT"]
+    for key in [k for k in point if re.fullmatch(r"(LABELS|DESCRIPTIONS)\d+", k)]:
+        del point[key]
+    point["LABELS"]["value"] = [f"*{k}" for k in range(model.n)]
+    point["DESCRIPTIONS"]["value"] = [""] * model.n
+    point["UNITS"]["value"] = ["mm"]
+    for group in ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS"):
+        if group in point:
+            point[group]["value"] = [""]
+    per_frame = c["data"]["analogs"].shape[2] // total
+    c["data"]["points"] = data
+    c["data"]["meta_points"]["residuals"] = np.where(ok.T[None], 0.0, -1.0)
+    c["data"]["meta_points"]["camera_masks"] = np.zeros((7, model.n, t_count), dtype=bool)
+    c["data"]["analogs"] = c["data"]["analogs"][:, :, : t_count * per_frame]
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    c.write(str(dst))
+    return dst
+
+
 class ApiStack:
     """Store + worker + API server. ``embedded=True`` uses SQLite and kombu's SQLAlchemy transport in
     ``tmp`` instead of PostgreSQL and Redis. ``extra_env`` adds MOCAPLABEL_* settings for every process."""

@@ -141,7 +141,8 @@ def report_html(trial_id: TrialId, request: Request, backend: BackendDep) -> HTM
     plots = report_mod.render_plots(
         labels["markers"], labels["assignment"], labels["confidence"], labels["rate"]
     )
-    links = {k: v for k, v in data.get("links", {}).items() if k in ("labelled_c3d", "report_json", "trial")}
+    names = {"labelled_c3d": "labelled C3D", "report_json": "report (JSON)", "trial": "trial (JSON)"}
+    links = {names[k]: v for k, v in data.get("links", {}).items() if k in names}
     return HTMLResponse(report_mod.render_html(data, plots, links))
 
 
