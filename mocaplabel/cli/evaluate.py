@@ -1,0 +1,68 @@
+"""``mocaplabel eval``: the thesis' protocol (chapter 5) on labelled trials with a model file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from ..errors import MocapError
+from . import main
+
+
+@main.command("eval")
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--model", "model_path", type=click.Path(dir_okay=False), required=True, help="Model file.")
+@click.option("--occlusions", default=4, show_default=True, help="Markers hidden per frame.")
+@click.option("--ghosts", default=2, show_default=True, help="Ghosts added per frame.")
+@click.option("--near-fraction", default=0.5, show_default=True,
+              help="Share of ghosts 40-200 mm from a real marker (the rest uniform in the body's box).")
+@click.option("--frames", "n_frames", default=2000, show_default=True,
+              help="Corrupted clouds per run (sampled with replacement); 0 = every frame once.")
+@click.option("--step", default=1, show_default=True, help="Use every step-th frame of the trials.")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--min-hit-rate", type=float, help="Rule: votes only from solvers with this hit rate.")
+@click.option("--min-confidence", type=float, help="Rule: assign only with this confidence.")
+@click.option("--full-check/--no-full-check", default=None, help="Rule: full-solver check of the result.")
+@click.option("--grid", is_flag=True, help="Add the target x occlusions 1..5 grid (Tables 5.4, 5.5).")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="FA vs FO PNG (implies --grid).")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the full report as JSON.")
+def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghosts: int,
+                 near_fraction: float, n_frames: int, step: int, seed: int, min_hit_rate: float | None,
+                 min_confidence: float | None, full_check: bool | None, grid: bool, plot_path: str | None,
+                 json_path: str | None) -> None:
+    """Measure FA/FO of a model on labelled C3D/TRC FILES: shuffle, hide, add ghosts, label, compare."""
+    import dataclasses
+
+    from .. import model_io
+    from ..evaluation import evaluate, grid_tables, marker_table, plot_fa_fo
+    from ..io import read_trial
+
+    for f in files:
+        if not Path(f).is_file():
+            raise MocapError(f"no such file: {f}")
+    model = model_io.load(model_path)
+    changes = {k: v for k, v in (("min_hit_rate", min_hit_rate), ("min_confidence", min_confidence),
+                                 ("full_check", full_check)) if v is not None}
+    rules = dataclasses.replace(model.rules, **changes)
+    trials = [read_trial(f) for f in files]
+    for t in trials:
+        model.marker_model.extract(t)  # fail early, naming the file, when a marker cannot be found
+    report = evaluate(model, trials, occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
+                      n_frames=n_frames or None, seed=seed, step=step, rules=rules,
+                      grid=grid or bool(plot_path))
+    r = report["rates"]
+    click.echo(f"{report['frames']} clouds, {occlusions} occlusions + {ghosts} ghosts per frame, "
+               f"rules {report['rules']}")
+    click.echo(marker_table(report))
+    click.echo(f"FA {r['fa']:.4%}  FO {r['fo']:.2%}  missed {r['missed']:.2%}  "
+               f"precision {r['precision']:.5f}  recall {r['recall']:.4f}  F1 {r['f1']:.4f}")
+    if "grid" in report:
+        click.echo(grid_tables(report))
+    if plot_path:
+        plot_fa_fo(report, plot_path)
+        click.echo(f"wrote {plot_path}")
+    if json_path:
+        Path(json_path).write_text(json.dumps(report, indent=1))
+        click.echo(f"wrote {json_path}")
