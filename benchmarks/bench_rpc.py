@@ -239,15 +239,44 @@ def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> di
         "engine": engine,
         "unary_ms": _pcts(unary),
         "stream_fps": round(fps),
-        "stream_identical": f"{same}/{len(out)}",
+        "stream_identical": same,
+        "stream_frames": len(out),
         "stream_in_order": in_order,
         "concurrent_fps_per_stream": [round(x) for x in per_stream],
         "concurrent_fps_total": round(sum(per_stream)),
         "lag_ms_flat_out": lag_flat_out,
         "paced_latency_ms": _pcts(paced),
         "lag_ms_paced": lag_paced,
-        "load_before": os.getloadavg()[0],
+        "load": os.getloadavg()[0],
     }
+
+
+def _median(values) -> float | int:
+    m = float(np.median(values))
+    return round(m) if all(isinstance(v, int) for v in values) else round(m, 3)
+
+
+def median_of_runs(runs: list[dict]) -> dict:
+    """Median of every number over repeated runs (element-wise for lists); counts of identical frames add."""
+    first = runs[0]
+    out: dict = {}
+    for key, value in first.items():
+        values = [r[key] for r in runs]
+        if key in ("stream_identical", "stream_frames"):
+            out[key] = sum(values)
+        elif key == "stream_in_order":
+            out[key] = all(values)
+        elif key == "load":
+            out[key] = (min(values), max(values))
+        elif isinstance(value, dict):
+            out[key] = median_of_runs(values)
+        elif isinstance(value, list):
+            out[key] = [_median(col) for col in zip(*values, strict=True)]
+        elif isinstance(value, int | float) and not isinstance(value, bool):
+            out[key] = _median(values)
+        else:
+            out[key] = value
+    return out
 
 
 def main() -> None:
@@ -274,7 +303,8 @@ def main() -> None:
     ap.add_argument("--streams", type=int, default=4)
     ap.add_argument("--rate", type=float, default=250.0, help="frames/s of each paced stream")
     ap.add_argument("--paced-seconds", type=float, default=6.0)
-    ap.add_argument("--json", action="store_true", help="print JSON instead of markdown")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per engine; the table shows medians")
+    ap.add_argument("--json", action="store_true", help="print every run as JSON instead of markdown")
     args = ap.parse_args()
 
     model, model_path = load_model(args.model, args.data)
@@ -292,9 +322,12 @@ def main() -> None:
     (model_dir / MOTION / "1.model").write_bytes(model_path.read_bytes())
     (model_dir / MOTION / "production").write_text("1")
 
-    results = []
-    for engine in args.engines.split(","):
-        results.append(run_engine(args, engine, model_dir, clouds, axis, expected))
+    engines = args.engines.split(",")
+    runs: dict[str, list[dict]] = {e: [] for e in engines}
+    for _ in range(args.repeat):  # engines interleaved, so a burst of load elsewhere hits both alike
+        for engine in engines:
+            runs[engine].append(run_engine(args, engine, model_dir, clouds, axis, expected))
+    results = [median_of_runs(runs[e]) for e in engines]
     meta = {
         "model": str(model_path.relative_to(ROOT) if model_path.is_relative_to(ROOT) else model_path),
         "trial": trial.name,
@@ -307,7 +340,7 @@ def main() -> None:
         "grpc": grpc.__version__,
     }
     if args.json:
-        print(json.dumps({"meta": meta, "results": results}, indent=2))
+        print(json.dumps({"meta": meta, "medians": results, "runs": runs}, indent=2))
         return
     print(
         f"model {meta['model']}, trial {meta['trial']} ({meta['frames']} frames, "
@@ -325,7 +358,13 @@ def main() -> None:
     rows = [
         ("unary LabelFrame latency p50 / p99 / p99.9, ms", lambda r: trio(r["unary_ms"])),
         ("1 stream flat out, frames/s", lambda r: str(r["stream_fps"])),
-        ("1 stream: frames labelled identically to `mocaplabel.pipeline`", lambda r: r["stream_identical"]),
+        (
+            "1 stream: frames labelled identically to `mocaplabel.pipeline` (all runs)",
+            lambda r: (
+                f"{r['stream_identical']}/{r['stream_frames']}"
+                + ("" if r["stream_in_order"] else " (ORDER!)")
+            ),
+        ),
         (
             f"{k} streams flat out, frames/s each (total)",
             lambda r: f"{', '.join(map(str, r['concurrent_fps_per_stream']))} ({r['concurrent_fps_total']})",
@@ -342,8 +381,9 @@ def main() -> None:
             "  event-loop lag meanwhile p50 / p99 / max, ms",
             lambda r: trio(r["lag_ms_paced"], "lag_ms_p50", "lag_ms_p99", "lag_ms_max"),
         ),
-        ("1-min load average at the end", lambda r: f"{r['load_before']:.1f}"),
+        ("1-min load average after each run (min-max)", lambda r: f"{r['load'][0]:.1f}-{r['load'][1]:.1f}"),
     ]
+    print(f"medians of {args.repeat} runs per engine\n")
     print("| | " + " | ".join(f"engine={r['engine']}" for r in results) + " |")
     print("|---|" + "---|" * len(results))
     for title, cell in rows:
