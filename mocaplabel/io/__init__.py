@@ -1,0 +1,12 @@
+"""Trials in and out: C3D (through ezc3d, isolated in a child process) and TRC, into one Trial type.
+
+Files are adapters at the edge of the core: everything past this package sees a ``Trial`` with points
+in mm, NaN gaps, no model outputs and a known vertical axis, whatever vendor wrote the file.
+"""
+
+from ._c3d import read_c3d, write_labelled_c3d
+from ._read import read_trial
+from ._trc import read_trc
+from ._worker import shutdown as shutdown_parsers
+
+__all__ = ["read_c3d", "read_trc", "read_trial", "shutdown_parsers", "write_labelled_c3d"]
