@@ -238,7 +238,13 @@ class ProcessEngine:
         fresh = self._spawn()
         self._workers[idx] = fresh
         for key, (motion, version) in self._specs.items():
-            self._loop.create_task(self._load_on(fresh, key, motion, version))
+            self._loop.create_task(self._reload(fresh, key, motion, version))
+
+    async def _reload(self, worker: _Worker, key: int, motion: str, version: str) -> None:
+        try:
+            await self._load_on(worker, key, motion, version)
+        except Exception as exc:
+            log.error("a restarted worker could not load %s version %s: %s", motion, version, exc)
 
     def _request(self, worker: _Worker, payload: bytes, decode) -> asyncio.Future:
         fut = self._loop.create_future()

@@ -17,7 +17,7 @@ import logging
 import time
 from dataclasses import dataclass
 
-from .engine import Engine
+from .engine import Engine, WorkerLost
 from .sources import PRODUCTION, ModelSource, UnknownMotionError, UnknownVersionError, VersionInfo
 
 log = logging.getLogger(__name__)
@@ -112,6 +112,9 @@ class Registry:
                 continue
             try:
                 served = await self._load(motion, version)
+            except WorkerLost as exc:  # not the model's fault: try again at the next poll
+                log.warning("loading %s version %s interrupted: %s", motion, version, exc)
+                continue
             except Exception as exc:
                 self._failed[(motion, version)] = time.monotonic()
                 self._load_errors[motion] = f"version {version} could not be loaded ({exc})"
