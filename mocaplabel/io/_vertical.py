@@ -4,9 +4,12 @@ Features such as heights and angles to the vertical depend on it, and files disa
 TRC Y-up, ART '+Y', Qualisys '-Z'), so it is never assumed. The estimate needs no labels: a person is
 taller than wide or deep, so along the vertical axis the per-frame extent of the marker cloud is largest.
 The extent is the 10-90 % inter-percentile range, not max - min: a few far points (Plug-in Gait segment
-axes, lab markers, ghosts) made max - min pick a horizontal axis on 22 of the 29 walkNorm trials; the
-percentile range agrees with POINT:Y_SCREEN on all 29 and on 56 of the 65 readable c3d files that have
-one (the others: a man and a box, two people side by side, golf/dance files whose X is visibly up).
+axes, lab markers, ghosts) made max - min pick a horizontal axis on 23 of the 29 walkNorm trials. The
+percentile range agrees with POINT:Y_SCREEN on all 29, and on 68 of the 78 distinct readable C3D files
+of the shared data that state it; the 10 others are a person beside a box (Vicon.c3d), an all-zero and a
+5 cm cloud (16bitanalog, evart), dance and golf captures and a 128-analog setup whose cloud is longest
+along X, and four ART files that say '+Y' while their cloud is widest along Z (two) or X (two, one of
+them two people). So the file wins when it speaks; the estimate is kept in ``meta['vertical_estimate']``.
 """
 
 from __future__ import annotations
