@@ -59,6 +59,7 @@ class Settings(BaseSettings):
     retrain_interval: float = Field(24 * 3600.0, description="seconds between two retrainings of a motion")
     retrain_min_trials: int = Field(4, description="verified trials needed before a retraining runs")
     retrain_holdout: float = Field(0.25, description="fraction of verified trials held out for evaluation")
+    retrain_config: str = Field("default", description="preset of scheduled retraining: default | fast")
 
     @model_validator(mode="after")
     def _derive(self) -> Settings:

@@ -19,10 +19,11 @@ from .app import app
 from .jobs import JobContext, _settings, get_store, run_job
 from .train import DEFAULT_MARKER_MODEL, evaluate_on, read_trials, store_trial_files, train_config
 
-# Metrics where larger is better / smaller is better; the first one present in both decides.
-HIGHER_IS_BETTER = ("fa", "FA", "accuracy", "hit_rate")
-LOWER_IS_BETTER = ("fo", "FO", "error_rate")
-TOLERANCE = 0.005
+# The promotion rule: the new version may not make more false assignments (the dangerous error: a
+# wrong label looks right) nor, beyond a small slack, more false occlusions than production, both
+# measured on the same held-out verified trials with the same corrupted clouds.
+FA_SLACK = 0.001
+FO_SLACK = 0.01
 
 
 def split_holdout(trial_ids: list[str], fraction: float) -> tuple[list[str], list[str]]:
@@ -32,19 +33,19 @@ def split_holdout(trial_ids: list[str], fraction: float) -> tuple[list[str], lis
     return ranked[n_hold:], ranked[:n_hold]
 
 
-def not_worse(new: dict, old: dict | None, tolerance: float = TOLERANCE) -> tuple[bool, str]:
-    """(promote?, the rule as text). With no production yet, any new version is accepted."""
+def not_worse(new: dict, old: dict | None) -> tuple[bool, str]:
+    """(promote?, the rule and its numbers as text). With no production yet, a new version is accepted."""
     if not old:
         return True, "no production version: accept"
-    for key in HIGHER_IS_BETTER:
-        if key in new and key in old:
-            ok = float(new[key]) >= float(old[key]) - tolerance
-            return ok, f"{key}: new {float(new[key]):.4f} >= production {float(old[key]):.4f} - {tolerance}"
-    for key in LOWER_IS_BETTER:
-        if key in new and key in old:
-            ok = float(new[key]) <= float(old[key]) + tolerance
-            return ok, f"{key}: new {float(new[key]):.4f} <= production {float(old[key]):.4f} + {tolerance}"
-    return False, "no comparable metric in both evaluations: keep production"
+    if not all(k in new and k in old for k in ("fa", "fo")):
+        return False, "FA/FO missing from an evaluation: keep production"
+    ok_fa = new["fa"] <= old["fa"] + FA_SLACK
+    ok_fo = new["fo"] <= old["fo"] + FO_SLACK
+    rule = (
+        f"FA new {new['fa']:.4%} <= production {old['fa']:.4%} + {FA_SLACK:.2%}: {ok_fa}; "
+        f"FO new {new['fo']:.4%} <= production {old['fo']:.4%} + {FO_SLACK:.2%}: {ok_fo}"
+    )
+    return ok_fa and ok_fo, rule
 
 
 def _retrain(ctx: JobContext) -> dict:
@@ -68,7 +69,7 @@ def _retrain(ctx: JobContext) -> dict:
             except AliasNotSetError:
                 prod, prod_model = None, None
             marker_name = prod.marker_model if prod else DEFAULT_MARKER_MODEL
-            config = ctx.params.get("config", "default")
+            config = ctx.params.get("config") or s.retrain_config
             with (
                 store_trial_files(store, train_ids) as tr_paths,
                 store_trial_files(store, hold_ids) as ho_paths,

@@ -76,7 +76,19 @@ def evaluate_on(model, paths: Sequence[Path]) -> dict:
         return {}
     from mocaplabel.evaluation import evaluate
 
-    return dict(evaluate(model, read_trials(paths)))
+    report = evaluate(model, read_trials(paths))
+    return metrics_of(report)
+
+
+def metrics_of(report: dict) -> dict:
+    """The version's metrics from an evaluation report (thesis protocol: FA = false assignments /
+    assigned, FO = false occlusions / unassigned; both lower is better)."""
+    rates = report.get("rates", {})
+    keep = ("fa", "fo", "missed", "precision", "recall", "f1")
+    return {
+        **{k: float(rates[k]) for k in keep if k in rates},
+        **{k: report[k] for k in ("frames", "occlusions", "ghosts", "seed") if k in report},
+    }
 
 
 @contextmanager
