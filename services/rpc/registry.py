@@ -25,11 +25,15 @@ log = logging.getLogger(__name__)
 RETRY_FAILED_LOAD_S = 30.0  # a version that failed to load (corrupt artifact) is not retried every poll
 
 
-class NoSuchMotion(LookupError):
+class NotFound(LookupError):
+    """Something a request names does not exist here (NOT_FOUND)."""
+
+
+class NoSuchMotion(NotFound):
     pass
 
 
-class NoSuchVersion(LookupError):
+class NoSuchVersion(NotFound):
     pass
 
 

@@ -25,15 +25,10 @@ from mocaplabel.trial import as_cloud
 
 from .engine import Engine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
 from .lag import LagMonitor
-from .registry import NoSuchMotion, NoSuchVersion, NothingPromoted, Registry, Served, SourceUnavailable
+from .registry import NotFound, NothingPromoted, Registry, Served, SourceUnavailable
 from .settings import RpcSettings
 from .sources import PRODUCTION, FolderSource, ModelSource, StoreSource
 from .stubs import SERVICE_NAME, pb2, pb2_grpc
-
-try:
-    from . import twod
-except ImportError:  # a build without mocaplabel.cameras: LabelFrame2D answers UNIMPLEMENTED
-    twod = None
 
 log = logging.getLogger(__name__)
 
@@ -44,13 +39,12 @@ _STATUS: tuple[tuple[type[BaseException], grpc.StatusCode], ...] = (
     (InvalidFrameError, grpc.StatusCode.INVALID_ARGUMENT),
     (CalibrationError, grpc.StatusCode.INVALID_ARGUMENT),
     (TrialFormatError, grpc.StatusCode.INVALID_ARGUMENT),
-    (NoSuchMotion, grpc.StatusCode.NOT_FOUND),
-    (NoSuchVersion, grpc.StatusCode.NOT_FOUND),
+    (NotFound, grpc.StatusCode.NOT_FOUND),
     (NothingPromoted, grpc.StatusCode.FAILED_PRECONDITION),
     (SourceUnavailable, grpc.StatusCode.UNAVAILABLE),
     (WorkerLost, grpc.StatusCode.UNAVAILABLE),
     (LabelFailed, grpc.StatusCode.INTERNAL),
-) + (((twod.UnknownCalibrationError, grpc.StatusCode.NOT_FOUND),) if twod else ())
+)
 
 
 class _Abort(Exception):
@@ -220,10 +214,10 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
     # -- 2D -----------------------------------------------------------------------------------------------
 
     async def LabelFrame2D(self, request, context):
-        if twod is None:
-            await context.abort(
-                grpc.StatusCode.UNIMPLEMENTED, "this build has no 2D input (mocaplabel.cameras)"
-            )
+        try:  # imported on first use: the cameras stack costs a second at start-up
+            from . import twod
+        except ImportError as exc:
+            await context.abort(grpc.StatusCode.UNIMPLEMENTED, f"this build has no 2D input ({exc})")
         served = None
         try:
             served = await self._registry.acquire(request.motion, request.model_version)

@@ -17,6 +17,7 @@ import numpy as np
 from mocaplabel import cameras
 from mocaplabel.errors import CalibrationError, InvalidFrameError
 
+from .registry import NotFound
 from .stubs import pb2
 
 _SUFFIX = {
@@ -26,7 +27,7 @@ _SUFFIX = {
 }
 
 
-class UnknownCalibrationError(LookupError):
+class UnknownCalibrationError(NotFound):
     """A calibration name the server's folder does not hold."""
 
 
