@@ -218,10 +218,10 @@ def local_labels(model, clouds: list[np.ndarray], axis: int) -> np.ndarray:
 
 def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> dict:
     lag_file = Path(tempfile.mkdtemp(prefix="bench-rpc-")) / "lag.json"
-    server_args = ["--models-dir", str(model_dir), "--engine", engine, "--lag-report", str(lag_file)]
+    server_args = ["--models-dir", str(model_dir), "--engine", engine]
     if args.workers:
         server_args += ["--workers", str(args.workers)]
-    with ServerProcess(server_args) as srv:
+    with ServerProcess(server_args) as srv:  # no lag monitor here: its 1 ms wake-ups would cost latency
         unary = measure_unary(srv.target, clouds, axis, args.unary)
         fps, out = measure_stream(srv.target, clouds, axis)
         same = sum(
@@ -229,7 +229,8 @@ def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> di
             for r, e in zip(out, expected, strict=True)
         )
         in_order = all(r.frame_index == i for i, r in enumerate(out))
-        _lag_of_phase(srv, lag_file)  # discard the lag so far
+    with ServerProcess([*server_args, "--lag-report", str(lag_file)]) as srv:
+        _lag_of_phase(srv, lag_file)  # discard the lag of start-up
         per_stream = measure_concurrent(srv.target, clouds[: args.frames // 2], axis, args.streams)
         lag_flat_out = _lag_of_phase(srv, lag_file)
         n_paced = int(args.paced_seconds * args.rate)
