@@ -32,6 +32,38 @@ def default_model_files(motion: str) -> tuple[Path, Path] | None:
     return model, Path(str(data.joinpath(f"{stem}.json")))
 
 
+def lineage_from_model(data: bytes) -> dict:
+    """Lineage read from the model file's own metadata, for a default shipped without a lineage JSON:
+    training trials (hashed again when the data folder holds them), training config, code version."""
+    from .registry import file_hashes
+    from .settings import Settings
+
+    try:
+        meta = json.loads(data)["payload"].get("meta", {})
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return {}
+    training = meta.get("training", {})
+    root = Settings().data_dir
+    files = []
+    for name in training.get("trials", []):
+        rel = Path(*Path(name).parts[-2:])  # "<folder>/<file>" under the shared data folder
+        local = root / rel
+        files.append(
+            file_hashes([local], root=root)[0] if local.is_file() else {"name": str(rel), "sha256": None}
+        )
+    return {
+        "marker_model": json.loads(data)["payload"].get("marker_model", {}).get("name", "helen-hayes-15"),
+        "params": {
+            "training": {
+                k: training[k] for k in ("config", "frames", "subjects", "test_subjects") if k in training
+            }
+        },
+        "training_files": files,
+        "code_version": meta.get("code_version"),
+        "metrics": meta.get("metrics", {}),
+    }
+
+
 def install_default(store, motion: str = "gait") -> ModelVersion | None:
     """Register the shipped model of ``motion`` as its first version and make it ``production``.
 
@@ -45,7 +77,7 @@ def install_default(store, motion: str = "gait") -> ModelVersion | None:
     if store.models.has_motion(motion) and store.models.list_versions(motion):
         return None
     data = model_path.read_bytes()
-    lineage = json.loads(lineage_path.read_text()) if lineage_path.is_file() else {}
+    lineage = json.loads(lineage_path.read_text()) if lineage_path.is_file() else lineage_from_model(data)
     import uuid
 
     from .artifacts import sha256_hex

@@ -230,6 +230,9 @@ def test_default_model_install_mechanism(store_url):
     mv = store.models.resolve("gait", "production")
     assert mv.version == 1 and mv.artifact_sha256 == sha256_hex(Path(files[0]).read_bytes())
     assert mv.training_files, "the shipped model carries its lineage"
+    assert all(f["sha256"] for f in mv.training_files), "training files hashed from the data folder"
+    _, model = store.models.load("gait")  # verified and loadable: the README's first command can label
+    assert model.markers[0] == "LASI"
     from models_store.store import _installed
 
     _installed.clear()
