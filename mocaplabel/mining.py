@@ -220,6 +220,8 @@ def evaluate_candidate(subset: Sequence[int], data: MiningData | dict,
     started = time.perf_counter()
     zeros = tuple(0 for _ in markers)
     try:
+        if len(markers) < 2:
+            raise ValueError("a partial solver needs 2 markers at least: no feature of Table 4.1 has fewer")
         solver = Solver(markers=list(markers), seed=settings.seed, **settings.solver)
         solver.fit(data.fit_frames, data.fit_groups)
     except (ValueError, IndexError) as exc:  # e.g. a subset with no feature, too few complete frames
@@ -318,25 +320,28 @@ def greedy_bottom_up(n_model: int, target: float | Sequence[float], evaluate: Ev
 
 
 def greedy_top_down(n_model: int, target: float | Sequence[float], evaluate: Evaluator, *,
-                    beam: int | None = None, max_evaluations: int | None = None,
-                    max_seconds: float | None = None, progress: Progress | None = None,
-                    ) -> list[CandidateResult]:
+                    start: Sequence[int] | None = None, beam: int | None = None,
+                    max_evaluations: int | None = None, max_seconds: float | None = None,
+                    progress: Progress | None = None) -> list[CandidateResult]:
     """Algorithm 4.2: from the full set remove one marker at a time; children reaching the target go on
     shrinking, a subset none of whose children reaches it is output (the smallest solver that still
-    does). ``beam`` bounds how many passing children continue per round (``None``: all, the thesis)."""
+    does). ``start`` replaces the full set (e.g. to mine one body region); ``beam`` bounds how many
+    passing children continue per round (``None``: all, the thesis)."""
     tau = _targets(target, n_model)
     budget = _Budget(evaluate, max_evaluations, max_seconds)
-    full = tuple(range(n_model))
+    full = tuple(sorted(start)) if start is not None else tuple(range(n_model))
     omega = budget.get([full])
     found: dict[Subset, CandidateResult] = {}
     seen: set[Subset] = {full}
     while omega and not budget.exhausted():
         next_omega: dict[Subset, CandidateResult] = {}
-        for parent in omega:
+        unjudged: list[CandidateResult] = []
+        for i, parent in enumerate(omega):
             children = [tuple(m for m in parent.markers if m != x) for x in parent.markers]
             children = [c for c in children if len(c) >= 2]
             results = budget.get(children)
             if len(results) < len(children):  # budget ran out mid-expansion: the parent is not judged
+                unjudged = omega[i:]
                 break
             passing = [r for r in results if r.meets(tau).any()]
             if not passing and parent.meets(tau).any():
@@ -348,6 +353,10 @@ def greedy_top_down(n_model: int, target: float | Sequence[float], evaluate: Eva
         omega = list(next_omega.values())
         if beam is not None:
             omega = sorted(omega, key=lambda r: (-r.fitness, r.size))[:beam]
+        if budget.exhausted():  # what still reaches the target is output, if perhaps not minimal
+            for r in [*unjudged, *omega]:
+                if r.meets(tau).any():
+                    found[r.markers] = r
         if progress:
             progress(1.0 - (omega[0].size / n_model if omega else 0.0),
                      f"{budget.evaluations} evaluated, {len(found)} found, {len(omega)} to shrink")
