@@ -95,3 +95,33 @@ def label_file(
         rate=trial.rate, source=in_path, vertical_axis=trial.vertical_axis,
     )
     return labels
+
+
+def reconstructed_trial(
+    frames2d_path: str | Path, calibration_path: str | Path, vertical_axis: int = 2
+) -> Trial:
+    """2D blobs + calibration -> a Trial of anonymous candidate channels (chapter 3 of the thesis)."""
+    from .cameras import ReconstructionSettings, read_calibration, read_frames2d, reconstruct
+
+    group = read_calibration(calibration_path)
+    frames = read_frames2d(frames2d_path)
+    rec = reconstruct(frames, group, ReconstructionSettings())
+    points, _residual = rec.padded()
+    labels = tuple(f"*{k}" for k in range(points.shape[1]))
+    return Trial(labels, points, float(frames.rate), "mm", vertical_axis, str(frames2d_path),
+                 {"calibration": str(calibration_path)})
+
+
+def label_2d_file(
+    frames2d_path: str | Path, calibration_path: str | Path, out_path: str | Path, model: LabellingModel,
+    vertical_axis: int = 2, progress: Progress | None = None,
+) -> TrialLabels:
+    """2D frames + calibration -> labelled C3D in one call: reconstruct, label, write."""
+    from .io import write_labelled_c3d
+
+    trial = reconstructed_trial(frames2d_path, calibration_path, vertical_axis)
+    labels = label_trial(trial, model, progress)
+    labelled, extra = labelled_points(trial, labels)
+    write_labelled_c3d(out_path, marker_names=model.marker_model.markers, labelled=labelled, extra=extra,
+                       rate=trial.rate, source=None, vertical_axis=vertical_axis)
+    return labels

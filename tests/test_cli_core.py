@@ -122,3 +122,25 @@ def test_label_cli_refuses_bad_inputs(small_model_path: Path, tmp_path: Path) ->
     src = data_path("gait-walknorm", HELD_OUT_TRIALS[0])
     res = run("label", str(src), "--model", str(model), "-o", str(tmp_path / "o.c3d"))
     assert res.returncode == 2 and "not a mocaplabel model" in res.stderr
+
+
+def test_label_cli_from_2d_frames_and_calibration(small_model_path: Path, tmp_path: Path) -> None:
+    """2D -> labelled C3D in one call: a simulated 6-camera rig filming a held-out subject's markers."""
+    src, anon = _anonymous_input(tmp_path)
+    rig = tmp_path / "rig"
+    res = run("simulate-rig", str(anon), "-o", str(rig), "--cameras", "6", "--seed", "1")
+    assert res.returncode == 0, res.stderr
+    frames = next(p for p in rig.iterdir() if p.name.startswith("frames2d"))
+    cal = next(p for p in rig.iterdir() if p.name.startswith("calibration"))
+    out = tmp_path / "from2d.c3d"
+    res = run("label", str(frames), "--calibration", str(cal), "--model", str(small_model_path), "-o", str(out))
+    assert res.returncode == 0, res.stderr
+    c_in, c_out = ezc3d.c3d(str(src)), ezc3d.c3d(str(out))
+    assert tuple(_labels(c_out)[:15]) == MARKERS
+    truth = {lab: i for i, lab in enumerate(_labels(c_in))}
+    got = c_out["data"]["points"][:3, :15]
+    want = c_in["data"]["points"][:3, [truth[m] for m in MARKERS]]
+    ok = np.isfinite(got).all(axis=0)
+    assert ok.mean() > 0.5
+    err = np.linalg.norm(got - want, axis=0)[ok]
+    assert np.median(err) < 3.0 and np.quantile(err, 0.999) < 30.0  # right markers, triangulation noise only

@@ -17,10 +17,15 @@ from . import main
 @click.option("--model", "model_path", type=click.Path(dir_okay=False), help="Model file.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="Labelled C3D to write.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write assignments as JSON.")
-def label(input_file: str, model_path: str | None, output: str, json_path: str | None) -> None:
-    """Label INPUT_FILE (C3D or TRC): its points are taken as anonymous candidates."""
+@click.option("--calibration", type=click.Path(dir_okay=False),
+              help="INPUT_FILE holds 2D blob frames (.json/.npz); triangulate with this calibration first.")
+@click.option("--vertical-axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="With --calibration: the world axis that points up.")
+def label(input_file: str, model_path: str | None, output: str, json_path: str | None,
+          calibration: str | None, vertical_axis: str) -> None:
+    """Label INPUT_FILE (C3D or TRC, or 2D frames with --calibration): its points are anonymous candidates."""
     from .. import model_io
-    from ..pipeline import label_file
+    from ..pipeline import label_2d_file, label_file
 
     if not model_path:
         raise MocapError("no model given: pass --model MODEL (a file written by 'mocaplabel train')")
@@ -32,7 +37,11 @@ def label(input_file: str, model_path: str | None, output: str, json_path: str |
             bar.n = round(100 * frac)
             bar.refresh()
 
-        labels = label_file(input_file, output, model, progress)
+        if calibration:
+            up = "xyz".index(vertical_axis)
+            labels = label_2d_file(input_file, calibration, output, model, up, progress)
+        else:
+            labels = label_file(input_file, output, model, progress)
     if json_path:
         doc = {**labels.summary(), "assignment": labels.assignment.tolist(),
                "confidence": [[round(float(c), 4) for c in row] for row in labels.confidence]}
