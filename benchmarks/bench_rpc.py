@@ -305,7 +305,7 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=250.0, help="frames/s of each paced stream")
     ap.add_argument("--paced-seconds", type=float, default=6.0)
     ap.add_argument("--repeat", type=int, default=3, help="runs per engine; the table shows medians")
-    ap.add_argument("--json", action="store_true", help="print every run as JSON instead of markdown")
+    ap.add_argument("--json", type=Path, default=None, help="also write every run as JSON to this file")
     args = ap.parse_args()
 
     model, model_path = load_model(args.model, args.data)
@@ -341,8 +341,7 @@ def main() -> None:
         "grpc": grpc.__version__,
     }
     if args.json:
-        print(json.dumps({"meta": meta, "medians": results, "runs": runs}, indent=2))
-        return
+        args.json.write_text(json.dumps({"meta": meta, "medians": results, "runs": runs}, indent=2))
     print(
         f"model {meta['model']}, trial {meta['trial']} ({meta['frames']} frames, "
         f"{meta['candidates_per_frame']:.1f} candidates/frame: {args.occluded} occluded + "
