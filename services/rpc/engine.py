@@ -156,7 +156,7 @@ class _Worker:
     conn: object
     pending: collections.deque = field(default_factory=collections.deque)  # (future, decode)
     models: set = field(default_factory=set)
-    busy_loading: bool = False
+    loading: int = 0  # models being loaded; frames go elsewhere meanwhile when they can
     dead: bool = False
 
 
@@ -256,7 +256,7 @@ class ProcessEngine:
         return fut
 
     async def _load_on(self, worker: _Worker, key: int, motion: str, version: str) -> tuple[str, ...]:
-        worker.busy_loading = True
+        worker.loading += 1
         try:
             markers = await self._request(
                 worker,
@@ -264,7 +264,7 @@ class ProcessEngine:
                 lambda m: pickle.loads(m[1:]),
             )
         finally:
-            worker.busy_loading = False
+            worker.loading -= 1
         worker.models.add(key)
         return markers
 
@@ -278,7 +278,7 @@ class ProcessEngine:
         return results[0]
 
     def submit(self, key: int, cloud: np.ndarray, vertical_axis: int) -> asyncio.Future[Result]:
-        ready = [w for w in self._workers if key in w.models and not w.busy_loading] or [
+        ready = [w for w in self._workers if key in w.models and not w.loading] or [
             w for w in self._workers if key in w.models
         ]
         if not ready:
