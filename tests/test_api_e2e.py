@@ -34,7 +34,9 @@ def stack(tmp_path_factory):
     if shutil.which("redis-cli") is None:
         pytest.skip("redis not installed")
     s = ApiStack(
-        tmp_path_factory.mktemp("api-e2e"), extra_env={"MOCAPLABEL_MAX_UPLOAD_BYTES": str(UPLOAD_CAP)}
+        tmp_path_factory.mktemp("api-e2e"),
+        extra_env={"MOCAPLABEL_MAX_UPLOAD_BYTES": str(UPLOAD_CAP)},
+        worker_concurrency=2,  # the corpus sweep labels ~50 000 frames
     )
     try:
         yield s
@@ -301,19 +303,21 @@ def test_every_corpus_file_is_labelled_or_refused_with_a_problem(stack):
         job = stack.wait(location, timeout=600)
         trial = job["links"]["trial"]
         r = stack.client.get(trial + "/labelled.c3d")
+        rec = stack.store.jobs.get(job["id"])
+        took = f"{(rec.finished - rec.created).total_seconds():.1f}s"
         if job["status"] == "succeeded":
             assert r.status_code == 200 and r.content[1] == 0x50, name
-            outcomes[name] = "labelled"
+            outcomes[name] = f"labelled\t{took}"
         else:
             assert job["error"], job
             _problem(r, 409)
-            outcomes[name] = "failed: " + job["error"][:80]
+            outcomes[name] = f"failed\t{took}\t{job['error'][:200]}"
     (ARTIFACTS).mkdir(parents=True, exist_ok=True)
     (ARTIFACTS / "api_corpus_outcomes.txt").write_text(
         "\n".join(f"{k}\t{v}" for k, v in sorted(outcomes.items())) + "\n"
     )
     assert set(outcomes) == {p.name for p in files}
-    assert sum(v == "labelled" for v in outcomes.values()) > 10, outcomes
+    assert sum(v.startswith("labelled") for v in outcomes.values()) > 10, outcomes
     r = stack.client.get("/readyz")
     assert r.status_code == 200, r.text
 
