@@ -245,11 +245,13 @@ def test_corrupt_promoted_model_keeps_the_previous_one_serving(model_dir, frames
     (model_dir / MOTION / "3.model").write_bytes(b"this is not a model")
     with _server(model_dir) as srv, Labeller(srv.target) as labeller:
         _promote(model_dir, "3")
-        time.sleep(1.0)  # several polls
+        deadline = time.monotonic() + 30
+        while "cannot load gait version 3" not in srv.log():
+            assert time.monotonic() < deadline, srv.log()
+            time.sleep(0.1)
         result = labeller.label(clouds[0], MOTION, vertical_axis=axis)
         assert result.version == "1"
         np.testing.assert_array_equal(result.candidate_marker, expected["1"][0])
-        assert "could not be loaded" in srv.log() or "cannot load" in srv.log()
 
 
 def test_killed_worker_is_replaced(model_dir, frames, expected):
