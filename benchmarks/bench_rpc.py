@@ -187,6 +187,19 @@ def measure_paced(target: str, clouds: list[np.ndarray], axis: int, k: int, rate
     return asyncio.run(_paced(target, clouds, axis, k, rate))
 
 
+def server_cpu_s(pid: int) -> float:
+    """CPU seconds used so far by the server process and its workers (Linux /proc)."""
+    total = 0
+    children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    for p in (pid, *map(int, children)):
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+        except FileNotFoundError:
+            continue
+        total += int(fields[11]) + int(fields[12])  # utime + stime
+    return total / os.sysconf("SC_CLK_TCK")
+
+
 def _pcts(values: np.ndarray) -> dict:
     p = np.percentile(values, [50, 99, 99.9]).round(3).tolist()
     return dict(zip(("p50", "p99", "p99.9"), p, strict=True))
@@ -222,8 +235,14 @@ def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> di
     if args.workers:
         server_args += ["--workers", str(args.workers)]
     with ServerProcess(server_args) as srv:  # no lag monitor here: its 1 ms wake-ups would cost latency
+        cpu0 = server_cpu_s(srv.proc.pid)
         unary = measure_unary(srv.target, clouds, axis, args.unary)
+        cpu1 = server_cpu_s(srv.proc.pid)
         fps, out = measure_stream(srv.target, clouds, axis)
+        cpu2 = server_cpu_s(srv.proc.pid)
+        # warm-up calls are counted too: they are few, and the server did work for them
+        unary_cpu_us = 1e6 * (cpu1 - cpu0) / (args.unary + 300)
+        stream_cpu_us = 1e6 * (cpu2 - cpu1) / (len(out) + 200)
         same = sum(
             np.array_equal(np.asarray(r.labels.marker_candidate), e)
             for r, e in zip(out, expected, strict=True)
@@ -239,7 +258,9 @@ def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> di
     return {
         "engine": engine,
         "unary_ms": _pcts(unary),
+        "unary_server_cpu_us": round(unary_cpu_us),
         "stream_fps": round(fps),
+        "stream_server_cpu_us": round(stream_cpu_us),
         "stream_identical": same,
         "stream_frames": len(out),
         "stream_in_order": in_order,
@@ -357,7 +378,9 @@ def main() -> None:
 
     rows = [
         ("unary LabelFrame latency p50 / p99 / p99.9, ms", lambda r: trio(r["unary_ms"])),
+        ("  server CPU per request (main + workers), µs", lambda r: str(r["unary_server_cpu_us"])),
         ("1 stream flat out, frames/s", lambda r: str(r["stream_fps"])),
+        ("  server CPU per frame (main + workers), µs", lambda r: str(r["stream_server_cpu_us"])),
         (
             "1 stream: frames labelled identically to `mocaplabel.pipeline` (all runs)",
             lambda r: (
