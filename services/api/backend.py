@@ -7,6 +7,7 @@ here, on those tables; everything about model versions goes through the store's 
 
 from __future__ import annotations
 
+import hashlib
 import re
 import threading
 import time
@@ -29,6 +30,8 @@ from .schemas import JobOut, ModelVersionOut, MotionOut, TrialOut
 from .uploads import StoredUpload
 
 _ALIAS_TTL = 2.0  # seconds a resolved alias is trusted by the synchronous labeller
+_MAX_MODELS = 8  # loaded models kept per API process
+_KEY_TTL = 5.0  # seconds a verified API key is trusted without a lookup (a revocation takes this long)
 _REF = re.compile(r"^(\d{1,9}|[a-z][a-z0-9_.-]{0,31})$")
 _TRIAL_META = [c for c in trials.c if c.name not in ("input_data", "labelled_c3d", "corrected_c3d")]
 
@@ -43,7 +46,28 @@ class Backend:
         self.engine = self.store.engine
         self._models: dict[tuple[str, str], Any] = {}
         self._refs: dict[tuple[str, str], tuple[int, float]] = {}
+        self._keys: dict[str, tuple[str, float]] = {}
         self._models_lock = threading.Lock()
+
+    # -- API keys -------------------------------------------------------------------------------
+    def key_name(self, key: str) -> str | None:
+        """The name of a key checked less than ``_KEY_TTL`` seconds ago (no database access), else None."""
+        hit = self._keys.get(hashlib.sha256(key.encode()).hexdigest())
+        if hit is not None and time.monotonic() - hit[1] < _KEY_TTL:
+            return hit[0]
+        return None
+
+    def check_key(self, key: str) -> str | None:
+        """Look the key up in the store (only its sha256 is kept, here as there)."""
+        record = self.store.api_keys.verify(key)
+        digest = hashlib.sha256(key.encode()).hexdigest()
+        if record is None:
+            self._keys.pop(digest, None)
+            return None
+        if len(self._keys) > 10_000:
+            self._keys.clear()
+        self._keys[digest] = (record.name, time.monotonic())
+        return record.name
 
     # -- links ------------------------------------------------------------------------------------
     def _base(self, request: Request | None) -> str:
@@ -251,17 +275,26 @@ class Backend:
             raise ApiProblem(422, "model-version", f"model_version {ref!r} is neither a number nor an alias")
         return self.registry.resolve(motion, ref).version
 
+    def cached_model(self, motion: str, version: str | None) -> tuple[int, Any] | None:
+        """(version number, model) without touching the database, or None when that needs a lookup: the
+        model is not loaded yet, or the alias was last resolved more than ``_ALIAS_TTL`` seconds ago."""
+        ref = version or "production"
+        if ref.isdigit():
+            number = int(ref)
+        else:
+            hit = self._refs.get((motion, ref))
+            if hit is None or time.monotonic() - hit[1] > _ALIAS_TTL:
+                return None
+            number = hit[0]
+        model = self._models.get((motion, str(number)))
+        return None if model is None else (number, model)
+
     def model(self, motion: str, version: str | None) -> tuple[int, Any]:
         """(version number, LabellingModel), cached: a version is immutable, so its model is too. Which
         version an alias names is re-read at most every ``_ALIAS_TTL`` seconds."""
         ref = version or "production"
-        now = time.monotonic()
-        hit = self._refs.get((motion, ref))
-        if hit is None or now - hit[1] > _ALIAS_TTL or ref.isdigit():
-            number = self.resolve_version(motion, ref)
-            self._refs[(motion, ref)] = (number, now)
-        else:
-            number = hit[0]
+        number = self.resolve_version(motion, ref)
+        self._refs[(motion, ref)] = (number, time.monotonic())
         key = (motion, str(number))
         model = self._models.get(key)
         if model is None:
@@ -269,6 +302,8 @@ class Backend:
                 model = self._models.get(key)
                 if model is None:
                     _mv, model = self.registry.load(motion, number)
+                    while len(self._models) >= _MAX_MODELS:
+                        self._models.pop(next(iter(self._models)))  # the oldest loaded
                     self._models[key] = model
         return number, model
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import Depends, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from .backend import Backend
@@ -26,7 +27,7 @@ SettingsDep = Annotated[ApiSettings, Depends(get_api_settings)]
 BackendDep = Annotated[Backend, Depends(get_backend)]
 
 
-def require_key(
+async def require_key(
     request: Request,
     backend: BackendDep,
     settings: SettingsDep,
@@ -44,10 +45,12 @@ def require_key(
             "'mocaplabel apikeys create NAME'",
             headers=challenge,
         )
-    key = backend.store.api_keys.verify(creds.credentials)
-    if key is None:
+    name = backend.key_name(creds.credentials)
+    if name is None:
+        name = await run_in_threadpool(backend.check_key, creds.credentials)
+    if name is None:
         raise ApiProblem(401, "api-key-invalid", "the API key is unknown or revoked", headers=challenge)
-    return key.name
+    return name
 
 
 KeyDep = Annotated[str, Depends(require_key)]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from fastapi import APIRouter
+from fastapi.concurrency import run_in_threadpool
 
 from mocaplabel.trial import as_cloud
 
@@ -43,11 +44,15 @@ def _check_count(n: int, settings) -> None:
 
 
 @router.post("", response_model=LabelResponse, summary="Label 3D frames now", responses=_RESPONSES)
-def label_frames(
+async def label_frames(
     body: LabelRequest, backend: BackendDep, settings: SettingsDep, _key: KeyDep
 ) -> LabelResponse:
+    # Labelling a frame takes tens of microseconds: done on the event loop, without a thread hop. Only a
+    # model not loaded yet, or an alias not re-read for a while, goes to the database (in a thread).
     _check_count(len(body.frames), settings)
-    version, model = backend.model(body.motion, body.model_version)
+    version, model = backend.cached_model(body.motion, body.model_version) or await run_in_threadpool(
+        backend.model, body.motion, body.model_version
+    )
     markers = tuple(model.marker_model.markers)
     clouds = [as_cloud(f.points) for f in body.frames]  # InvalidFrameError → 422 problem
     results = [
