@@ -11,7 +11,7 @@ process, concurrency 1, on a fresh database and queues), then measures:
   10 ms, the labelled C3D downloaded: wall time from the first byte sent to the last byte received, with
   the worker's own share (job started → finished, from the job record);
 - ``POST /v1/label`` with one frame, one request at a time from one keep-alive client: p50/p99/max.
-  Frames are the sample trial's model markers with 4 hidden and 2 ghosts added per frame
+  Frames are walkNorm_NP1022a05's model markers with 4 hidden and 2 ghosts added per frame
   (``mocaplabel.corruption.corrupt``), shuffled: the thesis' test protocol.
 
 One warm-up of each is not counted (model load, JIT compilation).
@@ -35,6 +35,9 @@ sys.path.insert(0, str(ROOT))
 
 from services.api.demo import DEFAULT_SAMPLE  # noqa: E402
 from services.api.testing import ApiStack  # noqa: E402
+
+# The subject the bundled sample comes from, held out of the project's training split.
+FRAMES_FROM = ROOT.parent / "shared" / "data" / "gait-walknorm" / "walkNorm_NP1022a05.c3d"
 
 
 def percentiles(xs: list[float]) -> dict[str, float]:
@@ -84,6 +87,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--embedded", action="store_true", help="SQLite store + SQLAlchemy broker instead")
     ap.add_argument("--trial", type=Path, default=DEFAULT_SAMPLE)
+    ap.add_argument(
+        "--frames-from",
+        type=Path,
+        default=FRAMES_FROM,
+        help="labelled trial whose model markers make the POST /v1/label frames",
+    )
     ap.add_argument("--runs", type=int, default=10, help="trial round trips")
     ap.add_argument("--label-requests", type=int, default=1000)
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
@@ -99,7 +108,7 @@ def main() -> None:
             w, k = trial_round_trip(st, args.trial)
             walls.append(w)
             worker.append(k)
-        frames, vertical = test_frames(st, args.trial, args.label_requests + 20)
+        frames, vertical = test_frames(st, args.frames_from, args.label_requests + 20)
         lat = []
         for i, cloud in enumerate(frames):
             t0 = time.perf_counter()
