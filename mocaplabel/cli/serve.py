@@ -36,10 +36,24 @@ def _child(argv: list[str], name: str) -> subprocess.Popen:
 def worker_argv(settings, concurrency: int) -> list[str]:
     """The embedded setup's one Celery worker: both queues, and the retraining beat inside it (``-B``;
     the schedule file lives in the store's home folder)."""
-    return ["-m", "celery", "-A", "workers.app:app", "worker",
-            "-Q", f"{settings.label_queue},{settings.train_queue}", "--concurrency", str(concurrency),
-            "-B", "--schedule", str(settings.home / "celerybeat-schedule"),
-            "-n", f"mocaplabel-serve-{os.getpid()}@%h", "-l", "INFO"]
+    return [
+        "-m",
+        "celery",
+        "-A",
+        "workers.app:app",
+        "worker",
+        "-Q",
+        f"{settings.label_queue},{settings.train_queue}",
+        "--concurrency",
+        str(concurrency),
+        "-B",
+        "--schedule",
+        str(settings.home / "celerybeat-schedule"),
+        "-n",
+        f"mocaplabel-serve-{os.getpid()}@%h",
+        "-l",
+        "INFO",
+    ]
 
 
 def rpc_available() -> bool:
@@ -86,12 +100,23 @@ def _stop(children: list[subprocess.Popen]) -> None:
     "--demo", is_flag=True, help="label the bundled sample trial over HTTP and print the report URL"
 )
 @click.option(
+    "--exit-after-demo", is_flag=True, help="stop the server once the demo has run (exit 1 if it failed)"
+)
+@click.option(
     "--sample",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     default=None,
     help="trial the demo uploads [default: the bundled gait sample]",
 )
-def serve(host: str, port: int, n_workers: int, rpc_port: int, demo: bool, sample: Path | None) -> None:
+def serve(
+    host: str,
+    port: int,
+    n_workers: int,
+    rpc_port: int,
+    demo: bool,
+    exit_after_demo: bool,
+    sample: Path | None,
+) -> None:
     """Serve the REST API (and a worker, and gRPC) until Ctrl-C."""
     import uvicorn
 
@@ -112,13 +137,18 @@ def serve(host: str, port: int, n_workers: int, rpc_port: int, demo: bool, sampl
     app = create_app(get_settings())
     config = uvicorn.Config(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=10)
     server = uvicorn.Server(config)
+    outcome: dict[str, object] = {}
     if demo:
         base = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}"
-        threading.Thread(target=_demo_thread, args=(server, base, sample, store), daemon=True).start()
+        threading.Thread(
+            target=_demo_thread, args=(server, base, sample, store, exit_after_demo, outcome), daemon=True
+        ).start()
     try:
         server.run()
     finally:
         _stop(children)
+    if demo and exit_after_demo and not outcome.get("ok"):
+        raise click.ClickException(f"the demo did not complete: {outcome.get('error', 'server stopped')}")
 
 
 def _redact(url: str) -> str:
@@ -129,18 +159,21 @@ def _redact(url: str) -> str:
     return url.split("@")[-1]
 
 
-def _demo_thread(server, base: str, sample: Path | None, store) -> None:
+def _demo_thread(server, base: str, sample: Path | None, store, exit_after: bool, outcome: dict) -> None:
     from services.api.demo import run_demo
 
     while not server.started:
+        if server.should_exit:
+            return
         time.sleep(0.05)
     try:
         _record, key = store.api_keys.create("demo")
-        run_demo(base, key, sample, echo=lambda line: click.echo(line))
-        click.echo("mocaplabel: the server keeps running; press Ctrl-C to stop it.")
-    except Exception as exc:  # the demo failing must not take the server down: say why and keep serving
+        run_demo(base, key, sample, echo=click.echo)
+        outcome["ok"] = True
+        if not exit_after:
+            click.echo("mocaplabel: the server keeps running; press Ctrl-C to stop it.")
+    except Exception as exc:  # a failed demo must not take the server down: say why and keep serving
+        outcome["error"] = str(exc)
         click.echo(f"mocaplabel: demo failed: {exc}", err=True)
-        if os.environ.get("MOCAPLABEL_DEMO_EXIT"):
-            server.should_exit = True
-    if os.environ.get("MOCAPLABEL_DEMO_EXIT"):
+    if exit_after:
         server.should_exit = True
