@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -83,7 +84,7 @@ def bench_label(n_trials: int, concurrencies: list[int], model: bytes) -> list[d
     return rows
 
 
-def bench_mine(concurrencies: list[int], params: dict) -> list[dict]:
+def bench_mine(concurrencies: list[int], params: dict, model: bytes) -> list[dict]:
     from workers.submit import submit_job
 
     rows = []
@@ -93,6 +94,7 @@ def bench_mine(concurrencies: list[int], params: dict) -> list[dict]:
             WorkerProcess(stack.env, "train", concurrency=1, log_dir=ROOT / "artifacts") as orchestrator,
             WorkerProcess(stack.env, "label", concurrency=conc, log_dir=ROOT / "artifacts") as evaluators,
         ):
+            stack.store.models.register("gait", model, marker_model="helen-hayes-15", alias="production")
             warm = submit_job(stack.store, "mine", {**params, "generations": 1}, motion="gait", app=stack.app)
             stack.wait(warm.id, timeout=1800)
             t0 = time.perf_counter()
@@ -109,6 +111,9 @@ def bench_mine(concurrencies: list[int], params: dict) -> list[dict]:
                 "wall_s": round(wall, 2),
                 "generations": params.get("generations"),
                 "evaluations": done.result.get("evaluations"),
+                "ensemble": done.result.get("ensemble", []),
+                "history": done.result.get("history", []),
+                "load_avg_1min": round(os.getloadavg()[0], 2),
             }
         )
         print(f"mine: {conc} evaluation process(es): {wall:.1f} s", flush=True)
@@ -123,7 +128,9 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=8)
     ap.add_argument("--concurrency", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--generations", type=int, default=4)
-    ap.add_argument("--population", type=int, default=16)
+    ap.add_argument("--population", type=int, default=12)
+    ap.add_argument("--files", type=int, default=6, help="walkNorm trials mined on (by name order)")
+    ap.add_argument("--frames", type=int, default=1000, help="held-out clouds per candidate evaluation")
     args = ap.parse_args()
     out = ROOT / "artifacts" / "bench_workers.json"
     out.parent.mkdir(exist_ok=True)
@@ -131,14 +138,16 @@ def main() -> None:
     if args.part == "label":
         results["label"] = bench_label(args.trials, args.concurrency, fast_model())
     else:
+        files = [f"gait-walknorm/{p.name}" for p in sorted(DATA.glob("*.c3d"))[: args.files]]
         params = {
-            "files": [f"gait-walknorm/{f}" for f in TRAIN],
-            "config": "fast",
+            "files": files,
+            "step": 8,
+            "settings": {"n_frames": args.frames},
             "generations": args.generations,
             "population": args.population,
             "seed": 0,
         }
-        results["mine"] = bench_mine(args.concurrency, params)
+        results["mine"] = bench_mine(args.concurrency, params, fast_model())
     out.write_text(json.dumps(results, indent=2))
     print(json.dumps(results[args.part], indent=2))
 
