@@ -21,7 +21,8 @@ g9     A B C   vertical component of AB x AC (mm^2)                   no
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .kernels import feature_value  # noqa: F401  (re-exported: the compiled g_k)
 
 N_POINTS = np.array([0, 3, 2, 4, 2, 3, 4, 2, 3, 3], dtype=np.int64)  # by kind 1..9
 SCALE_FREE = np.array([False, True, False, True, False, True, True, True, False, False])
@@ -80,59 +81,3 @@ def feature_values(kind: int, pts: tuple[np.ndarray, ...]) -> np.ndarray:
     if kind == 9:
         return np.cross(pts[1] - a, pts[2] - a)[..., 2]
     raise ValueError(f"unknown geometric function g{kind}")
-
-
-@njit(cache=True, inline="always")
-def _norm3(x: float, y: float, z: float) -> float:
-    return (x * x + y * y + z * z) ** 0.5
-
-
-@njit(cache=True)
-def feature_value(kind: int, cloud: np.ndarray, ia: int, ib: int, ic: int, id_: int) -> float:
-    """g_kind on candidates ia..id_ of one canonical cloud (m, 3); the solver's inner loop."""
-    ax = cloud[ia, 0]
-    ay = cloud[ia, 1]
-    az = cloud[ia, 2]
-    ux = cloud[ib, 0] - ax
-    uy = cloud[ib, 1] - ay
-    uz = cloud[ib, 2] - az
-    if kind == 2:
-        return _norm3(ux, uy, uz)
-    if kind == 4:
-        return -uz
-    if kind == 7:
-        n = _norm3(ux, uy, uz)
-        c = uz / n if n > 0 else 1.0
-        c = min(1.0, max(-1.0, c))
-        return np.arccos(c)
-    if kind == 1 or kind == 5 or kind == 8 or kind == 9:
-        vx = cloud[ic, 0] - ax
-        vy = cloud[ic, 1] - ay
-        vz = cloud[ic, 2] - az
-        if kind == 5:
-            nv = _norm3(vx, vy, vz)
-            return _norm3(ux, uy, uz) / nv if nv > 0 else np.inf
-        if kind == 1:
-            n = _norm3(ux, uy, uz) * _norm3(vx, vy, vz)
-            c = (ux * vx + uy * vy + uz * vz) / n if n > 0 else 1.0
-            c = min(1.0, max(-1.0, c))
-            return np.arccos(c)
-        cz = ux * vy - uy * vx
-        if kind == 9:
-            return cz
-        cx = uy * vz - uz * vy
-        cy = uz * vx - ux * vz
-        return 0.5 * _norm3(cx, cy, cz)
-    # kinds 3 and 6 use segment CD
-    wx = cloud[id_, 0] - cloud[ic, 0]
-    wy = cloud[id_, 1] - cloud[ic, 1]
-    wz = cloud[id_, 2] - cloud[ic, 2]
-    nu = _norm3(ux, uy, uz)
-    nw = _norm3(wx, wy, wz)
-    if kind == 3:
-        s = nu + nw
-        return 2.0 * (nu - nw) / s if s > 0 else 0.0
-    n = nu * nw
-    c = (ux * wx + uy * wy + uz * wz) / n if n > 0 else 1.0
-    c = min(1.0, max(-1.0, c))
-    return np.arccos(c)

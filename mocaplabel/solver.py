@@ -22,6 +22,7 @@ import numpy as np
 
 from .corruption import corrupt, permuted_negatives
 from .geometry import SCALE_FREE
+from .kernels import cosine_plan
 from .pool import ALL_KINDS, FeaturePool, build_pool, evaluate_pool
 from .search import search, search_many
 from .weak import fit_intervals, loso_rejection
@@ -75,6 +76,7 @@ class Solver:
         z_scaled: float = 6.0,
         base_margin: float = 0.02,
         max_loso_reject: float = 0.0,
+        screen_z_factor: float = 0.5,
         mining_rounds: int = 10,
         mining_frames: int = 1500,
         mining_ghosts: int = 2,
@@ -93,6 +95,7 @@ class Solver:
         self.z_scaled = z_scaled
         self.base_margin = base_margin
         self.max_loso_reject = max_loso_reject
+        self.screen_z_factor = screen_z_factor
         self.mining_rounds = mining_rounds
         self.mining_frames = mining_frames
         self.mining_ghosts = mining_ghosts
@@ -116,7 +119,9 @@ class Solver:
         pool = build_pool(markers.tolist(), self.kinds, self.max_per_kind, self.seed)
         pos = evaluate_pool(pool, frames)
         z = np.where(SCALE_FREE[pool.kinds], self.z, self.z_scaled)
-        worst = loso_rejection(pos, groups, z=z, base_margin=self.base_margin)
+        # screen with narrower intervals than the final ones: a feature must hold every held-out subject
+        # with room to spare, or a new subject a little further out would break it
+        worst = loso_rejection(pos, groups, z=z * self.screen_z_factor, base_margin=self.base_margin)
         keep = worst <= self.max_loso_reject
         pool, pos, z = pool.subset(keep), pos[:, keep], z[keep]
         lo, hi = fit_intervals(pos, groups, z=z, base_margin=self.base_margin)
@@ -204,8 +209,10 @@ class Solver:
         self.mean_ = np.asarray(mean, dtype=np.float64)
         self.std_ = np.asarray(std, dtype=np.float64)
         self.order_ = order
+        plan_kinds, plan_lo, plan_hi = cosine_plan(self.kinds_[by_level], self.lo_[by_level],
+                                                   self.hi_[by_level])
         self._plan = (
-            self.kinds_[by_level], self.idx_[by_level], self.lo_[by_level], self.hi_[by_level],
+            plan_kinds, self.idx_[by_level], plan_lo, plan_hi,
             np.searchsorted(level[by_level], np.arange(len(order) + 1)).astype(np.int64),
         )
 

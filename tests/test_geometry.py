@@ -76,3 +76,20 @@ def test_pool_sizes_follow_the_combinatorics() -> None:
     assert counts[3] == counts[6] == 105 * 104 // 2
     thesis = build_pool(range(15), kinds=(2, 4, 9))
     assert len(thesis) == 665  # the thesis' pool of g2, g4 and g9
+
+
+def test_cosine_plan_accepts_exactly_what_the_angle_interval_accepts() -> None:
+    from mocaplabel.kernels import cosine_plan
+
+    rng = np.random.default_rng(0)
+    cloud = rng.normal(size=(8, 3)) * 100.0
+    kinds = np.tile([1, 6, 7], 300)
+    lo = rng.uniform(-0.5, 3.5, kinds.size)
+    hi = lo + rng.uniform(0.0, 2.0, kinds.size)
+    k2, lo2, hi2 = cosine_plan(kinds, lo, hi)
+    assert set(k2.tolist()) == {11, 16, 17}
+    for j in range(kinds.size):
+        ia, ib, ic, id_ = rng.choice(8, 4, replace=False)
+        v = feature_value(int(kinds[j]), cloud, ia, ib, ic, id_)
+        c = feature_value(int(k2[j]), cloud, ia, ib, ic, id_)
+        assert (lo[j] < v < hi[j]) == (lo2[j] < c < hi2[j])

@@ -70,3 +70,17 @@ def test_occluded_frame_yields_no_full_labelling(small_model) -> None:
     cloud = np.delete(frames[0], 3, axis=0)
     res = small_model.solvers[0].solve(cloud)
     assert len(res.solutions) == 0
+
+
+def test_every_labelling_the_search_returns_is_accepted_by_the_strong_classifier(small_model) -> None:
+    solver = small_model.solvers[0]
+    clouds = corrupt(_held_out_frames(10), np.random.default_rng(6), n_ghosts=2)
+    checked = 0
+    for f in range(clouds.n_frames):
+        res = solver.solve(clouds.frame(f))
+        if len(res.solutions):
+            labelled = np.full((len(res.solutions), 15, 3), np.nan)
+            labelled[:, solver.order_] = clouds.frame(f)[res.solutions]
+            assert solver.accepts(labelled).all()
+            checked += len(res.solutions)
+    assert checked > clouds.n_frames * 0.8
