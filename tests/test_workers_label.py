@@ -57,8 +57,23 @@ def _check_labelled(stack, trial, job, tmp_path):
     out.write_bytes(stack.store.trials.labelled_bytes(trial.id))
     labelled = read_trial(out)
     src = read_trial(data_path("gait-walknorm", LABEL))
-    assert labelled.labels[:15] == ("LASI", "RASI", "SACR", "LTHI", "RTHI", "LKNE", "RKNE", "LTIB", "RTIB",
-                                   "LANK", "RANK", "LHEE", "RHEE", "LTOE", "RTOE")
+    assert labelled.labels[:15] == (
+        "LASI",
+        "RASI",
+        "SACR",
+        "LTHI",
+        "RTHI",
+        "LKNE",
+        "RKNE",
+        "LTIB",
+        "RTIB",
+        "LANK",
+        "RANK",
+        "LHEE",
+        "RHEE",
+        "LTOE",
+        "RTOE",
+    )
     assert (labelled.n_frames, labelled.rate) == (src.n_frames, src.rate)
     report = stored.report
     assert report["markers"][0] == "LASI" and report["rate"] == src.rate
@@ -113,3 +128,17 @@ def test_sigkill_mid_labelling_then_it_completes_exactly_once(stack, tmp_path, v
     finally:
         worker.stop()
     _check_labelled(stack, trial, done, tmp_path)
+
+
+def test_a_job_over_its_soft_time_limit_fails_with_a_clear_error(model_bytes, tmp_path):
+    if not (postgres_available() and redis_available()):
+        pytest.skip("needs PostgreSQL on 127.0.0.1:5432 and Redis on 127.0.0.1:6379")
+    with ServiceStack(label_soft_time_limit=1, label_time_limit=30) as stack:
+        stack.store.models.register("gait", model_bytes, marker_model="helen-hayes-15", alias="production")
+        with WorkerProcess(stack.env, "label", log_dir=tmp_path) as worker:
+            trial, job = _upload(stack)
+            done = stack.wait(job.id, timeout=120)
+            assert done.status == "failed", worker.log_tail()
+        assert "time limit (1.0 s)" in done.error and done.attempts == 1
+        stored = stack.store.trials.get(trial.id)
+        assert stored.status == "failed" and stack.store.trials.labelled_bytes(trial.id) is None

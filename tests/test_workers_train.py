@@ -49,3 +49,24 @@ def test_train_job_registers_one_version_with_lineage(stack, tmp_path):
     _, model = store.models.load("gait", "candidate")  # checksum-verified and loadable by the core
     assert model.markers[:2] == ("LASI", "RASI")
     assert store.jobs.get(job.id).attempts == 1
+
+
+def test_evaluate_job_measures_a_version_on_held_out_trials(stack, tmp_path):
+    pytest.importorskip("mocaplabel.evaluation", reason="mocaplabel.evaluation (core) has not landed")
+    from mocaplabel import model_io, training
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+    from workers.submit import submit_job
+
+    trials = [read_trial(data_path(*f.split("/"))) for f in FILES[:2]]
+    model = training.train(trials, load_marker_model("helen-hayes-15"), training.TrainConfig.fast())
+    stack.store.models.register(
+        "gait", model_io.dumps(model), marker_model="helen-hayes-15", alias="production"
+    )
+    with WorkerProcess(stack.env, "train", log_dir=tmp_path) as worker:
+        job = submit_job(stack.store, "evaluate", {"files": FILES[2:]}, motion="gait", app=stack.app)
+        done = stack.wait(job.id, timeout=300)
+        assert done.status == "succeeded", (done.error, worker.log_tail())
+    m = done.result["metrics"]
+    assert done.result["version"] == 1 and 0.0 <= m["fa"] <= 1.0 and 0.0 <= m["fo"] <= 1.0
+    assert m["frames"] > 0 and m["occlusions"] == 4
