@@ -208,9 +208,7 @@ class _UploadWriter:
             raise ApiProblem(422, "upload-fields", "multipart field 'file' (the C3D or TRC trial) is missing")
         if self.fh is None or self.tmp_path is None or self.kind is None:
             raise ApiProblem(422, "upload-fields", "the uploaded file is empty")
-        self.fh.flush()
-        os.fsync(self.fh.fileno())
-        self.fh.close()
+        self.fh.close()  # no fsync: the file lives only until its bytes are committed to the store
         self.fh = None
         final = self.upload_dir / f"{uuid.uuid4().hex}.{self.kind}"
         os.replace(self.tmp_path, final)  # atomic: a worker never sees a half-written upload
