@@ -142,3 +142,4 @@ def test_a_job_over_its_soft_time_limit_fails_with_a_clear_error(model_bytes, tm
         assert "time limit (1.0 s)" in done.error and done.attempts == 1
         stored = stack.store.trials.get(trial.id)
         assert stored.status == "failed" and stack.store.trials.labelled_bytes(trial.id) is None
+

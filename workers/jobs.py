@@ -28,7 +28,7 @@ from typing import Any
 import kombu.exceptions
 import sqlalchemy.exc
 from celery import Task
-from celery.exceptions import Retry, SoftTimeLimitExceeded
+from celery.exceptions import Retry, SoftTimeLimitExceeded, TimeLimitExceeded
 from sqlalchemy.engine import Connection
 
 from mocaplabel.errors import MocapError
@@ -45,6 +45,21 @@ TRANSIENT = (
     ConnectionError,
     TimeoutError,
 )
+
+
+class JobTask(Task):
+    """Base of every job task: a job whose process the pool killed at the hard time limit is failed in
+    the database too (the task body never got the chance), instead of looking as if it still ran."""
+
+    def on_failure(self, exc, task_id, args, kwargs, einfo) -> None:
+        if not isinstance(exc, TimeLimitExceeded):
+            return  # failures inside the body are recorded by run_job; lost workers are redelivered
+        try:
+            store = get_store()
+            if store.jobs.find(task_id) is not None:
+                store.jobs.fail(task_id, f"the job was stopped at its hard time limit ({self.time_limit} s)")
+        except Exception:
+            log.exception("could not record the hard time limit of job %s", task_id)
 
 
 class JobFailed(Exception):

@@ -18,7 +18,7 @@ import numpy as np
 from mocaplabel.errors import TrialFormatError
 
 from .app import app
-from .jobs import JobContext, _settings, run_job
+from .jobs import JobContext, JobTask, _settings, run_job
 
 _SUFFIXES = {".c3d", ".trc"}
 _models: OrderedDict[tuple[str, int, str], object] = OrderedDict()
@@ -63,7 +63,8 @@ def trial_report(labels, rate: float = 0.0) -> dict:
     n_frames = int(assignment.shape[0])
     seen = assignment >= 0
     coverage = seen.mean(axis=0) if n_frames else np.zeros(len(markers))
-    conf_mean = np.where(seen.any(axis=0), np.nanmean(np.where(seen, confidence, np.nan), axis=0), 0.0)
+    counts = seen.sum(axis=0)
+    conf_mean = np.where(seen, confidence, 0.0).sum(axis=0) / np.maximum(counts, 1)
     return {
         "markers": markers,
         "rate": float(getattr(labels, "rate", 0.0) or rate),
@@ -71,7 +72,7 @@ def trial_report(labels, rate: float = 0.0) -> dict:
         "assignment": assignment.tolist(),
         "confidence": np.round(confidence, 4).tolist(),
         "coverage": {m: float(c) for m, c in zip(markers, coverage, strict=True)},
-        "mean_confidence": {m: float(c) for m, c in zip(markers, np.nan_to_num(conf_mean), strict=True)},
+        "mean_confidence": {m: float(c) for m, c in zip(markers, conf_mean, strict=True)},
     }
 
 
@@ -114,6 +115,7 @@ def _label_trial(ctx: JobContext) -> dict:
 
 @app.task(
     bind=True,
+    base=JobTask,
     name="mocaplabel.label_trial",
     soft_time_limit=_settings().label_soft_time_limit,
     time_limit=_settings().label_time_limit,
@@ -156,6 +158,7 @@ def _label_frames_2d(ctx: JobContext) -> dict:
 
 @app.task(
     bind=True,
+    base=JobTask,
     name="mocaplabel.label_frames_2d",
     soft_time_limit=_settings().label_soft_time_limit,
     time_limit=_settings().label_time_limit,

@@ -31,7 +31,7 @@ from celery import group
 from mocaplabel.errors import MocapError
 
 from .app import app, queue_for
-from .jobs import JobContext, _settings, run_job
+from .jobs import JobContext, JobTask, _settings, run_job
 from .train import DEFAULT_MARKER_MODEL, read_trials, resolve_files
 
 SEARCH_PARAMS = ("population", "generations", "max_evaluations", "seed", "min_size", "init_sizes")
@@ -171,6 +171,7 @@ def _mine(ctx: JobContext) -> dict:
 
 @app.task(
     bind=True,
+    base=JobTask,
     name="mocaplabel.mine",
     soft_time_limit=_settings().train_soft_time_limit,
     time_limit=_settings().train_time_limit,

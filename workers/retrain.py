@@ -16,7 +16,7 @@ from mocaplabel.errors import MocapError
 from models_store import CANDIDATE, PRODUCTION, AliasNotSetError, LockHeldError
 
 from .app import app
-from .jobs import JobContext, _settings, get_store, run_job
+from .jobs import JobContext, JobTask, _settings, get_store, run_job
 from .train import DEFAULT_MARKER_MODEL, evaluate_on, read_trials, store_trial_files, train_config
 
 # The promotion rule: the new version may not make more false assignments (the dangerous error: a
@@ -118,6 +118,7 @@ def _retrain(ctx: JobContext) -> dict:
 
 @app.task(
     bind=True,
+    base=JobTask,
     name="mocaplabel.retrain",
     soft_time_limit=_settings().train_soft_time_limit,
     time_limit=_settings().train_time_limit,

@@ -20,7 +20,7 @@ from pathlib import Path
 from mocaplabel.errors import MocapError
 
 from .app import app
-from .jobs import JobContext, _settings, run_job
+from .jobs import JobContext, JobTask, _settings, run_job
 
 DEFAULT_MARKER_MODEL = "helen-hayes-15"
 
@@ -149,6 +149,7 @@ def _train(ctx: JobContext) -> dict:
 
 @app.task(
     bind=True,
+    base=JobTask,
     name="mocaplabel.train",
     soft_time_limit=_settings().train_soft_time_limit,
     time_limit=_settings().train_time_limit,
@@ -170,6 +171,7 @@ def _evaluate(ctx: JobContext) -> dict:
 
 @app.task(
     bind=True,
+    base=JobTask,
     name="mocaplabel.evaluate",
     soft_time_limit=_settings().train_soft_time_limit,
     time_limit=_settings().train_time_limit,
