@@ -1,0 +1,93 @@
+"""The public surface other layers build on (REST, gRPC, CLI): changing it is a decision, not an accident."""
+
+from __future__ import annotations
+
+import models_store
+
+
+def test_models_store_public_names():
+    assert set(models_store.__all__) == {
+        "CANDIDATE",
+        "FAILED",
+        "PRODUCTION",
+        "QUEUED",
+        "RUNNING",
+        "STATUSES",
+        "SUCCEEDED",
+        "AliasEvent",
+        "AliasNotSetError",
+        "ApiKey",
+        "ApiKeyRepository",
+        "ArtifactCorruptError",
+        "ArtifactStore",
+        "InvalidNameError",
+        "Job",
+        "JobBusyError",
+        "JobRepository",
+        "LockHeldError",
+        "LockRepository",
+        "ModelRegistry",
+        "ModelVersion",
+        "MotionType",
+        "NotFoundError",
+        "RollbackError",
+        "Settings",
+        "Store",
+        "StoreError",
+        "Trial",
+        "TrialRepository",
+        "VersionInUseError",
+        "current_code_version",
+        "engine_for",
+        "file_hashes",
+        "get_settings",
+        "install_default",
+        "install_defaults",
+        "migrate",
+        "open_store",
+        "sha256_hex",
+    }
+    for name in models_store.__all__:
+        assert getattr(models_store, name) is not None
+    assert models_store.STATUSES == ("queued", "running", "succeeded", "failed")
+
+
+def test_store_errors_are_user_errors():
+    from mocaplabel.errors import MocapError, ModelFormatError
+
+    assert issubclass(models_store.StoreError, MocapError)
+    assert issubclass(models_store.ArtifactCorruptError, ModelFormatError)
+    assert issubclass(models_store.InvalidNameError, ValueError)
+
+
+def test_job_kinds_and_routes():
+    from workers.app import ROUTES, create_app
+    from workers.submit import KINDS
+
+    assert set(KINDS) == {"label_trial", "label_frames_2d", "train", "mine", "evaluate", "retrain"}
+    assert set(KINDS.values()) <= set(ROUTES)
+    app = create_app(models_store.Settings(broker_url="redis://127.0.0.1:6379/5"))
+    conf = app.conf
+    assert conf.task_acks_late and conf.task_reject_on_worker_lost and conf.worker_prefetch_multiplier == 1
+    assert conf.broker_transport_options["visibility_timeout"] > conf_hard_limit(app)
+    assert {q.name for q in conf.task_queues} == {"label", "train"}
+    app.close()
+
+
+def conf_hard_limit(app) -> float:
+    s = app.mocaplabel_settings
+    return max(s.train_time_limit, s.label_time_limit)
+
+
+def test_core_never_imports_the_store_or_celery():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, mocaplabel, mocaplabel.training, mocaplabel.pipeline, mocaplabel.model_io;"
+        "edge = ('sqlalchemy', 'celery', 'models_store', 'workers');"
+        "bad = [m for m in sys.modules if m.split('.')[0] in edge];"
+        "print(','.join(bad))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""
