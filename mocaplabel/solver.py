@@ -81,6 +81,9 @@ class Solver:
         mining_frames: int = 1500,
         mining_ghosts: int = 2,
         mining_near_fraction: float = 0.0,
+        prefix_levels: int = 10,
+        prefix_negatives: int = 20000,
+        prefix_min_gain: float = 0.005,
         max_solutions: int = 16,
         max_nodes: int = 200_000,
         seed: int = 0,
@@ -100,6 +103,9 @@ class Solver:
         self.mining_frames = mining_frames
         self.mining_ghosts = mining_ghosts
         self.mining_near_fraction = mining_near_fraction
+        self.prefix_levels = prefix_levels
+        self.prefix_negatives = prefix_negatives
+        self.prefix_min_gain = prefix_min_gain
         self.max_solutions = max_solutions
         self.max_nodes = max_nodes
         self.seed = seed
@@ -177,9 +183,56 @@ class Solver:
             rej_hard = np.concatenate([rej_hard[alive_hard], rej_new])
             alive_hard = np.ones(len(rej_hard), dtype=bool)
         self.unrejectable_ = unrejectable
+        if self.prefix_levels:
+            self._select_for_speed(pool, pos, lo, hi, frames, rng, selected, gains)
         self.train_acceptance_ = float(self.accepts(frames).mean())
         report(1.0, f"{len(selected)} classifiers selected from {len(pool)}")
         return self
+
+    def _select_for_speed(self, pool: FeaturePool, pos: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                          frames: np.ndarray, rng: np.random.Generator, selected: list[int],
+                          gains: list[float]) -> None:
+        """Add classifiers that prune the first levels of the search.
+
+        The search spends its time in nodes that pass the few classifiers completed early and fail
+        deep down. For each prefix of the marker order, wrong partial labellings (prefix markers given
+        other markers' points of the same frame, as the search meets them) are rejected greedily by
+        features over that prefix, until a further one would remove less than ``prefix_min_gain`` of
+        what is left. Intervals
+        are the same LOSO-screened ones, so accuracy on true frames is unchanged."""
+        n_markers = len(self.markers_)
+        for k in range(2, min(self.prefix_levels, n_markers) + 1):
+            prefix = self.order_[:k]
+            inside = np.isin(pool.idx, prefix).all(axis=1) & np.isin(pool.idx, prefix[-1]).any(axis=1)
+            cols = np.flatnonzero(inside)
+            cols = cols[~np.isin(cols, selected)]
+            if not len(cols):
+                continue
+            n = self.prefix_negatives
+            src = rng.integers(len(frames), size=n)
+            pick = np.argsort(rng.random((n, n_markers)), axis=1)[:, :k]  # distinct markers' points
+            wrong = (self.markers_[pick] != prefix[None, :]).any(axis=1)
+            lab = np.full((n, self.n_model_, 3), np.nan)
+            lab[:, prefix] = frames[src[:, None], self.markers_[pick]]
+            lab, n = lab[wrong], int(wrong.sum())
+            sub = pool.subset(cols)
+            rej = ~self._accepts(evaluate_pool(sub, lab), lo[cols], hi[cols])
+            # already selected classifiers over this prefix reject some of them
+            done = [j for j in selected if set(pool.idx[j]) <= set(prefix.tolist())]
+            alive = np.ones(n, dtype=bool)
+            if done:
+                prev = pool.subset(np.array(done))
+                alive &= self._accepts(evaluate_pool(prev, lab), lo[done], hi[done]).all(axis=1)
+            while alive.any():
+                gain = rej[alive].sum(axis=0)
+                b = int(np.argmax(gain))
+                if gain[b] < self.prefix_min_gain * alive.sum():
+                    break
+                selected.append(int(cols[b]))
+                gains.append(float(gain[b]) / n)
+                alive &= ~rej[:, b]
+                rej[:, b] = False
+            self._set_classifiers(pool, lo, hi, selected, gains)
 
     @staticmethod
     def _accepts(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
