@@ -45,6 +45,36 @@ Evaluator = Callable[[list[Subset]], list["CandidateResult"]]
 FAST_SOLVER = {"max_per_kind": 300, "n_negatives": 4000, "mining_rounds": 8, "mining_frames": 400}
 
 
+class PartialSolver(Solver):
+    """A solver whose hard negatives come from whole clouds: every model marker (some hidden) + ghosts.
+
+    :class:`Solver` mines its wrong labellings on clouds of its own markers only, so a partial solver never
+    meets the neighbours it will grab in the ensemble, where it sees the whole body with markers hidden.
+    Here the hidden markers include its own: a labelling found then is wrong by construction, which
+    teaches it to say "none". (Belongs in :mod:`mocaplabel.solver` as an option; kept here until then.)
+    """
+
+    def __init__(self, markers: list[int] | None = None, *, mining_occlusions: int = 4, **kw: object) -> None:
+        super().__init__(markers, **kw)
+        self.mining_occlusions = mining_occlusions
+
+    def _mine(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        pick = rng.choice(len(frames), size=min(self.mining_frames, len(frames)), replace=False)
+        clouds = corrupt(frames[pick], rng, n_occluded=self.mining_occlusions, n_ghosts=self.mining_ghosts,
+                         near_fraction=self.mining_near_fraction)
+        sols, nsol, _, _ = self.solve_many(clouds.points, clouds.offsets)
+        out = []
+        for f in np.flatnonzero(nsol):
+            truth = clouds.truth[f, self.order_]
+            cloud = clouds.frame(f)
+            for k in range(nsol[f]):
+                if not np.array_equal(sols[f, k], truth):
+                    labelled = np.full((self.n_model_, 3), np.nan)
+                    labelled[self.order_] = cloud[sols[f, k]]
+                    out.append(labelled)
+        return np.array(out).reshape(-1, self.n_model_, 3)
+
+
 # --------------------------------------------------------------------------- data and settings
 @dataclass(frozen=True, eq=False)
 class MiningData:
@@ -121,6 +151,8 @@ class MiningSettings:
     decide_ratio: float = 0.1
     seed: int = 0
     keep_solver: bool = False  # put the fitted solver in the result (assembly needs it; search does not)
+    whole_cloud_mining: bool = True  # PartialSolver (negatives from whole clouds) instead of Solver
+    mining_occlusions: int = 4
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -222,7 +254,11 @@ def evaluate_candidate(subset: Sequence[int], data: MiningData | dict,
     try:
         if len(markers) < 2:
             raise ValueError("a partial solver needs 2 markers at least: no feature of Table 4.1 has fewer")
-        solver = Solver(markers=list(markers), seed=settings.seed, **settings.solver)
+        if settings.whole_cloud_mining:
+            solver: Solver = PartialSolver(list(markers), mining_occlusions=settings.mining_occlusions,
+                                           seed=settings.seed, **settings.solver)
+        else:
+            solver = Solver(markers=list(markers), seed=settings.seed, **settings.solver)
         solver.fit(data.fit_frames, data.fit_groups)
     except (ValueError, IndexError) as exc:  # e.g. a subset with no feature, too few complete frames
         return CandidateResult(markers, tuple(0.0 for _ in markers), zeros, zeros,
@@ -390,7 +426,7 @@ class GeneticSearch:
                  init_sizes: tuple[int, int] = (4, 7), crossover_rate: float = 0.5,
                  mutation_weights: tuple[float, float, float] = (1.0, 1.0, 1.0), die_out: float = 0.25,
                  generations: int = 20, max_evaluations: int | None = None, max_seconds: float | None = None,
-                 seed: int = 0, checkpoint: str | Path | None = None,
+                 seed: int = 0, initial: Sequence[Sequence[int]] = (), checkpoint: str | Path | None = None,
                  progress: Progress | None = None) -> None:
         self.n_model = n_model
         self.target = _targets(target, n_model)
@@ -406,6 +442,7 @@ class GeneticSearch:
         self.max_evaluations = max_evaluations
         self.max_seconds = max_seconds
         self.seed = seed
+        self.initial = [tuple(sorted(int(m) for m in s)) for s in initial]
         self.checkpoint = Path(checkpoint) if checkpoint else None
         self.progress = progress
         self.rng = np.random.default_rng(seed)
@@ -478,9 +515,10 @@ class GeneticSearch:
         return self.generation >= self.generations or self._budget.exhausted()
 
     def step(self) -> None:
-        """One generation (generation 0 draws and evaluates the initial population)."""
+        """One generation (generation 0 evaluates ``initial``, e.g. known-good subsets, topped up with random
+        ones)."""
         if self.generation == 0 and not self.population:
-            seen: set[Subset] = set()
+            seen: set[Subset] = set(self.initial[: self.population_size])
             while len(seen) < self.population_size:
                 seen.add(self._random())
             pop = self._budget.get(sorted(seen, key=lambda s: (len(s), s)))
@@ -532,7 +570,7 @@ class GeneticSearch:
                        "crossover_rate": self.crossover_rate, "mutation_weights": list(self.mutation_weights),
                        "die_out": self.die_out, "generations": self.generations,
                        "max_evaluations": self.max_evaluations, "max_seconds": self.max_seconds,
-                       "seed": self.seed},
+                       "seed": self.seed, "initial": [list(x) for x in self.initial]},
             "generation": self.generation,
             "rng": self.rng.bit_generator.state,
             "population": [list(s) for s in self.population],

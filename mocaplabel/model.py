@@ -10,7 +10,9 @@ ambiguous one is occluded, and a candidate proposed for two markers leaves both 
 ``mocaplabel eval`` can measure it): a vote counts only from a solver whose hit rate for that marker
 reaches ``min_hit_rate`` (the thesis' target hit rate), an assignment needs ``min_confidence``, and
 ``full_check`` tests the assembled labelling against the full solver's weak classifiers whose markers
-are all assigned, dropping the markers that break them. Rules ride in ``meta["labelling_rules"]`` so a
+are all assigned, dropping the markers that break them, and ``complete`` gives a left-over marker the one
+free candidate that the full solver's classifiers linking it to the assigned markers accept, when
+exactly one does (two or more: ambiguous, it stays occluded). Rules ride in ``meta["labelling_rules"]`` so a
 model file keeps them.
 """
 
@@ -36,11 +38,17 @@ class LabellingRules:
     min_confidence: leave a marker unassigned when 1 - prod(1 - hit rate) of its voters is below it.
     full_check: drop assembled markers that make the full solver's completed weak classifiers fail,
     worst offender first, until all pass (a wrong partial labelling rarely fits the whole body).
+    complete: after the above, repeatedly give an unassigned marker the only free candidate that passes
+    every full-solver weak classifier linking it to assigned markers (at least ``complete_min_classifiers``
+    of them); markers with none or several passing candidates stay occluded. Partial solvers cannot
+    answer when one of their own markers is hidden; the assigned markers still pin the rest down.
     """
 
     min_hit_rate: float = 0.0
     min_confidence: float = 0.0
     full_check: bool = False
+    complete: bool = False
+    complete_min_classifiers: int = 3
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -164,6 +172,8 @@ class LabellingModel:
             assignment[low], confidence[low] = -1, 0.0
         if rules.full_check and (assignment >= 0).any():
             self._full_check(pts, assignment, confidence)
+        if rules.complete and (assignment >= 0).sum() >= 2:
+            self._complete(pts, assignment, confidence, rules.complete_min_classifiers)
         return FrameLabels(assignment, confidence)
 
     def _full_check(self, pts: np.ndarray, assignment: np.ndarray, confidence: np.ndarray) -> None:
@@ -188,6 +198,51 @@ class LabellingModel:
             blame[~on] = -np.inf
             worst = int(np.argmax(blame))
             assignment[worst], confidence[worst] = -1, 0.0
+
+    def _complete(self, pts: np.ndarray, assignment: np.ndarray, confidence: np.ndarray,
+                  min_classifiers: int) -> None:
+        """In place: the ``complete`` rule. All (marker, free candidate) pairs are tested in one batch per
+        round; a round's unique answers are applied together unless two markers want one candidate."""
+        full = self.solvers[0]
+        pool = FeaturePool(full.kinds_, full.idx_)
+        n = len(assignment)
+        involves = np.zeros((n, len(full.idx_)), dtype=bool)  # involves[mk, j]: classifier j reads mk
+        for slot in range(full.idx_.shape[1]):
+            involves[full.idx_[:, slot], np.arange(len(full.idx_))] = True
+        rates = np.nan_to_num(self.hit_rates[0])
+        while True:
+            on = assignment >= 0
+            free = np.setdiff1d(np.arange(len(pts)), assignment[on])
+            todo = np.flatnonzero(~on)
+            if not len(free) or not len(todo):
+                return
+            # classifiers usable for marker mk: read mk, every other marker they read is assigned
+            others_on = (involves & ~on[:, None]).sum(axis=0)  # unassigned markers per classifier
+            usable = involves[todo] & (others_on[None, :] == 1)
+            enough = usable.sum(axis=1) >= min_classifiers
+            todo, usable = todo[enough], usable[enough]
+            if not len(todo):
+                return
+            base = np.full((n, 3), np.nan)
+            base[on] = pts[assignment[on]]
+            labelled = np.repeat(base[None], len(todo) * len(free), axis=0)
+            mk_of = np.repeat(todo, len(free))
+            cand_of = np.tile(free, len(todo))
+            labelled[np.arange(len(mk_of)), mk_of] = pts[cand_of]
+            vals = evaluate_pool(pool, labelled)
+            accept = (vals > full.lo_) & (vals < full.hi_)
+            use = np.repeat(usable, len(free), axis=0)
+            ok = (accept | ~use).all(axis=1).reshape(len(todo), len(free))
+            unique = ok.sum(axis=1) == 1
+            picks = {int(todo[i]): int(free[np.argmax(ok[i])]) for i in np.flatnonzero(unique)}
+            wanted = np.bincount(list(picks.values()), minlength=len(pts)) if picks else np.zeros(0)
+            applied = False
+            for mk, c in picks.items():
+                if wanted[c] == 1:
+                    assignment[mk], confidence[mk] = c, rates[mk]
+                    applied = True
+            if not applied:
+                return
 
     def label_many(self, clouds: list[np.ndarray], vertical_axis: int = 2) -> list[FrameLabels]:
         return [self.label(c, vertical_axis) for c in clouds]
