@@ -49,20 +49,24 @@ def variants(min_hit: float) -> dict:
 
     return {
         "thesis (all votes)": LabellingRules(),
-        f"target {min_hit:g}": LabellingRules(min_hit_rate=min_hit),
         "full check": LabellingRules(full_check=True),
+        f"target {min_hit:g}": LabellingRules(min_hit_rate=min_hit),
         f"target {min_hit:g} + full check": LabellingRules(min_hit_rate=min_hit, full_check=True),
+        f"target {min_hit:g} + full check + complete": LabellingRules(min_hit_rate=min_hit, full_check=True,
+                                                                     complete=True),
         "confidence 0.999 + full check": LabellingRules(min_confidence=0.999, full_check=True),
-        "confidence 0.9999 + full check": LabellingRules(min_confidence=0.9999, full_check=True),
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--evaluations", type=int, default=120, help="genetic-search budget (new candidates)")
-    ap.add_argument("--population", type=int, default=24)
-    ap.add_argument("--target", type=float, default=0.99, help="mining target hit rate")
-    ap.add_argument("--per-marker", type=int, default=6)
+    ap.add_argument("--population", type=int, default=16)
+    ap.add_argument("--target", type=float, default=0.95, help="mining target hit rate")
+    ap.add_argument("--per-marker", type=int, default=3)
+    ap.add_argument("--random-start", action="store_true",
+                    help="random initial population only (default: seeded with pelvis triangle + 1 marker, "
+                         "since without the pelvis a limb solver cannot tell left from right)")
     ap.add_argument("--remeasure", type=int, default=0, help="held-out clouds to re-measure hit rates")
     ap.add_argument("--occlusions", type=int, default=4)
     ap.add_argument("--ghosts", type=int, default=2)
@@ -113,14 +117,15 @@ def main() -> None:
         ga = GeneticSearch.resume(ckpt, ev, progress=progress, max_evaluations=args.evaluations,
                                   generations=10_000)
     else:
+        initial = [] if args.random_start else [(0, 1, 2, x) for x in range(3, mm.n)]
         ga = GeneticSearch(mm.n, args.target, ev, population=args.population, min_size=3, init_sizes=(3, 6),
                            generations=10_000, max_evaluations=args.evaluations, seed=args.seed,
-                           checkpoint=ckpt, progress=progress)
+                           initial=initial, checkpoint=ckpt, progress=progress)
     t = time.time()
     ga.run()
     mining_s = time.time() - t
     results = list(ga.results.values())
-    chosen = select_ensemble(results, args.target, mm.n, per_marker=args.per_marker, floor=0.9)
+    chosen = select_ensemble(results, args.target, mm.n, per_marker=args.per_marker, floor=0.5)
     print(f"{len(results)} candidates evaluated, {len(ga.archive)} in the archive, {len(chosen)} chosen")
     t = time.time()
     model = assemble_model(full, chosen, data, settings, remeasure_frames=args.remeasure or None)
@@ -135,7 +140,7 @@ def main() -> None:
         t = time.time()
         r = evaluate(model, test_frames, occlusions=args.occlusions, ghosts=args.ghosts, n_frames=args.frames,
                      seed=args.seed, rules=rules)
-        report["variants"][name] = {**r["rates"], "seconds": round(time.time() - t, 1)}
+        report["variants"][name] = {**r["rates"], "total": r["total"], "seconds": round(time.time() - t, 1)}
         print(f"{name:36s} FA {r['rates']['fa']:.4%}  FO {r['rates']['fo']:.2%}  missed "
               f"{r['rates']['missed']:.2%}  F1 {r['rates']['f1']:.4f}", flush=True)
 
@@ -143,7 +148,7 @@ def main() -> None:
     from mocaplabel.evaluation import make_clouds
 
     cl = make_clouds(test_frames, occlusions=args.occlusions, ghosts=args.ghosts, n_frames=2000, seed=9)
-    best = LabellingRules(full_check=True)
+    best = LabellingRules(min_hit_rate=args.target, full_check=True)
     t = time.perf_counter()
     model.label_batch(cl.points, cl.offsets, best)
     batch_fps = cl.n_frames / (time.perf_counter() - t)
