@@ -304,7 +304,7 @@ def test_every_corpus_file_is_labelled_or_refused_with_a_problem(stack):
         trial = job["links"]["trial"]
         r = stack.client.get(trial + "/labelled.c3d")
         rec = stack.store.jobs.get(job["id"])
-        took = f"{(rec.finished - rec.created).total_seconds():.1f}s"
+        took = f"{(rec.finished - (rec.started or rec.created)).total_seconds():.1f}s"  # the worker's share
         if job["status"] == "succeeded":
             assert r.status_code == 200 and r.content[1] == 0x50, name
             outcomes[name] = f"labelled\t{took}"
