@@ -208,6 +208,44 @@ def test_label_frames_synchronously(stack):
     _problem(stack.client.post("/v1/label", json={"frames": [{"points": [[1, 2, 3]]}] * 33}), 422)
 
 
+def test_label_frames_from_2d_centroids(stack):
+    """Three frames of a real trial filmed by a simulated 6-camera ring (0.3 px noise, no dropout, no
+    spurious blobs): the API triangulates and labels them; each reconstructed candidate given to a
+    marker lies within 10 mm of that marker's true position."""
+    from mocaplabel.cameras import CaptureNoise, group_to_dict, rig_for_trial, simulate_capture
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+
+    pts, vertical = load_marker_model("helen-hayes-15").extract(read_trial(data_path(*GAIT_TRIAL)))
+    truth = pts[[100, 200, 300]]
+    rig = rig_for_trial(truth, vertical_axis=vertical)
+    frames = simulate_capture(truth, rig, CaptureNoise(noise_px=0.3, blob_dropout=0.0, spurious=0.0))
+    body = {
+        "motion": "gait",
+        "vertical_axis": vertical,
+        "calibration": group_to_dict(rig),
+        "frames": [
+            {"cameras": {c: b.tolist() for c, b in zip(frames.cameras, frames.frame(t), strict=True)}}
+            for t in range(frames.n_frames)
+        ],
+    }
+    r = stack.client.post("/v1/label/2d", json=body)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert len(out["frames"]) == 3
+    for t, frame in enumerate(out["frames"]):
+        cloud = np.asarray(frame["points"])
+        assert len(cloud) >= 13
+        good = [
+            np.linalg.norm(cloud[a] - truth[t, j]) < 10 for j, a in enumerate(frame["assignment"]) if a >= 0
+        ]
+        assert len(good) >= 13 and all(good), frame["assignment"]
+    bad = dict(body, calibration={"format": "nope"})
+    assert "calibration" in _problem(stack.client.post("/v1/label/2d", json=bad), 422)["detail"]
+    unknown = dict(body, frames=[{"cameras": {"camX": [[1.0, 2.0]]}}])
+    assert "camX" in _problem(stack.client.post("/v1/label/2d", json=unknown), 422)["detail"]
+
+
 def test_promote_and_rollback(stack):
     versions = stack.client.get("/v1/models/gait/versions").json()
     prod = next(v["version"] for v in versions if "production" in v["aliases"])
