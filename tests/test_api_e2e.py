@@ -173,6 +173,14 @@ def test_verify_puts_the_trial_in_the_retraining_set(stack, labelled):
     r = stack.client.post(f"/v1/trials/{trial_id}/verify")
     assert r.status_code == 200 and r.json()["verified"] is True, r.text
     assert trial_id in {t.id for t in stack.store.trials.list_verified("gait")}
+    # a clinic's corrected labelling replaces the worker's as the ground truth
+    corrected = _out.read_bytes()
+    r = stack.client.post(f"/v1/trials/{trial_id}/verify", files={"file": ("fixed.c3d", corrected)})
+    assert r.status_code == 200, r.text
+    assert stack.store.trials.get(trial_id).corrected
+    assert stack.store.trials.ground_truth_bytes(trial_id) == corrected
+    r = stack.client.post(f"/v1/trials/{trial_id}/verify", files={"file": ("fixed.c3d", b"not a c3d" * 200)})
+    _problem(r, 415)
 
 
 def test_auth_refused_without_a_key(stack, gait_trial):
