@@ -1,0 +1,91 @@
+"""Temporal consolidation (thesis §6.2; ``mocaplabel label --temporal``, off by default).
+
+Per-frame labels of points that are continuous in time vote: a candidate the ensemble left unlabelled in
+one frame inherits the label of its tracklet. Tracklets are anonymous channels broken at gaps when the
+input has them (:func:`tracklets_from_channels`), else short chains of mutual nearest neighbours between
+consecutive frames within a gate (:func:`tracklets_from_clouds`), for clouds re-shuffled every frame.
+
+A mistake must not propagate: a frame is filled only when the nearest labelled frames of its tracklet on
+both sides carry the same marker (at a tracklet's end, when the whole tracklet agrees), so a tracklet whose
+votes disagree is split at the change, never forced; and a fill never takes a marker already given to
+another candidate in that frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def tracklets_from_channels(present: np.ndarray) -> np.ndarray:
+    """(T, C) bool of channels present -> (T, C) tracklet id (-1 where absent): a channel's run of frames
+    between gaps is one tracklet."""
+    t_count, c_count = present.shape
+    ids = np.full((t_count, c_count), -1, dtype=np.int64)
+    starts = present & ~np.vstack([np.zeros((1, c_count), dtype=bool), present[:-1]])
+    run = np.cumsum(starts.T.ravel()).reshape(c_count, t_count).T - 1  # numbered channel by channel
+    ids[present] = run[present]
+    return ids
+
+
+def tracklets_from_clouds(clouds: Sequence[np.ndarray], gate: float = 20.0) -> list[np.ndarray]:
+    """Per frame, (m_t,) tracklet id of each candidate: candidate j at t+1 continues i at t when each is
+    the other's nearest neighbour and they lie within ``gate`` (mm); anything else starts a new tracklet."""
+    out: list[np.ndarray] = []
+    next_id = 0
+    prev: np.ndarray | None = None
+    for cloud in clouds:
+        ids = np.full(len(cloud), -1, dtype=np.int64)
+        if prev is not None and len(prev) and len(cloud):
+            d = np.linalg.norm(prev[:, None, :] - cloud[None, :, :], axis=2)
+            fwd, back = d.argmin(axis=1), d.argmin(axis=0)
+            for i, j in enumerate(fwd):
+                if back[j] == i and d[i, j] < gate:
+                    ids[j] = out[-1][i]
+        new = ids < 0
+        ids[new] = np.arange(next_id, next_id + new.sum())
+        next_id += int(new.sum())
+        out.append(ids)
+        prev = cloud
+    return out
+
+
+def consolidate(track_ids: Sequence[np.ndarray], assignment: np.ndarray) -> np.ndarray:
+    """(T, n) assignment (candidate per marker, -1 = none) with gaps filled by tracklet votes.
+
+    ``track_ids[t]`` is the tracklet id of each candidate of frame t (as the assignment indexes them).
+    """
+    t_count = assignment.shape[0]
+    out = assignment.copy()
+    # per tracklet: its (frame, candidate) cells in time order and the marker each was given
+    cells: dict[int, list[tuple[int, int, int]]] = {}
+    for t in range(t_count):
+        marker_of = np.full(len(track_ids[t]), -1, dtype=np.int64)
+        on = assignment[t] >= 0
+        marker_of[assignment[t, on]] = np.flatnonzero(on)
+        for c, tid in enumerate(track_ids[t]):
+            if tid >= 0:
+                cells.setdefault(int(tid), []).append((t, c, int(marker_of[c])))
+    for seq in cells.values():
+        labels = np.array([mk for _, _, mk in seq])
+        known = np.flatnonzero(labels >= 0)
+        if not len(known) or len(known) == len(seq):
+            continue
+        whole = np.unique(labels[known])
+        for k, (t, c, mk) in enumerate(seq):
+            if mk >= 0:
+                continue
+            before = known[known < k]
+            after = known[known > k]
+            if len(before) and len(after):
+                if labels[before[-1]] != labels[after[0]]:
+                    continue  # disagreement: split here, fill nothing
+                vote = labels[before[-1]]
+            elif len(whole) == 1:
+                vote = whole[0]
+            else:
+                continue
+            if out[t, vote] < 0 and c not in out[t]:
+                out[t, vote] = c
+    return out
