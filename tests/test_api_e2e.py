@@ -268,12 +268,17 @@ def test_promote_and_rollback(stack):
 
 
 def test_train_and_mine_are_jobs(stack):
-    for kind in ("train", "mine"):
-        r = stack.client.post(f"/v1/models/gait/{kind}", json={"params": {}})
+    jobs = {
+        "retrain": stack.client.post("/v1/models/gait/train"),
+        "train": stack.client.post("/v1/models/gait/train", json={"params": {"files": ["x.c3d"]}}),
+        "mine": stack.client.post("/v1/models/gait/mine", json={"params": {"files": ["a.c3d", "b.c3d"]}}),
+    }
+    for kind, r in jobs.items():
         assert r.status_code == 202 and r.headers["Location"].startswith("/v1/jobs/"), r.text
         job = stack.client.get(r.headers["Location"]).json()
         assert job["kind"] == kind and job["status"] in ("queued", "running", "succeeded", "failed")
     _problem(stack.client.post("/v1/models/nosuch/train"), 404)
+    _problem(stack.client.post("/v1/models/gait/mine"), 422)
 
 
 def test_no_promoted_model_is_409(stack, gait_trial):

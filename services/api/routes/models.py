@@ -8,7 +8,7 @@ from fastapi import APIRouter, Body, Path, Request
 from fastapi.responses import JSONResponse
 
 from ..deps import BackendDep, KeyDep
-from ..problems import PROBLEM_RESPONSES
+from ..problems import PROBLEM_RESPONSES, ApiProblem
 from ..schemas import JobOut, ModelVersionOut, MotionOut, PromoteRequest, TrainRequest
 
 router = APIRouter(prefix="/v1/models", tags=["models"])
@@ -43,7 +43,11 @@ def _accepted(job, request: Request, backend) -> JSONResponse:
     status_code=202,
     response_model=JobOut,
     responses=_R,
-    summary="Queue a retraining of the motion from its verified trials",
+    summary="Queue a training of the motion",
+    description="Without `files` or `trial_ids` in `params`: the scheduled retraining, now (the motion's "
+    "verified trials → new version → `candidate`, promoted to `production` only if not worse on held-out "
+    "verified trials). With them: a training on those trials (`params` as the `train` job takes them: "
+    "`files`, `trial_ids`, `marker_model`, `config`, `holdout_files`, `holdout_trial_ids`, `alias`).",
 )
 def train(
     motion: Motion,
@@ -52,9 +56,9 @@ def train(
     _key: KeyDep,
     body: Annotated[TrainRequest | None, Body()] = None,
 ) -> JSONResponse:
-    return _accepted(
-        backend.submit_model_job("train", motion, (body or TrainRequest()).params), request, backend
-    )
+    params = (body or TrainRequest()).params
+    kind = "train" if params.get("files") or params.get("trial_ids") else "retrain"
+    return _accepted(backend.submit_model_job(kind, motion, params), request, backend)
 
 
 @router.post(
@@ -63,6 +67,8 @@ def train(
     response_model=JobOut,
     responses=_R,
     summary="Queue a genetic search for a better ensemble of the motion",
+    description="`params.files`: labelled trials (relative to the workers' data folder) of at least two "
+    "subjects; optional `marker_model`, `base_version`, `target`, `settings`, search parameters.",
 )
 def mine(
     motion: Motion,
@@ -71,9 +77,10 @@ def mine(
     _key: KeyDep,
     body: Annotated[TrainRequest | None, Body()] = None,
 ) -> JSONResponse:
-    return _accepted(
-        backend.submit_model_job("mine", motion, (body or TrainRequest()).params), request, backend
-    )
+    params = (body or TrainRequest()).params
+    if not isinstance(params.get("files"), list) or not params["files"]:
+        raise ApiProblem(422, "mining-files", "a mining job needs params.files: a list of labelled trials")
+    return _accepted(backend.submit_model_job("mine", motion, params), request, backend)
 
 
 @router.post(
