@@ -58,28 +58,11 @@ def variants(min_hit: float) -> dict:
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--evaluations", type=int, default=120, help="genetic-search budget (new candidates)")
-    ap.add_argument("--population", type=int, default=16)
-    ap.add_argument("--target", type=float, default=0.95, help="mining target hit rate")
-    ap.add_argument("--per-marker", type=int, default=3)
-    ap.add_argument("--random-start", action="store_true",
-                    help="random initial population only (default: seeded with pelvis triangle + 1 marker, "
-                         "since without the pelvis a limb solver cannot tell left from right)")
-    ap.add_argument("--remeasure", type=int, default=0, help="held-out clouds to re-measure hit rates")
-    ap.add_argument("--occlusions", type=int, default=4)
-    ap.add_argument("--ghosts", type=int, default=2)
-    ap.add_argument("--frames", type=int, default=4000, help="test clouds per evaluation cell")
-    ap.add_argument("--no-grid", action="store_true")
-    ap.add_argument("--fresh", action="store_true")
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
-
+def mine(args: argparse.Namespace, mm, full, train_trials: list, train_s: list[str], t0: float,
+         mined: dict):
+    """Stages 2-3: genetic search (resumable) and ensemble assembly; fills ``mined`` for the report."""
     from mocaplabel import model_io
     from mocaplabel.dataset import labelled_frames
-    from mocaplabel.evaluation import evaluate, grid_tables, marker_table, plot_fa_fo
-    from mocaplabel.markers import load_marker_model
     from mocaplabel.mining import (
         GeneticSearch,
         MiningData,
@@ -88,21 +71,6 @@ def main() -> None:
         local_evaluator,
         select_ensemble,
     )
-    from mocaplabel.model import LabellingRules
-    from mocaplabel.training import TrainConfig, train
-
-    OUT.mkdir(parents=True, exist_ok=True)
-    t0 = time.time()
-    mm = load_marker_model("helen-hayes-15")
-    train_trials, test_trials, train_s, test_s = load(4)
-    print(f"train subjects {train_s}\ntest subjects {test_s}  ({time.time() - t0:.0f} s to read)")
-
-    full_path = OUT / "full.model"
-    if args.fresh or not full_path.exists():
-        t = time.time()
-        model_io.save(train(train_trials, mm, TrainConfig.fast(seed=args.seed)), full_path)
-        print(f"full solver trained in {time.time() - t:.0f} s")
-    full = model_io.load(full_path)
 
     frames, groups = labelled_frames(train_trials, mm, 4)
     data = MiningData.from_frames(frames, groups, train_s[8:], mm.markers)
@@ -132,10 +100,62 @@ def main() -> None:
     model_io.save(model, OUT / "ensemble.model")
     print(f"assembled in {time.time() - t:.0f} s")
 
+    mined.update({"evaluations": ga._budget.evaluations, "mining_seconds_this_run": round(mining_s, 1),
+                  "partial_solvers": [list(r.markers) for r in chosen]})
+    return model
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--evaluations", type=int, default=120, help="genetic-search budget (new candidates)")
+    ap.add_argument("--population", type=int, default=16)
+    ap.add_argument("--target", type=float, default=0.95, help="mining target hit rate")
+    ap.add_argument("--per-marker", type=int, default=3)
+    ap.add_argument("--random-start", action="store_true",
+                    help="random initial population only (default: seeded with pelvis triangle + 1 marker, "
+                         "since without the pelvis a limb solver cannot tell left from right)")
+    ap.add_argument("--remeasure", type=int, default=0, help="held-out clouds to re-measure hit rates")
+    ap.add_argument("--occlusions", type=int, default=4)
+    ap.add_argument("--ghosts", type=int, default=2)
+    ap.add_argument("--frames", type=int, default=4000, help="test clouds per evaluation cell")
+    ap.add_argument("--no-grid", action="store_true")
+    ap.add_argument("--fresh", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    from mocaplabel import model_io
+    from mocaplabel.dataset import labelled_frames
+    from mocaplabel.evaluation import evaluate, grid_tables, marker_table, plot_fa_fo
+    from mocaplabel.markers import load_marker_model
+    from mocaplabel.model import LabellingRules
+    from mocaplabel.training import TrainConfig, train
+
+    OUT.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    mm = load_marker_model("helen-hayes-15")
+    train_trials, test_trials, train_s, test_s = load(4)
+    print(f"train subjects {train_s}\ntest subjects {test_s}  ({time.time() - t0:.0f} s to read)")
+
+    full_path = OUT / "full.model"
+    if args.fresh or not full_path.exists():
+        t = time.time()
+        model_io.save(train(train_trials, mm, TrainConfig.fast(seed=args.seed)), full_path)
+        print(f"full solver trained in {time.time() - t:.0f} s")
+    full = model_io.load(full_path)
+
+    def progress(_f: float, msg: str) -> None:
+        print(f"[{time.time() - t0:6.0f} s] {msg}", flush=True)
+
+    mined: dict = {}
+    if args.model is None:
+        model = mine(args, mm, full, train_trials, train_s, t0, mined)
+    else:
+        model = model_io.load(args.model)
+        mined["partial_solvers"] = [[int(m) for m in x.markers_] for x in model.solvers[1:]]
+
     test_frames, _ = labelled_frames(test_trials, mm, 1)
     report: dict = {"train_subjects": train_s, "test_subjects": test_s, "test_frames": len(test_frames),
-                    "evaluations": ga._budget.evaluations, "mining_seconds_this_run": round(mining_s, 1),
-                    "partial_solvers": [list(r.markers) for r in chosen], "variants": {}}
+                    **mined, "variants": {}}
     for name, rules in variants(args.target).items():
         t = time.time()
         r = evaluate(model, test_frames, occlusions=args.occlusions, ghosts=args.ghosts, n_frames=args.frames,

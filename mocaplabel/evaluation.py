@@ -167,3 +167,28 @@ def plot_fa_fo(report: dict, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def evaluate_temporal(model: LabellingModel, sequences: Sequence[np.ndarray], *, occlusions: int = 4,
+                      ghosts: int = 2, near_fraction: float = 0.5, gate: float = 20.0, seed: int = 0,
+                      rules: LabellingRules | None = None) -> dict:
+    """Per-frame labelling with and without temporal consolidation on consecutive frames.
+
+    ``sequences``: canonical labelled frames (T, n, 3) of each trial, in time order (every frame). Every
+    frame is corrupted independently and re-shuffled, so tracklets come from nearest-neighbour continuity
+    (:func:`mocaplabel.temporal.tracklets_from_clouds`), the harder of the two cases."""
+    from .temporal import consolidate, tracklets_from_clouds
+
+    rng = np.random.default_rng([seed, occlusions, ghosts, 17])
+    per, cons, truth = [], [], []
+    for frames in sequences:
+        cl = corrupt(frames, rng, n_occluded=occlusions, n_ghosts=ghosts, near_fraction=near_fraction)
+        a, _ = model.label_batch(cl.points, cl.offsets, rules)
+        ids = tracklets_from_clouds([cl.frame(f) for f in range(cl.n_frames)], gate=gate)
+        per.append(a)
+        cons.append(consolidate(ids, a))
+        truth.append(cl.truth)
+    t = np.concatenate(truth)
+    return {"frames": len(t), "occlusions": occlusions, "ghosts": ghosts, "gate": gate,
+            "per_frame": score(np.concatenate(per), t)["rates"],
+            "temporal": score(np.concatenate(cons), t)["rates"]}
