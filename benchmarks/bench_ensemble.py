@@ -119,6 +119,8 @@ def main() -> None:
     ap.add_argument("--ghosts", type=int, default=2)
     ap.add_argument("--frames", type=int, default=4000, help="test clouds per evaluation cell")
     ap.add_argument("--no-grid", action="store_true")
+    ap.add_argument("--temporal", action="store_true", help="also per-frame vs temporal consolidation")
+    ap.add_argument("--model", type=Path, help="evaluate this ensemble model instead of mining one")
     ap.add_argument("--fresh", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -187,6 +189,14 @@ def main() -> None:
         print(marker_table(r))
         print(grid_tables(r))
         plot_fa_fo(r, str(OUT / "fa_fo.png"))
+    if args.temporal:
+        from mocaplabel.evaluation import evaluate_temporal
+
+        seqs = [labelled_frames([t], mm, 1)[0] for t in test_trials]
+        r = evaluate_temporal(model, seqs, occlusions=args.occlusions, ghosts=args.ghosts, rules=best)
+        report["temporal"] = r
+        for k in ("per_frame", "temporal"):
+            print(f"{k:10s} FA {r[k]['fa']:.4%}  FO {r[k]['fo']:.2%}  missed {r[k]['missed']:.2%}")
     (OUT / "bench_ensemble.json").write_text(json.dumps(report, indent=1))
     print(f"done in {time.time() - t0:.0f} s; {OUT / 'bench_ensemble.json'}")
 
