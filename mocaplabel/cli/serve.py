@@ -29,7 +29,8 @@ _CLI = "from mocaplabel.cli import main; main()"
 
 
 def _child(argv: list[str], name: str) -> subprocess.Popen:
-    click.echo(f"mocaplabel: starting {name}: {' '.join(argv[1:])}", err=True)
+    shown = ["mocaplabel", *argv[2:]] if argv[:2] == ["-c", _CLI] else argv[1:]
+    click.echo(f"mocaplabel: starting {name}: {' '.join(shown)}", err=True)
     return subprocess.Popen([sys.executable, *argv])
 
 
