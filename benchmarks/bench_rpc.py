@@ -323,7 +323,7 @@ def main() -> None:
     ap.add_argument("--unary", type=int, default=5000, help="unary calls measured")
     ap.add_argument("--frames", type=int, default=6000, help="frames sent over one stream")
     ap.add_argument("--streams", type=int, default=4)
-    ap.add_argument("--rate", type=float, default=250.0, help="frames/s of each paced stream")
+    ap.add_argument("--rate", type=float, default=100.0, help="frames/s of each paced stream")
     ap.add_argument("--paced-seconds", type=float, default=6.0)
     ap.add_argument("--repeat", type=int, default=3, help="runs per engine; the table shows medians")
     ap.add_argument("--json", type=Path, default=None, help="also write every run as JSON to this file")
