@@ -104,6 +104,18 @@ def test_write_endpoints_need_a_key(client):
         assert _is_problem(r, 401)["type"].endswith("api-key-invalid")
 
 
+def test_every_write_operation_needs_a_key(client):
+    """Every POST in the published OpenAPI answers 401 without a key, before looking at the body."""
+    spec = client.get("/openapi.json").json()
+    posts = [path for path, ops in spec["paths"].items() if "post" in ops]
+    assert len(posts) == 8
+    for path in posts:
+        url = path.replace("{trial_id}", "00000000-0000-0000-0000-000000000000").replace("{motion}", "gait")
+        r = client.post(url, headers={"Authorization": ""}, json={})
+        assert _is_problem(r, 401)["type"].endswith("api-key-required"), path
+        assert "security" in spec["paths"][path]["post"], path
+
+
 def test_upload_refusals(client):
     body = _is_problem(
         client.post(
