@@ -19,7 +19,8 @@ from mocaplabel import errors
 from models_store import errors as store_errors
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
-TYPE_BASE = "https://mocaplabel.dev/problems/"
+# Problem types are URNs: stable identifiers a client can switch on, not links to pages that do not exist.
+TYPE_BASE = "urn:mocaplabel:problem:"
 
 
 class Problem(BaseModel):
