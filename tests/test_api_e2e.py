@@ -302,7 +302,7 @@ def test_upload_cap_enforced_while_streaming(stack):
     )
     chunk = bytes(256 * 1024)
     sent, answer = 0, b""
-    with socket.create_connection(("127.0.0.1", stack.port), timeout=30) as sock:
+    with socket.create_connection(("127.0.0.1", stack.port), timeout=10) as sock:
         sock.sendall(
             (
                 f"POST /v1/trials HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {stack.key}\r\n"
@@ -313,7 +313,7 @@ def test_upload_cap_enforced_while_streaming(stack):
         for piece in [head] + [chunk] * 400:  # up to 100 MiB
             try:
                 sock.sendall(f"{len(piece):x}\r\n".encode() + piece + b"\r\n")
-            except (BrokenPipeError, ConnectionResetError):
+            except OSError:  # reset, broken pipe, or a send that blocks because the server stopped reading
                 break
             sent += len(piece)
             if select.select([sock], [], [], 0)[0]:
