@@ -22,6 +22,7 @@ import os
 import pickle
 import signal
 import struct
+import time
 import traceback
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -182,6 +183,7 @@ class ProcessEngine:
         self._workers: list[_Worker] = []
         self._specs: dict[int, tuple[str, str]] = {}  # key -> (motion, version), replayed on a restart
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._restarts: list[float] = []
 
     @property
     def n_workers(self) -> int:
@@ -223,6 +225,7 @@ class ProcessEngine:
         if worker.dead:
             return
         worker.dead = True
+        worker.models.clear()
         self._loop.remove_reader(worker.conn.fileno())
         worker.conn.close()
         log.error(
@@ -234,9 +237,18 @@ class ProcessEngine:
             fut, _ = worker.pending.popleft()
             if not fut.done():
                 fut.set_exception(WorkerLost("a labelling worker died while labelling this frame; retry"))
-        idx = self._workers.index(worker)
+        now = time.monotonic()
+        self._restarts = [t for t in self._restarts if now - t < 60.0] + [now]
+        # a worker that dies at once again and again (broken install, poisoned model) is not respawned in
+        # a tight loop: after 5 deaths in a minute each restart waits 5 s (clients get UNAVAILABLE meanwhile)
+        delay = 5.0 if len(self._restarts) > 5 else 0.0
+        self._loop.call_later(delay, self._replace, worker)
+
+    def _replace(self, worker: _Worker) -> None:
+        if worker not in self._workers:  # closed meanwhile
+            return
         fresh = self._spawn()
-        self._workers[idx] = fresh
+        self._workers[self._workers.index(worker)] = fresh
         for key, (motion, version) in self._specs.items():
             self._loop.create_task(self._reload(fresh, key, motion, version))
 
@@ -248,6 +260,9 @@ class ProcessEngine:
 
     def _request(self, worker: _Worker, payload: bytes, decode) -> asyncio.Future:
         fut = self._loop.create_future()
+        if worker.dead:
+            fut.set_exception(WorkerLost("a labelling worker is restarting; retry"))
+            return fut
         worker.pending.append((fut, decode))
         try:
             worker.conn.send_bytes(payload)
@@ -269,8 +284,11 @@ class ProcessEngine:
         return markers
 
     async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]:
+        live = [w for w in self._workers if not w.dead]  # a restarting worker gets the model on its restart
+        if not live:
+            raise WorkerLost("every labelling worker is restarting; retry")
         try:
-            results = await asyncio.gather(*(self._load_on(w, key, motion, version) for w in self._workers))
+            results = await asyncio.gather(*(self._load_on(w, key, motion, version) for w in live))
         except BaseException:
             await self.release(key)
             raise
