@@ -200,3 +200,28 @@ def test_report_numbers():
     plots = render_plots(["LASI", "RASI"], assignment, confidence, 100.0)
     page = render_html(rep, plots, {"labelled C3D": "/x.c3d"})
     assert page.count("<svg") == 2 and 'id="coverage-plot"' in page and "LASI" in page
+
+
+def test_apikeys_cli_prints_a_key_once_and_stores_only_its_hash(tmp_path):
+    from click.testing import CliRunner
+
+    from mocaplabel.cli import main
+    from models_store.store import open_store
+
+    url = f"sqlite:///{tmp_path / 'keys.db'}"
+    runner = CliRunner()
+    res = runner.invoke(main, ["apikeys", "create", "clinic-a", "--store", url])
+    assert res.exit_code == 0, res.output
+    key = res.output.strip()
+    assert key.startswith("mcl_") and len(key) > 40
+    listed = runner.invoke(main, ["apikeys", "list", "--store", url]).output
+    assert "clinic-a" in listed and key not in listed
+    store = open_store(url, install_default=False)
+    assert store.api_keys.verify(key).name == "clinic-a"
+    import sqlalchemy as sa
+
+    with store.engine.connect() as conn:
+        stored = conn.execute(sa.text("SELECT key_sha256 FROM api_keys")).scalar()
+    assert stored != key and len(stored) == 64
+    assert runner.invoke(main, ["apikeys", "revoke", "1", "--store", url]).exit_code == 0
+    assert store.api_keys.verify(key) is None
