@@ -30,6 +30,7 @@ from .schemas import JobOut, ModelVersionOut, MotionOut, TrialOut
 from .uploads import StoredUpload
 
 _ALIAS_TTL = 2.0  # seconds a resolved alias is trusted by the synchronous labeller
+_MAX_PLOTS = 64  # rendered report plots kept per API process
 _MAX_MODELS = 8  # loaded models kept per API process
 _KEY_TTL = 5.0  # seconds a verified API key is trusted without a lookup (a revocation takes this long)
 _REF = re.compile(r"^(\d{1,9}|[a-z][a-z0-9_.-]{0,31})$")
@@ -47,6 +48,7 @@ class Backend:
         self._models: dict[tuple[str, str], Any] = {}
         self._refs: dict[tuple[str, str], tuple[int, float]] = {}
         self._keys: dict[str, tuple[str, float]] = {}
+        self._plots: dict[str, dict[str, str]] = {}
         self._models_lock = threading.Lock()
 
     # -- API keys -------------------------------------------------------------------------------
@@ -196,6 +198,22 @@ class Backend:
             "report_html": f"{base}/v1/trials/{trial_id}/report.html",
         }
         return data, labels
+
+    def cached_plots(self, trial_id: str, labels: dict) -> dict[str, str]:
+        """The report's SVG plots; a labelled trial's labelling never changes, so they are drawn once
+        (matplotlib takes about half a second) and kept for the last ``_MAX_PLOTS`` trials."""
+        from . import report as report_mod
+
+        plots = self._plots.get(trial_id)
+        if plots is None:
+            plots = report_mod.render_plots(
+                labels["markers"], labels["assignment"], labels["confidence"], labels["rate"]
+            )
+            with self._models_lock:
+                while len(self._plots) >= _MAX_PLOTS:
+                    self._plots.pop(next(iter(self._plots)))
+                self._plots[trial_id] = plots
+        return plots
 
     # -- writes -----------------------------------------------------------------------------------
     def submit_trial(self, upload: StoredUpload, motion: str, version: str | None) -> dict:

@@ -138,9 +138,7 @@ def report(trial_id: TrialId, request: Request, backend: BackendDep) -> Response
 )
 def report_html(trial_id: TrialId, request: Request, backend: BackendDep) -> HTMLResponse:
     data, labels = backend.report(trial_id, request)
-    plots = report_mod.render_plots(
-        labels["markers"], labels["assignment"], labels["confidence"], labels["rate"]
-    )
+    plots = backend.cached_plots(trial_id, labels)
     names = {"labelled_c3d": "labelled C3D", "report_json": "report (JSON)", "trial": "trial (JSON)"}
     links = {names[k]: v for k, v in data.get("links", {}).items() if k in names}
     return HTMLResponse(report_mod.render_html(data, plots, links))
