@@ -25,7 +25,9 @@ def client(tmp_path_factory, monkeypatch_module):
     home = tmp_path_factory.mktemp("home")
     monkeypatch_module.setenv("MOCAPLABEL_HOME", str(home))
     monkeypatch_module.setenv("MOCAPLABEL_INSTALL_DEFAULT_MODEL", "false")
-    settings = ApiSettings(spool_dir=home / "spool", max_upload_bytes=4096, max_json_bytes=2048)
+    settings = ApiSettings(
+        spool_dir=home / "spool", max_upload_bytes=4096, max_json_bytes=2048, max_frames_per_trial=1000
+    )
     app = create_app(settings)
     with TestClient(app, raise_server_exceptions=False) as c:
         _rec, key = app.state.backend.store.api_keys.create("unit")
@@ -145,6 +147,11 @@ def test_upload_refusals(client):
         422,
     )
     assert "points" in body["detail"]
+    body = _is_problem(
+        client.post("/v1/trials", files={"file": ("x.c3d", c3d_head(9, 1, 5000))}, data={"motion": "gait"}),
+        422,
+    )
+    assert body["type"].endswith("too-many-frames") and "5000" in body["detail"]
 
 
 def test_unknown_motion_is_404(client):
