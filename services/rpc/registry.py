@@ -192,6 +192,9 @@ class Registry:
             self._collect()
 
     async def _load(self, motion: str, version: str) -> Served:
+        loaded = self._loaded.get((motion, version))
+        if loaded is not None:  # e.g. a rollback to a version an open stream or a recent call still holds
+            return loaded
         task = self._loading.get((motion, version))
         if task is None:
             task = asyncio.create_task(self._load_now(motion, version))
