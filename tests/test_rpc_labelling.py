@@ -341,7 +341,7 @@ def test_store_backed_server_follows_promote_and_rollback(model_bytes, frames, e
 
             store.models.rollback(MOTION)
             _wait_version(labeller, clouds[0], axis, "1")
-            # version 1 was still held (recently used), so the rollback swapped it back without a reload
+            # the previous production stays loaded a while, so the rollback swapped it back without a reload
             assert srv.log().count("loaded gait version 1 ") == 1, srv.log()
 
 

@@ -131,6 +131,8 @@ class Registry:
                 )
                 continue
             self._production[motion] = served  # the swap: one assignment, on the event loop
+            if current is not None:  # kept loaded a while: a rollback then swaps back at once
+                self._recent[current.key] = None
             self._load_errors.pop(motion, None)
             self.swaps += 1
             log.info(
