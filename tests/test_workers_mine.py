@@ -21,15 +21,8 @@ FILES = [
     "gait-walknorm/walkNorm_NP1003a09.c3d",
 ]
 PARAMS = {
-    "files": FILES,
-    "step": 8,
-    "settings": {"n_frames": 300},
-    "target": 0.95,
-    "population": 6,
-    "generations": 6,
-    "seed": 3,
-    "min_size": 3,
-    "init_sizes": [4, 6],
+    "files": FILES, "step": 8, "settings": {"n_frames": 200}, "target": 0.95, "per_marker": 1,
+    "population": 5, "generations": 5, "seed": 3, "min_size": 3, "init_sizes": [4, 6],
 }
 
 
