@@ -143,3 +143,57 @@ def test_a_job_over_its_soft_time_limit_fails_with_a_clear_error(model_bytes, tm
         stored = stack.store.trials.get(trial.id)
         assert stored.status == "failed" and stack.store.trials.labelled_bytes(trial.id) is None
 
+
+def test_2d_centroids_are_triangulated_and_labelled_by_a_worker(tmp_path):
+
+    from models_store.default import default_model_files
+
+    if not (postgres_available() and redis_available()):
+        pytest.skip("needs PostgreSQL on 127.0.0.1:5432 and Redis on 127.0.0.1:6379")
+    if default_model_files("gait") is None:
+        pytest.skip("mocaplabel/data/gait-default.model (the core's shipped gait model) is not built")
+    with ServiceStack() as stack:
+        stack.store.models.register(
+            "gait",
+            default_model_files("gait")[0].read_bytes(),
+            marker_model="helen-hayes-15",
+            alias="production",
+        )
+        _label_2d(stack, tmp_path)
+
+
+def _label_2d(stack, tmp_path):
+    import numpy as np
+
+    from mocaplabel import cameras
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+    from workers.submit import submit_job
+
+    trial = read_trial(data_path("gait-walknorm", LABEL))
+    mm = load_marker_model("helen-hayes-15")
+    points, vertical = mm.extract(trial)
+    points = points[100:110]
+    group = cameras.rig_for_trial(points, vertical_axis=vertical)
+    frames = cameras.simulate_capture(points, group, cameras.CaptureNoise(spurious=0.0), rate=trial.rate)
+    params = {
+        "calibration": cameras.group_to_dict(group),
+        "frames2d": cameras.frames2d_to_dict(frames),
+        "vertical_axis": vertical,
+    }
+    with WorkerProcess(stack.env, "label", log_dir=tmp_path) as worker:
+        job = submit_job(stack.store, "label_frames_2d", params, motion="gait", app=stack.app)
+        done = stack.wait(job.id, timeout=180)
+        assert done.status == "succeeded", (done.error, worker.log_tail())
+    out = done.result["frames"]
+    assert len(out) == 10 and done.result["model_version"] == 1
+    right = wrong = 0
+    for t, frame in enumerate(out):
+        cand = np.asarray(frame["candidates"]).reshape(-1, 3)
+        assert len(frame["labels"]) == len(cand) and set(frame["confidence"]) == set(mm.markers)
+        for xyz, label in zip(cand, frame["labels"], strict=True):
+            if label is None:
+                continue
+            nearest = mm.markers[int(np.nanargmin(np.linalg.norm(points[t] - xyz, axis=1)))]
+            right, wrong = right + (nearest == label), wrong + (nearest != label)
+    assert right > 0 and wrong <= 0.05 * (right + wrong), (right, wrong)
