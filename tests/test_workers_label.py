@@ -197,3 +197,45 @@ def _label_2d(stack, tmp_path):
             nearest = mm.markers[int(np.nanargmin(np.linalg.norm(points[t] - xyz, axis=1)))]
             right, wrong = right + (nearest == label), wrong + (nearest != label)
     assert right > 0 and wrong <= 0.05 * (right + wrong), (right, wrong)
+
+
+def test_the_shipped_gait_model_labels_a_held_out_subject_through_the_queue(tmp_path):
+    from models_store import open_store
+    from models_store.default import default_model_files
+
+    if not (postgres_available() and redis_available()):
+        pytest.skip("needs PostgreSQL on 127.0.0.1:5432 and Redis on 127.0.0.1:6379")
+    if default_model_files("gait") is None:
+        pytest.skip("mocaplabel/data/gait-default.model (the core's shipped gait model) is not built")
+    with ServiceStack() as stack:
+        store = open_store(stack.settings.database_url, settings=stack.settings, install_default=True)
+        assert store.models.resolve("gait").note.startswith("shipped default")  # installed on first use
+        with WorkerProcess(stack.env, "label", log_dir=tmp_path) as worker:
+            trial, job = _upload_anonymous(stack, tmp_path)  # NP1005: not among the model's training subjects
+            done = stack.wait(job.id, timeout=180)
+            assert done.status == "succeeded", (done.error, worker.log_tail())
+        coverage = stack.store.trials.get(trial.id).report["coverage"]
+        assert min(coverage.values()) > 0.8, coverage
+
+
+def _upload_anonymous(stack, tmp_path):
+    """An unlabelled Helen Hayes capture: the 15 markers of a walkNorm trial, shuffled, named ``*k``."""
+    import numpy as np
+
+    from mocaplabel.io import read_trial, write_labelled_c3d
+    from mocaplabel.markers import load_marker_model
+    from workers.submit import submit_label_trial
+
+    src = read_trial(data_path("gait-walknorm", LABEL))
+    points, vertical = load_marker_model("helen-hayes-15").extract(src)
+    shuffled = points[:, np.random.default_rng(5).permutation(points.shape[1])]
+    path = write_labelled_c3d(
+        tmp_path / "anonymous.c3d",
+        marker_names=[],
+        labelled=np.zeros((len(points), 0, 3)),
+        extra=shuffled,
+        rate=src.rate,
+        vertical_axis=vertical,
+    )
+    trial = stack.store.trials.create("gait", "anonymous.c3d", path.read_bytes())
+    return trial, submit_label_trial(stack.store, trial.id, app=stack.app)
