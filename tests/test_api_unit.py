@@ -152,6 +152,13 @@ def test_upload_refusals(client):
         422,
     )
     assert body["type"].endswith("too-many-frames") and "5000" in body["detail"]
+    body = _is_problem(
+        client.post(
+            "/v1/trials", files={"file": ("x.c3d", c3d_head(3, 1, 10, processor=86))}, data={"motion": "gait"}
+        ),
+        415,
+    )
+    assert "MIPS" in body["detail"]
 
 
 def test_unknown_motion_is_404(client):

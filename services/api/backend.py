@@ -19,7 +19,6 @@ import sqlalchemy as sa
 from fastapi import Request
 
 from models_store import db as store_db
-from models_store import errors as store_errors
 from models_store.schema import jobs, motion_types, trials
 from models_store.settings import Settings as StoreSettings
 from models_store.store import Store, open_store
@@ -34,6 +33,8 @@ _MAX_PLOTS = 64  # rendered report plots kept per API process
 _MAX_MODELS = 8  # loaded models kept per API process
 _KEY_TTL = 5.0  # seconds a verified API key is trusted without a lookup (a revocation takes this long)
 _REF = re.compile(r"^(\d{1,9}|[a-z][a-z0-9_.-]{0,31})$")
+# A worker names the temporary copy it parsed; a client only knows the file it sent.
+_WORKER_PATH = re.compile(r"\S*mocaplabel-job-[^/\s]+/input\.(?:c3d|trc)")
 _TRIAL_META = [c for c in trials.c if c.name not in ("input_data", "labelled_c3d", "corrected_c3d")]
 
 
@@ -97,7 +98,7 @@ class Backend:
             progress=float(job.get("progress") or 0),
             created_at=store_db.as_utc(job.get("created")),
             updated_at=store_db.as_utc(job.get("finished") or job.get("started") or job.get("created")),
-            error=job.get("error"),
+            error=_WORKER_PATH.sub("the uploaded file", job["error"]) if job.get("error") else None,
             links=links,
             result=result,
         )
@@ -433,6 +434,3 @@ def _labels_from_stored(stored: dict) -> dict:
             409, "report-unavailable", f"the stored labelling of this trial has no per-frame data ({exc})"
         ) from None
     return {"markers": markers, "assignment": assignment, "confidence": confidence, "rate": rate}
-
-
-_ = store_errors  # mapped to problems in problems.py

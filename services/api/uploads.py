@@ -72,6 +72,20 @@ def c3d_header_counts(head: bytes) -> tuple[int, int] | None:
     return n_points, frames
 
 
+MIPS = 86  # C3D processor type of SGI/MIPS files (big-endian floats), which the reader does not support
+
+
+def c3d_processor(path: Path) -> int | None:
+    """The processor type byte of a stored C3D's first parameter block (84 Intel, 85 DEC, 86 MIPS)."""
+    with open(path, "rb") as fh:
+        first = fh.read(1)
+        if not first or first[0] < 1:
+            return None
+        fh.seek((first[0] - 1) * 512 + 3)
+        byte = fh.read(1)
+    return byte[0] if byte else None
+
+
 def trc_header_counts(head: bytes) -> tuple[int, int] | None:
     """(markers, frames) from a TRC header (line 2 names the fields, line 3 holds them), or None."""
     lines = head.decode("utf-8", "replace").splitlines()

@@ -13,7 +13,7 @@ from .. import report as report_mod
 from ..deps import BackendDep, KeyDep, SettingsDep
 from ..problems import PROBLEM_RESPONSES, ApiProblem
 from ..schemas import JobOut, TrialOut
-from ..uploads import header_counts, receive_trial_upload
+from ..uploads import MIPS, c3d_processor, header_counts, receive_trial_upload
 
 router = APIRouter(prefix="/v1/trials", tags=["trials"])
 
@@ -29,9 +29,15 @@ _UPLOAD_BODY = {
                 "required": ["file", "motion"],
                 "properties": {
                     "file": {"type": "string", "format": "binary", "description": "the trial, C3D or TRC"},
-                    "motion": {"type": "string", "description": "motion type, e.g. gait", "example": "gait"},
+                    "motion": {
+                        "type": "string",
+                        "pattern": _MOTION.pattern,
+                        "description": "motion type, e.g. gait",
+                        "example": "gait",
+                    },
                     "model_version": {
                         "type": "string",
+                        "pattern": r"^(\d{1,9}|[a-z][a-z0-9_.-]{0,31})$",
                         "description": "version number or alias; default production",
                     },
                 },
@@ -70,6 +76,13 @@ async def upload_trial(
                 "'motion' must be 1-64 lower-case letters, digits, '_', '.' or '-', starting with a letter",
             )
         version = upload.fields.get("model_version") or None
+        if upload.kind == "c3d" and c3d_processor(upload.path) == MIPS:
+            raise ApiProblem(
+                415,
+                "unsupported-c3d-processor",
+                "this C3D was written for an SGI/MIPS processor (big-endian), which the reader does not "
+                "support; export it again as an Intel (PC) C3D",
+            )
         with open(upload.path, "rb") as fh:
             counts = header_counts(upload.kind, fh.read(4096))
         if counts is not None:
