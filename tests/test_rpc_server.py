@@ -165,3 +165,10 @@ def test_proto_follows_buf_style():
         prefix = "".join("_" + c if c.isupper() else c for c in enum.name).lstrip("_").upper()
         assert enum.values[0].name == f"{prefix}_UNSPECIFIED" and enum.values[0].number == 0
         assert all(v.name.startswith(prefix + "_") for v in enum.values)
+
+
+def test_stubs_are_generated_from_this_proto():
+    from services.rpc import stubs
+
+    assert stubs.GEN.is_dir() and stubs._STAMP.read_text() == stubs._fingerprint()
+    assert "from . import labelling_pb2" in (stubs.GEN / "mocaplabel/v1/labelling_pb2_grpc.py").read_text()
