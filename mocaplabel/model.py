@@ -71,6 +71,10 @@ class LabellingModel:
     min_votes: int = 1
     meta: dict = field(default_factory=dict)
     rules: LabellingRules | None = None
+    # Per frame and solver. A typical frame needs ~1-2k nodes; one with dozens of other markers or
+    # ghosts can need millions. A search cut short may have missed the true labelling, so its answer is
+    # dropped (the markers are reported occluded) instead of trusted.
+    node_budget: int = 50_000
 
     def __post_init__(self) -> None:
         if self.rules is None:
@@ -84,14 +88,14 @@ class LabellingModel:
         """Label one frame: ``cloud`` (m, 3) candidates in mm, ``vertical_axis`` the axis that is up."""
         pts = to_canonical(as_cloud(cloud), vertical_axis)
         full = self.solvers[0]
-        res = full.solve(pts)
-        fast = self._full_answer(pts, res.solutions)
+        res = full.solve(pts, max_nodes=self.node_budget)
+        fast = self._full_answer(pts, res.solutions if res.status == 0 else res.solutions[:0])
         if fast is not None:
             return fast
         proposals = np.full((len(self.solvers) - 1, self.marker_model.n), -1, dtype=np.int64)
         for k, solver in enumerate(self.solvers[1:]):
-            res = solver.solve(pts)
-            if len(res.solutions):
+            res = solver.solve(pts, max_nodes=self.node_budget)
+            if len(res.solutions) and res.status == 0:
                 proposals[k] = solver.decide(pts, res.solutions, self.decide_ratio)
         return self.combine(pts, proposals)
 
@@ -108,8 +112,8 @@ class LabellingModel:
         n_frames, n = len(offsets) - 1, self.marker_model.n
         out = np.full((n_frames, len(self.solvers), n), -1, dtype=np.int64)
         for k, solver in enumerate(self.solvers):
-            sols, nsol, _, _ = solver.solve_many(points, offsets)
-            for f in np.flatnonzero(nsol):
+            sols, nsol, _, status = solver.solve_many(points, offsets, max_nodes=self.node_budget)
+            for f in np.flatnonzero((nsol > 0) & (status == 0)):
                 pts = points[offsets[f]:offsets[f + 1]]
                 out[f, k] = solver.decide(pts, sols[f, : nsol[f]], self.decide_ratio)
         return out

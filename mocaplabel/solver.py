@@ -292,21 +292,25 @@ class Solver:
         pool = FeaturePool(self.kinds_, self.idx_)
         return self._accepts(evaluate_pool(pool, labelled), self.lo_, self.hi_).all(axis=1)
 
-    def solve(self, cloud: np.ndarray, max_solutions: int | None = None) -> SolveResult:
-        """All accepted labellings of one canonical cloud (m, 3), up to ``max_solutions``."""
+    def solve(self, cloud: np.ndarray, max_solutions: int | None = None,
+              max_nodes: int | None = None) -> SolveResult:
+        """All accepted labellings of one canonical cloud (m, 3), up to ``max_solutions``, within
+        ``max_nodes`` node evaluations (status bits say when a limit cut the search short)."""
         k = max_solutions or self.max_solutions
         kinds, idx, lo, hi, ptr = self._plan
         sols = np.full((k, len(self.order_)), -1, dtype=np.int64)
         nsol, nodes, status = search(np.ascontiguousarray(cloud, dtype=np.float64), self.order_, ptr,
-                                     kinds, idx, lo, hi, self.n_model_, k, self.max_nodes, sols)
+                                     kinds, idx, lo, hi, self.n_model_, k, max_nodes or self.max_nodes,
+                                     sols)
         return SolveResult(sols[:nsol], int(nodes), int(status))
 
-    def solve_many(self, points: np.ndarray, offsets: np.ndarray, max_solutions: int | None = None):
+    def solve_many(self, points: np.ndarray, offsets: np.ndarray, max_solutions: int | None = None,
+                   max_nodes: int | None = None):
         """Batch search; see :func:`mocaplabel.search.search_many`."""
         kinds, idx, lo, hi, ptr = self._plan
         return search_many(np.ascontiguousarray(points, dtype=np.float64), offsets, self.order_, ptr,
                            kinds, idx, lo, hi, self.n_model_, max_solutions or self.max_solutions,
-                           self.max_nodes)
+                           max_nodes or self.max_nodes)
 
     def scores(self, cloud: np.ndarray, solutions: np.ndarray) -> np.ndarray:
         """Mean squared standardised deviation of each solution's features from the training frames:

@@ -84,3 +84,22 @@ def test_every_labelling_the_search_returns_is_accepted_by_the_strong_classifier
             assert solver.accepts(labelled).all()
             checked += len(res.solutions)
     assert checked > clouds.n_frames * 0.8
+
+
+def test_a_full_body_frame_is_searched_within_budget_and_never_mislabelled(small_model) -> None:
+    """A Plug-in Gait full-body frame holds ~60 other markers: the search is cut at the node budget and
+    what it could not settle is left unlabelled, not guessed."""
+    import time
+
+    mm = load_marker_model("helen-hayes-15")
+    trial = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    seen = np.isfinite(trial.points[0]).all(axis=1)
+    cloud = trial.points[0][seen]
+    assert len(cloud) > 60
+    truth_pts, _ = mm.extract(trial)
+    start = time.perf_counter()
+    res = small_model.label(cloud, trial.vertical_axis)
+    assert time.perf_counter() - start < 5.0
+    for j, c in enumerate(res.assignment):
+        if c >= 0:
+            assert np.allclose(cloud[c], truth_pts[0, j]), small_model.markers[j]
