@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -102,7 +103,8 @@ def train(
         "code_version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "training": {
-            "trials": [t.source for t in trials],
+            # "<folder>/<file>": portable across machines, unlike the absolute path
+            "trials": [str(Path(*Path(t.source).parts[-2:])) if t.source else None for t in trials],
             "subjects": sorted({subject_id(t) for t in trials}),
             "frames": len(frames),
             "config": asdict(config),
