@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import gc
 import logging
 import multiprocessing as mp
 import os
@@ -140,6 +141,9 @@ def _worker_main(conn, source: ModelSource) -> None:
                 model = source.load(motion, version)
                 _warm(model)
                 models[key] = model
+                gc.unfreeze()  # so that models released since the last load can be collected
+                gc.collect()
+                gc.freeze()  # a model lives long: keep full collections (pauses) from walking it
                 conn.send_bytes(bytes((_OK,)) + pickle.dumps(tuple(model.marker_model.markers)))
             elif op == _OP_RELEASE:
                 models.pop(struct.unpack_from("<I", msg, 1)[0], None)

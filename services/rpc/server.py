@@ -9,6 +9,7 @@ FAILED_PRECONDITION, a deadline that passed before labelling DEADLINE_EXCEEDED.
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import logging
 import signal
@@ -317,6 +318,11 @@ async def serve(
         await registry.start()
         await server.start()
         await health.set(SERVICE_NAME, health_pb2.HealthCheckResponse.SERVING)
+        if settings.gc_freeze:
+            # start-up leaves ~5*10^4 long-lived objects (modules, descriptors, numpy); a full collection
+            # walking them took ~10 ms here, a pause landing in some request; take them out of its reach
+            gc.collect()
+            gc.freeze()
         if lag:
             lag.start()
 

@@ -26,6 +26,9 @@ class RpcSettings(BaseSettings):
     poll_interval: float = Field(1.0, gt=0, description="seconds between two reads of the production aliases")
     max_receive_message_bytes: int = Field(4 * 1024 * 1024, gt=0)
     stream_depth: int = Field(8, ge=1, description="frames of one stream being labelled at once")
+    gc_freeze: bool = Field(
+        True, description="after start-up, move every object to the permanent GC generation (shorter pauses)"
+    )
     grace_s: float = Field(5.0, ge=0, description="seconds given to open RPCs on shutdown")
     lag_report: Path | None = Field(
         None, description="write event-loop lag percentiles (JSON) here on exit and on SIGUSR1 (then reset)"
