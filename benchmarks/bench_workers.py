@@ -38,47 +38,100 @@ def fast_model() -> bytes:
     )
 
 
+def shipped_or_fast_model() -> tuple[bytes, str]:
+    from models_store.default import default_model_files
+
+    files = default_model_files("gait")
+    if files is not None:
+        return files[0].read_bytes(), "shipped gait-default"
+    return fast_model(), "TrainConfig.fast() on " + ", ".join(TRAIN)
+
+
+def anonymous_captures(paths: list[Path], folder: Path) -> list[Path]:
+    """Unlabelled Helen Hayes captures (what a clinic uploads): each trial's 15 markers, shuffled, ``*k``."""
+    import numpy as np
+
+    from mocaplabel.io import read_trial, write_labelled_c3d
+    from mocaplabel.markers import load_marker_model
+
+    mm = load_marker_model("helen-hayes-15")
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for i, p in enumerate(paths):
+        src = read_trial(p)
+        points, vertical = mm.extract(src)
+        shuffled = points[:, np.random.default_rng(i).permutation(points.shape[1])]
+        out.append(
+            write_labelled_c3d(
+                folder / f"anon-{p.stem}.c3d",
+                marker_names=[],
+                labelled=np.zeros((len(points), 0, 3)),
+                extra=shuffled,
+                rate=src.rate,
+                vertical_axis=vertical,
+            )
+        )
+    return out
+
+
 def held_out_trials() -> list[Path]:
     seen = {f.split("_")[1][:6] for f in TRAIN}
     return [p for p in sorted(DATA.glob("*.c3d")) if p.name.split("_")[1][:6] not in seen]
 
 
-def bench_label(n_trials: int, concurrencies: list[int], model: bytes) -> list[dict]:
+def bench_label(n_trials: int, concurrencies: list[int], model: bytes, model_name: str) -> list[dict]:
+    import statistics
+
     from workers.submit import submit_label_trial
 
-    files = held_out_trials()
+    files = anonymous_captures(held_out_trials()[: min(n_trials, 12)], ROOT / "artifacts" / "bench-captures")
     rows = []
     for conc in concurrencies:
         with ServiceStack() as stack:
             stack.store.models.register("gait", model, marker_model="helen-hayes-15", alias="production")
             with WorkerProcess(stack.env, "label", concurrency=conc, log_dir=ROOT / "artifacts") as worker:
 
-                def run(paths: list[Path]) -> float:
+                def run(paths: list[Path]) -> tuple[float, list]:
                     t0 = time.perf_counter()
                     jobs = []
                     for p in paths:
                         trial = stack.store.trials.create("gait", p.name, p.read_bytes())
                         jobs.append(submit_label_trial(stack.store, trial.id, app=stack.app))
+                    done = []
                     for job in jobs:
-                        done = stack.wait(job.id, timeout=900)
-                        if done.status != "succeeded":
-                            raise SystemExit(f"job failed: {done.error}\n{worker.log_tail()}")
-                    return time.perf_counter() - t0
+                        done.append(stack.wait(job.id, timeout=900, poll=0.01))
+                        if done[-1].status != "succeeded":
+                            raise SystemExit(f"job failed: {done[-1].error}\n{worker.log_tail()}")
+                    return time.perf_counter() - t0, done
 
                 run(files[:conc])  # warm-up: every pool process compiles its numba kernels once
                 batch = [files[i % len(files)] for i in range(n_trials)]
-                wall = run(batch)
+                wall, done = run(batch)
+                per_job = statistics.median((j.finished - j.started).total_seconds() for j in done)
+                # the workers' own span, from the first job picked up to the last one finished (the
+                # producer inserting uploads one by one is not the workers' throughput)
+                span = (max(j.finished for j in done) - min(j.started for j in done)).total_seconds()
+                frames = sum(j.result["n_frames"] for j in done)
+                coverage = statistics.mean(j.result["coverage"] for j in done)
         rows.append(
             {
                 "concurrency": conc,
                 "trials": n_trials,
                 "wall_s": round(wall, 2),
                 "trials_per_min": round(60.0 * n_trials / wall, 1),
+                "worker_span_s": round(span, 2),
+                "worker_trials_per_min": round(60.0 * n_trials / span, 1),
+                "frames": frames,
+                "median_job_s": round(per_job, 2),
+                "mean_coverage": round(coverage, 4),
+                "model": model_name,
+                "load_avg_1min": round(os.getloadavg()[0], 2),
             }
         )
         print(
             f"label: concurrency {conc}: {n_trials} trials in {wall:.1f} s "
-            f"= {rows[-1]['trials_per_min']}/min",
+            f"= {rows[-1]['trials_per_min']}/min end to end, "
+            f"{rows[-1]['worker_trials_per_min']}/min by the workers",
             flush=True,
         )
     return rows
@@ -136,7 +189,7 @@ def main() -> None:
     out.parent.mkdir(exist_ok=True)
     results = json.loads(out.read_text()) if out.exists() else {}
     if args.part == "label":
-        results["label"] = bench_label(args.trials, args.concurrency, fast_model())
+        results["label"] = bench_label(args.trials, args.concurrency, *shipped_or_fast_model())
     else:
         files = [f"gait-walknorm/{p.name}" for p in sorted(DATA.glob("*.c3d"))[: args.files]]
         params = {

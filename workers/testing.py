@@ -197,14 +197,20 @@ class ServiceStack:
         self.app = create_app(self.settings)
         return self
 
-    def wait(self, job_id: str, timeout: float = 120.0, until: tuple[str, ...] = ("succeeded", "failed")):
+    def wait(
+        self,
+        job_id: str,
+        timeout: float = 120.0,
+        until: tuple[str, ...] = ("succeeded", "failed"),
+        poll: float = 0.2,
+    ):
         """The job once its status is in ``until``; AssertionError after ``timeout`` seconds."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             job = self.store.jobs.get(job_id)
             if job.status in until:
                 return job
-            time.sleep(0.2)
+            time.sleep(poll)
         raise AssertionError(f"job {job_id} still {self.store.jobs.get(job_id).status} after {timeout}s")
 
     def __exit__(self, *exc: object) -> None:
