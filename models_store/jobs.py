@@ -180,7 +180,8 @@ class JobRepository:
 
     def claim_stale(self, older_than: float, limit: int = 100) -> list[Job]:
         """Unfinished jobs with no sign of life for ``older_than`` seconds: their message or their worker was
-        lost. Each is claimed (its heartbeat bumped) so that only one sweeper sends it again per period."""
+        lost. Each is claimed: put back to ``queued`` (so the next worker takes it at once) with a fresh
+        heartbeat (so only one sweeper sends it again per period). The caller sends their messages."""
         cutoff = utcnow() - timedelta(seconds=older_than)
         last = sa.func.coalesce(jobs.c.heartbeat, jobs.c.started, jobs.c.created)
         with self.engine.connect() as conn:
@@ -199,7 +200,11 @@ class JobRepository:
                 res = conn.execute(
                     jobs.update()
                     .where(jobs.c.id == jid, jobs.c.status.in_((QUEUED, RUNNING)), last < cutoff)
-                    .values(heartbeat=utcnow())
+                    .values(
+                        status=QUEUED,
+                        heartbeat=utcnow(),
+                        message=f"sent again: silent for {older_than:.0f} s",
+                    )
                 )
             if res.rowcount == 1:
                 claimed.append(self.get(jid))

@@ -154,8 +154,10 @@ def test_stale_jobs_are_claimed_once(store):
     old = lost.created.replace(year=lost.created.year - 1)
     with store.engine.begin() as conn:
         conn.execute(jobs.update().where(jobs.c.id.in_([lost.id, done.id])).values(heartbeat=old))
-    assert [j.id for j in store.jobs.claim_stale(older_than=60)] == [lost.id]
-    assert store.jobs.claim_stale(older_than=60) == []  # claimed: not sent twice in one period
+    (claimed,) = store.jobs.claim_stale(older_than=60)
+    assert (claimed.id, claimed.status, claimed.attempts) == (lost.id, "queued", 1)
+    assert store.jobs.start(lost.id, stale_after=60).attempts == 2  # the next delivery takes it at once
+    assert store.jobs.claim_stale(older_than=60) == []  # not sent twice in one period
     assert store.jobs.get(fresh.id).heartbeat is not None
 
 

@@ -79,7 +79,9 @@ class WorkerProcess:
         concurrency: int = 1,
         name: str | None = None,
         log_dir: Path | None = None,
+        beat: bool = False,
     ) -> None:
+        self.beat = beat  # also run the beat inside this worker (-B), as the embedded `mocaplabel serve` does
         self.env = {
             **os.environ,
             **env,
@@ -118,6 +120,7 @@ class WorkerProcess:
                 "--without-gossip",
                 "--without-mingle",
                 "--without-heartbeat",
+                *(["-B", "--schedule", str(self.log_dir / f"beat-{self.name}")] if self.beat else []),
             ],
             cwd=ROOT,
             env=self.env,
