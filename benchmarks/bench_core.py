@@ -93,6 +93,7 @@ def main() -> None:
     ap.add_argument("--negatives", type=int, default=1_000_000, help="wrong labellings per severity")
     ap.add_argument("--out", default=str(ROOT / "artifacts" / "bench_core.json"))
     ap.add_argument("--save-model", default=None, help="save the model of the first seed here")
+    ap.add_argument("--solver", default="{}", help="JSON of Solver keyword arguments to override")
     args = ap.parse_args()
     mm = load_marker_model("helen-hayes-15")
     files = sorted((DATA / "gait-walknorm").glob("*.c3d"))
@@ -107,7 +108,7 @@ def main() -> None:
         train_trials = [t for t in trials if subject_id(t) not in test_subjects]
         test_trials = [t for t in trials if subject_id(t) in test_subjects]
         t0 = time.time()
-        model = train(train_trials, mm, TrainConfig(seed=seed), motion="gait")
+        model = train(train_trials, mm, TrainConfig(seed=seed, solver=json.loads(args.solver)), motion="gait")
         fit_s = time.time() - t0
         if args.save_model and seed == args.seeds[0]:
             model.meta["training"]["test_subjects"] = test_subjects
@@ -117,6 +118,7 @@ def main() -> None:
         test_frames = test_frames[np.isfinite(test_frames).all(axis=(1, 2))]
         res = {
             "seed": seed,
+            "solver_overrides": json.loads(args.solver),
             "test_subjects": test_subjects,
             "train_subjects": sorted({subject_id(t) for t in train_trials}),
             "fit_seconds": round(fit_s, 1),

@@ -133,7 +133,8 @@ def test_label_cli_from_2d_frames_and_calibration(small_model_path: Path, tmp_pa
     frames = next(p for p in rig.iterdir() if p.name.startswith("frames2d"))
     cal = next(p for p in rig.iterdir() if p.name.startswith("calibration"))
     out = tmp_path / "from2d.c3d"
-    res = run("label", str(frames), "--calibration", str(cal), "--model", str(small_model_path), "-o", str(out))
+    res = run("label", str(frames), "--calibration", str(cal), "--model", str(small_model_path),
+              "-o", str(out))
     assert res.returncode == 0, res.stderr
     c_in, c_out = ezc3d.c3d(str(src)), ezc3d.c3d(str(out))
     assert tuple(_labels(c_out)[:15]) == MARKERS
