@@ -116,6 +116,19 @@ def engine_for(url: str) -> Engine:
         return engine
 
 
+def _after_fork_in_child() -> None:
+    # The parent's pooled connections must never be used, nor closed, by the child (closing would end the
+    # parent's sessions too): forget them without touching their sockets. A lock some parent thread held
+    # at the fork would stay held forever in the child: start with a fresh one.
+    global _ENGINES_LOCK
+    _ENGINES_LOCK = threading.Lock()
+    for key in [k for k in _ENGINES if k[1] != os.getpid()]:
+        _ENGINES.pop(key).dispose(close=False)
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
 def dispose_all() -> None:
     """Close this process's pooled connections (tests, and before a fork)."""
     with _ENGINES_LOCK:

@@ -172,7 +172,10 @@ def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict
         return _fail(ctx, f"the job exceeded its time limit ({task.soft_time_limit or '?'} s)")
     except TRANSIENT as exc:
         if task.request.retries < _settings().task_max_retries:
-            store.jobs.requeue(job_id, f"transient error, retrying: {exc}")
+            try:
+                store.jobs.requeue(job_id, f"transient error, retrying: {exc}")
+            except Exception:  # the database itself may be what is down; the retry still goes out
+                log.warning("could not mark job %s for retry", job_id, exc_info=True)
             raise task.retry(exc=exc, countdown=min(60.0, 2.0 ** (task.request.retries + 1))) from None
         return _fail(ctx, f"{type(exc).__name__}: {exc}")
     except Exception as exc:
