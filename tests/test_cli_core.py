@@ -145,3 +145,20 @@ def test_label_cli_from_2d_frames_and_calibration(small_model_path: Path, tmp_pa
     assert ok.mean() > 0.5
     err = np.linalg.norm(got - want, axis=0)[ok]
     assert np.median(err) < 3.0 and np.quantile(err, 0.999) < 30.0  # right markers, triangulation noise only
+
+
+def test_train_registers_in_the_store_and_label_uses_the_motions_production(tmp_path: Path) -> None:
+    store = f"sqlite:///{tmp_path / 'store.db'}"
+    files = [str(data_path("gait-walknorm", n)) for n in TRAIN_TRIALS[:4]]
+    res = run("train", "--fast", "--store", store, *files)
+    assert res.returncode == 0, res.stderr
+    assert "registered gait version 2" in res.stdout  # v1 is the shipped default, installed on first use
+    listing = run("models", "list", "--store", store)
+    assert "production=v1" in listing.stdout and " 2 " in listing.stdout
+    _src, anon = _anonymous_input(tmp_path)
+    out = tmp_path / "by-motion.c3d"
+    res = run("label", str(anon), "--motion", "gait", "--store", store, "-o", str(out))
+    assert res.returncode == 0, res.stderr
+    assert tuple(_labels(ezc3d.c3d(str(out)))[:15]) == MARKERS
+    res = run("label", str(anon), "--motion", "running", "--store", store, "-o", str(out))
+    assert res.returncode == 2 and "unknown motion" in res.stderr and "Traceback" not in res.stderr

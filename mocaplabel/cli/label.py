@@ -15,23 +15,33 @@ from . import main
 @main.command()
 @click.argument("input_file", type=click.Path(dir_okay=False))
 @click.option("--model", "model_path", type=click.Path(dir_okay=False), help="Model file.")
+@click.option("--motion", help="Use this motion's model from the store instead of a file.")
+@click.option("--version", "version_ref", default="production", show_default=True,
+              help="With --motion: a version number or alias.")
+@click.option("--store", "store_url", envvar="MOCAPLABEL_DATABASE_URL", help="Model store URL.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="Labelled C3D to write.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write assignments as JSON.")
 @click.option("--calibration", type=click.Path(dir_okay=False),
               help="INPUT_FILE holds 2D blob frames (.json/.npz); triangulate with this calibration first.")
 @click.option("--vertical-axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
               help="With --calibration: the world axis that points up.")
-def label(input_file: str, model_path: str | None, output: str, json_path: str | None,
-          calibration: str | None, vertical_axis: str) -> None:
+def label(input_file: str, model_path: str | None, motion: str | None, version_ref: str,
+          store_url: str | None, output: str, json_path: str | None, calibration: str | None,
+          vertical_axis: str) -> None:
     """Label INPUT_FILE (C3D or TRC, or 2D frames with --calibration): its points are anonymous candidates."""
     from .. import model_io
     from ..pipeline import label_2d_file, label_file
 
-    if not model_path:
-        raise MocapError("no model given: pass --model MODEL (a file written by 'mocaplabel train')")
+    if not model_path and not motion:
+        raise MocapError("no model given: pass --model FILE or --motion MOTION (its production version)")
     if not Path(input_file).is_file():
         raise MocapError(f"no such file: {input_file}")
-    model = model_io.load(model_path)
+    if model_path:
+        model = model_io.load(model_path)
+    else:
+        from .models import load_from_store
+
+        _version, model = load_from_store(motion, version_ref, store_url)
     with tqdm(total=100, desc="labelling", unit="%") as bar:
         def progress(frac: float, _msg: str) -> None:
             bar.n = round(100 * frac)

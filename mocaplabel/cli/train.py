@@ -16,11 +16,15 @@ from . import main
 @click.option("--motion", default="gait", show_default=True, help="Motion type the model is for.")
 @click.option("--markers", "marker_model", default="helen-hayes-15", show_default=True,
               help="Built-in marker model name or a marker-model JSON file.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="Model file to write.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Also write a stand-alone model file.")
+@click.option("--register/--no-register", default=None,
+              help="Register the model as the next version of MOTION in the store (default: yes unless -o).")
+@click.option("--store", "store_url", envvar="MOCAPLABEL_DATABASE_URL", help="Model store URL.")
 @click.option("--fast", is_flag=True, help="Small settings (tests, trials): seconds instead of minutes.")
 @click.option("--seed", default=0, show_default=True)
-def train(files: tuple[str, ...], motion: str, marker_model: str, output: str, fast: bool, seed: int) -> None:
-    """Train a labelling model on labelled C3D/TRC FILES."""
+def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | None, register: bool | None,
+          store_url: str | None, fast: bool, seed: int) -> None:
+    """Train a labelling model on labelled C3D/TRC FILES; register it in the store and/or write it."""
     from .. import model_io
     from ..io import read_trial
     from ..markers import load_marker_model
@@ -42,7 +46,16 @@ def train(files: tuple[str, ...], motion: str, marker_model: str, output: str, f
             bar.refresh()
 
         model = fit(trials, mm, config, progress, motion=motion)
-    model_io.save(model, output)
     full = model.solvers[0]
-    click.echo(f"wrote {output}: {len(full.kinds_)} weak classifiers from a pool of {full.pool_size_}, "
-               f"{len(model.solvers)} solver(s), {len(trials)} trial(s)")
+    what = (f"{len(full.kinds_)} weak classifiers from a pool of {full.pool_size_}, "
+            f"{len(model.solvers)} solver(s), {len(trials)} trial(s)")
+    if output:
+        model_io.save(model, output)
+        click.echo(f"wrote {output}: {what}")
+    if register if register is not None else not output:
+        from .models import register_in_store
+
+        version = register_in_store(model, motion=motion, marker_model=mm.name, files=list(files),
+                                    params={"fast": fast, "seed": seed}, store_url=store_url)
+        click.echo(f"registered {motion} version {version.version} in the store "
+                   f"(promote it with 'mocaplabel models promote {motion} {version.version}'): {what}")
