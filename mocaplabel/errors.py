@@ -25,3 +25,7 @@ class CalibrationError(MocapError):
 
 class InvalidFrameError(MocapError):
     """A candidate cloud is malformed (wrong shape, NaN/inf, too many points)."""
+
+
+class TrainingDataError(MocapError):
+    """The labelled trials cannot train what was asked (too few complete frames or subjects)."""

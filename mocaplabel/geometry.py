@@ -37,6 +37,17 @@ def to_canonical(points: np.ndarray, vertical_axis: int) -> np.ndarray:
     return points[..., order]
 
 
+def orient_up(points: np.ndarray, vertical_axis: int, sign: int) -> np.ndarray:
+    """Points of a file whose up is ``sign`` times ``vertical_axis``, turned so up is positive: for
+    sign -1 a half turn about the next axis (negating two axes keeps handedness, so g9 keeps its sign)."""
+    if sign != -1:
+        return points
+    out = points.copy()
+    out[..., vertical_axis] *= -1.0
+    out[..., (vertical_axis + 1) % 3] *= -1.0
+    return out
+
+
 def from_canonical(points: np.ndarray, vertical_axis: int) -> np.ndarray:
     """Inverse of :func:`to_canonical`."""
     shift = (vertical_axis + 1) % 3
@@ -68,8 +79,9 @@ def feature_values(kind: int, pts: tuple[np.ndarray, ...]) -> np.ndarray:
     if kind == 4:
         return a[..., 2] - pts[1][..., 2]
     if kind == 5:
+        den = np.linalg.norm(pts[2] - a, axis=-1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            return np.linalg.norm(pts[1] - a, axis=-1) / np.linalg.norm(pts[2] - a, axis=-1)
+            return np.where(den > 0, np.linalg.norm(pts[1] - a, axis=-1) / den, np.nan)
     if kind == 6:
         return _angle(pts[1] - a, pts[3] - pts[2])
     if kind == 7:

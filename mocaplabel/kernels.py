@@ -57,7 +57,9 @@ def feature_value(kind: int, cloud: np.ndarray, ia: int, ib: int, ic: int, id_: 
         return -uz
     if kind == 7 or kind == 17:
         n = _norm3(ux, uy, uz)
-        c = uz / n if n > 0 else 1.0
+        c = uz / n if n > 0 else np.nan
+        if c != c:  # zero-length segment: undefined, rejected like numpy's NaN
+            return c
         c = min(1.0, max(-1.0, c))
         return c if kind == 17 else np.arccos(c)
     if kind == 1 or kind == 11 or kind == 5 or kind == 8 or kind == 9:
@@ -66,10 +68,12 @@ def feature_value(kind: int, cloud: np.ndarray, ia: int, ib: int, ic: int, id_: 
         vz = cloud[ic, 2] - az
         if kind == 5:
             nv = _norm3(vx, vy, vz)
-            return _norm3(ux, uy, uz) / nv if nv > 0 else np.inf
+            return _norm3(ux, uy, uz) / nv if nv > 0 else np.nan
         if kind == 1 or kind == 11:
             n = _norm3(ux, uy, uz) * _norm3(vx, vy, vz)
-            c = (ux * vx + uy * vy + uz * vz) / n if n > 0 else 1.0
+            c = (ux * vx + uy * vy + uz * vz) / n if n > 0 else np.nan
+            if c != c:  # zero-length segment: undefined, rejected like numpy's NaN
+                return c
             c = min(1.0, max(-1.0, c))
             return c if kind == 11 else np.arccos(c)
         cz = ux * vy - uy * vx
@@ -86,9 +90,11 @@ def feature_value(kind: int, cloud: np.ndarray, ia: int, ib: int, ic: int, id_: 
     nw = _norm3(wx, wy, wz)
     if kind == 3:
         s = nu + nw
-        return 2.0 * (nu - nw) / s if s > 0 else 0.0
+        return 2.0 * (nu - nw) / s if s > 0 else np.nan
     n = nu * nw
-    c = (ux * wx + uy * wy + uz * wz) / n if n > 0 else 1.0
+    c = (ux * wx + uy * wy + uz * wz) / n if n > 0 else np.nan
+    if c != c:  # zero-length segment: undefined, rejected like numpy's NaN
+        return c
     c = min(1.0, max(-1.0, c))
     return c if kind == 16 else np.arccos(c)
 

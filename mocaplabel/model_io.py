@@ -86,15 +86,36 @@ def dumps(model: LabellingModel) -> bytes:
     return json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
 
-def _solver_from(d: dict) -> tuple[Solver, np.ndarray]:
-    s = Solver(markers=list(d["markers"]))
-    s.markers_ = np.array(d["markers"], dtype=np.int64)
-    s.n_model_ = int(d["n_model"])
-    idx = np.array(d["idx"], dtype=np.int64).reshape(-1, 4)
-    s.set_fitted(np.array(d["kinds"], dtype=np.int64), idx, np.array(d["lo"], dtype=float),
-                 np.array(d["hi"], dtype=float), np.array(d["gains"], dtype=float),
-                 np.array(d["mean"], dtype=float), np.array(d["std"], dtype=float))
+def _solver_from(d: dict, n_model: int) -> tuple[Solver, np.ndarray]:
+    """One solver, checked structurally first: the compiled search indexes arrays with these numbers,
+    so a checksummed but inconsistent file must be refused here rather than crash the process there."""
+    markers = np.array(d["markers"], dtype=np.int64)
+    kinds = np.array(d["kinds"], dtype=np.int64)
+    idx = np.array(d["idx"], dtype=np.int64)
+    arrays = {k: np.array(d[k], dtype=float) for k in ("lo", "hi", "gains", "mean", "std")}
     rates = np.array([np.nan if x is None else x for x in d["hit_rates"]], dtype=float)
+    j = len(kinds)
+    problems = []
+    if int(d["n_model"]) != n_model:
+        problems.append(f"n_model {d['n_model']} != {n_model} markers")
+    if markers.ndim != 1 or not len(markers) or len(set(markers.tolist())) != len(markers) \
+            or markers.min() < 0 or markers.max() >= n_model:
+        problems.append("markers out of range")
+    if idx.shape != (j, 4) or (j and (idx.min() < 0 or idx.max() >= n_model)) \
+            or not np.isin(idx, markers).all():
+        problems.append("classifier marker indices out of range")
+    if kinds.ndim != 1 or (j and (kinds.min() < 1 or kinds.max() > 9)):
+        problems.append("unknown geometric function")
+    if any(a.shape != (j,) for a in arrays.values()):
+        problems.append("classifier arrays of unequal length")
+    if rates.shape != (n_model,):
+        problems.append("hit_rates length")
+    if problems:
+        raise ModelFormatError(f"model solver is inconsistent: {'; '.join(problems)}")
+    s = Solver(markers=markers.tolist())
+    s.markers_ = markers
+    s.n_model_ = n_model
+    s.set_fitted(kinds, idx, arrays["lo"], arrays["hi"], arrays["gains"], arrays["mean"], arrays["std"])
     return s, rates
 
 
@@ -117,7 +138,7 @@ def loads(data: bytes) -> LabellingModel:
         raise ModelFormatError("model checksum mismatch: the file is corrupted or was edited")
     try:
         marker_model = MarkerModel.from_dict(payload["marker_model"])
-        pairs = [_solver_from(d) for d in payload["solvers"]]
+        pairs = [_solver_from(d, marker_model.n) for d in payload["solvers"]]
         if not pairs:
             raise ModelFormatError("model has no solver")
         return LabellingModel(

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .geometry import orient_up
 from .model import LabellingModel
-from .trial import Trial
+from .trial import MAX_CANDIDATES, Trial
 
 Progress = Callable[[float, str], None]
 
@@ -54,10 +55,12 @@ def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None =
     confidence = np.zeros((t_count, n))
     seen = np.isfinite(trial.points).all(axis=2)
     step = max(1, t_count // 50)
+    vertical = model.marker_model.vertical_axis_for(trial)
+    points = orient_up(trial.points, vertical, int(trial.meta.get("vertical_sign", 1)))
     for t in range(t_count):
         channels = np.flatnonzero(seen[t])
-        if len(channels):
-            res = model.label(trial.points[t, channels], trial.vertical_axis)
+        if 0 < len(channels) <= MAX_CANDIDATES:  # a frame with more points than that is not a body
+            res = model.label(points[t, channels], vertical)
             ok = res.assignment >= 0
             assignment[t, ok] = channels[res.assignment[ok]]
             confidence[t] = res.confidence

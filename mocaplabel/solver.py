@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .corruption import corrupt, permuted_negatives
+from .errors import TrainingDataError
 from .geometry import SCALE_FREE
 from .kernels import cosine_plan
 from .pool import ALL_KINDS, FeaturePool, build_pool, evaluate_pool
@@ -119,7 +120,9 @@ class Solver:
         complete = np.isfinite(frames[:, markers]).all(axis=(1, 2))
         frames, groups = frames[complete], np.asarray(groups)[complete]
         if len(frames) < 10:
-            raise ValueError(f"only {len(frames)} complete frames for markers {markers.tolist()}")
+            raise TrainingDataError(
+                f"only {len(frames)} frames have every marker of {markers.tolist()}: at least 10 are needed"
+            )
         report = progress or (lambda _f, _m: None)
 
         pool = build_pool(markers.tolist(), self.kinds, self.max_per_kind, self.seed)

@@ -93,3 +93,14 @@ def test_cosine_plan_accepts_exactly_what_the_angle_interval_accepts() -> None:
         v = feature_value(int(kinds[j]), cloud, ia, ib, ic, id_)
         c = feature_value(int(k2[j]), cloud, ia, ib, ic, id_)
         assert (lo[j] < v < hi[j]) == (lo2[j] < c < hi2[j])
+
+
+def test_degenerate_geometry_is_nan_in_both_implementations() -> None:
+    """Two coincident candidates make angles and ratios undefined: both paths must reject them."""
+    cloud = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    for kind, idx in [(1, (0, 1, 2, 0)), (3, (0, 1, 0, 1)), (5, (0, 2, 1, 0)), (6, (0, 1, 2, 3)),
+                      (7, (0, 1, 0, 0)), (11, (0, 1, 2, 0)), (16, (0, 1, 2, 3)), (17, (0, 1, 0, 0))]:
+        v = feature_value(kind, cloud, *idx)
+        assert np.isnan(v), kind
+        if kind < 10:
+            assert np.isnan(feature_values(kind, tuple(cloud[None, i] for i in idx))[0]), kind

@@ -51,3 +51,30 @@ def test_foreign_files_are_refused(tmp_path: Path, content: bytes, message: str)
 def test_missing_model_file_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ModelFormatError, match="cannot read model"):
         model_io.load(tmp_path / "absent.model")
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [("n_model", 3, "n_model"), ("kinds", "bad-kind", "geometric function"),
+     ("idx", "out-of-range", "indices")],
+)
+def test_checksummed_but_inconsistent_model_is_refused(small_model_path: Path, tmp_path: Path, field: str,
+                                                       value: object, message: str) -> None:
+    """A file can carry a valid checksum and still be inconsistent (a bug, or a hand-made file): the
+    compiled search would index out of bounds, so loading must refuse it."""
+    import hashlib
+
+    doc = json.loads(small_model_path.read_bytes())
+    solver = doc["payload"]["solvers"][0]
+    if value == "bad-kind":
+        solver["kinds"][0] = 42
+    elif value == "out-of-range":
+        solver["idx"][0][0] = 99
+    else:
+        solver[field] = value
+    body = json.dumps(doc["payload"], sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+    doc["sha256"] = hashlib.sha256(body).hexdigest()
+    bad = tmp_path / "inconsistent.model"
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(ModelFormatError, match=message):
+        model_io.load(bad)

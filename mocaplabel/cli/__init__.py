@@ -25,6 +25,10 @@ class _Group(click.Group):
         except MocapError as exc:
             click.echo(f"mocaplabel: error: {exc}", err=True)
             sys.exit(2)
+        except OSError as exc:  # unwritable output, full disk...: the user can act on it
+            where = f" ({exc.filename})" if exc.filename else ""
+            click.echo(f"mocaplabel: error: {exc.strerror or exc}{where}", err=True)
+            sys.exit(2)
 
 
 @click.group(cls=_Group)

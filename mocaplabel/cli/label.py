@@ -36,6 +36,9 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
         raise MocapError("no model given: pass --model FILE or --motion MOTION (its production version)")
     if not Path(input_file).is_file():
         raise MocapError(f"no such file: {input_file}")
+    for target in (output, json_path):
+        if target and not Path(target).resolve().parent.is_dir():
+            raise MocapError(f"cannot write {target}: its folder does not exist")
     if model_path:
         model = model_io.load(model_path)
     else:

@@ -32,6 +32,8 @@ def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | 
     from ..training import train as fit
 
     mm = load_marker_model(marker_model)
+    if output and not Path(output).resolve().parent.is_dir():
+        raise MocapError(f"cannot write {output}: its folder does not exist")
     for f in files:
         if not Path(f).is_file():
             raise MocapError(f"no such file: {f}")

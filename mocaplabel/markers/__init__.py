@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MarkerModelError
+from ..geometry import orient_up
 from ..trial import Trial
 
 FORMAT = "mocaplabel-marker-model"
@@ -95,8 +96,12 @@ class MarkerModel:
                 f"{Path(trial.source).name if trial.source else 'trial'} lacks markers "
                 f"{', '.join(missing)} of model {self.name!r} (add aliases to the marker model)"
             )
-        vertical = _AXES[self.vertical] if self.vertical else trial.vertical_axis
-        return out, vertical
+        vertical = self.vertical_axis_for(trial)
+        return orient_up(out, vertical, int(trial.meta.get("vertical_sign", 1))), vertical
+
+    def vertical_axis_for(self, trial: Trial) -> int:
+        """The axis that is up in ``trial``: pinned by the model, else the file's own."""
+        return _AXES[self.vertical] if self.vertical else trial.vertical_axis
 
     def to_dict(self) -> dict:
         return {
