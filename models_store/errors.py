@@ -41,3 +41,7 @@ class InvalidNameError(StoreError, ValueError):
 
 class JobBusyError(StoreError):
     """The job is running on another worker that is still alive (its heartbeat is fresh)."""
+
+
+class JobCheckpointError(StoreError):
+    """A stored checkpoint cannot be read back; the job must restart from scratch."""

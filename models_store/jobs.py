@@ -8,7 +8,7 @@ write only the first outcome. ``attempts`` counts deliveries (a worker killed mi
 
 from __future__ import annotations
 
-import pickle
+import json
 import uuid
 from dataclasses import asdict, dataclass
 from datetime import datetime, timedelta
@@ -18,7 +18,7 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Connection, Engine
 
 from .db import as_utc, run_with_retry, utcnow
-from .errors import JobBusyError, NotFoundError
+from .errors import JobBusyError, JobCheckpointError, NotFoundError
 from .schema import job_checkpoints, jobs
 
 QUEUED, RUNNING, SUCCEEDED, FAILED = "queued", "running", "succeeded", "failed"
@@ -242,8 +242,9 @@ class JobRepository:
 
     # -- checkpoints of resumable jobs ------------------------------------------------------------
     def save_checkpoint(self, job_id: str, step: int, state: Any) -> None:
-        """Store ``state`` (pickled) as the job's progress after ``step``; never moves backwards."""
-        blob = pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+        """Store ``state`` (JSON: never a pickle, which would run code when loaded) as the job's
+        progress after ``step``; never moves backwards."""
+        blob = json.dumps(state, sort_keys=True, allow_nan=False).encode()
 
         def work(conn: Connection) -> None:
             cur = conn.execute(
@@ -273,4 +274,7 @@ class JobRepository:
             ).first()
         if row is None:
             return None
-        return row.step, pickle.loads(bytes(row.state))
+        try:
+            return row.step, json.loads(bytes(row.state))
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise JobCheckpointError(f"checkpoint of job {job_id} is not valid JSON: {exc}") from None

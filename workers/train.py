@@ -26,12 +26,16 @@ DEFAULT_MARKER_MODEL = "helen-hayes-15"
 
 
 def resolve_files(files: Sequence[str], data_dir: Path | None = None) -> list[Path]:
-    """Absolute paths of trial files given relative to ``data_dir`` (or absolute); all must exist."""
-    root = Path(data_dir or _settings().data_dir)
+    """Absolute paths of trial files named relative to ``data_dir``; all must exist inside it.
+
+    Job parameters come from API clients: a path outside the data folder (absolute, or climbing out
+    with ``..``) is refused without saying whether it exists, so no worker file can be read or probed."""
+    root = Path(data_dir or _settings().data_dir).resolve()
     out = []
     for f in files:
-        p = Path(f)
-        p = p if p.is_absolute() else root / p
+        p = (root / f).resolve()
+        if not p.is_relative_to(root):
+            raise MocapError(f"training file {f} is outside the data folder; name it relative to {root}")
         if not p.is_file():
             raise MocapError(f"training file {f} not found (relative paths are under {root})")
         out.append(p)
