@@ -172,3 +172,15 @@ def test_stubs_are_generated_from_this_proto():
 
     assert stubs.GEN.is_dir() and stubs._STAMP.read_text() == stubs._fingerprint()
     assert "from . import labelling_pb2" in (stubs.GEN / "mocaplabel/v1/labelling_pb2_grpc.py").read_text()
+
+
+@pytest.mark.parametrize("version", ["7", "candidate"])
+def test_process_engine_unknown_version_is_not_found_without_a_traceback(tmp_path, version):
+    """The default engine loads in a worker process: its refusals must arrive as the same statuses,
+    and no Python traceback may cross the wire."""
+    (tmp_path / "gait").mkdir()
+    with ServerProcess(["--models-dir", str(tmp_path), "--engine", "process", "--workers", "1"]) as srv, \
+            Labeller(srv.target) as client:
+        code, details = _code(lambda: client.label(CLOUD, motion="gait", version=version))
+    assert code == grpc.StatusCode.NOT_FOUND, details
+    assert "Traceback" not in details

@@ -31,9 +31,9 @@ from typing import Protocol
 
 import numpy as np
 
-from mocaplabel.errors import InvalidFrameError, MocapError
+from mocaplabel.errors import InvalidFrameError, MocapError, ModelFormatError
 
-from .sources import ModelSource
+from .sources import ModelSource, UnknownMotionError, UnknownVersionError
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +43,7 @@ Result = tuple[np.ndarray, np.ndarray]  # assignment (n_markers,) int32, confide
 _OP_LABEL, _OP_LOAD, _OP_RELEASE = 1, 2, 3
 _LABEL_HEAD = struct.Struct("<BIIB")  # op, model key, number of candidates, vertical axis
 # Replies: 1 byte status, then payload.
-_OK, _BAD_FRAME, _FAILED = 0, 1, 2
+_OK, _BAD_FRAME, _FAILED, _NO_VERSION, _NO_MOTION, _BAD_MODEL = 0, 1, 2, 3, 4, 5
 
 
 class WorkerLost(RuntimeError):
@@ -150,8 +150,16 @@ def _worker_main(conn, source: ModelSource) -> None:
                 conn.send_bytes(bytes((_OK,)))
         except InvalidFrameError as exc:
             conn.send_bytes(bytes((_BAD_FRAME,)) + str(exc).encode())
+        except UnknownVersionError as exc:
+            conn.send_bytes(bytes((_NO_VERSION,)) + str(exc).encode())
+        except UnknownMotionError as exc:
+            conn.send_bytes(bytes((_NO_MOTION,)) + str(exc).encode())
+        except ModelFormatError as exc:
+            conn.send_bytes(bytes((_BAD_MODEL,)) + str(exc).encode())
         except Exception as exc:
-            detail = str(exc) if isinstance(exc, MocapError) else traceback.format_exc(limit=5)
+            # the traceback goes to the worker's log, never over the wire to a client
+            log.error("labelling worker failed:\n%s", traceback.format_exc())
+            detail = str(exc) if isinstance(exc, MocapError) else "internal error in the labelling worker"
             conn.send_bytes(bytes((_FAILED,)) + f"{type(exc).__name__}: {detail}".encode())
 
 
@@ -220,6 +228,12 @@ class ProcessEngine:
                     fut.set_result(decode(msg))
                 elif status == _BAD_FRAME:
                     fut.set_exception(InvalidFrameError(msg[1:].decode()))
+                elif status == _NO_VERSION:
+                    fut.set_exception(UnknownVersionError(msg[1:].decode()))
+                elif status == _NO_MOTION:
+                    fut.set_exception(UnknownMotionError(msg[1:].decode()))
+                elif status == _BAD_MODEL:
+                    fut.set_exception(ModelFormatError(msg[1:].decode()))
                 else:
                     fut.set_exception(LabelFailed(msg[1:].decode()))
         except (EOFError, OSError):

@@ -21,7 +21,13 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1.health import aio as health_aio
 from grpc_reflection.v1alpha import reflection
 
-from mocaplabel.errors import CalibrationError, InvalidFrameError, MocapError, TrialFormatError
+from mocaplabel.errors import (
+    CalibrationError,
+    InvalidFrameError,
+    MocapError,
+    ModelFormatError,
+    TrialFormatError,
+)
 from mocaplabel.trial import as_cloud
 
 from .engine import Engine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
@@ -44,7 +50,9 @@ _STATUS: tuple[tuple[type[BaseException], grpc.StatusCode], ...] = (
     (NothingPromoted, grpc.StatusCode.FAILED_PRECONDITION),
     (SourceUnavailable, grpc.StatusCode.UNAVAILABLE),
     (WorkerLost, grpc.StatusCode.UNAVAILABLE),
+    (ModelFormatError, grpc.StatusCode.FAILED_PRECONDITION),
     (LabelFailed, grpc.StatusCode.INTERNAL),
+    (MocapError, grpc.StatusCode.INVALID_ARGUMENT),
 )
 
 
