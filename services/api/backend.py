@@ -8,6 +8,7 @@ here, on those tables; everything about model versions goes through the store's 
 from __future__ import annotations
 
 import hashlib
+import logging
 import re
 import threading
 import time
@@ -36,6 +37,8 @@ _REF = re.compile(r"^(\d{1,9}|[a-z][a-z0-9_.-]{0,31})$")
 # A worker names the temporary copy it parsed; a client only knows the file it sent.
 _WORKER_PATH = re.compile(r"\S*mocaplabel-job-[^/\s]+/input\.(?:c3d|trc)")
 _TRIAL_META = [c for c in trials.c if c.name not in ("input_data", "labelled_c3d", "corrected_c3d")]
+
+log = logging.getLogger(__name__)
 
 
 class Backend:
@@ -278,9 +281,22 @@ class Backend:
 
     # -- integration points with models_store / workers (filled in as they land) -----------------
     def _enqueue(self, kind: str, job_id: str) -> None:
+        """Send the job to the broker. The job row is already stored: when the broker is down the
+        client gets a 503 and the beat's sweep re-sends the queued job once the broker is back."""
+        from kombu.exceptions import OperationalError as BrokerError
+        from redis.exceptions import RedisError
+
         from workers import submit
 
-        submit.enqueue(kind, job_id)
+        try:
+            submit.enqueue(kind, job_id)
+        # RuntimeError: Celery's result backend gives up reconnecting with one ("must be restarted")
+        except (BrokerError, RedisError, OSError, RuntimeError) as exc:
+            log.warning("broker unavailable for job %s: %s", job_id, exc)
+            raise ApiProblem(503, "broker-unavailable",
+                             f"job {job_id} is stored but the job queue cannot be reached right now; "
+                             "it will be sent when the queue is back (poll the job)",
+                             headers={"Retry-After": "10"}, job=f"/v1/jobs/{job_id}") from None
 
     @property
     def registry(self):
