@@ -162,11 +162,9 @@ class Solver:
                     gain += (len(rej_rand) + 1.0) * rej_hard[alive_hard].sum(axis=0)
                 gain[selected] = -1.0
                 p = int(np.argmax(gain))
-                if gain[p] <= 0:
+                if gain[p] <= 0:  # no feature of the pool rejects what is left: stop selecting
                     unrejectable += int(alive_hard.sum())
                     alive_hard[:] = False
-                    if not need_rand:
-                        break
                     break
                 selected.append(p)
                 gains.append(float(rej_rand[alive_rand, p].sum()) / len(rej_rand))

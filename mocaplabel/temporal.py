@@ -1,4 +1,4 @@
-"""Temporal consolidation (thesis §6.2; ``mocaplabel label --temporal``, off by default).
+"""Temporal consolidation (thesis §6.2; used by ``mocaplabel eval``; not yet wired into ``label``).
 
 Per-frame labels of points that are continuous in time vote: a candidate the ensemble left unlabelled in
 one frame inherits the label of its tracklet. Tracklets are anonymous channels broken at gaps when the

@@ -34,7 +34,8 @@ class TrainConfig:
     partial_subsets: tuple[tuple[str, ...], ...] = ()  # partial solvers to train (marker names)
     partial_solver: dict = field(default_factory=dict)
     hit_rate_frames: int = 2000
-    hit_rate_occlusions: int = 0
+    hit_rate_occlusions: int = 0  # full solver: measured without occlusion (it cannot label those)
+    partial_hit_rate_occlusions: int = 4  # partial solvers: with occlusions, where they must work
     hit_rate_ghosts: int = 2
     decide_ratio: float = 0.1
 
@@ -97,7 +98,7 @@ def train(
         idx = [marker_model.markers.index(n) for n in names]
         s = Solver(markers=idx, seed=config.seed + k, **config.partial_solver).fit(frames, groups, sub(k))
         solvers.append(s)
-        rates.append(measure_hit_rates(s, frames, rng, n_frames=config.hit_rate_frames, occlusions=4,
+        rates.append(measure_hit_rates(s, frames, rng, n_frames=config.hit_rate_frames, occlusions=config.partial_hit_rate_occlusions,
                                        ghosts=config.hit_rate_ghosts, decide_ratio=config.decide_ratio))
     meta = {
         "code_version": __version__,
