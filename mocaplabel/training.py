@@ -98,7 +98,8 @@ def train(
         idx = [marker_model.markers.index(n) for n in names]
         s = Solver(markers=idx, seed=config.seed + k, **config.partial_solver).fit(frames, groups, sub(k))
         solvers.append(s)
-        rates.append(measure_hit_rates(s, frames, rng, n_frames=config.hit_rate_frames, occlusions=config.partial_hit_rate_occlusions,
+        rates.append(measure_hit_rates(s, frames, rng, n_frames=config.hit_rate_frames,
+                                       occlusions=config.partial_hit_rate_occlusions,
                                        ghosts=config.hit_rate_ghosts, decide_ratio=config.decide_ratio))
     meta = {
         "code_version": __version__,
