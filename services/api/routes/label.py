@@ -23,6 +23,9 @@ router = APIRouter(prefix="/v1/label", tags=["label"])
 _RESPONSES = {c: PROBLEM_RESPONSES[c] for c in (401, 404, 409, 413, 422)}
 
 
+INLINE_CANDIDATES = 64  # total candidates of a request labelled directly on the event loop
+
+
 def _frame_result(markers: tuple[str, ...], labels) -> dict:
     assignment = [int(a) for a in np.asarray(labels.assignment)]
     confidence = [float(c) for c in np.asarray(labels.confidence)]
@@ -55,10 +58,16 @@ async def label_frames(
     )
     markers = tuple(model.marker_model.markers)
     clouds = [as_cloud(f.points) for f in body.frames]  # InvalidFrameError → 422 problem
-    results = [
-        FrameResult(**_frame_result(markers, model.label(c, vertical_axis=body.vertical_axis)))
-        for c in clouds
-    ]
+
+    def run() -> list[FrameResult]:
+        return [
+            FrameResult(**_frame_result(markers, model.label(c, vertical_axis=body.vertical_axis)))
+            for c in clouds
+        ]
+
+    # A body-sized frame searches in microseconds; crowded frames can take up to the node budget each,
+    # which must not stall every other request on the loop: those go to a thread.
+    results = run() if sum(len(c) for c in clouds) <= INLINE_CANDIDATES else await run_in_threadpool(run)
     return LabelResponse(
         motion=body.motion, model_version=str(version), markers=list(markers), frames=results
     )
