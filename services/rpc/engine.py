@@ -17,10 +17,10 @@ import asyncio
 import collections
 import contextlib
 import gc
+import json
 import logging
 import multiprocessing as mp
 import os
-import pickle
 import signal
 import struct
 import time
@@ -137,14 +137,14 @@ def _worker_main(conn, source: ModelSource) -> None:
                     bytes((_OK,)) + assignment.astype("<i4").tobytes() + confidence.astype("<f4").tobytes()
                 )
             elif op == _OP_LOAD:
-                key, motion, version = pickle.loads(msg[1:])
+                key, motion, version = json.loads(msg[1:])
                 model = source.load(motion, version)
                 _warm(model)
                 models[key] = model
                 gc.unfreeze()  # so that models released since the last load can be collected
                 gc.collect()
                 gc.freeze()  # a model lives long: keep full collections (pauses) from walking it
-                conn.send_bytes(bytes((_OK,)) + pickle.dumps(tuple(model.marker_model.markers)))
+                conn.send_bytes(bytes((_OK,)) + json.dumps(list(model.marker_model.markers)).encode())
             elif op == _OP_RELEASE:
                 models.pop(struct.unpack_from("<I", msg, 1)[0], None)
                 conn.send_bytes(bytes((_OK,)))
@@ -293,8 +293,8 @@ class ProcessEngine:
         try:
             markers = await self._request(
                 worker,
-                bytes((_OP_LOAD,)) + pickle.dumps((key, motion, version)),
-                lambda m: pickle.loads(m[1:]),
+                bytes((_OP_LOAD,)) + json.dumps([key, motion, version]).encode(),
+                lambda m: tuple(json.loads(m[1:])),
             )
         finally:
             worker.loading -= 1
