@@ -51,28 +51,13 @@ class PartialSolver(Solver):
     :class:`Solver` mines its wrong labellings on clouds of its own markers only, so a partial solver never
     meets the neighbours it will grab in the ensemble, where it sees the whole body with markers hidden.
     Here the hidden markers include its own: a labelling found then is wrong by construction, which
-    teaches it to say "none". (Belongs in :mod:`mocaplabel.solver` as an option; kept here until then.)
+    teaches it to say "none". The mining itself is :class:`Solver`'s, with these two options set.
     """
 
-    def __init__(self, markers: list[int] | None = None, *, mining_occlusions: int = 4, **kw: object) -> None:
-        super().__init__(markers, **kw)
-        self.mining_occlusions = mining_occlusions
-
-    def _mine(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        pick = rng.choice(len(frames), size=min(self.mining_frames, len(frames)), replace=False)
-        clouds = corrupt(frames[pick], rng, n_occluded=self.mining_occlusions, n_ghosts=self.mining_ghosts,
-                         near_fraction=self.mining_near_fraction)
-        sols, nsol, _, _ = self.solve_many(clouds.points, clouds.offsets)
-        out = []
-        for f in np.flatnonzero(nsol):
-            truth = clouds.truth[f, self.order_]
-            cloud = clouds.frame(f)
-            for k in range(nsol[f]):
-                if not np.array_equal(sols[f, k], truth):
-                    labelled = np.full((self.n_model_, 3), np.nan)
-                    labelled[self.order_] = cloud[sols[f, k]]
-                    out.append(labelled)
-        return np.array(out).reshape(-1, self.n_model_, 3)
+    def __init__(self, markers: list[int] | None = None, *, mining_occlusions: int = 4,
+                 mining_whole_clouds: bool = True, **kw: object) -> None:
+        super().__init__(markers, mining_occlusions=mining_occlusions,
+                         mining_whole_clouds=mining_whole_clouds, **kw)
 
 
 # --------------------------------------------------------------------------- data and settings

@@ -82,6 +82,8 @@ class Solver:
         mining_frames: int = 1500,
         mining_ghosts: int = 2,
         mining_near_fraction: float = 0.0,
+        mining_occlusions: int = 0,
+        mining_whole_clouds: bool = False,
         prefix_levels: int = 10,
         prefix_negatives: int = 20000,
         prefix_min_gain: float = 0.005,
@@ -104,6 +106,8 @@ class Solver:
         self.mining_frames = mining_frames
         self.mining_ghosts = mining_ghosts
         self.mining_near_fraction = mining_near_fraction
+        self.mining_occlusions = mining_occlusions
+        self.mining_whole_clouds = mining_whole_clouds
         self.prefix_levels = prefix_levels
         self.prefix_negatives = prefix_negatives
         self.prefix_min_gain = prefix_min_gain
@@ -271,9 +275,13 @@ class Solver:
         )
 
     def _mine(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Wrong labellings the current search accepts, as labelled frames (K, n_model, 3)."""
+        """Wrong labellings the current search accepts, as labelled frames (K, n_model, 3).
+
+        Clouds hold the solver's markers plus ghosts; a partial solver may instead mine on whole clouds
+        (every marker of the model present, ``mining_occlusions`` of them hidden), as it meets them."""
         pick = rng.choice(len(frames), size=min(self.mining_frames, len(frames)), replace=False)
-        clouds = corrupt(frames[pick], rng, n_ghosts=self.mining_ghosts, markers=self.markers_,
+        clouds = corrupt(frames[pick], rng, n_occluded=self.mining_occlusions, n_ghosts=self.mining_ghosts,
+                         markers=None if self.mining_whole_clouds else self.markers_,
                          near_fraction=self.mining_near_fraction)
         sols, nsol, _, _ = self.solve_many(clouds.points, clouds.offsets)
         out = []
