@@ -23,11 +23,15 @@ Progress = Callable[[float, str], None]
 @dataclass(frozen=True, eq=False)
 class TrialLabels:
     """assignment (T, n): input channel given to each model marker, -1 where unlabelled.
-    confidence (T, n) in [0, 1]. markers: the model's marker names, in output order."""
+    confidence (T, n) in [0, 1]. markers: the model's marker names, in output order.
+    temporal (T, n) bool: the label came from temporal consolidation, not from that frame's own labelling
+    (None: consolidation was not run); tracklets: how tracklets were built ("channels" or "nearest")."""
 
     markers: tuple[str, ...]
     assignment: np.ndarray
     confidence: np.ndarray
+    temporal: np.ndarray | None = None
+    tracklets: str | None = None
 
     @property
     def coverage(self) -> np.ndarray:
@@ -36,7 +40,7 @@ class TrialLabels:
 
     def summary(self) -> dict:
         labelled = self.assignment >= 0
-        return {
+        out: dict = {
             "frames": int(self.assignment.shape[0]),
             "markers": list(self.markers),
             "coverage": [round(float(c), 4) for c in self.coverage],
@@ -45,10 +49,16 @@ class TrialLabels:
                 for j in range(len(self.markers))
             ],
         }
+        if self.temporal is not None:
+            out["temporal"] = {"tracklets": self.tracklets,
+                               "filled": [int(x) for x in self.temporal.sum(axis=0)]}
+        return out
 
 
-def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None = None) -> TrialLabels:
-    """Label every frame of ``trial`` independently (its channels are the anonymous candidates)."""
+def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None = None, *,
+                temporal: bool = False, tracklets: str = "auto", gate: float | None = None) -> TrialLabels:
+    """Label every frame of ``trial`` independently (its channels are the anonymous candidates); with
+    ``temporal``, then fill gaps from tracklet votes (:func:`consolidate_trial`)."""
     n = model.marker_model.n
     t_count = trial.n_frames
     assignment = np.full((t_count, n), -1, dtype=np.int64)
@@ -66,7 +76,55 @@ def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None =
             confidence[t] = res.confidence
         if progress and (t % step == 0 or t == t_count - 1):
             progress((t + 1) / t_count, f"frame {t + 1}/{t_count}")
-    return TrialLabels(model.marker_model.markers, assignment, confidence)
+    labels = TrialLabels(model.marker_model.markers, assignment, confidence)
+    return consolidate_trial(trial, labels, tracklets, gate) if temporal else labels
+
+
+def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto",
+                      gate: float | None = None) -> TrialLabels:
+    """Temporal consolidation (thesis §6.2) of per-frame ``labels``: a marker left unlabelled in a frame
+    takes its tracklet's label when the tracklet's nearest labelled frames on both sides agree (a
+    disagreeing tracklet is split, never forced; a frame's own labels are never changed).
+
+    tracklets: "channels" (the input's channels are anonymous trajectories: runs between gaps, broken at
+    jumps longer than 3 x gate), "nearest" (mutual nearest neighbours between consecutive frames within
+    ``gate``, for clouds re-shuffled every frame) or "auto" (channels when they are continuous in time).
+    gate: mm, default from the frame rate (:func:`mocaplabel.temporal.default_gate`). A filled label's
+    confidence is the lowest per-frame confidence its tracklet had for that marker."""
+    from .errors import MocapError
+    from .temporal import (
+        channels_are_trajectories,
+        consolidate,
+        default_gate,
+        tracklets_from_clouds,
+        tracklets_from_trajectories,
+    )
+
+    if tracklets not in ("auto", "channels", "nearest"):
+        raise MocapError(f"tracklets must be auto, channels or nearest, not {tracklets!r}")
+    gate = float(gate) if gate else default_gate(trial.rate)
+    pts = trial.points
+    if tracklets == "auto":
+        tracklets = "channels" if channels_are_trajectories(pts, gate) else "nearest"
+    present = np.isfinite(pts).all(axis=2)
+    if tracklets == "channels":
+        ids = tracklets_from_trajectories(pts, 3.0 * gate)
+    else:
+        ids = np.full(present.shape, -1, dtype=np.int64)
+        chans = [np.flatnonzero(present[t]) for t in range(trial.n_frames)]
+        for t, tid in enumerate(tracklets_from_clouds([pts[t, c] for t, c in enumerate(chans)], gate=gate)):
+            ids[t, chans[t]] = tid
+    out = consolidate(list(ids), labels.assignment)
+    filled = (out >= 0) & (labels.assignment < 0)
+    confidence = labels.confidence.copy()
+    if filled.any():
+        lowest: dict[tuple[int, int], float] = {}  # (tracklet, marker) -> lowest own confidence
+        for t, mk in zip(*np.nonzero(labels.assignment >= 0), strict=True):
+            key = (int(ids[t, labels.assignment[t, mk]]), int(mk))
+            lowest[key] = min(lowest.get(key, 1.0), float(labels.confidence[t, mk]))
+        for t, mk in zip(*np.nonzero(filled), strict=True):
+            confidence[t, mk] = lowest.get((int(ids[t, out[t, mk]]), int(mk)), 0.0)
+    return TrialLabels(labels.markers, out, confidence, filled, tracklets)
 
 
 def labelled_points(trial: Trial, labels: TrialLabels) -> tuple[np.ndarray, np.ndarray]:
@@ -85,13 +143,15 @@ def labelled_points(trial: Trial, labels: TrialLabels) -> tuple[np.ndarray, np.n
 
 
 def label_file(
-    in_path: str | Path, out_path: str | Path, model: LabellingModel, progress: Progress | None = None
+    in_path: str | Path, out_path: str | Path, model: LabellingModel, progress: Progress | None = None, *,
+    temporal: bool = False, tracklets: str = "auto", gate: float | None = None,
 ) -> TrialLabels:
-    """Read a C3D/TRC (parsed in a child process), label it, write the labelled C3D atomically."""
+    """Read a C3D/TRC (parsed in a child process), label it (optionally with temporal consolidation, see
+    :func:`consolidate_trial`), write the labelled C3D atomically."""
     from .io import read_trial, write_labelled_c3d
 
     trial = read_trial(in_path)
-    labels = label_trial(trial, model, progress)
+    labels = label_trial(trial, model, progress, temporal=temporal, tracklets=tracklets, gate=gate)
     labelled, extra = labelled_points(trial, labels)
     write_labelled_c3d(
         out_path, marker_names=model.marker_model.markers, labelled=labelled, extra=extra,
@@ -117,13 +177,14 @@ def reconstructed_trial(
 
 def label_2d_file(
     frames2d_path: str | Path, calibration_path: str | Path, out_path: str | Path, model: LabellingModel,
-    vertical_axis: int = 2, progress: Progress | None = None,
+    vertical_axis: int = 2, progress: Progress | None = None, *, temporal: bool = False,
+    tracklets: str = "auto", gate: float | None = None,
 ) -> TrialLabels:
     """2D frames + calibration -> labelled C3D in one call: reconstruct, label, write."""
     from .io import write_labelled_c3d
 
     trial = reconstructed_trial(frames2d_path, calibration_path, vertical_axis)
-    labels = label_trial(trial, model, progress)
+    labels = label_trial(trial, model, progress, temporal=temporal, tracklets=tracklets, gate=gate)
     labelled, extra = labelled_points(trial, labels)
     write_labelled_c3d(out_path, marker_names=model.marker_model.markers, labelled=labelled, extra=extra,
                        rate=trial.rate, source=None, vertical_axis=vertical_axis)

@@ -1,4 +1,4 @@
-"""Temporal consolidation (thesis §6.2; used by ``mocaplabel eval``; not yet wired into ``label``).
+"""Temporal consolidation (thesis §6.2; ``mocaplabel label --temporal`` and ``evaluate_temporal``).
 
 Per-frame labels of points that are continuous in time vote: a candidate the ensemble left unlabelled in
 one frame inherits the label of its tracklet. Tracklets are anonymous channels broken at gaps when the
@@ -25,6 +25,39 @@ def tracklets_from_channels(present: np.ndarray) -> np.ndarray:
     ids = np.full((t_count, c_count), -1, dtype=np.int64)
     starts = present & ~np.vstack([np.zeros((1, c_count), dtype=bool), present[:-1]])
     run = np.cumsum(starts.T.ravel()).reshape(c_count, t_count).T - 1  # numbered channel by channel
+    ids[present] = run[present]
+    return ids
+
+
+def default_gate(rate: float) -> float:
+    """Tracklet gate in mm for a frame rate: 20 mm at 300 Hz (walking feet move < 15 mm a frame there),
+    scaled by 300 / rate and kept within 10-60 mm so slow captures still chain their frames."""
+    return float(np.clip(20.0 * 300.0 / rate, 10.0, 60.0)) if rate > 0 else 20.0
+
+
+def channels_are_trajectories(points: np.ndarray, gate: float, min_fraction: float = 0.9) -> bool:
+    """Whether (T, C, 3) channels are continuous in time (anonymous trajectories), not a cloud re-shuffled
+    every frame: at least ``min_fraction`` of a channel's steps between consecutive present frames are
+    shorter than ``gate``. Frames re-shuffled at random make most steps jump between markers."""
+    if len(points) < 2:
+        return False
+    step = np.linalg.norm(points[1:] - points[:-1], axis=2)  # NaN where either frame lacks the channel
+    both = np.isfinite(step)
+    return bool(both.sum()) and float((step[both] < gate).sum() / both.sum()) >= min_fraction
+
+
+def tracklets_from_trajectories(points: np.ndarray, gate: float | None = None) -> np.ndarray:
+    """(T, C, 3) anonymous channels -> (T, C) tracklet ids (-1 where absent): a channel's run between gaps
+    is one tracklet; with ``gate``, a step longer than it also starts a new one (a channel that jumped to
+    another marker must not carry its votes over)."""
+    present = np.isfinite(points).all(axis=2)
+    if gate is None or len(points) < 2:
+        return tracklets_from_channels(present)
+    ids = np.full(present.shape, -1, dtype=np.int64)
+    jump = np.vstack([np.ones((1, present.shape[1]), dtype=bool),
+                      ~(np.linalg.norm(points[1:] - points[:-1], axis=2) < gate)])
+    starts = present & jump
+    run = np.cumsum(starts.T.ravel()).reshape(present.shape[1], present.shape[0]).T - 1
     ids[present] = run[present]
     return ids
 

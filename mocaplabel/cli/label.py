@@ -25,9 +25,16 @@ from . import main
               help="INPUT_FILE holds 2D blob frames (.json/.npz); triangulate with this calibration first.")
 @click.option("--vertical-axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
               help="With --calibration: the world axis that points up.")
+@click.option("--temporal", is_flag=True,
+              help="Fill markers a frame left unlabelled from their tracklet's agreeing labels (§6.2).")
+@click.option("--tracklets", type=click.Choice(["auto", "channels", "nearest"]), default="auto",
+              show_default=True, help="With --temporal: input channels as trajectories, nearest-neighbour "
+              "chains, or channels when they are continuous in time.")
+@click.option("--gate", type=click.FloatRange(min=0, min_open=True),
+              help="With --temporal: tracklet gate in mm (default: 20 mm at 300 Hz, scaled by the rate).")
 def label(input_file: str, model_path: str | None, motion: str | None, version_ref: str,
           store_url: str | None, output: str, json_path: str | None, calibration: str | None,
-          vertical_axis: str) -> None:
+          vertical_axis: str, temporal: bool, tracklets: str, gate: float | None) -> None:
     """Label INPUT_FILE (C3D or TRC, or 2D frames with --calibration): its points are anonymous candidates."""
     from .. import model_io
     from ..pipeline import label_2d_file, label_file
@@ -50,14 +57,23 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
             bar.n = round(100 * frac)
             bar.refresh()
 
+        opts = {"temporal": temporal, "tracklets": tracklets, "gate": gate}
         if calibration:
             up = "xyz".index(vertical_axis)
-            labels = label_2d_file(input_file, calibration, output, model, up, progress)
+            labels = label_2d_file(input_file, calibration, output, model, up, progress, **opts)
         else:
-            labels = label_file(input_file, output, model, progress)
+            labels = label_file(input_file, output, model, progress, **opts)
     if json_path:
+        # per frame, per model marker: the input channel given to it (-1 = none) and its confidence;
+        # with --temporal, 1 where that label came from temporal consolidation
         doc = {**labels.summary(), "assignment": labels.assignment.tolist(),
                "confidence": [[round(float(c), 4) for c in row] for row in labels.confidence]}
+        if labels.temporal is not None:
+            doc["temporal_filled"] = labels.temporal.astype(int).tolist()
         Path(json_path).write_text(json.dumps(doc))
     cov = labels.coverage
-    click.echo(f"wrote {output}: {labels.assignment.shape[0]} frames, mean marker coverage {cov.mean():.1%}")
+    extra = ""
+    if labels.temporal is not None:
+        extra = f" ({int(labels.temporal.sum())} labels filled from {labels.tracklets} tracklets)"
+    click.echo(f"wrote {output}: {labels.assignment.shape[0]} frames, mean marker coverage {cov.mean():.1%}"
+               + extra)
