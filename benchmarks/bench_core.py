@@ -67,10 +67,23 @@ def search_outcomes(model, frames: np.ndarray, ghosts: int, seed: int) -> dict:
     right = np.array([any(np.array_equal(sols[f, k], truth[f]) for k in range(nsol[f]))
                       for f in range(clouds.n_frames)])
     exact = wrong = 0
+    markers_right = 0
+    sweep = {r: [0, 0] for r in (0.0, 0.02, 0.05, 0.1, 0.2)}
+
+    def outcome(a: np.ndarray, truth: np.ndarray) -> tuple[bool, bool]:
+        return bool(np.array_equal(a, truth)), bool(np.any((a >= 0) & (a != truth)))
+
     for f in range(clouds.n_frames):
-        a = solver.decide(clouds.frame(f), sols[f, : nsol[f]], model.decide_ratio)
-        exact += bool(np.array_equal(a, clouds.truth[f]))
-        wrong += bool(np.any((a >= 0) & (a != clouds.truth[f])))
+        cloud, found = clouds.frame(f), sols[f, : nsol[f]]
+        a = solver.decide(cloud, found, model.decide_ratio)
+        ok, bad = outcome(a, clouds.truth[f])
+        exact, wrong = exact + ok, wrong + bad
+        markers_right += int(((a >= 0) & (a == clouds.truth[f])).sum())
+        if nsol[f] > 1:  # the decision rule only matters where several labellings are feasible
+            for r, tally in sweep.items():
+                ok_r, bad_r = outcome(solver.decide(cloud, found, r or 1e-12), clouds.truth[f])
+                tally[0] += ok_r - ok
+                tally[1] += bad_r - bad
     nf = clouds.n_frames
     return {
         "frames": nf,
@@ -80,6 +93,9 @@ def search_outcomes(model, frames: np.ndarray, ghosts: int, seed: int) -> dict:
         "only_wrong": float(((nsol > 0) & ~right).mean()),
         "labelled_exactly_right": exact / nf,
         "labelled_with_a_wrong_marker": wrong / nf,
+        "markers_labelled_right": markers_right / (nf * clouds.truth.shape[1]),
+        # decide_ratio -> (exactly right, with a wrong marker); 0 = always take the most typical
+        "decide_ratio_sweep": {str(r): [(exact + t[0]) / nf, (wrong + t[1]) / nf] for r, t in sweep.items()},
         "nodes_mean": float(nodes.mean()),
         "nodes_median": float(np.median(nodes)),
         "truncated": float((status > 0).mean()),

@@ -55,9 +55,10 @@ class PartialSolver(Solver):
     """
 
     def __init__(self, markers: list[int] | None = None, *, mining_occlusions: int = 4,
-                 mining_whole_clouds: bool = True, **kw: object) -> None:
+                 mining_whole_clouds: bool = True, fallback_widen: float = 1.0, **kw: object) -> None:
+        # no wide tier: "none" is a partial solver's right answer when its own markers are hidden
         super().__init__(markers, mining_occlusions=mining_occlusions,
-                         mining_whole_clouds=mining_whole_clouds, **kw)
+                         mining_whole_clouds=mining_whole_clouds, fallback_widen=fallback_widen, **kw)
 
 
 # --------------------------------------------------------------------------- data and settings

@@ -1,10 +1,12 @@
 """The fitted labelling model: a full solver plus an ensemble of partial solvers (thesis §4.5).
 
 ``label`` is what every transport calls: one anonymous cloud in, a FrameLabels out. The full solver
-answers when every marker is present (fast path). Otherwise, the partial solvers each propose
-labellings of their own markers; their votes fill the labelling matrix (candidates x markers) and the
-safe rules of §4.5.4 decide: a marker column with one proposed candidate gets it, an empty column or an
-ambiguous one is occluded, and a candidate proposed for two markers leaves both occluded.
+answers when it labels every marker (fast path); the rules below govern its markers too (by its own hit
+rates), so a model with no partial solver still honours a target hit rate. Otherwise, the partial
+solvers each propose labellings of their own markers; their votes fill the labelling matrix
+(candidates x markers) and the safe rules of §4.5.4 decide: a marker column with one proposed
+candidate gets it, an empty column or an ambiguous one is occluded, and a candidate proposed for two
+markers leaves both occluded.
 
 :class:`LabellingRules` holds the measured refinements (all off by default, each switchable so
 ``mocaplabel eval`` can measure it): a vote counts only from a solver whose hit rate for that marker
@@ -89,7 +91,7 @@ class LabellingModel:
         pts = to_canonical(as_cloud(cloud), vertical_axis)
         full = self.solvers[0]
         res = full.solve(pts, max_nodes=self.node_budget)
-        fast = self._full_answer(pts, res.solutions if res.status == 0 else res.solutions[:0])
+        fast = self._full_answer(pts, res.solutions if res.status == 0 else res.solutions[:0], self.rules)
         if fast is not None:
             return fast
         proposals = np.full((len(self.solvers) - 1, self.marker_model.n), -1, dtype=np.int64)
@@ -125,25 +127,39 @@ class LabellingModel:
         confidence = np.zeros((n_frames, n))
         for f in range(n_frames):
             pts = points[offsets[f]:offsets[f + 1]]
-            full = proposals[f, 0]
-            if (full >= 0).all() or len(self.solvers) == 1:
-                assignment[f] = full
-                confidence[f] = np.where(full >= 0, np.nan_to_num(self.hit_rates[0]), 0.0)
-                continue
+            if (proposals[f, 0] >= 0).all() or len(self.solvers) == 1:
+                a, c = self._trusted_full(proposals[f, 0], rules)
+                if (a >= 0).all() or len(self.solvers) == 1:
+                    assignment[f], confidence[f] = a, c
+                    continue
             res = self.combine(pts, proposals[f, 1:], rules)
             assignment[f], confidence[f] = res.assignment, res.confidence
         return assignment, confidence
 
-    def _full_answer(self, pts: np.ndarray, solutions: np.ndarray) -> FrameLabels | None:
-        """The full solver's labelling when it labels every marker (fast path), else None."""
+    def _full_answer(self, pts: np.ndarray, solutions: np.ndarray, rules: LabellingRules | None = None,
+                     ) -> FrameLabels | None:
+        """The full solver's labelling when it labels every marker it is trusted with (fast path), else
+        None; a model with no partial solver always answers with it."""
         if not len(solutions):
             return None
-        full = self.solvers[0]
-        assignment = full.decide(pts, solutions, self.decide_ratio)
+        assignment = self.solvers[0].decide(pts, solutions, self.decide_ratio)
+        if not (assignment >= 0).all() and len(self.solvers) > 1:
+            return None
+        assignment, conf = self._trusted_full(assignment, rules)
         if (assignment >= 0).all() or len(self.solvers) == 1:
-            conf = np.where(assignment >= 0, self.hit_rates[0], 0.0)
-            return FrameLabels(assignment, np.nan_to_num(conf))
+            return FrameLabels(assignment, conf)
         return None
+
+    def _trusted_full(self, assignment: np.ndarray, rules: LabellingRules | None,
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """The full solver's labelling under the rules: like a partial solver's vote, a marker whose
+        full-solver hit rate is below ``min_hit_rate`` (or ``min_confidence``) is left unassigned, so
+        the target hit rate also governs a model that has only a full solver (Tables 5.4/5.5)."""
+        rules = rules or self.rules or LabellingRules()
+        rate = np.nan_to_num(self.hit_rates[0])
+        out = assignment.copy()
+        out[(rate < rules.min_hit_rate) | (rate < rules.min_confidence)] = -1
+        return out, np.where(out >= 0, rate, 0.0)
 
     def combine(self, pts: np.ndarray, proposals: np.ndarray, rules: LabellingRules | None = None,
                 ) -> FrameLabels:

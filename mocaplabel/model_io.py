@@ -16,7 +16,8 @@ Layout (``format: mocaplabel-model``, ``version: 1``)::
            "kinds": [..], "idx": [[a, b, c, d], ..],   # Table 4.1 function and marker indices
            "lo": [..], "hi": [..],                      # open acceptance interval per weak classifier
            "gains": [..], "mean": [..], "std": [..],    # selection gain; training mean/std (scoring)
-           "hit_rates": [per model marker, null off the subset]}
+           "hit_rates": [per model marker, null off the subset],
+           "fallback_widen": 1.25}                      # wide tier (1 = none; absent in older files)
         ]
       }
     }
@@ -66,6 +67,7 @@ def to_payload(model: LabellingModel) -> dict:
             "mean": [float(x) for x in solver.mean_],
             "std": [float(x) for x in solver.std_],
             "hit_rates": _nan_to_none(np.asarray(rates, dtype=float)),
+            "fallback_widen": float(solver.fallback_widen),
         })
     return {
         "motion": model.motion,
@@ -110,9 +112,12 @@ def _solver_from(d: dict, n_model: int) -> tuple[Solver, np.ndarray]:
         problems.append("classifier arrays of unequal length")
     if rates.shape != (n_model,):
         problems.append("hit_rates length")
+    widen = d.get("fallback_widen", 1.0)  # files written before the wide tier existed search strictly
+    if isinstance(widen, bool) or not isinstance(widen, int | float) or not 1.0 <= widen <= 4.0:
+        problems.append("fallback_widen outside 1..4")
     if problems:
         raise ModelFormatError(f"model solver is inconsistent: {'; '.join(problems)}")
-    s = Solver(markers=markers.tolist())
+    s = Solver(markers=markers.tolist(), fallback_widen=float(widen))
     s.markers_ = markers
     s.n_model_ = n_model
     s.set_fitted(kinds, idx, arrays["lo"], arrays["hi"], arrays["gains"], arrays["mean"], arrays["std"])

@@ -11,6 +11,12 @@ Training (``fit``):
 3. hard-negative mining: run the search on shuffled training clouds with ghosts, take every wrong
    labelling it accepts as a negative, select classifiers until all are rejected, repeat until the
    search finds none. Random permutations alone leave most wrong labellings a search meets accepted.
+
+Searching (``solve``/``solve_many``) is a two-tier cascade. A new person's frame that no labelling
+passes usually fails one or two classifiers by a few percent of their interval (measured on held-out
+walkNorm subjects: at most 14 %), so such frames, and only those, are searched again with every interval
+widened ``fallback_widen`` times about its centre. The strict tier keeps its speed and its rejection of
+wrong labellings; the wide tier only ever sees frames that would otherwise get no labelling at all.
 """
 
 from __future__ import annotations
@@ -89,6 +95,7 @@ class Solver:
         prefix_min_gain: float = 0.005,
         max_solutions: int = 16,
         max_nodes: int = 200_000,
+        fallback_widen: float = 1.25,
         seed: int = 0,
     ) -> None:
         self.markers = markers
@@ -113,6 +120,7 @@ class Solver:
         self.prefix_min_gain = prefix_min_gain
         self.max_solutions = max_solutions
         self.max_nodes = max_nodes
+        self.fallback_widen = fallback_widen
         self.seed = seed
 
     # ------------------------------------------------------------------ fitting
@@ -267,12 +275,17 @@ class Solver:
         self.mean_ = np.asarray(mean, dtype=np.float64)
         self.std_ = np.asarray(std, dtype=np.float64)
         self.order_ = order
-        plan_kinds, plan_lo, plan_hi = cosine_plan(self.kinds_[by_level], self.lo_[by_level],
-                                                   self.hi_[by_level])
-        self._plan = (
-            plan_kinds, self.idx_[by_level], plan_lo, plan_hi,
-            np.searchsorted(level[by_level], np.arange(len(order) + 1)).astype(np.int64),
-        )
+        ptr = np.searchsorted(level[by_level], np.arange(len(order) + 1)).astype(np.int64)
+        self._plan = self._make_plan(self.lo_, self.hi_, by_level, ptr)
+        self._fallback_plan = None
+        if self.fallback_widen > 1.0:
+            mid, half = (self.hi_ + self.lo_) / 2, (self.hi_ - self.lo_) / 2
+            w = self.fallback_widen
+            self._fallback_plan = self._make_plan(mid - w * half, mid + w * half, by_level, ptr)
+
+    def _make_plan(self, lo: np.ndarray, hi: np.ndarray, by_level: np.ndarray, ptr: np.ndarray) -> tuple:
+        plan_kinds, plan_lo, plan_hi = cosine_plan(self.kinds_[by_level], lo[by_level], hi[by_level])
+        return plan_kinds, self.idx_[by_level], plan_lo, plan_hi, ptr
 
     def _mine(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Wrong labellings the current search accepts, as labelled frames (K, n_model, 3).
@@ -283,7 +296,8 @@ class Solver:
         clouds = corrupt(frames[pick], rng, n_occluded=self.mining_occlusions, n_ghosts=self.mining_ghosts,
                          markers=None if self.mining_whole_clouds else self.markers_,
                          near_fraction=self.mining_near_fraction)
-        sols, nsol, _, _ = self.solve_many(clouds.points, clouds.offsets)
+        # strict tier only: what the wide tier finds on top is rejected by the strict intervals already
+        sols, nsol, _, _ = self.solve_many(clouds.points, clouds.offsets, fallback=False)
         out = []
         for f in range(clouds.n_frames):
             truth = clouds.truth[f, self.order_]
@@ -302,24 +316,49 @@ class Solver:
         return self._accepts(evaluate_pool(pool, labelled), self.lo_, self.hi_).all(axis=1)
 
     def solve(self, cloud: np.ndarray, max_solutions: int | None = None,
-              max_nodes: int | None = None) -> SolveResult:
+              max_nodes: int | None = None, fallback: bool = True) -> SolveResult:
         """All accepted labellings of one canonical cloud (m, 3), up to ``max_solutions``, within
-        ``max_nodes`` node evaluations (status bits say when a limit cut the search short)."""
+        ``max_nodes`` node evaluations per tier (status bits say when a limit cut the search short)."""
+        cloud = np.ascontiguousarray(cloud, dtype=np.float64)
+        res = self._solve_one(self._plan, cloud, max_solutions, max_nodes)
+        if fallback and self._fallback_plan is not None and not len(res.solutions) and res.status == 0:
+            wide = self._solve_one(self._fallback_plan, cloud, max_solutions, max_nodes)
+            res = SolveResult(wide.solutions, res.nodes + wide.nodes, wide.status)
+        return res
+
+    def _solve_one(self, plan: tuple, cloud: np.ndarray, max_solutions: int | None,
+                   max_nodes: int | None) -> SolveResult:
         k = max_solutions or self.max_solutions
-        kinds, idx, lo, hi, ptr = self._plan
+        kinds, idx, lo, hi, ptr = plan
         sols = np.full((k, len(self.order_)), -1, dtype=np.int64)
-        nsol, nodes, status = search(np.ascontiguousarray(cloud, dtype=np.float64), self.order_, ptr,
-                                     kinds, idx, lo, hi, self.n_model_, k, max_nodes or self.max_nodes,
-                                     sols)
+        nsol, nodes, status = search(cloud, self.order_, ptr, kinds, idx, lo, hi, self.n_model_, k,
+                                     max_nodes or self.max_nodes, sols)
         return SolveResult(sols[:nsol], int(nodes), int(status))
 
     def solve_many(self, points: np.ndarray, offsets: np.ndarray, max_solutions: int | None = None,
-                   max_nodes: int | None = None):
-        """Batch search; see :func:`mocaplabel.search.search_many`."""
-        kinds, idx, lo, hi, ptr = self._plan
-        return search_many(np.ascontiguousarray(points, dtype=np.float64), offsets, self.order_, ptr,
-                           kinds, idx, lo, hi, self.n_model_, max_solutions or self.max_solutions,
-                           max_nodes or self.max_nodes)
+                   max_nodes: int | None = None, fallback: bool = True):
+        """Batch search; see :func:`mocaplabel.search.search_many`. Frames the strict tier finds no
+        labelling for (and did not cut short) are searched again by the wide tier."""
+        points = np.ascontiguousarray(points, dtype=np.float64)
+        k = max_solutions or self.max_solutions
+        sols, nsol, nodes, status = self._search_batch(self._plan, points, offsets, k, max_nodes)
+        if not fallback or self._fallback_plan is None:
+            return sols, nsol, nodes, status
+        redo = np.flatnonzero((nsol == 0) & (status == 0))
+        if len(redo):
+            lengths = offsets[redo + 1] - offsets[redo]
+            sub_off = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+            sub_pts = np.concatenate([points[offsets[f]:offsets[f + 1]] for f in redo])
+            s2, n2, d2, st2 = self._search_batch(self._fallback_plan, sub_pts, sub_off, k, max_nodes)
+            sols[redo], nsol[redo], status[redo] = s2, n2, st2
+            nodes[redo] += d2
+        return sols, nsol, nodes, status
+
+    def _search_batch(self, plan: tuple, points: np.ndarray, offsets: np.ndarray, k: int,
+                      max_nodes: int | None):
+        kinds, idx, lo, hi, ptr = plan
+        return search_many(points, np.asarray(offsets, dtype=np.int64), self.order_, ptr, kinds, idx, lo,
+                           hi, self.n_model_, k, max_nodes or self.max_nodes)
 
     def scores(self, cloud: np.ndarray, solutions: np.ndarray) -> np.ndarray:
         """Mean squared standardised deviation of each solution's features from the training frames:

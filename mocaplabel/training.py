@@ -96,7 +96,9 @@ def train(
                                decide_ratio=config.decide_ratio)]
     for k, names in enumerate(config.partial_subsets, start=1):
         idx = [marker_model.markers.index(n) for n in names]
-        s = Solver(markers=idx, seed=config.seed + k, **config.partial_solver).fit(frames, groups, sub(k))
+        # partial solvers have no wide tier: "none" is their right answer when their markers are hidden
+        partial = {"fallback_widen": 1.0, **config.partial_solver}
+        s = Solver(markers=idx, seed=config.seed + k, **partial).fit(frames, groups, sub(k))
         solvers.append(s)
         rates.append(measure_hit_rates(s, frames, rng, n_frames=config.hit_rate_frames,
                                        occlusions=config.partial_hit_rate_occlusions,

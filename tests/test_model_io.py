@@ -27,6 +27,25 @@ def test_round_trip_labels_identically(small_model, small_model_path: Path, tmp_
     assert doc["format"] == "mocaplabel-model" and doc["version"] == 1 and len(doc["sha256"]) == 64
 
 
+def _resign(doc: dict, path: Path) -> Path:
+    import hashlib
+
+    body = json.dumps(doc["payload"], sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+    doc["sha256"] = hashlib.sha256(body).hexdigest()
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_wide_tier_setting_round_trips_and_older_files_search_strictly(small_model_path: Path,
+                                                                       tmp_path: Path) -> None:
+    doc = json.loads(small_model_path.read_bytes())
+    assert doc["payload"]["solvers"][0]["fallback_widen"] == model_io.load(small_model_path).solvers[0] \
+        .fallback_widen > 1.0
+    del doc["payload"]["solvers"][0]["fallback_widen"]  # as written before the wide tier existed
+    old = model_io.load(_resign(doc, tmp_path / "old.model"))
+    assert old.solvers[0].fallback_widen == 1.0 and old.solvers[0]._fallback_plan is None
+
+
 def test_corrupted_model_is_refused(small_model_path: Path, tmp_path: Path) -> None:
     doc = json.loads(small_model_path.read_bytes())
     doc["payload"]["solvers"][0]["lo"][0] -= 1.0
@@ -56,14 +75,13 @@ def test_missing_model_file_is_a_clear_error(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("field", "value", "message"),
     [("n_model", 3, "n_model"), ("kinds", "bad-kind", "geometric function"),
-     ("idx", "out-of-range", "indices")],
+     ("idx", "out-of-range", "indices"), ("fallback_widen", 0.5, "fallback_widen"),
+     ("fallback_widen", "wide", "fallback_widen")],
 )
 def test_checksummed_but_inconsistent_model_is_refused(small_model_path: Path, tmp_path: Path, field: str,
                                                        value: object, message: str) -> None:
     """A file can carry a valid checksum and still be inconsistent (a bug, or a hand-made file): the
     compiled search would index out of bounds, so loading must refuse it."""
-    import hashlib
-
     doc = json.loads(small_model_path.read_bytes())
     solver = doc["payload"]["solvers"][0]
     if value == "bad-kind":
@@ -72,9 +90,5 @@ def test_checksummed_but_inconsistent_model_is_refused(small_model_path: Path, t
         solver["idx"][0][0] = 99
     else:
         solver[field] = value
-    body = json.dumps(doc["payload"], sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
-    doc["sha256"] = hashlib.sha256(body).hexdigest()
-    bad = tmp_path / "inconsistent.model"
-    bad.write_text(json.dumps(doc))
     with pytest.raises(ModelFormatError, match=message):
-        model_io.load(bad)
+        model_io.load(_resign(doc, tmp_path / "inconsistent.model"))

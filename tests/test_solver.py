@@ -35,6 +35,29 @@ def test_full_solver_recovers_truth_on_unseen_subjects(small_model) -> None:
     assert wrong / clouds.n_frames <= 0.01
 
 
+def test_wide_tier_labels_frames_the_strict_tier_rejects_and_changes_nothing_else(small_model) -> None:
+    """NP1012 is not among the training subjects; a few of its frames fail a classifier or two by a
+    little. The wide tier must label those right and leave every frame the strict tier solved alone."""
+    solver = small_model.solvers[0]
+    assert solver.fallback_widen > 1.0
+    mm = load_marker_model("helen-hayes-15")
+    frames, _ = labelled_frames([read_trial(data_path("gait-walknorm", "walkNorm_NP1012a07.c3d"))], mm)
+    clouds = corrupt(frames[np.isfinite(frames).all(axis=(1, 2))], np.random.default_rng(8))
+    s_sols, s_n, _, s_status = solver.solve_many(clouds.points, clouds.offsets, fallback=False)
+    c_sols, c_n, _, _ = solver.solve_many(clouds.points, clouds.offsets)
+    solved = s_n > 0
+    assert np.array_equal(c_n[solved], s_n[solved]) and np.array_equal(c_sols[solved], s_sols[solved])
+    rejected = np.flatnonzero(~solved & (s_status == 0))
+    assert len(rejected) >= 5
+    truth = clouds.truth[:, solver.order_]
+    found = [any(np.array_equal(c_sols[f, k], truth[f]) for k in range(c_n[f])) for f in rejected]
+    assert np.mean(found) >= 0.8
+    assert not any(c_n[f] > 0 and not ok for f, ok in zip(rejected, found, strict=True))
+    one = solver.solve(clouds.frame(int(rejected[0])))  # the single-frame path cascades the same way
+    assert np.array_equal(one.solutions, c_sols[rejected[0], : c_n[rejected[0]]])
+    assert len(solver.solve(clouds.frame(int(rejected[0])), fallback=False).solutions) == 0
+
+
 def test_ghosts_do_not_take_markers(small_model) -> None:
     solver = small_model.solvers[0]
     clouds = corrupt(_held_out_frames(6), np.random.default_rng(4), n_ghosts=2, near_fraction=0.0)
