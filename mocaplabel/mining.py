@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -32,6 +30,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .atomic import write_bytes_atomically
 from .corruption import Clouds, corrupt
 from .solver import Solver
 
@@ -595,15 +594,7 @@ class GeneticSearch:
 
 def _write_json(path: Path, doc: dict) -> None:
     """Atomic write: a kill mid-checkpoint leaves the previous checkpoint, never half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes_atomically(path, json.dumps(doc).encode())
 
 
 # --------------------------------------------------------------------------- ensemble assembly

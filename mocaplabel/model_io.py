@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MarkerModelError, ModelFormatError
-from .markers import MarkerModel
+from .markers import MarkerModel, with_builtin_aliases
 from .model import LabellingModel
 from .solver import Solver
 
@@ -142,7 +142,7 @@ def loads(data: bytes) -> LabellingModel:
     if hashlib.sha256(_canonical(payload)).hexdigest() != doc.get("sha256"):
         raise ModelFormatError("model checksum mismatch: the file is corrupted or was edited")
     try:
-        marker_model = MarkerModel.from_dict(payload["marker_model"])
+        marker_model = with_builtin_aliases(MarkerModel.from_dict(payload["marker_model"]))
         pairs = [_solver_from(d, marker_model.n) for d in payload["solvers"]]
         if not pairs:
             raise ModelFormatError("model has no solver")

@@ -10,12 +10,12 @@ its bytes. Either way the bytes are checked against the recorded sha256 before a
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from pathlib import Path
 
 import sqlalchemy as sa
 from sqlalchemy.engine import Connection
+
+from mocaplabel.atomic import write_bytes_atomically
 
 from .db import utcnow
 from .errors import ArtifactCorruptError
@@ -30,25 +30,6 @@ def _relpath(sha: str) -> str:
     return f"{sha[:2]}/{sha}.model"
 
 
-def write_file_atomically(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-
-
 class ArtifactStore:
     """Puts and gets artifact bytes; ``directory`` None keeps them in the ``artifacts`` table."""
 
@@ -61,7 +42,7 @@ class ArtifactStore:
         if self.directory is not None:
             path = self.directory / _relpath(sha)
             if not (path.exists() and path.stat().st_size == len(data)):
-                write_file_atomically(path, data)
+                write_bytes_atomically(path, data)
         return sha
 
     def put(self, conn: Connection, data: bytes, sha: str) -> None:

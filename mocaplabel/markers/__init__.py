@@ -18,6 +18,7 @@ never assumed: it comes from the file (C3D ``POINT:Y_SCREEN``, TRC convention) u
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from importlib import resources
@@ -156,3 +157,18 @@ def load_marker_model(name_or_path: str | Path) -> MarkerModel:
     except json.JSONDecodeError as exc:
         raise MarkerModelError(f"marker model {str(name_or_path)!r} is not valid JSON: {exc}") from None
     return MarkerModel.from_dict(doc)
+
+
+def with_builtin_aliases(marker_model: MarkerModel) -> MarkerModel:
+    """``marker_model`` with the aliases its built-in namesake has gained since (same markers only).
+    Aliases are naming, not geometry, so a model file trained before a lab's spelling was known can still
+    read that lab's files; the model's own derivation rules and vertical axis are kept."""
+    if marker_model.name not in builtin_names():
+        return marker_model
+    builtin = load_marker_model(marker_model.name)
+    if builtin.markers != marker_model.markers:
+        return marker_model
+    keys = dict.fromkeys((*marker_model.aliases, *builtin.aliases))
+    merged = {k: tuple(dict.fromkeys((*marker_model.aliases.get(k, ()), *builtin.aliases.get(k, ()))))
+              for k in keys}
+    return dataclasses.replace(marker_model, aliases=merged)
