@@ -231,3 +231,259 @@ def strong_accepts(
                 out[k] = False
                 break
     return out
+
+
+
+# ---------------------------------------------------------------- occlusion-tolerant search
+_ONE = np.uint64(1)
+_ALL = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+@njit(cache=True, inline="always")
+def _bit(c: int) -> np.uint64:
+    return _ONE << np.uint64(c & 63)
+
+
+@njit(cache=True)
+def pair_compat(cloud: np.ndarray, kinds: np.ndarray, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                n_model: int) -> np.ndarray:
+    """compat[a, b, ca] (bitset words): candidates marker b may take while marker a holds ca, under every
+    two-marker weak classifier (g2, g4, g7) over {a, b}. Lets the occlusion search see, right after an
+    assignment, which later markers can no longer be given any candidate (forward checking)."""
+    m = cloud.shape[0]
+    words = max(1, (m + 63) // 64)
+    compat = np.empty((n_model, n_model, m, words), dtype=np.uint64)
+    for w in range(words):
+        k = min(64, m - 64 * w)
+        word = _ALL if k == 64 else (_ONE << np.uint64(k)) - _ONE
+        compat[:, :, :, w] = word
+    for j in range(kinds.shape[0]):
+        kd = kinds[j]
+        if kd != 2 and kd != 4 and kd != 7 and kd != 17:
+            continue
+        a = idx[j, 0]
+        b = idx[j, 1]
+        if a == b:
+            continue
+        for ca in range(m):
+            for cb in range(m):
+                if ca == cb:
+                    continue
+                v = feature_value(kd, cloud, ca, cb, ca, ca)
+                if not (v > lo[j] and v < hi[j]):
+                    compat[a, b, ca, cb >> 6] &= ~_bit(cb)
+                    compat[b, a, cb, ca >> 6] &= ~_bit(ca)
+    return compat
+
+
+@njit(cache=True)
+def _forward(dom: np.ndarray, level: int, order: np.ndarray, mk: int, c: int, compat: np.ndarray,
+             used: np.ndarray) -> int:
+    """Fill dom[level + 1] for the markers after ``level`` (narrowed by mk = c; c < 0: mk hidden) and
+    return how many of them still have a free candidate."""
+    n = order.shape[0]
+    words = used.shape[0]
+    feasible = 0
+    for k in range(level + 1, n):
+        y = order[k]
+        free = False
+        for w in range(words):
+            d = dom[level, y, w]
+            if c >= 0:
+                d &= compat[mk, y, c, w]
+            dom[level + 1, y, w] = d
+            if d & ~used[w]:
+                free = True
+        if free:
+            feasible += 1
+    return feasible
+
+
+@njit(cache=True)
+def _leaf_support(assign: np.ndarray, order: np.ndarray, idx: np.ndarray, out: np.ndarray) -> None:
+    """out[k] = weak classifiers evaluated (every marker assigned) that read marker order[k]."""
+    n = order.shape[0]
+    pos = np.full(assign.shape[0], -1, dtype=np.int64)
+    for k in range(n):
+        pos[order[k]] = k
+        out[k] = 0
+    for j in range(idx.shape[0]):
+        if assign[idx[j, 0]] < 0 or assign[idx[j, 1]] < 0 or assign[idx[j, 2]] < 0 or assign[idx[j, 3]] < 0:
+            continue
+        for s in range(4):
+            x = idx[j, s]
+            seen = False
+            for t in range(s):
+                if idx[j, t] == x:
+                    seen = True
+            if not seen:
+                out[pos[x]] += 1
+
+
+@njit(cache=True)
+def _search_hidden(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, kinds: np.ndarray,
+                   idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_model: int, n_hidden: int,
+                   max_solutions: int, max_nodes: int, compat: np.ndarray, solutions: np.ndarray,
+                   support: np.ndarray, nodes: int) -> tuple[int, int, int]:
+    """Every labelling with at most ``n_hidden`` hidden markers (see :func:`search_occluded`); returns
+    (n_solutions, nodes so far, status bits)."""
+    n = order.shape[0]
+    m = cloud.shape[0]
+    words = compat.shape[3]
+    need = n - n_hidden
+    assign = np.full(n_model, -1, dtype=np.int64)
+    used = np.zeros(words, dtype=np.uint64)
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    dom = np.empty((n + 1, n_model, words), dtype=np.uint64)
+    dom[0] = compat[0, 0, 0]  # all candidates (compat[a, a] is never narrowed)
+    nsol = 0
+    status = 0
+    n_on = 0
+    level = 0
+    while level >= 0:
+        mk = order[level]
+        if assign[mk] >= 0:
+            used[assign[mk] >> 6] &= ~_bit(assign[mk])
+            assign[mk] = -1
+            n_on -= 1
+        c = ptr[level]
+        advanced = False
+        while c < m:
+            b = _bit(c)
+            w = c >> 6
+            if (dom[level, mk, w] & b) and not (used[w] & b):
+                assign[mk] = c
+                nodes += 1
+                ok = True
+                for j in range(lvl_ptr[level], lvl_ptr[level + 1]):
+                    a0 = assign[idx[j, 0]]
+                    a1 = assign[idx[j, 1]]
+                    a2 = assign[idx[j, 2]]
+                    a3 = assign[idx[j, 3]]
+                    if a0 < 0 or a1 < 0 or a2 < 0 or a3 < 0:
+                        continue  # reads a hidden marker: not evaluated
+                    v = feature_value(kinds[j], cloud, a0, a1, a2, a3)
+                    if not (v > lo[j] and v < hi[j]):
+                        ok = False
+                        break
+                if ok:
+                    used[w] |= b
+                    n_on += 1
+                    feasible = _forward(dom, level, order, mk, c, compat, used)
+                    if n_on + min(feasible, m - n_on) >= need:
+                        ptr[level] = c + 1
+                        advanced = True
+                        break
+                    used[w] &= ~b
+                    n_on -= 1
+                assign[mk] = -1
+            c += 1
+        if not advanced and c == m and level + 1 - n_on <= n_hidden:
+            nodes += 1
+            ptr[level] = m + 1  # hidden: the last option at this level
+            feasible = _forward(dom, level, order, mk, -1, compat, used)
+            advanced = n_on + min(feasible, m - n_on) >= need
+        if not advanced:
+            ptr[level] = 0
+            level -= 1
+            continue
+        if level == n - 1:
+            if nsol >= max_solutions:
+                status |= TRUNCATED_SOLUTIONS
+                break
+            for k in range(n):
+                solutions[nsol, k] = assign[order[k]]
+            _leaf_support(assign, order, idx, support[nsol])
+            nsol += 1
+            if nodes >= max_nodes:
+                status |= TRUNCATED_NODES
+                break
+            continue
+        if nodes >= max_nodes:
+            status |= TRUNCATED_NODES
+            break
+        level += 1
+        ptr[level] = 0
+    return nsol, nodes, status
+
+
+@njit(cache=True)
+def search_occluded(
+    cloud: np.ndarray,
+    order: np.ndarray,
+    lvl_ptr: np.ndarray,
+    kinds: np.ndarray,
+    idx: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    n_model: int,
+    max_hidden: int,
+    max_solutions: int,
+    max_nodes: int,
+    solutions: np.ndarray,
+    support: np.ndarray,
+) -> tuple[int, int, int, int]:
+    """Tree search where a marker may also be hidden (-1): the maximal labellings of an occluded frame.
+
+    A weak classifier is checked only when none of its markers is hidden (classifiers of level L read
+    markers of levels <= L only, all decided there, so assign == -1 means hidden). The number of hidden
+    markers is deepened from its lower bound max(n - m, 0) to ``max_hidden``; the first count with any
+    labelling is the maximal one, and every labelling there is kept (up to ``max_solutions``; beyond:
+    TRUNCATED_SOLUTIONS). Within a count, real candidates are tried before "hidden", each marker's
+    candidates are narrowed by the two-marker classifiers to markers already assigned
+    (:func:`pair_compat`), and a branch is cut when assigned + later markers with a free candidate left
+    cannot reach the count. ``support`` (max_solutions, n): per marker, the weak classifiers evaluated
+    that read it (0 when hidden), i.e. how firmly the labelling pins it down.
+
+    Returns (n_solutions, assigned markers per solution (-1: none within max_hidden), nodes, status).
+    """
+    n = order.shape[0]
+    m = cloud.shape[0]
+    if n == 0:
+        return 0, -1, 0, 0
+    compat = pair_compat(cloud, kinds, idx, lo, hi, n_model)
+    nodes = 0
+    for h in range(max(n - m, 0), min(max_hidden, n) + 1):
+        nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
+                                             max_solutions, max_nodes, compat, solutions, support, nodes)
+        if nsol > 0 or status & TRUNCATED_NODES:
+            return nsol, (n - h) if nsol > 0 else -1, nodes, status
+    return 0, -1, nodes, 0
+
+
+@njit(cache=True)
+def search_occluded_many(
+    points: np.ndarray,
+    offsets: np.ndarray,
+    order: np.ndarray,
+    lvl_ptr: np.ndarray,
+    kinds: np.ndarray,
+    idx: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    n_model: int,
+    max_hidden: int,
+    max_solutions: int,
+    max_nodes: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`search_occluded` on every frame of a batch (frame f = points[offsets[f]:offsets[f+1]]).
+
+    Returns (solutions (F, S, n), support (F, S, n), n_solutions (F,), best (F,), nodes (F,), status (F,)).
+    """
+    n_frames = offsets.shape[0] - 1
+    n = order.shape[0]
+    sols = np.full((n_frames, max_solutions, n), -1, dtype=np.int64)
+    sup = np.zeros((n_frames, max_solutions, n), dtype=np.int64)
+    nsol = np.zeros(n_frames, dtype=np.int64)
+    best = np.zeros(n_frames, dtype=np.int64)
+    nodes = np.zeros(n_frames, dtype=np.int64)
+    status = np.zeros(n_frames, dtype=np.int64)
+    for f in range(n_frames):
+        cloud = points[offsets[f] : offsets[f + 1]]
+        a, b, c, d = search_occluded(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden,
+                                     max_solutions, max_nodes, sols[f], sup[f])
+        nsol[f] = a
+        best[f] = b
+        nodes[f] = c
+        status[f] = d
+    return sols, sup, nsol, best, nodes, status

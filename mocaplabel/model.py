@@ -26,6 +26,7 @@ import numpy as np
 
 from .geometry import to_canonical
 from .markers import MarkerModel
+from .occluded import combine_occluded, label_occluded
 from .pool import FeaturePool, evaluate_pool
 from .solver import Solver
 from .trial import FrameLabels, as_cloud
@@ -44,6 +45,11 @@ class LabellingRules:
     every full-solver weak classifier linking it to assigned markers (at least ``complete_min_classifiers``
     of them); markers with none or several passing candidates stay occluded. Partial solvers cannot
     answer when one of their own markers is hidden; the assigned markers still pin the rest down.
+    occlusion_search: instead of the labelling matrix, frames the full solver cannot label completely go
+    to the occlusion-tolerant full-solver search (:mod:`mocaplabel.occluded`): at most ``max_hidden``
+    hidden markers, every maximal labelling (up to ``occlusion_labellings``, within ``occlusion_nodes``)
+    must agree on a marker, which needs ``min_support`` evaluated classifiers reading it and a margin of
+    ``min_margin`` (fraction of the interval width) inside each of them.
     """
 
     min_hit_rate: float = 0.0
@@ -51,6 +57,12 @@ class LabellingRules:
     full_check: bool = False
     complete: bool = False
     complete_min_classifiers: int = 3
+    occlusion_search: bool = False
+    max_hidden: int = 5
+    min_support: int = 0
+    min_margin: float = 0.0
+    occlusion_labellings: int = 32
+    occlusion_nodes: int = 100_000
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -94,6 +106,8 @@ class LabellingModel:
         fast = self._full_answer(pts, res.solutions if res.status == 0 else res.solutions[:0], self.rules)
         if fast is not None:
             return fast
+        if self.rules is not None and self.rules.occlusion_search:
+            return label_occluded(self, pts, self.rules)
         proposals = np.full((len(self.solvers) - 1, self.marker_model.n), -1, dtype=np.int64)
         for k, solver in enumerate(self.solvers[1:]):
             res = solver.solve(pts, max_nodes=self.node_budget)
@@ -122,6 +136,8 @@ class LabellingModel:
 
     def combine_batch(self, points: np.ndarray, offsets: np.ndarray, proposals: np.ndarray,
                       rules: LabellingRules | None = None) -> tuple[np.ndarray, np.ndarray]:
+        if (rules or self.rules or LabellingRules()).occlusion_search:
+            return combine_occluded(self, points, offsets, proposals, rules or self.rules)
         n_frames, _, n = proposals.shape
         assignment = np.full((n_frames, n), -1, dtype=np.int64)
         confidence = np.zeros((n_frames, n))

@@ -1,0 +1,158 @@
+"""Occlusion-tolerant full-solver search vs the partial-solver ensemble, subject-held-out walkNorm (issue 3).
+
+Same split and protocol as ``bench_ensemble.py``: sorted subject ids, the first 12 train, the last 6 are
+only ever labelled; test clouds are sampled test frames with k random markers hidden and g ghosts (half
+near a real marker, half uniform in the body's box), shuffled.
+
+Stages (cached in ``artifacts/occluded/``; ``--fresh`` redoes them):
+1. full solver on the 12 training subjects (``TrainConfig.fast()``), as the ensemble bench;
+2. occlusion model: + two-marker classifiers over every pair + ``--rounds`` of occlusion mining on the
+   training frames (``mocaplabel.occluded.make_occlusion_model``); also a pairs-only ablation;
+3. evaluation at ``--occlusions``/``--ghosts``: support and margin thresholds (the FA-vs-FO curve), the
+   occlusion sweep 1..5, frames/s on one core, search nodes.
+
+    python benchmarks/bench_occluded.py --frames 1000
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "artifacts" / "occluded"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=1000, help="test clouds per evaluation cell")
+    ap.add_argument("--occlusions", type=int, default=4)
+    ap.add_argument("--ghosts", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=6, help="occlusion-mining rounds")
+    ap.add_argument("--mining-frames", type=int, default=600)
+    ap.add_argument("--max-per-kind", type=int, default=1500, help="feature pool size for occlusion mining")
+    ap.add_argument("--margins", type=float, nargs="*", default=[0.0, 0.02, 0.05, 0.08, 0.1, 0.15])
+    ap.add_argument("--supports", type=int, nargs="*", default=[0, 40, 60, 70])
+    ap.add_argument("--sweep-margin", type=float, default=None,
+                    help="min_margin for the occlusion sweep (default: every margin in --margins)")
+    ap.add_argument("--fresh", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_ensemble import load
+
+    from mocaplabel import model_io
+    from mocaplabel.dataset import labelled_frames
+    from mocaplabel.evaluation import evaluate, make_clouds
+    from mocaplabel.markers import load_marker_model
+    from mocaplabel.model import LabellingRules
+    from mocaplabel.occluded import make_occlusion_model, solve_occluded_many
+    from mocaplabel.training import TrainConfig, train
+
+    OUT.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    mm = load_marker_model("helen-hayes-15")
+    train_trials, test_trials, train_s, test_s = load(4)
+    full_path, occ_path, pairs_path = OUT / "full.model", OUT / "occlusion.model", OUT / "pairs_only.model"
+    if args.fresh or not full_path.exists():
+        t = time.time()
+        model_io.save(train(train_trials, mm, TrainConfig.fast(seed=args.seed)), full_path)
+        print(f"full solver trained in {time.time() - t:.0f} s")
+    frames, groups = labelled_frames(train_trials, mm, 8)  # TrainConfig.fast() step
+    mining = {"rounds": args.rounds, "n_frames": args.mining_frames, "seed": args.seed}
+    if args.fresh or not occ_path.exists():
+        t = time.time()
+        model = model_io.load(full_path)
+        model.solvers[0].max_per_kind = args.max_per_kind
+        make_occlusion_model(model, frames, groups, mining=mining,
+                             progress=lambda m: print(f"[{time.time() - t0:5.0f} s] {m}", flush=True))
+        model.meta["occlusion_mining"]["seconds"] = round(time.time() - t, 1)
+        model_io.save(model, occ_path)
+        print(f"occlusion model built in {time.time() - t:.0f} s")
+    if args.fresh or not pairs_path.exists():
+        model = model_io.load(full_path)
+        make_occlusion_model(model, frames, groups, mining={"rounds": 0})
+        model_io.save(model, pairs_path)
+    occ, pairs_only, plain = model_io.load(occ_path), model_io.load(pairs_path), model_io.load(full_path)
+    base = occ.rules
+    test_frames, _ = labelled_frames(test_trials, mm, 1)
+    report: dict = {"train_subjects": train_s, "test_subjects": test_s, "test_frames": len(test_frames),
+                    "classifiers": {"full": len(plain.solvers[0].kinds_),
+                                    "pairs_only": len(pairs_only.solvers[0].kinds_),
+                                    "occlusion": len(occ.solvers[0].kinds_)},
+                    "occlusion_mining": occ.meta.get("occlusion_mining"), "load_average": os.getloadavg(),
+                    "variants": {}}
+    print(f"classifiers {report['classifiers']}")
+
+    def run(name: str, model, rules, occlusions: int) -> dict:
+        t = time.perf_counter()
+        r = evaluate(model, test_frames, occlusions=occlusions, ghosts=args.ghosts, n_frames=args.frames,
+                     seed=args.seed, rules=rules)
+        dt = time.perf_counter() - t
+        row = {**r["rates"], "total": r["total"], "occlusions": occlusions, "rules": rules.to_dict(),
+               "frames_per_second_eval": round(r["frames"] / dt)}
+        print(f"{name:44s} k={occlusions} FA {row['fa']:.4%}  FO {row['fo']:.2%}  "
+              f"missed {row['missed']:.2%}  F1 {row['f1']:.4f}  ({row['frames_per_second_eval']} frames/s)",
+              flush=True)
+        return row
+
+    k = args.occlusions
+    report["variants"]["full solver only (no occlusion search)"] = run(
+        "full solver only", plain, LabellingRules(), k)
+    report["variants"]["pairs only, no occlusion mining"] = run("pairs only", pairs_only, base, k)
+    for s in args.supports:
+        report["variants"][f"occlusion search, min_support {s}"] = run(
+            f"occlusion, min_support {s}", occ, dataclasses.replace(base, min_support=s), k)
+    for mg in args.margins:
+        report["variants"][f"occlusion search, min_margin {mg:g}"] = run(
+            f"occlusion, min_margin {mg:g}", occ, dataclasses.replace(base, min_margin=mg), k)
+
+    sweep = []
+    for mg in ([args.sweep_margin] if args.sweep_margin is not None else args.margins):
+        for kk in (1, 2, 3, 4, 5):
+            sweep.append({"min_margin": mg, **run(f"sweep, min_margin {mg:g}", occ,
+                                                  dataclasses.replace(base, min_margin=mg), kk)})
+    report["sweep"] = sweep
+
+    # throughput and nodes: labelling only (clouds prepared beforehand), one core
+    cl = make_clouds(test_frames, occlusions=k, ghosts=args.ghosts, n_frames=2000, seed=9)
+    speed = {}
+    for mg in (0.0, 0.1):
+        rules = dataclasses.replace(base, min_margin=mg)
+        t = time.perf_counter()
+        occ.label_batch(cl.points, cl.offsets, rules)
+        speed[f"label_batch, min_margin {mg:g}"] = round(cl.n_frames / (time.perf_counter() - t))
+    occ.rules = base
+    t = time.perf_counter()
+    for f in range(300):
+        occ.label(cl.frame(f))
+    speed["label (one frame a call)"] = round(300 / (time.perf_counter() - t))
+    s0 = occ.solvers[0]
+    _, _, nsol, _, nodes, status = solve_occluded_many(s0, cl.points, cl.offsets, base.max_hidden,
+                                                       base.occlusion_labellings, base.occlusion_nodes)
+    report["frames_per_second"] = speed
+    report["search"] = {"nodes_median": float(np.median(nodes)), "nodes_p90": float(np.percentile(nodes, 90)),
+                        "truncated_nodes": float(((status & 2) > 0).mean()),
+                        "truncated_labellings": float(((status & 1) > 0).mean()),
+                        "labellings_median": float(np.median(nsol))}
+    report["load_average_end"] = os.getloadavg()
+    print(f"throughput {speed}; search {report['search']}")
+    (OUT / "bench_occluded.json").write_text(json.dumps(report, indent=1))
+    print(f"done in {time.time() - t0:.0f} s; {OUT / 'bench_occluded.json'}")
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()

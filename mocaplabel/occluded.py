@@ -1,0 +1,323 @@
+"""Occlusion-tolerant labelling with the full solver alone: a tree search in which a marker may be hidden.
+
+The partial-solver ensemble (§4.5) answers occluded frames with solvers over small marker subsets; on
+held-out subjects those confuse left and right and grab ghosts. Here the full solver's own strong
+classifier labels the frame instead: every marker may also be *hidden*, a weak classifier is evaluated
+only when all its markers are assigned, and the search (``kernels.search_occluded``) keeps the labellings
+that assign the most markers. The thesis' safe rule then applies to them: a marker is assigned only when
+every maximal labelling gives it the same candidate; anything ambiguous is occluded.
+
+The obvious failure is a hidden marker taking a ghost or a neighbour's point, because fewer classifiers
+constrain it than in a full frame. Each assigned marker therefore carries its *support*, the number of
+weak classifiers evaluated that read it, and ``min_support`` leaves weakly pinned markers occluded;
+varying it traces the FA-vs-FO trade-off (thesis Figure 5.2).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .corruption import corrupt
+from .geometry import SCALE_FREE
+from .kernels import TRUNCATED_NODES, TRUNCATED_SOLUTIONS, search_occluded, search_occluded_many
+from .pool import FeaturePool, build_pool, evaluate_pool
+from .solver import Solver
+from .weak import fit_intervals, loso_rejection
+
+__all__ = [
+    "TRUNCATED_NODES",
+    "TRUNCATED_SOLUTIONS",
+    "OccludedResult",
+    "add_pair_classifiers",
+    "decide_occluded",
+    "label_occluded_many",
+    "marker_classifiers",
+    "mine_occluded",
+    "solve_occluded",
+    "solve_occluded_many",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class OccludedResult:
+    """solutions (k, n) candidate per marker in the solver's order (-1 hidden), all at ``best`` assigned
+    markers; support (k, n) classifiers evaluated per marker; nodes; status bits."""
+
+    solutions: np.ndarray
+    support: np.ndarray
+    best: int
+    nodes: int
+    status: int
+
+
+def solve_occluded(solver: Solver, cloud: np.ndarray, max_hidden: int = 5, max_solutions: int = 16,
+                   max_nodes: int = 200_000) -> OccludedResult:
+    """The maximal labellings of one canonical cloud (m, 3) with at most ``max_hidden`` hidden markers."""
+    kinds, idx, lo, hi, ptr = solver._plan
+    n = len(solver.order_)
+    sols = np.full((max_solutions, n), -1, dtype=np.int64)
+    sup = np.zeros((max_solutions, n), dtype=np.int64)
+    k, best, nodes, status = search_occluded(np.ascontiguousarray(cloud, dtype=np.float64), solver.order_,
+                                             ptr, kinds, idx, lo, hi, solver.n_model_, max_hidden,
+                                             max_solutions, max_nodes, sols, sup)
+    return OccludedResult(sols[:k], sup[:k], int(best), int(nodes), int(status))
+
+
+def solve_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, max_hidden: int = 5,
+                        max_solutions: int = 16, max_nodes: int = 200_000):
+    """Batch :func:`solve_occluded`: (solutions (F, S, n), support (F, S, n), n_solutions (F,), best (F,),
+    nodes (F,), status (F,)), markers in the solver's order."""
+    kinds, idx, lo, hi, ptr = solver._plan
+    return search_occluded_many(np.ascontiguousarray(points, dtype=np.float64),
+                                np.ascontiguousarray(offsets, dtype=np.int64), solver.order_, ptr, kinds,
+                                idx, lo, hi, solver.n_model_, max_hidden, max_solutions, max_nodes)
+
+
+def marker_classifiers(solver: Solver) -> np.ndarray:
+    """(n_model,) how many of the solver's weak classifiers read each model marker: the support a marker
+    has when nothing is hidden, the scale for a support-derived confidence."""
+    out = np.zeros(solver.n_model_, dtype=np.int64)
+    for row in solver.idx_:
+        out[np.unique(row)] += 1
+    return out
+
+
+def decide_occluded(solver: Solver, solutions: np.ndarray, support: np.ndarray, status: int,
+                    min_support: int = 0, trust_truncated: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(assignment (n_model,), support (n_model,)) from the maximal labellings of one frame.
+
+    Safe rule: a marker gets a candidate only when every maximal labelling gives it that candidate and
+    it is read by at least ``min_support`` evaluated classifiers in each of them. A search cut short
+    (node budget, or more maximal labellings than kept) may have missed a better or a disagreeing
+    labelling, so its frame is left unlabelled unless ``trust_truncated``."""
+    n_model = solver.n_model_
+    assignment = np.full(n_model, -1, dtype=np.int64)
+    sup = np.zeros(n_model, dtype=np.int64)
+    if not len(solutions) or (status and not trust_truncated):
+        return assignment, sup
+    agree = (solutions == solutions[0]).all(axis=0) & (solutions[0] >= 0)
+    least = support.min(axis=0)
+    keep = agree & (least >= max(min_support, 0))
+    order = solver.order_
+    assignment[order[keep]] = solutions[0, keep]
+    sup[order[keep]] = least[keep]
+    return assignment, sup
+
+
+def label_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, *, max_hidden: int = 5,
+                        max_solutions: int = 16, max_nodes: int = 200_000, min_support: int = 0,
+                        trust_truncated: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(assignment (F, n_model), support (F, n_model)) for a batch of canonical clouds."""
+    sols, sup, nsol, _, _, status = solve_occluded_many(solver, points, offsets, max_hidden, max_solutions,
+                                                        max_nodes)
+    n_frames = len(offsets) - 1
+    assignment = np.full((n_frames, solver.n_model_), -1, dtype=np.int64)
+    support = np.zeros((n_frames, solver.n_model_), dtype=np.int64)
+    for f in range(n_frames):
+        k = nsol[f]
+        assignment[f], support[f] = decide_occluded(solver, sols[f, :k], sup[f, :k], int(status[f]),
+                                                    min_support, trust_truncated)
+    return assignment, support
+
+
+
+@dataclass(frozen=True, eq=False)
+class _Screened:
+    """A LOSO-screened feature pool with its intervals and training statistics (as ``Solver.fit`` makes)."""
+
+    pool: FeaturePool
+    lo: np.ndarray
+    hi: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+
+
+def _screened_pool(solver: Solver, frames: np.ndarray, groups: np.ndarray, pool: FeaturePool) -> _Screened:
+    """Drop the features the solver already has, screen the rest by leave-one-subject-out with the
+    solver's own settings and fit their intervals: only classifiers that hold for unseen people."""
+    have = {(int(k), tuple(int(x) for x in r)) for k, r in zip(solver.kinds_, solver.idx_, strict=True)}
+    new = np.array([(int(k), tuple(int(x) for x in r)) not in have
+                    for k, r in zip(pool.kinds, pool.idx, strict=True)], dtype=bool)
+    pool = pool.subset(new)
+    pos = evaluate_pool(pool, frames).astype(np.float64)
+    z = np.where(SCALE_FREE[pool.kinds], solver.z, solver.z_scaled)
+    worst = loso_rejection(pos, groups, z=z * solver.screen_z_factor, base_margin=solver.base_margin)
+    keep = worst <= solver.max_loso_reject
+    pool, pos, z = pool.subset(keep), pos[:, keep], z[keep]
+    lo, hi = fit_intervals(pos, groups, z=z, base_margin=solver.base_margin)
+    return _Screened(pool, lo, hi, np.nanmean(pos, axis=0), np.maximum(np.nanstd(pos, axis=0), 1e-9))
+
+
+def _append(solver: Solver, sc: _Screened, cols: np.ndarray) -> None:
+    solver.set_fitted(np.concatenate([solver.kinds_, sc.pool.kinds[cols]]),
+                      np.concatenate([solver.idx_, sc.pool.idx[cols]]),
+                      np.concatenate([solver.lo_, sc.lo[cols]]), np.concatenate([solver.hi_, sc.hi[cols]]),
+                      np.concatenate([solver.gains_, np.zeros(len(cols))]),
+                      np.concatenate([solver.mean_, sc.mean[cols]]),
+                      np.concatenate([solver.std_, sc.std[cols]]))
+
+
+def _complete(solver: Solver, frames: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    complete = np.isfinite(frames[:, solver.markers_]).all(axis=(1, 2))
+    return frames[complete], np.asarray(groups)[complete]
+
+
+def add_pair_classifiers(solver: Solver, frames: np.ndarray, groups: np.ndarray,
+                         kinds: tuple[int, ...] = (2, 4, 7)) -> int:
+    """Append two-marker weak classifiers (distance, height difference, vertical angle) over every pair of
+    the solver's markers that the leave-one-subject-out screening keeps. With markers hidden, most of
+    the boosted selection's classifiers cannot be evaluated; pairs can, and the occlusion search uses
+    them to narrow later markers' candidates right after each assignment. Returns how many were added."""
+    frames, groups = _complete(solver, frames, groups)
+    sc = _screened_pool(solver, frames, groups, build_pool(solver.markers_.tolist(), kinds))
+    _append(solver, sc, np.arange(len(sc.pool)))
+    return len(sc.pool)
+
+
+def mine_occluded(solver: Solver, frames: np.ndarray, groups: np.ndarray, *, rounds: int = 4,
+                  n_frames: int = 600, occlusions: tuple[int, ...] = (1, 2, 3, 4, 5), ghosts: int = 2,
+                  near_fraction: float = 0.5, max_hidden: int = 5, max_nodes: int = 50_000,
+                  max_negatives: int = 6000, seed: int = 0,
+                  progress: Callable[[str], None] | None = None) -> list[dict]:
+    """Hard-negative mining for the occlusion search (the counterpart of ``Solver._mine``).
+
+    Each round corrupts training frames (a random number of ``occlusions`` hidden, ``ghosts`` added),
+    runs the occlusion search, and keeps every maximal labelling that gives some marker a wrong candidate
+    (a hidden marker given anything counts). A pool classifier rejects such a partial labelling only when
+    all its markers are assigned and its value falls outside the interval, exactly as the search
+    evaluates it; classifiers are added greedily until every rejectable one is rejected. Returns a log.
+    """
+    rng = np.random.default_rng(seed)
+    frames, groups = _complete(solver, frames, groups)
+    pool = build_pool(solver.markers_.tolist(), solver.kinds, solver.max_per_kind, solver.seed)
+    sc = _screened_pool(solver, frames, groups, pool)
+    log = []
+    for rnd in range(rounds):
+        pick = rng.choice(len(frames), size=min(n_frames, len(frames)), replace=False)
+        k = rng.choice(np.asarray(occlusions), size=len(pick))
+        chunks = [corrupt(frames[pick[k == x]], rng, n_occluded=int(x), n_ghosts=ghosts,
+                          near_fraction=near_fraction) for x in np.unique(k)]
+        wrong = []
+        for cl in chunks:
+            sols, _, nsol, _, _, _ = solve_occluded_many(solver, cl.points, cl.offsets, max_hidden, 64,
+                                                         max_nodes)
+            truth = cl.truth[:, solver.order_]
+            for f in range(cl.n_frames):
+                for s in sols[f, : nsol[f]]:
+                    on = s >= 0
+                    if (s[on] != truth[f, on]).any():
+                        lab = np.full((solver.n_model_, 3), np.nan)
+                        lab[solver.order_[on]] = cl.frame(f)[s[on]]
+                        wrong.append(lab)
+        found = len(wrong)
+        if found > max_negatives:
+            wrong = [wrong[i] for i in rng.choice(found, size=max_negatives, replace=False)]
+        added = 0
+        if wrong:
+            vals = evaluate_pool(sc.pool, np.array(wrong))
+            rej = ~np.isnan(vals) & ~((vals > sc.lo) & (vals < sc.hi))
+            alive = np.ones(len(wrong), dtype=bool)
+            chosen: list[int] = []
+            while alive.any():
+                gain = rej[alive].sum(axis=0)
+                gain[chosen] = 0
+                b = int(np.argmax(gain))
+                if gain[b] == 0:
+                    break
+                chosen.append(b)
+                alive &= ~rej[:, b]
+            if chosen:
+                cols = np.array(chosen)
+                _append(solver, sc, cols)
+                keep = np.setdiff1d(np.arange(len(sc.pool)), cols)
+                sc = _Screened(sc.pool.subset(keep), sc.lo[keep], sc.hi[keep], sc.mean[keep], sc.std[keep])
+                added = len(chosen)
+            unrejected = int(alive.sum())
+        else:
+            unrejected = 0
+        log.append({"round": rnd, "wrong_found": found, "added": added, "unrejectable": unrejected,
+                    "classifiers": len(solver.kinds_)})
+        if progress:
+            progress(f"occlusion mining round {rnd + 1}: {found} wrong labellings, {added} classifiers "
+                     f"added ({unrejected} not rejectable), {len(solver.kinds_)} in all")
+        if not found or not added:
+            break
+    return log
+
+
+def margin_filter(solver: Solver, pts: np.ndarray, assignment: np.ndarray, min_margin: float) -> None:
+    """In place: unassign markers that some evaluated classifier reading them accepts by less than
+    ``min_margin`` of its interval's width. Measured on held-out subjects: a hidden marker that took a
+    ghost or a neighbour's point sits near an interval edge far more often than a correct one."""
+    on = assignment >= 0
+    if min_margin <= 0 or not on.any():
+        return
+    labelled = np.full((1, solver.n_model_, 3), np.nan)
+    labelled[0, on] = pts[assignment[on]]
+    v = evaluate_pool(FeaturePool(solver.kinds_, solver.idx_), labelled)[0].astype(np.float64)
+    rel = (v - solver.lo_) / np.maximum(solver.hi_ - solver.lo_, 1e-12)
+    edge = np.where(np.isfinite(rel), np.minimum(rel, 1.0 - rel), np.inf)
+    for mk in np.flatnonzero(on):
+        reads = (solver.idx_ == mk).any(axis=1)
+        if np.min(edge[reads], initial=np.inf) < min_margin:
+            assignment[mk] = -1
+
+
+def occluded_labels(solver: Solver, points: np.ndarray, offsets: np.ndarray, rules) -> np.ndarray:
+    """(F, n_model) assignment of a batch under a :class:`~mocaplabel.model.LabellingRules`' occlusion
+    settings: search, safe rule, support and margin thresholds."""
+    assignment, _ = label_occluded_many(solver, points, offsets, max_hidden=rules.max_hidden,
+                                        max_solutions=rules.occlusion_labellings,
+                                        max_nodes=rules.occlusion_nodes, min_support=rules.min_support)
+    if rules.min_margin > 0:
+        for f in range(len(offsets) - 1):
+            margin_filter(solver, points[offsets[f]:offsets[f + 1]], assignment[f], rules.min_margin)
+    return assignment
+
+
+def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: np.ndarray,
+                     rules) -> tuple[np.ndarray, np.ndarray]:
+    """``LabellingModel.combine_batch`` with ``rules.occlusion_search``: frames the full solver labels
+    completely keep that labelling; every other frame is labelled by the occlusion search. Confidence is
+    the full solver's measured per-marker hit rate (no occlusion-specific calibration yet)."""
+    assignment = proposals[:, 0].copy()
+    todo = np.flatnonzero(~(assignment >= 0).all(axis=1))
+    if len(todo):
+        lengths = offsets[todo + 1] - offsets[todo]
+        sub_off = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+        sub_pts = np.concatenate([points[offsets[f]:offsets[f + 1]] for f in todo])
+        assignment[todo] = occluded_labels(model.solvers[0], sub_pts, sub_off, rules)
+    rate = np.nan_to_num(np.asarray(model.hit_rates[0], dtype=float))
+    confidence = np.where(assignment >= 0, rate[None, :], 0.0)
+    return assignment, confidence
+
+
+def label_occluded(model, pts: np.ndarray, rules):
+    """One canonical cloud through the occlusion search; a FrameLabels (``LabellingModel.label``)."""
+    from .trial import FrameLabels
+
+    a = occluded_labels(model.solvers[0], pts, np.array([0, len(pts)], dtype=np.int64), rules)[0]
+    rate = np.nan_to_num(np.asarray(model.hit_rates[0], dtype=float))
+    return FrameLabels(a, np.where(a >= 0, rate, 0.0))
+
+
+def make_occlusion_model(model, frames: np.ndarray, groups: np.ndarray, *, rules=None, mining: dict | None
+                         = None, progress: Callable[[str], None] | None = None):
+    """A copy-free upgrade of a trained model for the occlusion search: pair classifiers plus
+    ``mine_occluded`` rounds on the full solver (on the *training* frames and subjects), and
+    ``rules`` (default: occlusion search on) stored in ``meta["labelling_rules"]`` so the model file keeps
+    them. Returns the model; the mining log goes to ``meta["occlusion_mining"]``."""
+    import dataclasses
+
+    from .model import LabellingRules
+
+    solver = model.solvers[0]
+    added = add_pair_classifiers(solver, frames, groups)
+    log = mine_occluded(solver, frames, groups, progress=progress, **(mining or {}))
+    model.rules = rules or dataclasses.replace(model.rules or LabellingRules(), occlusion_search=True)
+    model.meta["labelling_rules"] = model.rules.to_dict()
+    model.meta["occlusion_mining"] = {"pair_classifiers": added, "rounds": log, "settings": mining or {}}
+    return model

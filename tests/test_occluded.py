@@ -1,0 +1,116 @@
+"""Occlusion-tolerant full-solver search on real held-out frames with markers hidden."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, data_path
+
+from mocaplabel import model_io
+from mocaplabel.corruption import corrupt
+from mocaplabel.dataset import labelled_frames
+from mocaplabel.io import read_trial
+from mocaplabel.kernels import TRUNCATED_NODES
+from mocaplabel.markers import load_marker_model
+from mocaplabel.model import LabellingRules
+from mocaplabel.occluded import add_pair_classifiers, decide_occluded, solve_occluded
+
+LTOE = 13
+
+
+def _frames(names: tuple[str, ...], step: int) -> tuple[np.ndarray, np.ndarray]:
+    mm = load_marker_model("helen-hayes-15")
+    frames, groups = labelled_frames([read_trial(data_path("gait-walknorm", n)) for n in names], mm, step)
+    keep = np.isfinite(frames).all(axis=(1, 2))
+    return frames[keep], groups[keep]
+
+
+@pytest.fixture(scope="module")
+def occ_model(small_model_path: Path):
+    """The small model (a fresh copy: the session one is shared) with pair classifiers, occlusion on."""
+    model = model_io.load(small_model_path)
+    frames, groups = _frames(TRAIN_TRIALS, 8)
+    assert add_pair_classifiers(model.solvers[0], frames, groups) > 50
+    model.rules = LabellingRules(occlusion_search=True)
+    model.meta["labelling_rules"] = model.rules.to_dict()
+    return model
+
+
+@pytest.fixture(scope="module")
+def held_out() -> np.ndarray:
+    return _frames(HELD_OUT_TRIALS, 25)[0]
+
+
+def test_hidden_markers_are_found_hidden_and_the_rest_recovered(occ_model, held_out) -> None:
+    solver = occ_model.solvers[0]
+    clouds = corrupt(held_out, np.random.default_rng(1), n_occluded=2)
+    right = wrong = present = found = 0
+    for f in range(clouds.n_frames):
+        res = solve_occluded(solver, clouds.frame(f), max_hidden=4, max_solutions=32)
+        assert res.status == 0 and res.best <= 13  # 13 candidates
+        truth = clouds.truth[f]
+        found += any(np.array_equal(s, truth[solver.order_]) for s in res.solutions)
+        a, support = decide_occluded(solver, res.solutions, res.support, res.status)
+        right += int(((a >= 0) & (a == truth)).sum())
+        wrong += int(((a >= 0) & (a != truth)).sum())
+        present += int((truth >= 0).sum())
+        assert (support[a >= 0] > 0).all() and (support[a < 0] == 0).all()
+    # a small model (8 subjects, fast settings): its strict intervals reject some unseen frames' truth
+    assert found / clouds.n_frames >= 0.8
+    assert wrong <= 0.01 * (right + wrong)
+    assert right / present >= 0.7
+
+
+def test_a_hidden_marker_says_none_rather_than_taking_a_near_ghost(occ_model, held_out) -> None:
+    """LTOE hidden, a ghost 60 mm from the heel marker (what a wrong 2D match makes): the ghost is not
+    a toe, so LTOE stays hidden and the ghost unassigned."""
+    solver = occ_model.solvers[0]
+    rng = np.random.default_rng(2)
+    taken = 0
+    for frame in held_out:
+        keep = np.delete(np.arange(15), LTOE)
+        d = rng.normal(size=3)
+        ghost = frame[11] + 60.0 * d / np.linalg.norm(d)  # LHEE + 60 mm
+        cloud = np.concatenate([frame[keep], ghost[None]])
+        res = solve_occluded(solver, cloud, max_hidden=3)
+        a, _ = decide_occluded(solver, res.solutions, res.support, res.status)
+        taken += int(a[LTOE] == len(keep))
+        on = np.flatnonzero(a >= 0)
+        assert np.allclose(cloud[a[on]], frame[on])  # whatever is assigned is right
+    assert taken <= len(held_out) * 0.05
+
+
+def test_max_hidden_and_node_budget_are_respected(occ_model, held_out) -> None:
+    solver = occ_model.solvers[0]
+    cloud = np.delete(held_out[0], [2, 7, 12], axis=0)  # three markers missing
+    res = solve_occluded(solver, cloud, max_hidden=2)
+    assert len(res.solutions) == 0 and res.best == -1 and res.status == 0
+    res = solve_occluded(solver, cloud, max_hidden=3)
+    assert res.best == 12 and len(res.solutions) >= 1
+    assert ((res.solutions < 0).sum(axis=1) == 3).all()
+    cut = solve_occluded(solver, cloud, max_hidden=3, max_nodes=20)
+    assert cut.status & TRUNCATED_NODES and cut.nodes <= 20 + len(cloud) + 1
+    a, _ = decide_occluded(solver, cut.solutions, cut.support, cut.status)
+    assert (a == -1).all()  # a search cut short is not trusted
+
+
+def test_model_labels_occluded_frames_and_round_trips(occ_model, small_model_path: Path, held_out,
+                                                      tmp_path: Path) -> None:
+    old = model_io.load(small_model_path)  # written without the occlusion fields: loads with them off
+    assert old.rules.occlusion_search is False
+    path = tmp_path / "occ.model"
+    model_io.save(occ_model, path)
+    again = model_io.load(path)
+    assert again.rules == occ_model.rules and again.rules.occlusion_search
+    assert model_io.dumps(again) == model_io.dumps(occ_model)
+    clouds = corrupt(held_out[:8], np.random.default_rng(3), n_occluded=3, n_ghosts=1)
+    batch, conf = again.label_batch(clouds.points, clouds.offsets)
+    for f in range(clouds.n_frames):
+        one = again.label(clouds.frame(f), vertical_axis=2)
+        assert np.array_equal(one.assignment, batch[f])
+    assert (batch >= 0).mean() > 0.3 and ((batch < 0) | (conf > 0)).all()
+    off, _ = dataclasses.replace(again, rules=LabellingRules()).label_batch(clouds.points, clouds.offsets)
+    assert (off >= 0).sum() < (batch >= 0).sum()  # without it, the full solver alone finds ~nothing
