@@ -42,8 +42,8 @@ def main() -> None:
     ap.add_argument("--max-per-kind", type=int, default=1500, help="feature pool size for occlusion mining")
     ap.add_argument("--margins", type=float, nargs="*", default=[0.0, 0.02, 0.05, 0.08, 0.1, 0.15])
     ap.add_argument("--supports", type=int, nargs="*", default=[0, 40, 60, 70])
-    ap.add_argument("--sweep-margin", type=float, default=None,
-                    help="min_margin for the occlusion sweep (default: every margin in --margins)")
+    ap.add_argument("--sweep-margins", type=float, nargs="*", default=[0.0, 0.1],
+                    help="min_margin values for the occlusion sweep 1..5")
     ap.add_argument("--fresh", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -120,7 +120,7 @@ def main() -> None:
             f"occlusion, min_margin {mg:g}", occ, dataclasses.replace(base, min_margin=mg), k)
 
     sweep = []
-    for mg in ([args.sweep_margin] if args.sweep_margin is not None else args.margins):
+    for mg in args.sweep_margins:
         for kk in (1, 2, 3, 4, 5):
             sweep.append({"min_margin": mg, **run(f"sweep, min_margin {mg:g}", occ,
                                                   dataclasses.replace(base, min_margin=mg), kk)})
