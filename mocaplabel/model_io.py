@@ -30,12 +30,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import write_bytes_atomically
 from .errors import MarkerModelError, ModelFormatError
 from .markers import MarkerModel, with_builtin_aliases
 from .model import LabellingModel
@@ -163,18 +162,8 @@ def loads(data: bytes) -> LabellingModel:
 def save(model: LabellingModel, path: str | Path) -> None:
     """Write atomically: a crash mid-write never leaves a half model at ``path``."""
     path = Path(path)
-    data = dumps(model)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=".tmp-", suffix=".model")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only; a model is meant to be read by others
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    # 0o644: mkstemp makes files owner-only; a model is meant to be read by other users and services
+    write_bytes_atomically(path, dumps(model), mode=0o644)
 
 
 def load(path: str | Path) -> LabellingModel:
