@@ -127,7 +127,7 @@ def _wait_version(labeller: Labeller, cloud, axis, version: str, timeout: float 
 # -- tests ------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("engine", ["process", "thread"])
+@pytest.mark.parametrize("engine", ["process", "thread", "inline"])
 def test_unary_labels_equal_local_labelling(model_dir, frames, expected, engine):
     clouds, axis = frames
     with _server(model_dir, "--engine", engine) as srv, Labeller(srv.target) as labeller:
@@ -144,6 +144,53 @@ def test_unary_labels_equal_local_labelling(model_dir, frames, expected, engine)
             assert np.all(result.confidence[~assigned] == 0)
             assert np.all((result.confidence >= 0) & (result.confidence <= 1))
             assert len(result.markers) == len(result.marker_candidate)
+
+
+def _lag_report(path: Path) -> dict:
+    import json
+
+    return json.loads(path.read_text())
+
+
+def test_inline_engine_hands_clouds_over_its_limit_to_the_workers(model_dir, frames, expected, tmp_path):
+    """--inline-extra-candidates 0: the 17-candidate frames (15 markers + 2 ghosts) go to the worker, the
+    13-candidate ones (4 hidden + 2 ghosts) are labelled on the loop; both paths label as the model does."""
+    clouds, axis = frames
+    sizes = np.array([len(c) for c in clouds])
+    assert (sizes > 15).any() and (sizes <= 15).any()
+    report = tmp_path / "lag.json"
+    args = ("--engine", "inline", "--inline-extra-candidates", "0", "--workers", "1")
+    args += ("--lag-report", str(report))
+    with _server(model_dir, *args) as srv, Labeller(srv.target) as labeller:
+        picked = range(0, len(clouds), 5)
+        for i in picked:
+            np.testing.assert_array_equal(
+                labeller.label(clouds[i], MOTION, vertical_axis=axis).candidate_marker, expected["1"][i]
+            )
+        results = list(labeller.stream(clouds, MOTION, vertical_axis=axis))
+        assert [r.frame_index for r in results] == list(range(len(clouds)))
+        for r, e in zip(results, expected["1"], strict=True):
+            np.testing.assert_array_equal(r.candidate_marker, e)
+    counts = _lag_report(report)
+    sent = np.concatenate([sizes[list(picked)], sizes])
+    assert counts["inline_frames"] == int((sent <= 15).sum())
+    assert counts["fallback_frames"] == int((sent > 15).sum())
+
+
+def test_inline_engine_moves_a_slow_cloud_size_off_the_loop(model_dir, frames, expected, tmp_path):
+    """A frame over --inline-max-ms sends clouds of its size and larger to the worker from then on."""
+    clouds, axis = frames
+    report = tmp_path / "lag.json"
+    args = ("--engine", "inline", "--inline-max-ms", "1e-6", "--workers", "1", "--lag-report", str(report))
+    small = [i for i, c in enumerate(clouds) if len(c) == 13][:20]
+    with _server(model_dir, *args) as srv, Labeller(srv.target) as labeller:
+        for i in small:
+            np.testing.assert_array_equal(
+                labeller.label(clouds[i], MOTION, vertical_axis=axis).candidate_marker, expected["1"][i]
+            )
+        assert "clouds of 13 or more candidates of this model now go to the ProcessEngine" in srv.log()
+    counts = _lag_report(report)
+    assert counts["inline_frames"] == 1 and counts["fallback_frames"] == len(small) - 1
 
 
 def test_stream_preserves_order_and_labels_identical_to_the_cli_pipeline(models, model_dir, frames, expected):

@@ -29,9 +29,22 @@ from . import main
 )
 @click.option(
     "--engine",
-    type=click.Choice(["process", "thread"]),
+    type=click.Choice(["process", "thread", "inline"]),
     default=None,
-    help="run the solver in worker processes (default) or a thread of the server",
+    help="run the solver in worker processes (default), a thread of the server, or on its event loop "
+    "for small frames (worker processes for the rest)",
+)
+@click.option(
+    "--inline-extra-candidates",
+    type=int,
+    default=None,
+    help="engine=inline: clouds of at most markers + this many candidates run on the loop [default: 2]",
+)
+@click.option(
+    "--inline-max-ms",
+    type=float,
+    default=None,
+    help="engine=inline: a frame whose solve took longer moves its cloud size off the loop [default: 0.5]",
 )
 @click.option("--workers", type=int, default=None, help="solver processes [default: cores - 1, at least 1]")
 @click.option("--poll-interval", type=float, default=None, help="seconds between reads of `production`")

@@ -4,7 +4,9 @@ The solver is CPU bound and holds the GIL for most of a frame, so running it on 
 (or in a thread beside it) stalls every other RPC of the process for that long. ``ProcessEngine`` runs it in
 worker processes, each holding its own copy of the models, and talks to them over pipes with a few bytes
 of header and the raw float64 cloud (no pickling per frame). ``ThreadEngine`` keeps everything in one
-process; it exists for comparison (see BENCHMARKS.md) and for debugging.
+process; it exists for comparison (see BENCHMARKS.md) and for debugging. ``InlineEngine`` labels small frames
+on the event loop itself, where a ~20 µs search costs less than the hop to a thread or process, and hands
+every other frame to one of the other two.
 
 Both engines share one contract: ``prepare(motion, version)`` loads a model wherever frames will be
 labelled and returns its marker names; ``submit(key, cloud, axis)`` returns an awaitable of
@@ -71,6 +73,12 @@ def _warm(model) -> None:
         model.label(cloud, vertical_axis=2)
 
 
+def _load_warm(source: ModelSource, motion: str, version: str):
+    model = source.load(motion, version)
+    _warm(model)
+    return model
+
+
 def _label(model, cloud: np.ndarray, vertical_axis: int) -> Result:
     labels = model.label(cloud, vertical_axis=vertical_axis)
     return (
@@ -94,14 +102,9 @@ class ThreadEngine:
         return None
 
     async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]:
-        model = await asyncio.get_running_loop().run_in_executor(None, self._load, motion, version)
+        model = await asyncio.to_thread(_load_warm, self._source, motion, version)
         self._models[key] = model
         return tuple(model.marker_model.markers)
-
-    def _load(self, motion: str, version: str):
-        model = self._source.load(motion, version)
-        _warm(model)
-        return model
 
     def submit(self, key: int, cloud: np.ndarray, vertical_axis: int) -> asyncio.Future[Result]:
         return asyncio.get_running_loop().run_in_executor(
@@ -113,6 +116,88 @@ class ThreadEngine:
 
     async def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+# -- on the event loop, for small frames ------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class _InlineModel:
+    model: object
+    max_candidates: int  # larger clouds go to the fallback engine; lowered when a frame proves slow
+
+
+class InlineEngine:
+    """Small frames labelled on the event loop, the others by ``fallback`` (which loads every model too).
+
+    Why: the solver needs ~20 µs for a typical frame, while handing it to a thread or a worker costs the
+    loop more than that (futures, wake-ups, a pipe) and, on a busy machine, a wait for a core per hop.
+    The loop is trusted only with frames whose search is small: at most ``extra_candidates`` more
+    candidates than the model has markers. The node budget bounds the search of any cloud; should a frame
+    within the limit still take more than ``max_ms`` of CPU, clouds of its size and larger go to the
+    fallback from then on, so a slow case blocks the loop once, not for every frame.
+    """
+
+    def __init__(
+        self, source: ModelSource, fallback: Engine, extra_candidates: int = 2, max_ms: float = 0.5
+    ) -> None:
+        self._source = source
+        self._fallback = fallback
+        self._extra = extra_candidates
+        self._max_s = max_ms / 1e3
+        self._models: dict[int, _InlineModel] = {}
+        self.inline_frames = 0
+        self.fallback_frames = 0
+
+    async def start(self) -> None:
+        await self._fallback.start()
+
+    async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]:
+        markers = await self._fallback.prepare(key, motion, version)
+        try:
+            model = await asyncio.to_thread(_load_warm, self._source, motion, version)
+        except BaseException:
+            await self._fallback.release(key)
+            raise
+        self._models[key] = _InlineModel(model, len(markers) + self._extra)
+        return markers
+
+    def counters(self) -> dict[str, int]:
+        """Frames labelled on the loop and handed to the fallback so far (for the lag report)."""
+        return {"inline_frames": self.inline_frames, "fallback_frames": self.fallback_frames}
+
+    def submit(self, key: int, cloud: np.ndarray, vertical_axis: int) -> asyncio.Future[Result]:
+        entry = self._models.get(key)
+        m = cloud.shape[0]
+        if entry is None or m > entry.max_candidates:
+            self.fallback_frames += 1
+            return self._fallback.submit(key, cloud, vertical_axis)
+        self.inline_frames += 1
+        fut = asyncio.get_running_loop().create_future()
+        t0 = time.thread_time()  # CPU time: a preemption on a busy machine is not the frame's cost
+        try:
+            fut.set_result(_label(entry.model, cloud, vertical_axis))
+        except Exception as exc:
+            fut.set_exception(exc)
+        spent = time.thread_time() - t0
+        if spent > self._max_s:
+            entry.max_candidates = m - 1
+            log.warning(
+                "a %d-candidate frame took %.2f ms of solver time on the event loop; clouds of %d or more "
+                "candidates of this model now go to the %s",
+                m,
+                spent * 1e3,
+                m,
+                type(self._fallback).__name__,
+            )
+        return fut
+
+    async def release(self, key: int) -> None:
+        self._models.pop(key, None)
+        await self._fallback.release(key)
+
+    async def close(self) -> None:
+        await self._fallback.close()
 
 
 # -- worker processes ------------------------------------------------------------------------------
@@ -138,8 +223,7 @@ def _worker_main(conn, source: ModelSource) -> None:
                 )
             elif op == _OP_LOAD:
                 key, motion, version = json.loads(msg[1:])
-                model = source.load(motion, version)
-                _warm(model)
+                model = _load_warm(source, motion, version)
                 models[key] = model
                 gc.unfreeze()  # so that models released since the last load can be collected
                 gc.collect()

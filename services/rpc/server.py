@@ -30,7 +30,7 @@ from mocaplabel.errors import (
 )
 from mocaplabel.trial import as_cloud
 
-from .engine import Engine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
+from .engine import Engine, InlineEngine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
 from .lag import LagMonitor
 from .registry import NotFound, NothingPromoted, Registry, Served, SourceUnavailable
 from .settings import RpcSettings
@@ -90,16 +90,26 @@ def _cloud(msg) -> tuple[np.ndarray, int]:
 
 
 def _labels(assignment: np.ndarray, confidence: np.ndarray, n_candidates: int):
-    seen = assignment >= 0
-    if seen.any() and int(assignment.max()) >= n_candidates:
-        raise LabelFailed("solver returned a candidate index outside the cloud")
-    candidate_marker = np.full(n_candidates, -1, dtype=np.int32)
-    candidate_marker[assignment[seen]] = np.flatnonzero(seen)
+    # plain lists, not numpy: for ~15 markers the loop is 3x cheaper than the masked-array version
+    marker_candidate = assignment.tolist()
+    conf = confidence.tolist()
+    candidate_marker = [-1] * n_candidates
+    confidences: list[float] = []
+    occluded: list[int] = []
+    for marker, candidate in enumerate(marker_candidate):
+        if candidate >= 0:
+            if candidate >= n_candidates:
+                raise LabelFailed("solver returned a candidate index outside the cloud")
+            candidate_marker[candidate] = marker
+            confidences.append(conf[marker])
+        else:
+            occluded.append(marker)
+            confidences.append(0.0)
     return pb2.Labels(
-        candidate_marker=candidate_marker.tolist(),
-        marker_candidate=assignment.tolist(),
-        confidence=np.where(seen, confidence, 0.0).tolist(),
-        occluded_markers=np.flatnonzero(~seen).tolist(),
+        candidate_marker=candidate_marker,
+        marker_candidate=marker_candidate,
+        confidence=confidences,
+        occluded_markers=occluded,
     )
 
 
@@ -277,6 +287,13 @@ def make_source(settings: RpcSettings) -> ModelSource:
 def make_engine(settings: RpcSettings, source: ModelSource) -> Engine:
     if settings.engine == "thread":
         return ThreadEngine(source)
+    if settings.engine == "inline":
+        return InlineEngine(
+            source,
+            ProcessEngine(source, settings.workers or None),
+            settings.inline_extra_candidates,
+            settings.inline_max_ms,
+        )
     return ProcessEngine(source, settings.workers or None)
 
 
@@ -361,6 +378,8 @@ async def serve(
 
 def _write_lag(settings: RpcSettings, lag: LagMonitor, engine: Engine, registry: Registry) -> None:
     report = lag.report() | {"engine": type(engine).__name__, "swaps": registry.swaps}
+    if isinstance(engine, InlineEngine):
+        report |= engine.counters()
     tmp = settings.lag_report.with_suffix(".tmp")
     tmp.write_text(json.dumps(report, indent=2))
     tmp.replace(settings.lag_report)

@@ -14,13 +14,21 @@ class RpcSettings(BaseSettings):
 
     host: str = "127.0.0.1"
     port: int = Field(50051, description="0: any free port (the chosen one is printed)")
-    engine: Literal["process", "thread"] = Field(
-        "process", description="where the solver runs: worker processes, or a thread of the server process"
+    engine: Literal["process", "thread", "inline"] = Field(
+        "process",
+        description="where the solver runs: worker processes, a thread of the server process, or the event "
+        "loop for small frames with worker processes for the rest",
     )
     workers: int = Field(0, ge=0, description="solver worker processes; 0: one per core less one, at least 1")
     store_url: str | None = Field(None, description="model store URL; None: the store's own settings")
     models_dir: Path | None = Field(
         None, description="serve a folder of model files (MOTION/VERSION.model, MOTION/production) instead"
+    )
+    inline_extra_candidates: int = Field(
+        2, ge=0, description="engine=inline: clouds of up to markers + this many candidates run on the loop"
+    )
+    inline_max_ms: float = Field(
+        0.5, gt=0, description="engine=inline: a frame slower than this moves its cloud size off the loop"
     )
     calibrations_dir: Path | None = Field(None, description="folder of camera calibrations for LabelFrame2D")
     poll_interval: float = Field(1.0, gt=0, description="seconds between two reads of the production aliases")
