@@ -63,6 +63,7 @@ def capturability(model: LabellingModel, frames: np.ndarray | Sequence, *,
                                                               _solver_markers(model, best)],
                 "coverage": 0.0 if best < 0 or not present[j] else float(assigned[best, j] / present[j]),
                 "assigned": 0 if best < 0 else int(assigned[best, j]),
+                "most_answers": int(assigned[:, j].max()),  # by any solver, counted or not
                 "present": int(present[j]),
                 "labeller_precision": mine[j]["precision"], "labeller_recall": mine[j]["recall"],
             })

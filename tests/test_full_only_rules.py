@@ -53,3 +53,23 @@ def test_label_applies_the_models_rules_like_the_batch(small_model) -> None:
         one = strict.label(cl.frame(f))
         assert np.array_equal(one.assignment, a[f]) and np.allclose(one.confidence, c[f])
     assert (a[:, rates < np.median(rates)] == -1).all()
+
+
+def test_eval_grid_rows_include_complete_frames_for_a_full_solver_model(small_model_path, tmp_path) -> None:
+    import json
+
+    from click.testing import CliRunner
+
+    from mocaplabel.cli import main
+
+    js = tmp_path / "r.json"
+    res = CliRunner().invoke(main, ["eval", "--model", str(small_model_path),
+                                    str(data_path("gait-walknorm", HELD_OUT_TRIALS[1])), "--frames", "100",
+                                    "--step", "4", "--occlusions", "0", "--grid", "--grid-occlusions", "0,1",
+                                    "--json", str(js)])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(js.read_text())
+    cells = {(c["occlusions"], c["target"]): c for c in rep["grid"]}
+    assert {k for k, _ in cells} == {0, 1}
+    # complete frames: labelled without a target, nothing at a target no measured hit rate reaches
+    assert rep["rates"]["recall"] > 0.8 and cells[(0, 0.99999)]["recall"] == 0.0

@@ -11,7 +11,7 @@ from ..errors import MocapError
 from . import main
 
 
-def _occlusions(text: str) -> tuple[int, ...]:
+def occlusion_counts(text: str) -> tuple[int, ...]:
     try:
         lo, _, hi = text.partition("..")
         out = tuple(range(int(lo), int(hi) + 1)) if hi else tuple(int(x) for x in text.split(","))
@@ -45,7 +45,7 @@ def capturability_cmd(model_path: str, files: tuple[str, ...], json_path: str | 
     from ..capturability import capturability, table
     from ..io import read_trial
 
-    counts = _occlusions(occlusions)
+    counts = occlusion_counts(occlusions)
     for f in (model_path, *files):
         if not Path(f).is_file():
             raise MocapError(f"no such file: {f}")
@@ -87,6 +87,7 @@ def plot(report: dict, path: str) -> None:
         ax1.plot(occ, [float("nan") if r is None else 100 * r for r in rates], **style)
         ax2.plot(occ, [100 * c for c in cover], **style)
     ax1.axhline(100 * report["target"], color="grey", ls="--", lw=0.8)
+    ax1.set_ylim(0, 101)
     ax1.set_ylabel("best hit rate of one solver (%)")
     ax2.set_ylabel("frames that solver answers (% of present)")
     for ax in (ax1, ax2):

@@ -26,19 +26,24 @@ from . import main
 @click.option("--min-confidence", type=float, help="Rule: assign only with this confidence.")
 @click.option("--full-check/--no-full-check", default=None, help="Rule: full-solver check of the result.")
 @click.option("--grid", is_flag=True, help="Add the target x occlusions 1..5 grid (Tables 5.4, 5.5).")
+@click.option("--grid-occlusions", default="1..5", show_default=True,
+              help="Occlusion counts of the grid rows: a range or a list (0 shows what the targets cost a "
+              "model that only labels complete frames).")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="FA vs FO PNG (implies --grid).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the full report as JSON.")
 def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghosts: int,
                  near_fraction: float, n_frames: int, step: int, seed: int, min_hit_rate: float | None,
-                 min_confidence: float | None, full_check: bool | None, grid: bool, plot_path: str | None,
-                 json_path: str | None) -> None:
+                 min_confidence: float | None, full_check: bool | None, grid: bool, grid_occlusions: str,
+                 plot_path: str | None, json_path: str | None) -> None:
     """Measure FA/FO of a model on labelled C3D/TRC FILES: shuffle, hide, add ghosts, label, compare."""
     import dataclasses
 
     from .. import model_io
     from ..evaluation import evaluate, grid_tables, marker_table, plot_fa_fo
     from ..io import read_trial
+    from .capturability import occlusion_counts
 
+    rows = occlusion_counts(grid_occlusions)
     for f in files:
         if not Path(f).is_file():
             raise MocapError(f"no such file: {f}")
@@ -51,7 +56,7 @@ def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghost
         model.marker_model.extract(t)  # fail early, naming the file, when a marker cannot be found
     report = evaluate(model, trials, occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
                       n_frames=n_frames or None, seed=seed, step=step, rules=rules,
-                      grid=grid or bool(plot_path))
+                      grid=grid or bool(plot_path), grid_occlusions=rows)
     r = report["rates"]
     click.echo(f"{report['frames']} clouds, {occlusions} occlusions + {ghosts} ghosts per frame, "
                f"rules {report['rules']}")

@@ -1,0 +1,182 @@
+"""`mocaplabel label --temporal` vs per-frame labelling vs the tracker baseline, held-out walkNorm subjects.
+
+Each held-out trial becomes an anonymous capture, labelled through ``mocaplabel.pipeline.label_trial``:
+
+- the 15 Helen Hayes markers as channels in a shuffled order, hidden per the occlusion protocol
+  (a hidden sample is a gap in its channel);
+- ``--ghosts`` ghost channels, each holding one ghost for a run of 5-30 frames: half follow a real marker at
+  a fixed 40-200 mm offset (a persistent wrong 2D match), half sit still in the body's box (a reflection);
+- "trajectories": channels kept as they are (the auto mode finds channel continuity); "re-shuffled": the
+  present points of every frame packed into channels in a random order (nearest-neighbour tracklets).
+
+Occlusion protocols: ``iid`` hides ``--occlusions`` random markers in every frame (the chapter-5 protocol;
+with it every frame misses markers); ``bursts`` hides each marker in runs (start probability per frame
+``--burst-start``, mean length ``--burst-length`` frames), as a marker behind a limb is hidden for a while.
+FA = wrong / assigned, FO = present-but-unassigned / unassigned (thesis), missed = present-but-unassigned
+/ present. Baseline: ``benchmarks/baseline_tracker.py`` seeded with the truth at frame 0 (20 mm gate,
+and widened while missing).
+
+    python benchmarks/bench_temporal.py --model mocaplabel/data/gait-default.model --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("MOCAPLABEL_DATA", ROOT.parent / "shared" / "data")) / "gait-walknorm"
+HELD_OUT = ("NP1001", "NP1005", "NP1006", "NP1009", "NP1010", "NP1013")  # the shipped model's test subjects
+
+
+def hidden_mask(t_count: int, n: int, rng: np.random.Generator, protocol: str, k: int, start: float,
+                length: float) -> np.ndarray:
+    """(T, n) True where a marker is hidden."""
+    if protocol == "iid":
+        hide = np.zeros((t_count, n), dtype=bool)
+        for t in range(t_count):
+            hide[t, rng.choice(n, size=min(k, n), replace=False)] = True
+        return hide
+    hide = np.zeros((t_count, n), dtype=bool)
+    for j in range(n):
+        t = 0
+        while t < t_count:
+            if rng.random() < start:
+                run = int(rng.geometric(1.0 / length))
+                hide[t : t + run, j] = True
+                t += run
+            t += 1
+    return hide
+
+
+def ghost_channels(markers: np.ndarray, g: int, rng: np.random.Generator) -> np.ndarray:
+    """(T, g, 3) ghost channels: runs of 5-30 frames, half following a marker at an offset, half static."""
+    t_count = len(markers)
+    out = np.full((t_count, g, 3), np.nan)
+    lo, hi = np.nanmin(markers, axis=(0, 1)) - 100.0, np.nanmax(markers, axis=(0, 1)) + 100.0
+    for c in range(g):
+        t = 0
+        while t < t_count:
+            run = int(rng.integers(5, 31))
+            seg = slice(t, min(t + run, t_count))
+            if rng.random() < 0.5:
+                d = rng.normal(size=3)
+                d *= rng.uniform(40.0, 200.0) / np.linalg.norm(d)
+                out[seg, c] = markers[seg, rng.integers(markers.shape[1])] + d
+            else:
+                out[seg, c] = rng.uniform(lo, hi)
+            t += run
+    return out
+
+
+def capture(markers: np.ndarray, hide: np.ndarray, ghosts: np.ndarray, rng: np.random.Generator,
+            reshuffle: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(points (T, C, 3), truth (T, n) channel of each marker or -1)."""
+    t_count, n, _ = markers.shape
+    pts = markers.copy()
+    pts[hide] = np.nan
+    perm = rng.permutation(n)
+    chans = np.concatenate([pts[:, perm], ghosts], axis=1)
+    truth = np.where(np.isfinite(pts).all(axis=2), np.argsort(perm)[None, :], -1)
+    if not reshuffle:
+        return chans, truth
+    out = np.full_like(chans, np.nan)
+    new_truth = np.full_like(truth, -1)
+    for t in range(t_count):
+        here = np.flatnonzero(np.isfinite(chans[t]).all(axis=1))
+        order = rng.permutation(len(here))
+        out[t, : len(here)] = chans[t, here[order]]
+        slot = np.full(chans.shape[1], -1)
+        slot[here[order]] = np.arange(len(here))
+        on = truth[t] >= 0
+        new_truth[t, on] = slot[truth[t, on]]
+    return out, new_truth
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", type=Path, default=ROOT / "mocaplabel" / "data" / "gait-default.model")
+    ap.add_argument("--protocols", default="iid,bursts")
+    ap.add_argument("--occlusions", type=int, default=4, help="iid: markers hidden per frame")
+    ap.add_argument("--burst-start", type=float, default=0.004, help="bursts: start probability per frame")
+    ap.add_argument("--burst-length", type=float, default=15.0, help="bursts: mean run length, frames")
+    ap.add_argument("--ghosts", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from baseline_tracker import track
+
+    from mocaplabel import model_io
+    from mocaplabel.evaluation import score
+    from mocaplabel.io import read_trial
+    from mocaplabel.pipeline import consolidate_trial, label_trial
+    from mocaplabel.trial import Trial
+
+    model = model_io.load(args.model)
+    files = sorted(p for p in DATA.glob("*.c3d") if any(s in p.name for s in HELD_OUT))
+    report: dict = {"model": str(args.model), "files": [p.name for p in files], "ghosts": args.ghosts,
+                    "seed": args.seed, "protocols": {}}
+    for protocol in args.protocols.split(","):
+        rng = np.random.default_rng([args.seed, len(protocol)])
+        acc: dict[str, list] = {}
+        truths: dict[str, list] = {"trajectories": [], "re-shuffled": []}
+        hidden_share, started = [], time.perf_counter()
+        for path in files:
+            src = read_trial(path)
+            markers, vertical = model.marker_model.extract(src)  # model order, up-positive file axes
+            hide = hidden_mask(len(markers), model.marker_model.n, rng, protocol, args.occlusions,
+                               args.burst_start, args.burst_length)
+            hidden_share.append(hide.mean())
+            ghosts = ghost_channels(markers, args.ghosts, rng)
+            for kind in ("trajectories", "re-shuffled"):
+                pts, truth = capture(markers, hide, ghosts, rng, kind == "re-shuffled")
+                trial = Trial(tuple(f"*{k}" for k in range(pts.shape[1])), pts, src.rate, "mm", vertical)
+                per = label_trial(trial, model)
+                cons = consolidate_trial(trial, per)
+                acc.setdefault(f"{kind}: per frame", []).append(per.assignment)
+                acc.setdefault(f"{kind}: --temporal ({cons.tracklets})", []).append(cons.assignment)
+                truths[kind].append(truth)
+                if kind == "re-shuffled":  # the tracker sees what a user's tracker would: a cloud per frame
+                    clouds = [pts[t][np.isfinite(pts[t]).all(axis=1)] for t in range(len(pts))]
+                    offsets = np.concatenate([[0], np.cumsum([len(c) for c in clouds])])
+                    flat = np.concatenate(clouds)
+                    start = markers[0]
+                    for gate_name, widen in (("tracker, 20 mm gate", False), ("tracker, widened", True)):
+                        if not np.isfinite(start).all():
+                            continue
+                        acc.setdefault(gate_name, []).append(track(flat, offsets, start, 20.0, widen))
+                        truths.setdefault(gate_name, []).append(truth)
+        rows = {}
+        for name, parts in acc.items():
+            truth_key = name if name.startswith("tracker") else name.split(":")[0]
+            rates = score(np.concatenate(parts), np.concatenate(truths[truth_key]))["rates"]
+            rows[name] = {k: round(v, 6) for k, v in rates.items()}
+        report["protocols"][protocol] = {
+            "frames": int(sum(len(t) for t in truths["trajectories"])),
+            "hidden_share": round(float(np.mean(hidden_share)), 4),
+            "seconds": round(time.perf_counter() - started, 1),
+            "rows": rows,
+        }
+        print(f"\n{protocol}: {report['protocols'][protocol]['frames']} frames, "
+              f"{100 * report['protocols'][protocol]['hidden_share']:.1f}% of marker samples hidden")
+        print("| run | FA | FO | missed | F1 |\n|---|---|---|---|---|")
+        for name, r in rows.items():
+            print(f"| {name} | {100 * r['fa']:.3f} % | {100 * r['fo']:.2f} % | {100 * r['missed']:.2f} % | "
+                  f"{r['f1']:.3f} |")
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
