@@ -39,12 +39,16 @@ def _labels(c: dict) -> list[str]:
 
 def test_public_surface() -> None:
     assert set(mio.__all__) == {
+        "kind_of",
         "read_trial",
         "read_c3d",
         "read_trc",
         "write_labelled_c3d",
         "shutdown_parsers",
     }
+    assert mio.kind_of(b"\x02\x50" + bytes(510)) == "c3d"
+    assert mio.kind_of(b"\xef\xbb\xbfPathFileType\t4") == "trc"
+    assert mio.kind_of(b"\x00\x50") is None  # no parameter block before the header: not a C3D
 
 
 def test_walknorm_trial_matches_a_direct_ezc3d_read() -> None:

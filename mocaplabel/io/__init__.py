@@ -6,7 +6,8 @@ in mm, NaN gaps, no model outputs and a known vertical axis, whatever vendor wro
 
 from ._c3d import read_c3d, write_labelled_c3d
 from ._read import read_trial
+from ._sniff import kind_of
 from ._trc import read_trc
 from ._worker import shutdown as shutdown_parsers
 
-__all__ = ["read_c3d", "read_trc", "read_trial", "shutdown_parsers", "write_labelled_c3d"]
+__all__ = ["kind_of", "read_c3d", "read_trc", "read_trial", "shutdown_parsers", "write_labelled_c3d"]

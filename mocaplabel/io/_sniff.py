@@ -17,6 +17,15 @@ def one_line(path: Path | str, what: str) -> str:
     return f"{path}: {' '.join(str(what).split())}"
 
 
+def kind_of(head: bytes) -> Literal["c3d", "trc"] | None:
+    """'c3d', 'trc' or None from a file's first bytes (the one rule every entry point uses)."""
+    if len(head) >= 2 and head[1] == C3D_MAGIC and head[0] >= 1:
+        return "c3d"
+    if head.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(TRC_TAG):
+        return "trc"
+    return None
+
+
 def sniff(path: Path) -> Literal["c3d", "trc"]:
     """'c3d' or 'trc' from the first bytes of ``path``; TrialFormatError for anything else."""
     try:
@@ -30,10 +39,9 @@ def sniff(path: Path) -> Literal["c3d", "trc"]:
         raise TrialFormatError(one_line(path, f"cannot be opened: {exc.strerror or exc}")) from None
     if not head:
         raise TrialFormatError(one_line(path, "is empty"))
-    if len(head) >= 2 and head[1] == C3D_MAGIC:
-        return "c3d"
-    if head.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(TRC_TAG):
-        return "trc"
+    kind = kind_of(head)
+    if kind is not None:
+        return kind
     raise TrialFormatError(
         one_line(path, "is neither a C3D file (byte 2 is not 0x50) nor a TRC file (no 'PathFileType' header)")
     )

@@ -99,19 +99,6 @@ class Label2DResponse(BaseModel):
     frames: list[Label2DFrameResult]
 
 
-class Correction(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    frame: int = Field(ge=0)
-    marker: str = Field(min_length=1, max_length=64)
-    candidate: int = Field(ge=-1, description="candidate index in that frame; -1: the marker is not there")
-
-
-class VerifyRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    corrections: list[Correction] = Field(default_factory=list, max_length=100_000)
-    note: str | None = Field(None, max_length=2000)
-
-
 class ModelVersionOut(BaseModel):
     motion: str
     version: str

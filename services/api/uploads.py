@@ -17,10 +17,10 @@ from pathlib import Path
 from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.requests import Request
 
+from mocaplabel.io import kind_of
+
 from .problems import ApiProblem
 
-C3D_MAGIC = 0x50
-TRC_MAGIC = b"PathFileType"
 _SNIFF = 1024  # enough for the C3D header block and the first parameter block header
 _MAX_FIELD = 256  # bytes of any text field (motion, model_version)
 
@@ -46,12 +46,8 @@ class _Part:
 
 
 def sniff_kind(head: bytes) -> str | None:
-    """'c3d', 'trc' or None from a file's first bytes."""
-    if head.lstrip(b"\xef\xbb\xbf").startswith(TRC_MAGIC):
-        return "trc"
-    if len(head) >= 2 and head[1] == C3D_MAGIC and head[0] >= 1:
-        return "c3d"
-    return None
+    """'c3d', 'trc' or None from a file's first bytes: the core's rule, so the API and the readers agree."""
+    return kind_of(head)
 
 
 def c3d_header_counts(head: bytes) -> tuple[int, int] | None:
