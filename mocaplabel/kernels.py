@@ -276,27 +276,41 @@ def pair_compat(cloud: np.ndarray, kinds: np.ndarray, idx: np.ndarray, lo: np.nd
     return compat
 
 
+@njit(cache=True, inline="always")
+def _popcount(x: np.uint64) -> int:
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return int((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
+
+
 @njit(cache=True)
 def _forward(dom: np.ndarray, level: int, order: np.ndarray, mk: int, c: int, compat: np.ndarray,
              used: np.ndarray) -> int:
     """Fill dom[level + 1] for the markers after ``level`` (narrowed by mk = c; c < 0: mk hidden) and
-    return how many of them still have a free candidate."""
+    return how many more markers can still be assigned at most: min(markers with a free candidate left,
+    free candidates that some later marker may still take). A ghost no marker can take stops counting."""
     n = order.shape[0]
     words = used.shape[0]
     feasible = 0
-    for k in range(level + 1, n):
-        y = order[k]
-        free = False
-        for w in range(words):
+    reach = 0
+    for w in range(words):
+        union = np.uint64(0)
+        for k in range(level + 1, n):
+            y = order[k]
             d = dom[level, y, w]
             if c >= 0:
                 d &= compat[mk, y, c, w]
             dom[level + 1, y, w] = d
-            if d & ~used[w]:
-                free = True
-        if free:
-            feasible += 1
-    return feasible
+            union |= d & ~used[w]
+        reach += _popcount(union)
+    for k in range(level + 1, n):
+        y = order[k]
+        for w in range(words):
+            if dom[level + 1, y, w] & ~used[w]:
+                feasible += 1
+                break
+    return min(feasible, reach)
 
 
 @njit(cache=True)
@@ -356,13 +370,16 @@ def _search_hidden(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, ki
                 nodes += 1
                 ok = True
                 for j in range(lvl_ptr[level], lvl_ptr[level + 1]):
+                    kd = kinds[j]
+                    if kd == 2 or kd == 4 or kd == 7 or kd == 17:
+                        continue  # two-marker classifiers already narrowed dom (pair_compat)
                     a0 = assign[idx[j, 0]]
                     a1 = assign[idx[j, 1]]
                     a2 = assign[idx[j, 2]]
                     a3 = assign[idx[j, 3]]
                     if a0 < 0 or a1 < 0 or a2 < 0 or a3 < 0:
                         continue  # reads a hidden marker: not evaluated
-                    v = feature_value(kinds[j], cloud, a0, a1, a2, a3)
+                    v = feature_value(kd, cloud, a0, a1, a2, a3)
                     if not (v > lo[j] and v < hi[j]):
                         ok = False
                         break
@@ -370,7 +387,7 @@ def _search_hidden(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, ki
                     used[w] |= b
                     n_on += 1
                     feasible = _forward(dom, level, order, mk, c, compat, used)
-                    if n_on + min(feasible, m - n_on) >= need:
+                    if n_on + feasible >= need:
                         ptr[level] = c + 1
                         advanced = True
                         break
@@ -382,7 +399,7 @@ def _search_hidden(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, ki
             nodes += 1
             ptr[level] = m + 1  # hidden: the last option at this level
             feasible = _forward(dom, level, order, mk, -1, compat, used)
-            advanced = n_on + min(feasible, m - n_on) >= need
+            advanced = n_on + feasible >= need
         if not advanced:
             ptr[level] = 0
             level -= 1
@@ -431,8 +448,9 @@ def search_occluded(
     labelling is the maximal one, and every labelling there is kept (up to ``max_solutions``; beyond:
     TRUNCATED_SOLUTIONS). Within a count, real candidates are tried before "hidden", each marker's
     candidates are narrowed by the two-marker classifiers to markers already assigned
-    (:func:`pair_compat`), and a branch is cut when assigned + later markers with a free candidate left
-    cannot reach the count. ``support`` (max_solutions, n): per marker, the weak classifiers evaluated
+    (:func:`pair_compat`; those classifiers are then not evaluated again), and a branch is cut when the
+    assigned markers plus what is still assignable (later markers with a free candidate left, free
+    candidates some later marker may take) cannot reach the count. ``support`` (max_solutions, n): per marker, the weak classifiers evaluated
     that read it (0 when hidden), i.e. how firmly the labelling pins it down.
 
     Returns (n_solutions, assigned markers per solution (-1: none within max_hidden), nodes, status).
