@@ -186,7 +186,7 @@ def evaluate_temporal(model: LabellingModel, sequences: Sequence[np.ndarray], *,
         a, _ = model.label_batch(cl.points, cl.offsets, rules)
         ids = tracklets_from_clouds([cl.frame(f) for f in range(cl.n_frames)], gate=gate)
         per.append(a)
-        cons.append(consolidate(ids, a))
+        cons.append(consolidate(ids, a, ghost_votes=True))
         truth.append(cl.truth)
     t = np.concatenate(truth)
     return {"frames": len(t), "occlusions": occlusions, "ghosts": ghosts, "gate": gate,

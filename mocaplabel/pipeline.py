@@ -84,7 +84,8 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
                       gate: float | None = None) -> TrialLabels:
     """Temporal consolidation (thesis §6.2) of per-frame ``labels``: a marker left unlabelled in a frame
     takes its tracklet's label when the tracklet's nearest labelled frames on both sides agree (a
-    disagreeing tracklet is split, never forced; a frame's own labels are never changed).
+    disagreeing tracklet is split, never forced; a frame's own labels are never changed). A point left
+    out of a frame whose every marker was labelled votes "ghost" (:func:`mocaplabel.temporal.consolidate`).
 
     tracklets: "channels" (the input's channels are anonymous trajectories: runs between gaps, broken at
     jumps longer than 3 x gate), "nearest" (mutual nearest neighbours between consecutive frames within
@@ -114,7 +115,7 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
         chans = [np.flatnonzero(present[t]) for t in range(trial.n_frames)]
         for t, tid in enumerate(tracklets_from_clouds([pts[t, c] for t, c in enumerate(chans)], gate=gate)):
             ids[t, chans[t]] = tid
-    out = consolidate(list(ids), labels.assignment)
+    out = consolidate(list(ids), labels.assignment, ghost_votes=True)
     filled = (out >= 0) & (labels.assignment < 0)
     confidence = labels.confidence.copy()
     if filled.any():

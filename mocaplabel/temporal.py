@@ -7,8 +7,9 @@ consecutive frames within a gate (:func:`tracklets_from_clouds`), for clouds re-
 
 A mistake must not propagate: a frame is filled only when the nearest labelled frames of its tracklet on
 both sides carry the same marker (at a tracklet's end, when the whole tracklet agrees), so a tracklet whose
-votes disagree is split at the change, never forced; and a fill never takes a marker already given to
-another candidate in that frame.
+votes disagree is split at the change, never forced; a fill never takes a marker already given to
+another candidate in that frame; and (``ghost_votes``) a candidate left out of a fully labelled frame
+counts as a vote against being any marker.
 """
 
 from __future__ import annotations
@@ -84,30 +85,38 @@ def tracklets_from_clouds(clouds: Sequence[np.ndarray], gate: float = 20.0) -> l
     return out
 
 
-def consolidate(track_ids: Sequence[np.ndarray], assignment: np.ndarray) -> np.ndarray:
+NOT_A_MARKER = -2  # a candidate left out of a frame whose every marker was assigned: a vote for "ghost"
+
+
+def consolidate(track_ids: Sequence[np.ndarray], assignment: np.ndarray, ghost_votes: bool = False,
+                ) -> np.ndarray:
     """(T, n) assignment (candidate per marker, -1 = none) with gaps filled by tracklet votes.
 
     ``track_ids[t]`` is the tracklet id of each candidate of frame t (as the assignment indexes them).
+    With ``ghost_votes``, a candidate left unassigned in a frame where every marker was assigned votes
+    "not a marker": a ghost that follows a marker (a persistent wrong match) and was mistaken for it in
+    the frames where that marker was hidden then disagrees with itself and is split instead of filled.
     """
     t_count = assignment.shape[0]
     out = assignment.copy()
     # per tracklet: its (frame, candidate) cells in time order and the marker each was given
     cells: dict[int, list[tuple[int, int, int]]] = {}
     for t in range(t_count):
-        marker_of = np.full(len(track_ids[t]), -1, dtype=np.int64)
         on = assignment[t] >= 0
+        fill = NOT_A_MARKER if ghost_votes and on.all() else -1
+        marker_of = np.full(len(track_ids[t]), fill, dtype=np.int64)
         marker_of[assignment[t, on]] = np.flatnonzero(on)
         for c, tid in enumerate(track_ids[t]):
             if tid >= 0:
                 cells.setdefault(int(tid), []).append((t, c, int(marker_of[c])))
     for seq in cells.values():
         labels = np.array([mk for _, _, mk in seq])
-        known = np.flatnonzero(labels >= 0)
+        known = np.flatnonzero(labels != -1)
         if not len(known) or len(known) == len(seq):
             continue
         whole = np.unique(labels[known])
         for k, (t, c, mk) in enumerate(seq):
-            if mk >= 0:
+            if mk != -1:
                 continue
             before = known[known < k]
             after = known[known > k]
@@ -119,6 +128,6 @@ def consolidate(track_ids: Sequence[np.ndarray], assignment: np.ndarray) -> np.n
                 vote = whole[0]
             else:
                 continue
-            if out[t, vote] < 0 and c not in out[t]:
+            if vote >= 0 and out[t, vote] < 0 and c not in out[t]:
                 out[t, vote] = c
     return out

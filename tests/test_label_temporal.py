@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from conftest import HELD_OUT_TRIALS, data_path
 
 from mocaplabel.cli import main
-from mocaplabel.pipeline import consolidate_trial, label_trial
+from mocaplabel.pipeline import TrialLabels, consolidate_trial, label_trial
 from mocaplabel.trial import Trial
 
 MARKERS = (
@@ -101,3 +101,28 @@ def test_tracklet_mode_is_detected_from_the_channels(small_model) -> None:
     assert labels.tracklets == "channels"
     out = label_trial(reshuffled, small_model, temporal=True)
     assert out.tracklets == "nearest" and out.temporal is not None
+
+
+def test_a_ghost_mistaken_for_a_hidden_marker_is_not_spread_along_its_tracklet() -> None:
+    """A near ghost that follows LHEE (a persistent wrong match) is taken for LHEE in the two frames where
+    LHEE is hidden; the frames that labelled every marker and left the ghost out vote against it."""
+    trial, truth = _anonymous(200)
+    heel = MARKERS.index("LHEE")
+    c_heel = int(truth[truth[:, heel] >= 0][0, heel])
+    pts = trial.points.copy()
+    ghost = np.full((trial.n_frames, 1, 3), np.nan)
+    ghost[100:131, 0] = pts[100:131, c_heel] + [60.0, 0.0, 0.0]
+    pts[110:112, c_heel] = np.nan  # LHEE hidden in 110-111
+    with_ghost = Trial((*trial.labels, "*15"), np.concatenate([pts, ghost], axis=1), trial.rate, "mm",
+                       trial.vertical_axis, None, trial.meta)
+    truth = truth.copy()
+    truth[110:112, heel] = -1
+    a = truth.copy()
+    a[np.flatnonzero((truth < 0).any(axis=1))] = -1  # frames with a hidden marker: nothing labelled
+    a[110:112] = truth[110:112]
+    a[110:112, heel] = 15  # the mistake: the ghost is LHEE there
+    a[112:121] = -1  # and the frames after it labelled nothing
+    labels = TrialLabels(MARKERS, a, np.where(a >= 0, 0.99, 0.0))
+    out = consolidate_trial(with_ghost, labels, "channels")
+    assert not (out.assignment[np.r_[100:110, 112:131], heel] == 15).any()  # the ghost is not spread
+    assert (out.assignment[112:121, heel] == c_heel).all()  # LHEE's own channel is filled after its gap
