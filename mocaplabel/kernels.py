@@ -450,8 +450,8 @@ def search_occluded(
     candidates are narrowed by the two-marker classifiers to markers already assigned
     (:func:`pair_compat`; those classifiers are then not evaluated again), and a branch is cut when the
     assigned markers plus what is still assignable (later markers with a free candidate left, free
-    candidates some later marker may take) cannot reach the count. ``support`` (max_solutions, n): per marker, the weak classifiers evaluated
-    that read it (0 when hidden), i.e. how firmly the labelling pins it down.
+    candidates some later marker may take) cannot reach the count. ``support`` (max_solutions, n): per
+    marker, the weak classifiers evaluated that read it (0 when hidden): how firmly it is pinned down.
 
     Returns (n_solutions, assigned markers per solution (-1: none within max_hidden), nodes, status).
     """

@@ -101,13 +101,13 @@ class LabellingModel:
     def label(self, cloud: np.ndarray, vertical_axis: int = 2) -> FrameLabels:
         """Label one frame: ``cloud`` (m, 3) candidates in mm, ``vertical_axis`` the axis that is up."""
         pts = to_canonical(as_cloud(cloud), vertical_axis)
+        if self.rules is not None and self.rules.occlusion_search:
+            return label_occluded(self, pts, self.rules)
         full = self.solvers[0]
         res = full.solve(pts, max_nodes=self.node_budget)
         fast = self._full_answer(pts, res.solutions if res.status == 0 else res.solutions[:0], self.rules)
         if fast is not None:
             return fast
-        if self.rules is not None and self.rules.occlusion_search:
-            return label_occluded(self, pts, self.rules)
         proposals = np.full((len(self.solvers) - 1, self.marker_model.n), -1, dtype=np.int64)
         for k, solver in enumerate(self.solvers[1:]):
             res = solver.solve(pts, max_nodes=self.node_budget)
@@ -119,6 +119,8 @@ class LabellingModel:
                     ) -> tuple[np.ndarray, np.ndarray]:
         """Label many canonical clouds (frame f = points[offsets[f]:offsets[f+1]]) with one batched
         search per solver. Returns (assignment (F, n), confidence (F, n)); same answers as ``label``."""
+        if (rules or self.rules or LabellingRules()).occlusion_search:
+            return combine_occluded(self, points, offsets, None, rules or self.rules)
         proposals = self.proposals_batch(points, offsets)
         return self.combine_batch(points, offsets, proposals, rules)
 

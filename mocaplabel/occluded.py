@@ -278,21 +278,16 @@ def occluded_labels(solver: Solver, points: np.ndarray, offsets: np.ndarray, rul
     return assignment
 
 
-def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: np.ndarray,
+def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: np.ndarray | None,
                      rules) -> tuple[np.ndarray, np.ndarray]:
-    """``LabellingModel.combine_batch`` with ``rules.occlusion_search``: frames the full solver labels
-    completely keep that labelling; every other frame is labelled by the occlusion search. Confidence is
-    the full solver's measured per-marker hit rate (no occlusion-specific calibration yet)."""
-    assignment = proposals[:, 0].copy()
-    todo = np.flatnonzero(~(assignment >= 0).all(axis=1))
-    if len(todo):
-        lengths = offsets[todo + 1] - offsets[todo]
-        sub_off = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-        sub_pts = np.concatenate([points[offsets[f]:offsets[f + 1]] for f in todo])
-        assignment[todo] = occluded_labels(model.solvers[0], sub_pts, sub_off, rules)
+    """``LabellingModel.combine_batch`` with ``rules.occlusion_search``: every frame is labelled by the
+    occlusion search (``proposals`` are not used). Its first pass, with nothing hidden, is the full
+    solver's strict search, so complete frames get the full labelling; the full solver's own fast path
+    is bypassed because its wide fallback tier would let a ghost stand in for a hidden marker.
+    Confidence is the full solver's measured per-marker hit rate (no occlusion-specific calibration)."""
+    assignment = occluded_labels(model.solvers[0], points, np.asarray(offsets, dtype=np.int64), rules)
     rate = np.nan_to_num(np.asarray(model.hit_rates[0], dtype=float))
-    confidence = np.where(assignment >= 0, rate[None, :], 0.0)
-    return assignment, confidence
+    return assignment, np.where(assignment >= 0, rate[None, :], 0.0)
 
 
 def label_occluded(model, pts: np.ndarray, rules):
