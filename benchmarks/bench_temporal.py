@@ -22,6 +22,7 @@ and widened while missing).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -111,6 +112,10 @@ def main() -> None:
     ap.add_argument("--burst-length", type=float, default=15.0, help="bursts: mean run length, frames")
     ap.add_argument("--ghosts", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--held-out", default=",".join(HELD_OUT), help="subjects to label (the model's unseen)")
+    ap.add_argument("--rules", default="{}", help='rule changes (JSON): {"occlusion_search": true}')
+    ap.add_argument("--max-frames", type=int, default=0, help="first N frames of each trial (0 = all)")
+    ap.add_argument("--kinds", default="trajectories,re-shuffled")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
@@ -124,9 +129,13 @@ def main() -> None:
     from mocaplabel.trial import Trial
 
     model = model_io.load(args.model)
-    files = sorted(p for p in DATA.glob("*.c3d") if any(s in p.name for s in HELD_OUT))
-    report: dict = {"model": str(args.model), "files": [p.name for p in files], "ghosts": args.ghosts,
-                    "seed": args.seed, "protocols": {}}
+    model = dataclasses.replace(model, rules=dataclasses.replace(model.rules, **json.loads(args.rules)))
+    held = args.held_out.split(",")
+    files = sorted(p for p in DATA.glob("*.c3d") if any(s in p.name for s in held))
+    kinds = args.kinds.split(",")
+    report: dict = {"model": str(args.model), "rules": model.rules.to_dict(),
+                    "files": [p.name for p in files], "ghosts": args.ghosts, "seed": args.seed,
+                    "max_frames": args.max_frames, "protocols": {}}
     for protocol in args.protocols.split(","):
         rng = np.random.default_rng([args.seed, len(protocol)])
         acc: dict[str, list] = {}
@@ -135,19 +144,23 @@ def main() -> None:
         for path in files:
             src = read_trial(path)
             markers, vertical = model.marker_model.extract(src)  # model order, up-positive file axes
+            if args.max_frames:
+                markers = markers[: args.max_frames]
             hide = hidden_mask(len(markers), model.marker_model.n, rng, protocol, args.occlusions,
                                args.burst_start, args.burst_length)
             hidden_share.append(hide.mean())
             ghosts = ghost_channels(markers, args.ghosts, rng)
             for kind in ("trajectories", "re-shuffled"):
                 pts, truth = capture(markers, hide, ghosts, rng, kind == "re-shuffled")
+                if kind not in kinds:
+                    continue
                 trial = Trial(tuple(f"*{k}" for k in range(pts.shape[1])), pts, src.rate, "mm", vertical)
                 per = label_trial(trial, model)
                 cons = consolidate_trial(trial, per)
                 acc.setdefault(f"{kind}: per frame", []).append(per.assignment)
                 acc.setdefault(f"{kind}: --temporal ({cons.tracklets})", []).append(cons.assignment)
                 truths[kind].append(truth)
-                if kind == "re-shuffled":  # the tracker sees what a user's tracker would: a cloud per frame
+                if kind == kinds[-1]:  # the tracker sees what a user's tracker would: a cloud per frame
                     clouds = [pts[t][np.isfinite(pts[t]).all(axis=1)] for t in range(len(pts))]
                     offsets = np.concatenate([[0], np.cumsum([len(c) for c in clouds])])
                     flat = np.concatenate(clouds)
@@ -163,7 +176,7 @@ def main() -> None:
             rates = score(np.concatenate(parts), np.concatenate(truths[truth_key]))["rates"]
             rows[name] = {k: round(v, 6) for k, v in rates.items()}
         report["protocols"][protocol] = {
-            "frames": int(sum(len(t) for t in truths["trajectories"])),
+            "frames": int(sum(len(t) for t in truths[kinds[0]])),
             "hidden_share": round(float(np.mean(hidden_share)), 4),
             "seconds": round(time.perf_counter() - started, 1),
             "rows": rows,

@@ -126,7 +126,8 @@ def marker_table(report: dict) -> str:
 
 
 def grid_tables(report: dict) -> str:
-    """Tables 5.4 (FA) and 5.5 (FO): rows occlusions per frame, columns target hit rate."""
+    """Tables 5.4 (FA) and 5.5 (FO), and missed (FO is 100 % whenever nothing is truly hidden, so it says
+    nothing about complete frames): rows occlusions per frame, columns target hit rate."""
     cells = report.get("grid", [])
     if not cells:
         return ""
@@ -134,7 +135,8 @@ def grid_tables(report: dict) -> str:
     occ = sorted({c["occlusions"] for c in cells})
     by = {(c["occlusions"], c["target"]): c for c in cells}
     out = []
-    for key, title in (("fa", "False assignments rate"), ("fo", "False occlusions rate")):
+    for key, title in (("fa", "False assignments rate"), ("fo", "False occlusions rate"),
+                       ("missed", "Missed (present markers left unassigned / present)")):
         out.append(f"{title} (rows: occlusions per frame; columns: target hit rate)\n")
         out.append("| occlusions | " + " | ".join(_pct(t, 3) for t in targets) + " |")
         out.append("|---" * (len(targets) + 1) + "|")

@@ -73,3 +73,4 @@ def test_eval_grid_rows_include_complete_frames_for_a_full_solver_model(small_mo
     assert {k for k, _ in cells} == {0, 1}
     # complete frames: labelled without a target, nothing at a target no measured hit rate reaches
     assert rep["rates"]["recall"] > 0.8 and cells[(0, 0.99999)]["recall"] == 0.0
+    assert "Missed (present markers left unassigned / present)" in res.output
