@@ -1,7 +1,7 @@
 """Latency and throughput of the gRPC labeller on loopback, with real gait frames.
 
-    python benchmarks/bench_rpc.py                     # both engines, results as markdown on stdout
-    python benchmarks/bench_rpc.py --engines process --unary 5000 --frames 6000
+    python benchmarks/bench_rpc.py                     # every engine, results as markdown on stdout
+    python benchmarks/bench_rpc.py --engines inline --unary 5000 --frames 6000 --run-queue
 
 For each engine it starts ``mocaplabel rpc`` as a child process on a free port (``--target`` measures a
 server that is already running instead), then measures:
@@ -9,7 +9,11 @@ server that is already running instead), then measures:
 - unary ``LabelFrame`` latency p50/p99/p99.9, one request at a time from one client;
 - one ``StreamLabels`` stream, as fast as it goes: frames/s, and that every label equals the in-process
   labelling of the same frame by the same model (what ``mocaplabel label`` computes);
-- 4 concurrent streams: frames/s per stream and in total, and the server's event-loop lag meanwhile.
+- 4 concurrent streams: frames/s per stream and in total, and the server's event-loop lag meanwhile;
+- with ``--run-queue``, a second unary series that also reads how long the client thread, the server's
+  event-loop thread and the workers sat runnable waiting for a core during each call (what the tail of
+  a shared 2-core machine is made of); ``--pin`` puts the server on the last core and the client on the
+  first, a separate configuration, not the default one.
 
 Frames are a held-out walkNorm trial run through the thesis' test protocol: 4 markers hidden and 2 ghosts
 added per frame (``mocaplabel.corruption.corrupt``), shuffled.
@@ -19,12 +23,14 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import platform
 import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -116,6 +122,69 @@ def measure_unary(target: str, clouds: list[np.ndarray], axis: int, n: int, warm
             call(req)
             lat[i] = clock() - t0
     return lat * 1e3
+
+
+def _critical_threads(server_pid: int) -> list[Path]:
+    """schedstat files of the threads every unary call needs in turn: this client thread, the server's
+    event-loop thread and the main thread of each worker process (engine=process)."""
+    workers = Path(f"/proc/{server_pid}/task/{server_pid}/children").read_text().split()
+    return [
+        Path(f"/proc/{os.getpid()}/task/{threading.get_native_id()}/schedstat"),
+        Path(f"/proc/{server_pid}/task/{server_pid}/schedstat"),
+        *(Path(f"/proc/{w}/task/{w}/schedstat") for w in workers),
+    ]
+
+
+def _run_delay_ns(files: list[Path]) -> int:
+    total = 0
+    for f in files:
+        try:
+            total += int(f.read_text().split()[1])  # on-cpu ns, run-queue wait ns, timeslices
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+    return total
+
+
+def measure_unary_waits(
+    target: str, server_pid: int, clouds: list[np.ndarray], axis: int, n: int, warmup: int = 300
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unary latency and, per call, how long the threads that must run in turn for it sat runnable waiting
+    for a core (Linux schedstat ``run_delay``). A lower bound of the call's scheduling delay: grpc's own
+    I/O threads in both processes wait too and are left out, since they may wait at the same time.
+
+    The counters are read just before and just after each timed call, outside the timed part."""
+    with Labeller(target) as labeller:
+        labeller.wait_ready()
+        reqs = [
+            pb2.LabelFrameRequest(motion=MOTION, cloud=cloud_pb(clouds[i % len(clouds)], axis))
+            for i in range(n + warmup)
+        ]
+        call = labeller.stub.LabelFrame
+        for req in reqs[:warmup]:
+            call(req)
+        files = _critical_threads(server_pid)
+        lat, wait = np.empty(n), np.empty(n)
+        clock = time.perf_counter
+        for i, req in enumerate(reqs[warmup:]):
+            before = _run_delay_ns(files)
+            t0 = clock()
+            call(req)
+            lat[i] = clock() - t0
+            wait[i] = _run_delay_ns(files) - before
+    return lat * 1e3, wait / 1e6
+
+
+def wait_summary(lat: np.ndarray, wait: np.ndarray, budget_ms: float = 2.0) -> dict:
+    """How many calls missed ``budget_ms``, and how many of those only because a thread waited for a core."""
+    slow = lat > budget_ms
+    return {
+        "calls": int(lat.size),
+        "over_budget": int(slow.sum()),
+        # a slow call whose latency less its run-queue wait fits the budget was slow only for want of a core
+        "slow_for_want_of_a_core": int((lat[slow] - wait[slow] <= budget_ms).sum()),
+        "wait_ms": _pcts(wait),
+        "latency_less_wait_ms": _pcts(np.maximum(lat - wait, 0.0)),
+    }
 
 
 def measure_stream(target: str, clouds: list[np.ndarray], axis: int) -> tuple[float, list]:
@@ -229,12 +298,27 @@ def local_labels(model, clouds: list[np.ndarray], axis: int) -> np.ndarray:
 # -- driver ------------------------------------------------------------------------------------------------
 
 
+def pin(server_pid: int) -> None:
+    """Server (every thread, and its workers) on the last core, this client on the first (``--pin``)."""
+    last = {os.cpu_count() - 1}
+    workers = Path(f"/proc/{server_pid}/task/{server_pid}/children").read_text().split()
+    for pid in [server_pid, *map(int, workers)]:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
+                os.sched_setaffinity(int(tid), last)
+    for tid in os.listdir("/proc/self/task"):
+        with contextlib.suppress(ProcessLookupError):
+            os.sched_setaffinity(int(tid), {0})
+
+
 def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> dict:
     lag_file = Path(tempfile.mkdtemp(prefix="bench-rpc-")) / "lag.json"
     server_args = ["--models-dir", str(model_dir), "--engine", engine]
     if args.workers:
         server_args += ["--workers", str(args.workers)]
     with ServerProcess(server_args) as srv:  # no lag monitor here: its 1 ms wake-ups would cost latency
+        if args.pin:
+            pin(srv.proc.pid)
         cpu0 = server_cpu_s(srv.proc.pid)
         unary = measure_unary(srv.target, clouds, axis, args.unary)
         cpu1 = server_cpu_s(srv.proc.pid)
@@ -248,14 +332,20 @@ def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> di
             for r, e in zip(out, expected, strict=True)
         )
         in_order = all(r.frame_index == i for i, r in enumerate(out))
+        waits = None
+        if args.run_queue:
+            waits = wait_summary(*measure_unary_waits(srv.target, srv.proc.pid, clouds, axis, args.unary))
     with ServerProcess([*server_args, "--lag-report", str(lag_file)]) as srv:
+        if args.pin:
+            pin(srv.proc.pid)
         _lag_of_phase(srv, lag_file)  # discard the lag of start-up
         per_stream = measure_concurrent(srv.target, clouds[: args.frames // 2], axis, args.streams)
         lag_flat_out = _lag_of_phase(srv, lag_file)
         n_paced = int(args.paced_seconds * args.rate)
         paced = measure_paced(srv.target, clouds[:n_paced], axis, args.streams, args.rate)
         lag_paced = _lag_of_phase(srv, lag_file)
-    return {
+    counters = json.loads(lag_file.read_text())
+    result = {
         "engine": engine,
         "unary_ms": _pcts(unary),
         "unary_server_cpu_us": round(unary_cpu_us),
@@ -271,6 +361,12 @@ def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> di
         "lag_ms_paced": lag_paced,
         "load": os.getloadavg()[0],
     }
+    if waits is not None:
+        result["unary_run_queue"] = waits
+    if "inline_frames" in counters:  # engine=inline: where the frames of the streaming phases went
+        result["frames_on_loop"] = counters["inline_frames"]
+        result["frames_to_workers"] = counters["fallback_frames"]
+    return result
 
 
 def _median(values) -> float | int:
@@ -318,7 +414,15 @@ def main() -> None:
     )
     ap.add_argument("--occluded", type=int, default=4, help="markers hidden per frame")
     ap.add_argument("--ghosts", type=int, default=2, help="ghosts added per frame")
-    ap.add_argument("--engines", default="process,thread")
+    ap.add_argument("--engines", default="inline,process,thread")
+    ap.add_argument(
+        "--pin", action="store_true", help="server on the last core, client on the first (taskset-like)"
+    )
+    ap.add_argument(
+        "--run-queue",
+        action="store_true",
+        help="also measure, per unary call, the time client and server threads waited for a core",
+    )
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--unary", type=int, default=5000, help="unary calls measured")
     ap.add_argument("--frames", type=int, default=6000, help="frames sent over one stream")
@@ -329,6 +433,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None, help="also write every run as JSON to this file")
     args = ap.parse_args()
 
+    load_at_start = os.getloadavg()[0]
     model, model_path = load_model(args.model, args.data)
     trial = args.data / "gait-walknorm" / (args.trial or held_out_trial(model, args.data))
     clouds, axis = real_frames(trial, model, args.frames, args.occluded, args.ghosts)
@@ -358,6 +463,8 @@ def main() -> None:
         "solver_ms_in_process": round(solver_ms, 3),
         "markers_labelled": round(labelled, 3),
         "cpus": os.cpu_count(),
+        "pinned": args.pin,
+        "load_at_start": round(load_at_start, 2),
         "python": platform.python_version(),
         "grpc": grpc.__version__,
     }
@@ -379,6 +486,23 @@ def main() -> None:
     rows = [
         ("unary LabelFrame latency p50 / p99 / p99.9, ms", lambda r: trio(r["unary_ms"])),
         ("  server CPU per request (main + workers), µs", lambda r: str(r["unary_server_cpu_us"])),
+        (
+            "  run-queue wait of client, event-loop and worker threads per call p50 / p99 / p99.9, ms",
+            lambda r: trio(r["unary_run_queue"]["wait_ms"]) if "unary_run_queue" in r else "-",
+        ),
+        (
+            "  latency less that wait p50 / p99 / p99.9, ms",
+            lambda r: trio(r["unary_run_queue"]["latency_less_wait_ms"]) if "unary_run_queue" in r else "-",
+        ),
+        (
+            "  calls over 2 ms (of which under 2 ms less that wait)",
+            lambda r: (
+                f"{r['unary_run_queue']['over_budget']} / {r['unary_run_queue']['calls']} "
+                f"({r['unary_run_queue'].get('slow_for_want_of_a_core', 0)})"
+                if "unary_run_queue" in r
+                else "-"
+            ),
+        ),
         ("1 stream flat out, frames/s", lambda r: str(r["stream_fps"])),
         ("  server CPU per frame (main + workers), µs", lambda r: str(r["stream_server_cpu_us"])),
         (
@@ -403,6 +527,10 @@ def main() -> None:
         (
             "  event-loop lag meanwhile p50 / p99 / max, ms",
             lambda r: trio(r["lag_ms_paced"], "lag_ms_p50", "lag_ms_p99", "lag_ms_max"),
+        ),
+        (
+            "streaming phases: frames labelled on the event loop / by workers",
+            lambda r: f"{r['frames_on_loop']} / {r['frames_to_workers']}" if "frames_on_loop" in r else "-",
         ),
         ("1-min load average after each run (min-max)", lambda r: f"{r['load'][0]:.1f}-{r['load'][1]:.1f}"),
     ]

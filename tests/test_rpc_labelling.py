@@ -178,7 +178,7 @@ def test_inline_engine_hands_clouds_over_its_limit_to_the_workers(model_dir, fra
 
 
 def test_inline_engine_moves_a_slow_cloud_size_off_the_loop(model_dir, frames, expected, tmp_path):
-    """A frame over --inline-max-ms sends clouds of its size and larger to the worker from then on."""
+    """Three frames over --inline-max-ms send clouds of their size and larger to the worker from then on."""
     clouds, axis = frames
     report = tmp_path / "lag.json"
     args = ("--engine", "inline", "--inline-max-ms", "1e-6", "--workers", "1", "--lag-report", str(report))
@@ -190,7 +190,7 @@ def test_inline_engine_moves_a_slow_cloud_size_off_the_loop(model_dir, frames, e
             )
         assert "clouds of 13 or more candidates of this model now go to the ProcessEngine" in srv.log()
     counts = _lag_report(report)
-    assert counts["inline_frames"] == 1 and counts["fallback_frames"] == len(small) - 1
+    assert counts["inline_frames"] == 3 and counts["fallback_frames"] == len(small) - 3
 
 
 def test_stream_preserves_order_and_labels_identical_to_the_cli_pipeline(models, model_dir, frames, expected):

@@ -124,7 +124,8 @@ class ThreadEngine:
 @dataclass(eq=False)
 class _InlineModel:
     model: object
-    max_candidates: int  # larger clouds go to the fallback engine; lowered when a frame proves slow
+    max_candidates: int  # larger clouds go to the fallback engine; lowered when a size proves slow
+    slow: collections.Counter = field(default_factory=collections.Counter)  # cloud size -> slow frames
 
 
 class InlineEngine:
@@ -133,18 +134,25 @@ class InlineEngine:
     Why: the solver needs ~20 µs for a typical frame, while handing it to a thread or a worker costs the
     loop more than that (futures, wake-ups, a pipe) and, on a busy machine, a wait for a core per hop.
     The loop is trusted only with frames whose search is small: at most ``extra_candidates`` more
-    candidates than the model has markers. The node budget bounds the search of any cloud; should a frame
-    within the limit still take more than ``max_ms`` of CPU, clouds of its size and larger go to the
-    fallback from then on, so a slow case blocks the loop once, not for every frame.
+    candidates than the model has markers. The node budget bounds the search of any cloud; should
+    ``strikes`` frames of one size within the limit take more than ``max_ms`` of CPU each, clouds of that
+    size and larger go to the fallback from then on, so a slow case blocks the loop a few times, not for
+    every frame. One slow frame is not enough: a garbage collection landing in it does that now and then.
     """
 
     def __init__(
-        self, source: ModelSource, fallback: Engine, extra_candidates: int = 2, max_ms: float = 0.5
+        self,
+        source: ModelSource,
+        fallback: Engine,
+        extra_candidates: int = 2,
+        max_ms: float = 0.5,
+        strikes: int = 3,
     ) -> None:
         self._source = source
         self._fallback = fallback
         self._extra = extra_candidates
         self._max_s = max_ms / 1e3
+        self._strikes = strikes
         self._models: dict[int, _InlineModel] = {}
         self.inline_frames = 0
         self.fallback_frames = 0
@@ -181,15 +189,19 @@ class InlineEngine:
             fut.set_exception(exc)
         spent = time.thread_time() - t0
         if spent > self._max_s:
-            entry.max_candidates = m - 1
-            log.warning(
-                "a %d-candidate frame took %.2f ms of solver time on the event loop; clouds of %d or more "
-                "candidates of this model now go to the %s",
-                m,
-                spent * 1e3,
-                m,
-                type(self._fallback).__name__,
-            )
+            entry.slow[m] += 1
+            if entry.slow[m] >= self._strikes:
+                entry.max_candidates = m - 1
+                log.warning(
+                    "%d frames of %d candidates took over %.2f ms of solver time on the event loop (the "
+                    "last %.2f ms); clouds of %d or more candidates of this model now go to the %s",
+                    entry.slow[m],
+                    m,
+                    self._max_s * 1e3,
+                    spent * 1e3,
+                    m,
+                    type(self._fallback).__name__,
+                )
         return fut
 
     async def release(self, key: int) -> None:
