@@ -5,7 +5,9 @@
 Frames: every frame of the test subjects recorded in the model's lineage (never seen in training),
 15 shuffled points, with and without 2 ghosts. Reports wall-clock and CPU-time frames/s of one thread
 (CPU time is the steadier figure on a shared machine), and, for frames with several feasible
-labellings, how the ``decide_ratio`` of the most-typical rule trades exact labellings for wrong ones.
+labellings, how the ``decide_ratio`` of the most-typical rule trades exact labellings for wrong ones;
+and, with one marker hidden, how often the full solver lets a ghost stand in for it (strict tier alone
+and with the wide tier).
 """
 
 from __future__ import annotations
@@ -66,6 +68,18 @@ def main() -> None:
                                      "with_a_wrong_marker": wrong / clouds.n_frames}
         out[f"ghosts_{ghosts}"] = res
         print(json.dumps({f"ghosts_{ghosts}": res}), flush=True)
+    # what the wide tier costs when a marker is hidden: a full labelling then needs a ghost in its place
+    for ghosts in (1, 2):
+        clouds = corrupt(frames, np.random.default_rng(30 + ghosts), n_occluded=1, n_ghosts=ghosts)
+        res = {}
+        for tier, fallback in (("strict", False), ("with_wide_tier", True)):
+            sols, nsol, _, _ = solver.solve_many(clouds.points, clouds.offsets, fallback=fallback)
+            wrong = sum(bool(np.any((a >= 0) & (a != clouds.truth[f])))
+                        for f in np.flatnonzero(nsol > 0)
+                        for a in [solver.decide(clouds.frame(f), sols[f, : nsol[f]], model.decide_ratio)])
+            res[tier] = {"with_a_wrong_marker": wrong / clouds.n_frames}
+        out[f"one_hidden_{ghosts}_ghosts"] = res
+        print(json.dumps({f"one_hidden_{ghosts}_ghosts": res}), flush=True)
     path = ROOT / "artifacts" / "bench_speed.json"
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(out, indent=1))
