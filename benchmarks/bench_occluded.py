@@ -8,8 +8,8 @@ Stages (cached in ``artifacts/occluded/``; ``--fresh`` redoes them):
 1. full solver on the 12 training subjects (``TrainConfig.fast()``), as the ensemble bench;
 2. occlusion model: + two-marker classifiers over every pair + ``--rounds`` of occlusion mining on the
    training frames (``mocaplabel.occluded.make_occlusion_model``); also a pairs-only ablation;
-3. evaluation at ``--occlusions``/``--ghosts``: support and margin thresholds (the FA-vs-FO curve), the
-   occlusion sweep 1..5, frames/s on one core, search nodes.
+3. evaluation at ``--occlusions``/``--ghosts``: typicality ratio, margin and support thresholds (the
+   FA-vs-FO curve), the occlusion sweep 1..5, frames/s on one core, search nodes.
 
     python benchmarks/bench_occluded.py --frames 1000
 """
@@ -40,10 +40,12 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=6, help="occlusion-mining rounds")
     ap.add_argument("--mining-frames", type=int, default=600)
     ap.add_argument("--max-per-kind", type=int, default=1500, help="feature pool size for occlusion mining")
-    ap.add_argument("--margins", type=float, nargs="*", default=[0.0, 0.02, 0.05, 0.08, 0.1, 0.15])
-    ap.add_argument("--supports", type=int, nargs="*", default=[0, 40, 60, 70])
-    ap.add_argument("--sweep-margins", type=float, nargs="*", default=[0.0, 0.1],
-                    help="min_margin values for the occlusion sweep 1..5")
+    ap.add_argument("--variants", nargs="*",
+                    default=["0:0:0", "0:0:90", "0:0:110", "0:0.05:0", "0:0.1:0", "0.05:0:0", "0.1:0:0",
+                             "0.2:0:0", "0.1:0.02:0", "0.1:0.05:0", "0.1:0.08:0", "0.1:0.1:0", "0.1:0.15:0"],
+                    help="occlusion_ratio:min_margin:min_support triples at --occlusions")
+    ap.add_argument("--sweep", nargs="*", default=["0:0:0", "0.1:0:0", "0.1:0.08:0"],
+                    help="triples for the occlusion sweep 1..5")
     ap.add_argument("--fresh", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -112,28 +114,30 @@ def main() -> None:
     report["variants"]["full solver only (no occlusion search)"] = run(
         "full solver only", plain, LabellingRules(), k)
     report["variants"]["pairs only, no occlusion mining"] = run("pairs only", pairs_only, base, k)
-    for s in args.supports:
-        report["variants"][f"occlusion search, min_support {s}"] = run(
-            f"occlusion, min_support {s}", occ, dataclasses.replace(base, min_support=s), k)
-    for mg in args.margins:
-        report["variants"][f"occlusion search, min_margin {mg:g}"] = run(
-            f"occlusion, min_margin {mg:g}", occ, dataclasses.replace(base, min_margin=mg), k)
+    def rules_of(spec: str) -> LabellingRules:
+        ratio, margin, support = spec.split(":")
+        return dataclasses.replace(base, occlusion_ratio=float(ratio), min_margin=float(margin),
+                                   min_support=int(support))
 
+    def name_of(spec: str) -> str:
+        ratio, margin, support = spec.split(":")
+        return f"occlusion search, ratio {ratio}, min_margin {margin}, min_support {support}"
+
+    for spec in args.variants:
+        report["variants"][name_of(spec)] = run(name_of(spec), occ, rules_of(spec), k)
     sweep = []
-    for mg in args.sweep_margins:
+    for spec in args.sweep:
         for kk in (1, 2, 3, 4, 5):
-            sweep.append({"min_margin": mg, **run(f"sweep, min_margin {mg:g}", occ,
-                                                  dataclasses.replace(base, min_margin=mg), kk)})
+            sweep.append({"spec": spec, **run(name_of(spec), occ, rules_of(spec), kk)})
     report["sweep"] = sweep
 
     # throughput and nodes: labelling only (clouds prepared beforehand), one core
     cl = make_clouds(test_frames, occlusions=k, ghosts=args.ghosts, n_frames=2000, seed=9)
     speed = {}
-    for mg in (0.0, 0.1):
-        rules = dataclasses.replace(base, min_margin=mg)
+    for spec in args.sweep:
         t = time.perf_counter()
-        occ.label_batch(cl.points, cl.offsets, rules)
-        speed[f"label_batch, min_margin {mg:g}"] = round(cl.n_frames / (time.perf_counter() - t))
+        occ.label_batch(cl.points, cl.offsets, rules_of(spec))
+        speed[f"label_batch, {name_of(spec)}"] = round(cl.n_frames / (time.perf_counter() - t))
     occ.rules = base
     t = time.perf_counter()
     for f in range(300):

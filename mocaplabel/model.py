@@ -49,7 +49,8 @@ class LabellingRules:
     to the occlusion-tolerant full-solver search (:mod:`mocaplabel.occluded`): at most ``max_hidden``
     hidden markers, every maximal labelling (up to ``occlusion_labellings``, within ``occlusion_nodes``)
     must agree on a marker, which needs ``min_support`` evaluated classifiers reading it and a margin of
-    ``min_margin`` (fraction of the interval width) inside each of them.
+    ``min_margin`` (fraction of the interval width) inside each of them; ``occlusion_ratio`` > 0 first
+    keeps only the most typical maximal labelling when it beats the runner-up by that ratio.
     """
 
     min_hit_rate: float = 0.0
@@ -63,6 +64,7 @@ class LabellingRules:
     min_margin: float = 0.0
     occlusion_labellings: int = 32
     occlusion_nodes: int = 100_000
+    occlusion_ratio: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)

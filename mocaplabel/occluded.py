@@ -38,6 +38,7 @@ __all__ = [
     "mine_occluded",
     "solve_occluded",
     "solve_occluded_many",
+    "typicality",
 ]
 
 
@@ -85,19 +86,40 @@ def marker_classifiers(solver: Solver) -> np.ndarray:
     return out
 
 
+def typicality(solver: Solver, cloud: np.ndarray, solutions: np.ndarray) -> np.ndarray:
+    """(k,) mean squared standardised deviation from the training frames of the weak classifiers each
+    labelling lets be evaluated (hidden markers' ones are not): lower is more plausible. The occlusion
+    counterpart of ``Solver.scores``."""
+    labelled = np.full((len(solutions), solver.n_model_, 3), np.nan)
+    for k, s in enumerate(solutions):
+        on = s >= 0
+        labelled[k, solver.order_[on]] = cloud[s[on]]
+    vals = evaluate_pool(FeaturePool(solver.kinds_, solver.idx_), labelled).astype(np.float64)
+    z2 = ((vals - solver.mean_) / solver.std_) ** 2
+    return np.nanmean(z2, axis=1)
+
+
 def decide_occluded(solver: Solver, solutions: np.ndarray, support: np.ndarray, status: int,
-                    min_support: int = 0, trust_truncated: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                    min_support: int = 0, trust_truncated: bool = False, cloud: np.ndarray | None = None,
+                    ratio: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(assignment (n_model,), support (n_model,)) from the maximal labellings of one frame.
 
     Safe rule: a marker gets a candidate only when every maximal labelling gives it that candidate and
-    it is read by at least ``min_support`` evaluated classifiers in each of them. A search cut short
-    (node budget, or more maximal labellings than kept) may have missed a better or a disagreeing
-    labelling, so its frame is left unlabelled unless ``trust_truncated``."""
+    it is read by at least ``min_support`` evaluated classifiers in each of them. With ``ratio`` > 0
+    (and ``cloud``), several maximal labellings are first narrowed to the most typical one when its
+    :func:`typicality` beats the runner-up's by that ratio (as ``Solver.decide`` does for full ones).
+    A search cut short (node budget, or more maximal labellings than kept) may have missed a better or
+    a disagreeing labelling, so its frame is left unlabelled unless ``trust_truncated``."""
     n_model = solver.n_model_
     assignment = np.full(n_model, -1, dtype=np.int64)
     sup = np.zeros(n_model, dtype=np.int64)
     if not len(solutions) or (status and not trust_truncated):
         return assignment, sup
+    if ratio > 0 and cloud is not None and len(solutions) > 1:
+        sc = typicality(solver, cloud, solutions)
+        best = np.argsort(sc)[:2]
+        if sc[best[0]] * (1.0 + ratio) < sc[best[1]]:
+            solutions, support = solutions[best[:1]], support[best[:1]]
     agree = (solutions == solutions[0]).all(axis=0) & (solutions[0] >= 0)
     least = support.min(axis=0)
     keep = agree & (least >= max(min_support, 0))
@@ -109,7 +131,7 @@ def decide_occluded(solver: Solver, solutions: np.ndarray, support: np.ndarray, 
 
 def label_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, *, max_hidden: int = 5,
                         max_solutions: int = 16, max_nodes: int = 200_000, min_support: int = 0,
-                        trust_truncated: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                        trust_truncated: bool = False, ratio: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(assignment (F, n_model), support (F, n_model)) for a batch of canonical clouds."""
     sols, sup, nsol, _, _, status = solve_occluded_many(solver, points, offsets, max_hidden, max_solutions,
                                                         max_nodes)
@@ -119,9 +141,9 @@ def label_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray,
     for f in range(n_frames):
         k = nsol[f]
         assignment[f], support[f] = decide_occluded(solver, sols[f, :k], sup[f, :k], int(status[f]),
-                                                    min_support, trust_truncated)
+                                                    min_support, trust_truncated,
+                                                    points[offsets[f]:offsets[f + 1]], ratio)
     return assignment, support
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -271,7 +293,8 @@ def occluded_labels(solver: Solver, points: np.ndarray, offsets: np.ndarray, rul
     settings: search, safe rule, support and margin thresholds."""
     assignment, _ = label_occluded_many(solver, points, offsets, max_hidden=rules.max_hidden,
                                         max_solutions=rules.occlusion_labellings,
-                                        max_nodes=rules.occlusion_nodes, min_support=rules.min_support)
+                                        max_nodes=rules.occlusion_nodes, min_support=rules.min_support,
+                                        ratio=rules.occlusion_ratio)
     if rules.min_margin > 0:
         for f in range(len(offsets) - 1):
             margin_filter(solver, points[offsets[f]:offsets[f + 1]], assignment[f], rules.min_margin)
@@ -299,12 +322,13 @@ def label_occluded(model, pts: np.ndarray, rules):
     return FrameLabels(a, np.where(a >= 0, rate, 0.0))
 
 
-def make_occlusion_model(model, frames: np.ndarray, groups: np.ndarray, *, rules=None, mining: dict | None
-                         = None, progress: Callable[[str], None] | None = None):
-    """A copy-free upgrade of a trained model for the occlusion search: pair classifiers plus
-    ``mine_occluded`` rounds on the full solver (on the *training* frames and subjects), and
-    ``rules`` (default: occlusion search on) stored in ``meta["labelling_rules"]`` so the model file keeps
-    them. Returns the model; the mining log goes to ``meta["occlusion_mining"]``."""
+def make_occlusion_model(model, frames: np.ndarray, groups: np.ndarray, *, rules=None,
+                         mining: dict | None = None, progress: Callable[[str], None] | None = None):
+    """Upgrade a trained model in place for the occlusion search: pair classifiers plus
+    ``mine_occluded`` rounds on the full solver (on the *training* frames and subjects), and ``rules``
+    (default: occlusion search on, typicality ratio 0.1, the best F1 measured) stored in
+    ``meta["labelling_rules"]`` so the model file keeps them. Returns the model; the mining log goes to
+    ``meta["occlusion_mining"]``."""
     import dataclasses
 
     from .model import LabellingRules
@@ -312,7 +336,8 @@ def make_occlusion_model(model, frames: np.ndarray, groups: np.ndarray, *, rules
     solver = model.solvers[0]
     added = add_pair_classifiers(solver, frames, groups)
     log = mine_occluded(solver, frames, groups, progress=progress, **(mining or {}))
-    model.rules = rules or dataclasses.replace(model.rules or LabellingRules(), occlusion_search=True)
+    model.rules = rules or dataclasses.replace(model.rules or LabellingRules(), occlusion_search=True,
+                                               occlusion_ratio=0.1)
     model.meta["labelling_rules"] = model.rules.to_dict()
     model.meta["occlusion_mining"] = {"pair_classifiers": added, "rounds": log, "settings": mining or {}}
     return model

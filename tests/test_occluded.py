@@ -114,3 +114,22 @@ def test_model_labels_occluded_frames_and_round_trips(occ_model, small_model_pat
     assert (batch >= 0).mean() > 0.3 and ((batch < 0) | (conf > 0)).all()
     off, _ = dataclasses.replace(again, rules=LabellingRules()).label_batch(clouds.points, clouds.offsets)
     assert (off >= 0).sum() < (batch >= 0).sum()  # without it, the full solver alone finds ~nothing
+
+
+def test_typicality_ratio_prefers_the_plausible_labelling(occ_model, held_out) -> None:
+    """Two maximal labellings that disagree on the knees: the safe rule leaves both knees occluded; the
+    ratio rule keeps the typical one (the true knees) when it is clearly more typical."""
+    solver = occ_model.solvers[0]
+    frame = held_out[3]
+    keep = np.delete(np.arange(15), [LTOE])
+    cloud = frame[keep]
+    truth = np.full(15, -1)
+    truth[keep] = np.arange(len(keep))
+    swapped = truth.copy()
+    swapped[[5, 6]] = truth[[6, 5]]  # LKNE <-> RKNE
+    sols = np.stack([swapped, truth])[:, solver.order_]
+    support = np.ones_like(sols)
+    safe, _ = decide_occluded(solver, sols, support, 0)
+    assert safe[5] == safe[6] == -1 and safe[0] == truth[0]
+    chosen, _ = decide_occluded(solver, sols, support, 0, cloud=cloud, ratio=0.1)
+    assert np.array_equal(chosen, truth)
