@@ -38,6 +38,10 @@ class TrainConfig:
     partial_hit_rate_occlusions: int = 4  # partial solvers: with occlusions, where they must work
     hit_rate_ghosts: int = 2
     decide_ratio: float = 0.1
+    # occlusion-tolerant full-solver search (mocaplabel.occluded) instead of the partial-solver matrix:
+    # pair classifiers + occlusion mining on the training frames, rules stored with the model
+    occlusion_search: bool = False
+    occlusion_mining: dict = field(default_factory=dict)  # keyword arguments of mine_occluded
 
     @classmethod
     def fast(cls, **kw: object) -> TrainConfig:
@@ -117,6 +121,12 @@ def train(
                             "mining": full.mining_log_},
         },
     }
+    model = LabellingModel(marker_model, solvers, rates, motion=motion, decide_ratio=config.decide_ratio,
+                           meta=meta)
+    if config.occlusion_search:
+        from .occluded import make_occlusion_model
+
+        make_occlusion_model(model, frames, groups, mining=dict(config.occlusion_mining),
+                             progress=lambda m: report(0.97, m))
     report(1.0, f"trained {n_solvers} solver(s)")
-    return LabellingModel(marker_model, solvers, rates, motion=motion, decide_ratio=config.decide_ratio,
-                          meta=meta)
+    return model

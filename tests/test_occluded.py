@@ -133,3 +133,24 @@ def test_typicality_ratio_prefers_the_plausible_labelling(occ_model, held_out) -
     assert safe[5] == safe[6] == -1 and safe[0] == truth[0]
     chosen, _ = decide_occluded(solver, sols, support, 0, cloud=cloud, ratio=0.1)
     assert np.array_equal(chosen, truth)
+
+
+def test_train_cli_builds_an_occlusion_model(tmp_path: Path, held_out) -> None:
+    """`mocaplabel train --occlusion-search`: pair classifiers, occlusion mining and the rules ride in
+    the model file, and the model labels occluded frames with them."""
+    import subprocess
+    import sys
+
+    files = [str(data_path("gait-walknorm", n)) for n in TRAIN_TRIALS[:4]]
+    out = tmp_path / "occ.model"
+    res = subprocess.run([sys.executable, "-m", "mocaplabel.cli", "train", "--fast", "--occlusion-search",
+                          "--no-register", *files, "-o", str(out)], capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr
+    model = model_io.load(out)
+    assert model.rules.occlusion_search and model.rules.occlusion_ratio == 0.1
+    mining = model.meta["occlusion_mining"]
+    assert mining["pair_classifiers"] > 50 and mining["rounds"]
+    clouds = corrupt(held_out[:6], np.random.default_rng(4), n_occluded=2)
+    labels, _ = model.label_batch(clouds.points, clouds.offsets)
+    assert (labels >= 0).sum() > 0

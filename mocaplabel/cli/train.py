@@ -22,8 +22,11 @@ from . import main
 @click.option("--store", "store_url", envvar="MOCAPLABEL_DATABASE_URL", help="Model store URL.")
 @click.option("--fast", is_flag=True, help="Small settings (tests, trials): seconds instead of minutes.")
 @click.option("--seed", default=0, show_default=True)
+@click.option("--occlusion-search", is_flag=True,
+              help="Label occluded frames with the occlusion-tolerant full-solver search (adds pair "
+                   "classifiers and occlusion mining) instead of partial solvers.")
 def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | None, register: bool | None,
-          store_url: str | None, fast: bool, seed: int) -> None:
+          store_url: str | None, fast: bool, seed: int, occlusion_search: bool) -> None:
     """Train a labelling model on labelled C3D/TRC FILES; register it in the store and/or write it."""
     from .. import model_io
     from ..io import read_trial
@@ -41,6 +44,10 @@ def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | 
     for t in trials:
         mm.extract(t)  # fail early, naming the file, when a marker cannot be found
     config = TrainConfig.fast(seed=seed) if fast else TrainConfig(seed=seed)
+    if occlusion_search:
+        import dataclasses
+
+        config = dataclasses.replace(config, occlusion_search=True)
     with tqdm(total=100, desc="training", unit="%", bar_format="{l_bar}{bar}| {postfix}") as bar:
         def progress(frac: float, msg: str) -> None:
             bar.n = round(100 * frac)
@@ -58,6 +65,7 @@ def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | 
         from .models import register_in_store
 
         version = register_in_store(model, motion=motion, marker_model=mm.name, files=list(files),
-                                    params={"fast": fast, "seed": seed}, store_url=store_url)
+                                    params={"fast": fast, "seed": seed, "occlusion_search": occlusion_search},
+                                    store_url=store_url)
         click.echo(f"registered {motion} version {version.version} in the store "
                    f"(promote it with 'mocaplabel models promote {motion} {version.version}'): {what}")
