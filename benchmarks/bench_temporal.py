@@ -161,14 +161,19 @@ def main() -> None:
                 acc.setdefault(f"{kind}: --temporal ({cons.tracklets})", []).append(cons.assignment)
                 truths[kind].append(truth)
                 if kind == kinds[-1]:  # the tracker sees what a user's tracker would: a cloud per frame
-                    clouds = [pts[t][np.isfinite(pts[t]).all(axis=1)] for t in range(len(pts))]
-                    offsets = np.concatenate([[0], np.cumsum([len(c) for c in clouds])])
-                    flat = np.concatenate(clouds)
+                    here = [np.flatnonzero(np.isfinite(pts[t]).all(axis=1)) for t in range(len(pts))]
+                    offsets = np.concatenate([[0], np.cumsum([len(h) for h in here])])
+                    flat = np.concatenate([pts[t, h] for t, h in enumerate(here)])
                     start = markers[0]
                     for gate_name, widen in (("tracker, 20 mm gate", False), ("tracker, widened", True)):
                         if not np.isfinite(start).all():
                             continue
-                        acc.setdefault(gate_name, []).append(track(flat, offsets, start, 20.0, widen))
+                        got = track(flat, offsets, start, 20.0, widen)  # indices into each frame's cloud
+                        chan = np.full_like(got, -1)
+                        for t, h in enumerate(here):
+                            on = got[t] >= 0
+                            chan[t, on] = h[got[t, on]]
+                        acc.setdefault(gate_name, []).append(chan)
                         truths.setdefault(gate_name, []).append(truth)
         rows = {}
         for name, parts in acc.items():

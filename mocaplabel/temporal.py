@@ -7,9 +7,10 @@ consecutive frames within a gate (:func:`tracklets_from_clouds`), for clouds re-
 
 A mistake must not propagate: a frame is filled only when the nearest labelled frames of its tracklet on
 both sides carry the same marker (at a tracklet's end, when the whole tracklet agrees), so a tracklet whose
-votes disagree is split at the change, never forced; a fill never takes a marker already given to
-another candidate in that frame; and (``ghost_votes``) a candidate left out of a fully labelled frame
-counts as a vote against being any marker.
+votes disagree is split at the change, never forced; a fill never takes a marker already given to another
+candidate in that frame, nor one that two tracklets would fill in the same frame, nor one that the frames
+spanned by the vote gave to another point (a ghost that follows a marker and was taken for it while it was
+hidden); and (``ghost_votes``) a candidate left out of a fully labelled frame votes against being any marker.
 """
 
 from __future__ import annotations
@@ -109,12 +110,18 @@ def consolidate(track_ids: Sequence[np.ndarray], assignment: np.ndarray, ghost_v
         for c, tid in enumerate(track_ids[t]):
             if tid >= 0:
                 cells.setdefault(int(tid), []).append((t, c, int(marker_of[c])))
+    fills: dict[tuple[int, int], list[int]] = {}
     for seq in cells.values():
         labels = np.array([mk for _, _, mk in seq])
         known = np.flatnonzero(labels != -1)
         if not len(known) or len(known) == len(seq):
             continue
         whole = np.unique(labels[known])
+        frames = np.array([t for t, _, _ in seq])
+        own = np.array([c for _, c, _ in seq])
+        # elsewhere[i, mk]: in the tracklet's i-th frame, marker mk was given to another candidate
+        given = assignment[frames]
+        elsewhere = np.cumsum((given >= 0) & (given != own[:, None]), axis=0)
         for k, (t, c, mk) in enumerate(seq):
             if mk != -1:
                 continue
@@ -123,11 +130,17 @@ def consolidate(track_ids: Sequence[np.ndarray], assignment: np.ndarray, ghost_v
             if len(before) and len(after):
                 if labels[before[-1]] != labels[after[0]]:
                     continue  # disagreement: split here, fill nothing
-                vote = labels[before[-1]]
+                vote, lo, hi = labels[before[-1]], before[-1], after[0]
             elif len(whole) == 1:
-                vote = whole[0]
+                vote, lo, hi = whole[0], known[0], known[-1]
+                lo, hi = min(lo, k), max(hi, k)
             else:
                 continue
-            if vote >= 0 and out[t, vote] < 0 and c not in out[t]:
-                out[t, vote] = c
+            if vote < 0 or elsewhere[hi, vote] - (elsewhere[lo - 1, vote] if lo else 0) > 0:
+                continue  # the marker was seen on another point meanwhile: this tracklet is not it
+            if out[t, vote] < 0 and c not in out[t]:
+                fills.setdefault((t, int(vote)), []).append(c)
+    for (t, vote), cands in fills.items():
+        if len(cands) == 1:  # two tracklets voting one marker in one frame: ambiguous, neither gets it
+            out[t, vote] = cands[0]
     return out
