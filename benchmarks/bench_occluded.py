@@ -32,6 +32,35 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "artifacts" / "occluded"
 
 
+def plot(report: dict, path: Path) -> None:
+    """FA vs FO (thesis Figure 5.2 layout): the threshold variants at the main occlusion count, and the
+    occlusion sweep 1..5 per rule set."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.8), dpi=120)
+    rows = [v for name, v in report["variants"].items() if name.startswith("occlusion search")]
+    for ratio in sorted({v["rules"]["occlusion_ratio"] for v in rows}):
+        same = [v for v in rows if v["rules"]["occlusion_ratio"] == ratio and v["rules"]["min_support"] == 0]
+        line = sorted(same, key=lambda v: v["rules"]["min_margin"])
+        ax.plot([100 * v["fa"] for v in line], [100 * v["fo"] for v in line], "o-",
+                label=f"k={line[0]['occlusions']}, ratio {ratio:g}, min_margin 0..")
+    for spec in sorted({c["spec"] for c in report.get("sweep", [])}):
+        line = sorted((c for c in report["sweep"] if c["spec"] == spec), key=lambda c: c["occlusions"])
+        ax.plot([100 * c["fa"] for c in line], [100 * c["fo"] for c in line], "s--", alpha=0.6,
+                label=f"sweep k=1..5, ratio:margin:support {spec}")
+    ax.set_xlabel("false assignments (%)")
+    ax.set_ylabel("false occlusions (%)")
+    ax.set_title("occlusion search, held-out walkNorm, 2 ghosts per frame", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=1000, help="test clouds per evaluation cell")
@@ -47,8 +76,13 @@ def main() -> None:
     ap.add_argument("--sweep", nargs="*", default=["0:0:0", "0.1:0:0", "0.1:0.08:0"],
                     help="triples for the occlusion sweep 1..5")
     ap.add_argument("--fresh", action="store_true")
+    ap.add_argument("--plot", type=Path, default=OUT / "fa_fo_occluded.png", help="FA vs FO PNG")
+    ap.add_argument("--replot", type=Path, help="only draw --plot from an existing report JSON")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    if args.replot:
+        plot(json.loads(args.replot.read_text()), args.plot)
+        return
 
     import sys
 
@@ -154,6 +188,7 @@ def main() -> None:
     report["load_average_end"] = os.getloadavg()
     print(f"throughput {speed}; search {report['search']}")
     (OUT / "bench_occluded.json").write_text(json.dumps(report, indent=1))
+    plot(report, args.plot)
     print(f"done in {time.time() - t0:.0f} s; {OUT / 'bench_occluded.json'}")
 
 
