@@ -105,7 +105,9 @@ def held_out_trial(model, data: Path) -> str:
 # -- measurements ------------------------------------------------------------------------------------------
 
 
-def measure_unary(target: str, clouds: list[np.ndarray], axis: int, n: int, warmup: int = 300) -> np.ndarray:
+@contextlib.contextmanager
+def _warm_unary(target: str, clouds: list[np.ndarray], axis: int, n: int, warmup: int):
+    """The stub's LabelFrame after ``warmup`` calls on one channel, and the ``n`` requests to time."""
     with Labeller(target) as labeller:
         labeller.wait_ready()
         reqs = [
@@ -115,9 +117,14 @@ def measure_unary(target: str, clouds: list[np.ndarray], axis: int, n: int, warm
         call = labeller.stub.LabelFrame
         for req in reqs[:warmup]:
             call(req)
+        yield call, reqs[warmup:]
+
+
+def measure_unary(target: str, clouds: list[np.ndarray], axis: int, n: int, warmup: int = 300) -> np.ndarray:
+    with _warm_unary(target, clouds, axis, n, warmup) as (call, reqs):
         lat = np.empty(n)
         clock = time.perf_counter
-        for i, req in enumerate(reqs[warmup:]):
+        for i, req in enumerate(reqs):
             t0 = clock()
             call(req)
             lat[i] = clock() - t0
@@ -153,19 +160,11 @@ def measure_unary_waits(
     I/O threads in both processes wait too and are left out, since they may wait at the same time.
 
     The counters are read just before and just after each timed call, outside the timed part."""
-    with Labeller(target) as labeller:
-        labeller.wait_ready()
-        reqs = [
-            pb2.LabelFrameRequest(motion=MOTION, cloud=cloud_pb(clouds[i % len(clouds)], axis))
-            for i in range(n + warmup)
-        ]
-        call = labeller.stub.LabelFrame
-        for req in reqs[:warmup]:
-            call(req)
+    with _warm_unary(target, clouds, axis, n, warmup) as (call, reqs):
         files = _critical_threads(server_pid)
         lat, wait = np.empty(n), np.empty(n)
         clock = time.perf_counter
-        for i, req in enumerate(reqs[warmup:]):
+        for i, req in enumerate(reqs):
             before = _run_delay_ns(files)
             t0 = clock()
             call(req)
