@@ -156,7 +156,7 @@ def main() -> None:
                     continue
                 trial = Trial(tuple(f"*{k}" for k in range(pts.shape[1])), pts, src.rate, "mm", vertical)
                 per = label_trial(trial, model)
-                cons = consolidate_trial(trial, per)
+                cons = consolidate_trial(trial, per, model=model)  # as label_trial(temporal=True)
                 acc.setdefault(f"{kind}: per frame", []).append(per.assignment)
                 acc.setdefault(f"{kind}: --temporal ({cons.tracklets})", []).append(cons.assignment)
                 truths[kind].append(truth)

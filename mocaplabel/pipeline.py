@@ -77,11 +77,11 @@ def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None =
         if progress and (t % step == 0 or t == t_count - 1):
             progress((t + 1) / t_count, f"frame {t + 1}/{t_count}")
     labels = TrialLabels(model.marker_model.markers, assignment, confidence)
-    return consolidate_trial(trial, labels, tracklets, gate) if temporal else labels
+    return consolidate_trial(trial, labels, tracklets, gate, model) if temporal else labels
 
 
 def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto",
-                      gate: float | None = None) -> TrialLabels:
+                      gate: float | None = None, model: LabellingModel | None = None) -> TrialLabels:
     """Temporal consolidation (thesis §6.2) of per-frame ``labels``: a marker left unlabelled in a frame
     takes its tracklet's label when the tracklet's nearest labelled frames on both sides agree (a
     disagreeing tracklet is split, never forced; a frame's own labels are never changed). A point left
@@ -91,7 +91,9 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
     jumps longer than 3 x gate), "nearest" (mutual nearest neighbours between consecutive frames within
     ``gate``, for clouds re-shuffled every frame) or "auto" (channels when they are continuous in time).
     gate: mm, default from the frame rate (:func:`mocaplabel.temporal.default_gate`). A filled label's
-    confidence is the lowest per-frame confidence its tracklet had for that marker."""
+    confidence is the lowest per-frame confidence its tracklet had for that marker. With ``model``, a fill
+    must also be the only free point of its frame that the full solver's classifiers linking the marker
+    to the frame's labelled markers accept (:func:`unique_fills`)."""
     from .errors import MocapError
     from .temporal import (
         channels_are_trajectories,
@@ -116,6 +118,8 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
         for t, tid in enumerate(tracklets_from_clouds([pts[t, c] for t, c in enumerate(chans)], gate=gate)):
             ids[t, chans[t]] = tid
     out = consolidate(list(ids), labels.assignment, ghost_votes=True)
+    if model is not None:
+        unique_fills(trial, model, labels.assignment, out)
     filled = (out >= 0) & (labels.assignment < 0)
     confidence = labels.confidence.copy()
     if filled.any():
@@ -126,6 +130,49 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
         for t, mk in zip(*np.nonzero(filled), strict=True):
             confidence[t, mk] = lowest.get((int(ids[t, out[t, mk]]), int(mk)), 0.0)
     return TrialLabels(labels.markers, out, confidence, filled, tracklets)
+
+
+def unique_fills(trial: Trial, model: LabellingModel, own: np.ndarray, out: np.ndarray,
+                 min_classifiers: int = 3) -> None:
+    """In place: undo each temporal fill of ``out`` (cells where ``own``, the per-frame labels, had none)
+    unless its point is the only free point of that frame passing every weak classifier of the model's
+    full solver that reads the marker and otherwise only labelled markers (at least ``min_classifiers``).
+    A ghost that follows a marker passes as that marker too, so when both are present the fill is
+    ambiguous and left out; the frame's own labelling already declined to choose."""
+    from .geometry import to_canonical
+    from .pool import FeaturePool, evaluate_pool
+
+    full = model.solvers[0]
+    kinds, idx, lo, hi = (getattr(full, a, None) for a in ("kinds_", "idx_", "lo_", "hi_"))
+    if kinds is None or idx is None or not len(idx):
+        return
+    pool = FeaturePool(kinds, idx)
+    n = out.shape[1]
+    reads = np.zeros((n, len(idx)), dtype=bool)
+    for slot in range(idx.shape[1]):
+        reads[idx[:, slot], np.arange(len(idx))] = True
+    vertical = model.marker_model.vertical_axis_for(trial)
+    pts = to_canonical(orient_up(trial.points, vertical, int(trial.meta.get("vertical_sign", 1))), vertical)
+    present = np.isfinite(pts).all(axis=2)
+    for t in np.flatnonzero(((out >= 0) & (own < 0)).any(axis=1)):
+        on = out[t] >= 0
+        fills = np.flatnonzero(on & (own[t] < 0))
+        free = np.setdiff1d(np.flatnonzero(present[t]), out[t, on])
+        base = np.full((n, 3), np.nan)
+        base[on] = pts[t, out[t, on]]
+        for mk in fills:
+            others = on.copy()
+            others[mk] = False
+            usable = reads[mk] & ((reads & ~others[:, None]).sum(axis=0) == 1)  # mk is all it lacks
+            if usable.sum() < min_classifiers:
+                continue  # too little to judge by: keep the tracklet's vote
+            cands = np.concatenate([[out[t, mk]], free])
+            lab = np.repeat(base[None], len(cands), axis=0)
+            lab[:, mk] = pts[t, cands]
+            vals = evaluate_pool(pool, lab)[:, usable]
+            ok = ((vals > lo[usable]) & (vals < hi[usable])).all(axis=1)
+            if not ok[0] or ok[1:].any():
+                out[t, mk] = -1
 
 
 def labelled_points(trial: Trial, labels: TrialLabels) -> tuple[np.ndarray, np.ndarray]:

@@ -126,3 +126,29 @@ def test_a_ghost_mistaken_for_a_hidden_marker_is_not_spread_along_its_tracklet()
     out = consolidate_trial(with_ghost, labels, "channels")
     assert not (out.assignment[np.r_[100:110, 112:131], heel] == 15).any()  # the ghost is not spread
     assert (out.assignment[112:121, heel] == c_heel).all()  # LHEE's own channel is filled after its gap
+
+
+def test_a_fill_with_a_rival_point_that_fits_as_well_is_undone(small_model) -> None:
+    """With the model, a fill must be the only free point of its frame that the full solver's classifiers
+    accept for the marker: a ghost 2 mm from LHEE fits as well, so LHEE is not filled where it is."""
+    trial, truth = _anonymous(200)
+    heel = MARKERS.index("LHEE")
+    c_heel = int(truth[truth[:, heel] >= 0][0, heel])
+    ghost = np.full((trial.n_frames, 1, 3), np.nan)
+    ghost[100:131, 0] = trial.points[100:131, c_heel] + [2.0, 0.0, 0.0]
+    with_ghost = Trial((*trial.labels, "*15"), np.concatenate([trial.points, ghost], axis=1), trial.rate,
+                       "mm", trial.vertical_axis, None, trial.meta)
+    a = truth.copy()
+    a[np.flatnonzero((truth < 0).any(axis=1))] = -1  # frames with a hidden marker: nothing labelled
+    a[112:121] = -1  # frames the labeller gave up on, the duplicate ghost present
+    a[160:166] = -1  # and some without it
+    labels = TrialLabels(MARKERS, a, np.where(a >= 0, 0.99, 0.0))
+    plain = consolidate_trial(with_ghost, labels, "channels")
+    checked = consolidate_trial(with_ghost, labels, "channels", model=small_model)
+    rows = np.r_[112:121]
+    assert (plain.assignment[rows, heel] == c_heel).any()  # the tracklet alone would fill LHEE there
+    assert (checked.assignment[rows, heel] == -1).all()  # the rival point makes it ambiguous
+    # fills elsewhere survive the check (where the labelled markers are enough to judge) and stay right
+    kept = checked.temporal
+    assert kept.sum() > 0.8 * plain.temporal[:, np.arange(15) != heel].sum()
+    assert (checked.assignment[kept] == truth[kept]).all()
