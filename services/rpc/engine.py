@@ -137,7 +137,8 @@ class InlineEngine:
     candidates than the model has markers. The node budget bounds the search of any cloud; should
     ``strikes`` frames of one size within the limit take more than ``max_ms`` of CPU each, clouds of that
     size and larger go to the fallback from then on, so a slow case blocks the loop a few times, not for
-    every frame. One slow frame is not enough: a garbage collection landing in it does that now and then.
+    every frame. A frame counts as slow only if labelling it again is slow too: a garbage collection, or
+    interrupt handling charged to the loop's thread, makes one frame slow now and then.
     """
 
     def __init__(
@@ -188,6 +189,13 @@ class InlineEngine:
         except Exception as exc:
             fut.set_exception(exc)
         spent = time.thread_time() - t0
+        if spent > self._max_s:
+            # the search is deterministic: a slow cloud is as slow again, while a collection or network
+            # interrupt handling charged to this thread (seen under load with 4 streams) is not
+            t0 = time.thread_time()
+            with contextlib.suppress(Exception):
+                _label(entry.model, cloud, vertical_axis)
+            spent = time.thread_time() - t0
         if spent > self._max_s:
             entry.slow[m] += 1
             if entry.slow[m] >= self._strikes:
