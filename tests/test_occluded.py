@@ -154,3 +154,16 @@ def test_train_cli_builds_an_occlusion_model(tmp_path: Path, held_out) -> None:
     clouds = corrupt(held_out[:6], np.random.default_rng(4), n_occluded=2)
     labels, _ = model.label_batch(clouds.points, clouds.offsets)
     assert (labels >= 0).sum() > 0
+
+
+def test_subject_specificity_flags_placement_signatures() -> None:
+    """A feature nearly constant within each person but different between people (a marker placement)
+    scores high; one that varies within each person as much as between them scores low."""
+    from mocaplabel.occluded import subject_specificity
+
+    rng = np.random.default_rng(5)
+    groups = np.repeat(np.arange(10), 50)
+    signature = rng.normal(size=10)[groups] + 0.05 * rng.normal(size=500)
+    motion = rng.normal(size=500)
+    spec = subject_specificity(np.stack([signature, motion], axis=1), groups)
+    assert spec[0] > 5.0 > 1.0 > spec[1]
