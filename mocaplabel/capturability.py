@@ -3,10 +3,12 @@
 For each occlusion count k (and g ghosts per frame), labelled frames are corrupted as in chapter 5 and
 every solver of the model proposes its labelling. Per marker:
 
-- **best hit rate**: the highest correct / assigned of any single solver that assigned the marker at least
-  ``min_assigned`` times (fewer answers prove nothing; NaN when no solver answers that often), with the
-  share of present frames that solver answered (its coverage) and which solver it was;
-- **labeller**: what the whole model (its rules, its labelling matrix) achieves: precision and recall.
+- **best hit rate**: the highest correct / assigned of any single solver (or of the labeller, below) that
+  assigned the marker at least ``min_assigned`` times (fewer answers prove nothing; None when none answers
+  that often), with the share of present frames it answered (its coverage) and which one it was;
+- **labeller**: what the whole model (its rules, its labelling matrix or occlusion search) achieves:
+  precision and recall. When it beats every single solver (with enough answers) it is the best hit rate,
+  since it is what a user gets (``best_source``: "labeller" or "solver k").
 
 A marker whose best hit rate is low even without occlusion cannot be told apart by this marker set (a
 symmetry, too few markers on its segment); one whose rate falls fast with k needs its neighbours to be
@@ -51,21 +53,29 @@ def capturability(model: LabellingModel, frames: np.ndarray | Sequence, *,
         with np.errstate(invalid="ignore", divide="ignore"):
             rate = np.where(assigned >= max(1, min_assigned), correct / assigned, np.nan)
         a, _ = model.combine_batch(cl.points, cl.offsets, props)
-        mine = score(a, cl.truth)["marker_rates"]
+        mine = score(a, cl.truth)
+        own_assigned = np.asarray(mine["per_marker"]["assigned"])
         markers = []
         for j in range(n):
             col = rate[:, j]
             best = int(np.nanargmax(col)) if np.isfinite(col).any() else -1
+            best_rate = None if best < 0 else float(col[best])
+            best_assigned = 0 if best < 0 else int(assigned[best, j])
+            source = None if best < 0 else f"solver {best}"
+            own = mine["marker_rates"][j]["precision"]
+            if own_assigned[j] >= max(1, min_assigned) and (best_rate is None or own > best_rate):
+                best_rate, best_assigned, source = own, int(own_assigned[j]), "labeller"
             markers.append({
-                "best_hit_rate": None if best < 0 else float(col[best]),
+                "best_hit_rate": best_rate,
+                "best_source": source,
                 "best_solver": best,
                 "best_solver_markers": None if best < 0 else [model.markers[m] for m in
                                                               _solver_markers(model, best)],
-                "coverage": 0.0 if best < 0 or not present[j] else float(assigned[best, j] / present[j]),
-                "assigned": 0 if best < 0 else int(assigned[best, j]),
+                "coverage": float(best_assigned / present[j]) if present[j] else 0.0,
+                "assigned": best_assigned,
                 "most_answers": int(assigned[:, j].max()),  # by any solver, counted or not
                 "present": int(present[j]),
-                "labeller_precision": mine[j]["precision"], "labeller_recall": mine[j]["recall"],
+                "labeller_precision": own, "labeller_recall": mine["marker_rates"][j]["recall"],
             })
         rows.append({"occlusions": int(k), "frames": cl.n_frames, "markers": markers})
         report((i + 1) / len(occlusions), f"{k} occlusions done")

@@ -24,6 +24,7 @@ def test_capturability_report_of_a_full_solver_model(small_model_path: Path, tmp
     # without occlusion the full solver labels a held-out subject's markers, right nearly always
     assert sum(m["best_hit_rate"] is not None and m["best_hit_rate"] > 0.95 for m in clean) >= 13
     assert all(0 <= m["coverage"] <= 1 and m["present"] > 0 for m in clean)
+    assert {m["best_source"] for m in clean} <= {"solver 0", "labeller"}
     # with 2 markers hidden a full solver cannot answer: no hit rate can be claimed, nothing is supported
     assert all(m["best_hit_rate"] is None and m["coverage"] == 0 for m in rep["rows"][2]["markers"])
     assert max(rep["supports"]) <= 1

@@ -88,8 +88,8 @@ def plot(report: dict, path: str) -> None:
         ax2.plot(occ, [100 * c for c in cover], **style)
     ax1.axhline(100 * report["target"], color="grey", ls="--", lw=0.8)
     ax1.set_ylim(0, 101)
-    ax1.set_ylabel("best hit rate of one solver (%)")
-    ax2.set_ylabel("frames that solver answers (% of present)")
+    ax1.set_ylabel("best hit rate of one solver or the labeller (%)")
+    ax2.set_ylabel("frames it answers (% of present)")
     for ax in (ax1, ax2):
         ax.set_xlabel(f"occlusions per frame (+ {report['ghosts']} ghosts)")
         ax.set_xticks(occ)
