@@ -68,7 +68,7 @@ def search_outcomes(model, frames: np.ndarray, ghosts: int, seed: int) -> dict:
                       for f in range(clouds.n_frames)])
     exact = wrong = 0
     markers_right = 0
-    sweep = {r: [0, 0] for r in (0.0, 0.02, 0.05, 0.1, 0.2)}
+    sweep = {r: [0, 0] for r in (0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3)}
 
     def outcome(a: np.ndarray, truth: np.ndarray) -> tuple[bool, bool]:
         return bool(np.array_equal(a, truth)), bool(np.any((a >= 0) & (a != truth)))

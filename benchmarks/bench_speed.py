@@ -58,7 +58,7 @@ def main() -> None:
         res = {"fps_wall_median": len(frames) / float(np.median(wall)),
                "fps_cpu_median": len(frames) / float(np.median(cpu)),
                "nodes_median": float(np.median(nodes)), "nodes_mean": float(nodes.mean())}
-        for ratio in (0.0, 0.02, 0.05, 0.1, 0.2):
+        for ratio in (0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3):
             exact = wrong = 0
             for f in range(clouds.n_frames):
                 a = solver.decide(clouds.frame(f), sols[f, : nsol[f]], ratio)

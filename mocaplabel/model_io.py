@@ -17,7 +17,9 @@ Layout (``format: mocaplabel-model``, ``version: 1``)::
            "lo": [..], "hi": [..],                      # open acceptance interval per weak classifier
            "gains": [..], "mean": [..], "std": [..],    # selection gain; training mean/std (scoring)
            "hit_rates": [per model marker, null off the subset],
-           "fallback_widen": 1.25}                      # wide tier (1 = none; absent in older files)
+           "fallback_widen": 1.25,                      # wide tier (1 = none; absent in older files)
+           "score_precision": [..]}                     # upper triangle of the typicality score's inverse
+                                                        # covariance (absent: diagonal score)
         ]
       }
     }
@@ -52,6 +54,25 @@ def _nan_to_none(a: np.ndarray) -> list:
     return [None if not np.isfinite(x) else float(x) for x in a]
 
 
+def _precision_entry(precision: np.ndarray | None) -> dict:
+    """The score's precision matrix as its upper triangle, row by row (it is symmetric)."""
+    if precision is None:
+        return {}
+    return {"score_precision": [float(x) for x in precision[np.triu_indices(len(precision))]]}
+
+
+def _precision_from(d: dict, j: int, problems: list[str]) -> np.ndarray | None:
+    if "score_precision" not in d:
+        return None  # older files and score_shrinkage 1: diagonal scores
+    tri = np.array(d["score_precision"], dtype=float)
+    if tri.shape != (j * (j + 1) // 2,) or not np.isfinite(tri).all():
+        problems.append("score_precision is not the upper triangle of a classifiers x classifiers matrix")
+        return None
+    out = np.zeros((j, j))
+    out[np.triu_indices(j)] = tri
+    return out + np.triu(out, 1).T
+
+
 def to_payload(model: LabellingModel) -> dict:
     solvers = []
     for solver, rates in zip(model.solvers, model.hit_rates, strict=True):
@@ -67,6 +88,7 @@ def to_payload(model: LabellingModel) -> dict:
             "std": [float(x) for x in solver.std_],
             "hit_rates": _nan_to_none(np.asarray(rates, dtype=float)),
             "fallback_widen": float(solver.fallback_widen),
+            **_precision_entry(solver.score_precision_),
         })
     return {
         "motion": model.motion,
@@ -114,12 +136,14 @@ def _solver_from(d: dict, n_model: int) -> tuple[Solver, np.ndarray]:
     widen = d.get("fallback_widen", 1.0)  # files written before the wide tier existed search strictly
     if isinstance(widen, bool) or not isinstance(widen, int | float) or not 1.0 <= widen <= 4.0:
         problems.append("fallback_widen outside 1..4")
+    precision = _precision_from(d, j, problems)
     if problems:
         raise ModelFormatError(f"model solver is inconsistent: {'; '.join(problems)}")
     s = Solver(markers=markers.tolist(), fallback_widen=float(widen))
     s.markers_ = markers
     s.n_model_ = n_model
-    s.set_fitted(kinds, idx, arrays["lo"], arrays["hi"], arrays["gains"], arrays["mean"], arrays["std"])
+    s.set_fitted(kinds, idx, arrays["lo"], arrays["hi"], arrays["gains"], arrays["mean"], arrays["std"],
+                 precision)
     return s, rates
 
 

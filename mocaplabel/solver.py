@@ -96,6 +96,7 @@ class Solver:
         max_solutions: int = 16,
         max_nodes: int = 200_000,
         fallback_widen: float = 1.25,
+        score_shrinkage: float = 0.3,
         seed: int = 0,
     ) -> None:
         self.markers = markers
@@ -121,6 +122,7 @@ class Solver:
         self.max_solutions = max_solutions
         self.max_nodes = max_nodes
         self.fallback_widen = fallback_widen
+        self.score_shrinkage = score_shrinkage
         self.seed = seed
 
     # ------------------------------------------------------------------ fitting
@@ -198,6 +200,7 @@ class Solver:
         self.unrejectable_ = unrejectable
         if self.prefix_levels:
             self._select_for_speed(pool, pos, lo, hi, frames, rng, selected, gains)
+        self.score_precision_ = self._score_precision(pos[:, np.array(selected, dtype=np.int64)])
         self.train_acceptance_ = float(self.accepts(frames).mean())
         report(1.0, f"{len(selected)} classifiers selected from {len(pool)}")
         return self
@@ -247,6 +250,20 @@ class Solver:
                 rej[:, b] = False
             self._set_classifiers(pool, lo, hi, selected, gains)
 
+    def _score_precision(self, values: np.ndarray) -> np.ndarray | None:
+        """Inverse of the shrunk covariance of the standardised selected features on the training frames.
+
+        The features overlap (many share markers), so a labelling that moves one marker shifts dozens of
+        them together; the diagonal score counts that shift many times over and misses the
+        correlations a true body keeps. Shrinking towards the diagonal keeps the inverse stable."""
+        lam = self.score_shrinkage
+        if lam >= 1.0 or values.shape[1] < 2:
+            return None
+        z = np.nan_to_num((values - self.mean_) / self.std_)
+        cov = np.atleast_2d(np.cov(z, rowvar=False))
+        shrunk = (1.0 - lam) * cov + lam * np.diag(np.diag(cov)) + 1e-9 * np.eye(len(cov))
+        return np.linalg.inv(shrunk)
+
     @staticmethod
     def _accepts(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         return (values > lo) & (values < hi)
@@ -260,7 +277,8 @@ class Solver:
                         self._pos_std[sel])
 
     def set_fitted(self, kinds: np.ndarray, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                   gains: np.ndarray, mean: np.ndarray, std: np.ndarray) -> None:
+                   gains: np.ndarray, mean: np.ndarray, std: np.ndarray,
+                   score_precision: np.ndarray | None = None) -> None:
         """Install a strong classifier (in selection order) and derive the search plan from it."""
         idx_sets = [set(map(int, r)) for r in idx]
         order = marker_order(self.n_model_, self.markers_, idx_sets)
@@ -274,6 +292,8 @@ class Solver:
         self.gains_ = np.asarray(gains, dtype=np.float64)
         self.mean_ = np.asarray(mean, dtype=np.float64)
         self.std_ = np.asarray(std, dtype=np.float64)
+        self.score_precision_ = None if score_precision is None else \
+            np.asarray(score_precision, dtype=np.float64)
         self.order_ = order
         ptr = np.searchsorted(level[by_level], np.arange(len(order) + 1)).astype(np.int64)
         self._plan = self._make_plan(self.lo_, self.hi_, by_level, ptr)
@@ -361,12 +381,16 @@ class Solver:
                            hi, self.n_model_, k, max_nodes or self.max_nodes)
 
     def scores(self, cloud: np.ndarray, solutions: np.ndarray) -> np.ndarray:
-        """Mean squared standardised deviation of each solution's features from the training frames:
-        how typical a feasible labelling looks. Lower is more plausible."""
+        """How typical each feasible labelling looks, lower is more plausible: the squared Mahalanobis
+        distance of its standardised features from the training frames' (per feature), or their mean
+        squared deviation when the solver has no covariance (``score_shrinkage`` 1, older files)."""
         labelled = np.full((len(solutions), self.n_model_, 3), np.nan)
         labelled[:, self.order_] = cloud[solutions]
         vals = evaluate_pool(FeaturePool(self.kinds_, self.idx_), labelled).astype(np.float64)
-        return np.mean(((vals - self.mean_) / self.std_) ** 2, axis=1)
+        z = np.nan_to_num((vals - self.mean_) / self.std_, nan=1e3)
+        if self.score_precision_ is None:
+            return np.mean(z**2, axis=1)
+        return np.einsum("ij,jk,ik->i", z, self.score_precision_, z) / z.shape[1]
 
     def decide(self, cloud: np.ndarray, solutions: np.ndarray, ratio: float = 0.0) -> np.ndarray:
         """(n_model,) labelling from the feasible ones. One: take it. Several: take the most typical

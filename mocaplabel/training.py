@@ -37,7 +37,7 @@ class TrainConfig:
     hit_rate_occlusions: int = 0  # full solver: measured without occlusion (it cannot label those)
     partial_hit_rate_occlusions: int = 4  # partial solvers: with occlusions, where they must work
     hit_rate_ghosts: int = 2
-    decide_ratio: float = 0.1
+    decide_ratio: float = 0.15  # chosen with the covariance score: see BENCHMARKS.md, issue 2
     # occlusion-tolerant full-solver search (mocaplabel.occluded) instead of the partial-solver matrix:
     # pair classifiers + occlusion mining on the training frames, rules stored with the model
     occlusion_search: bool = False

@@ -18,7 +18,7 @@ def test_round_trip_labels_identically(small_model, small_model_path: Path, tmp_
     again = model_io.load(out)
     assert model_io.dumps(again) == model_io.dumps(small_model)
     a, b = small_model.solvers[0], again.solvers[0]
-    for name in ("kinds_", "idx_", "lo_", "hi_", "order_", "mean_", "std_"):
+    for name in ("kinds_", "idx_", "lo_", "hi_", "order_", "mean_", "std_", "score_precision_"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     rng = np.random.default_rng(0)
     cloud = rng.uniform(-500, 500, size=(15, 3))
@@ -36,14 +36,20 @@ def _resign(doc: dict, path: Path) -> Path:
     return path
 
 
-def test_wide_tier_setting_round_trips_and_older_files_search_strictly(small_model_path: Path,
-                                                                       tmp_path: Path) -> None:
+def test_new_settings_round_trip_and_older_files_behave_as_before(small_model_path: Path,
+                                                                  tmp_path: Path) -> None:
     doc = json.loads(small_model_path.read_bytes())
     assert doc["payload"]["solvers"][0]["fallback_widen"] == model_io.load(small_model_path).solvers[0] \
         .fallback_widen > 1.0
     del doc["payload"]["solvers"][0]["fallback_widen"]  # as written before the wide tier existed
+    del doc["payload"]["solvers"][0]["score_precision"]  # ... and before the covariance score
     old = model_io.load(_resign(doc, tmp_path / "old.model"))
     assert old.solvers[0].fallback_widen == 1.0 and old.solvers[0]._fallback_plan is None
+    assert old.solvers[0].score_precision_ is None
+    cloud = np.random.default_rng(1).uniform(-500, 500, size=(15, 3))
+    sols = np.array([np.arange(15), np.roll(np.arange(15), 1)])
+    z = old.solvers[0].scores(cloud, sols)  # the diagonal score still works
+    assert z.shape == (2,) and np.isfinite(z).all()
 
 
 def test_corrupted_model_is_refused(small_model_path: Path, tmp_path: Path) -> None:
@@ -76,7 +82,7 @@ def test_missing_model_file_is_a_clear_error(tmp_path: Path) -> None:
     ("field", "value", "message"),
     [("n_model", 3, "n_model"), ("kinds", "bad-kind", "geometric function"),
      ("idx", "out-of-range", "indices"), ("fallback_widen", 0.5, "fallback_widen"),
-     ("fallback_widen", "wide", "fallback_widen")],
+     ("fallback_widen", "wide", "fallback_widen"), ("score_precision", "short", "score_precision")],
 )
 def test_checksummed_but_inconsistent_model_is_refused(small_model_path: Path, tmp_path: Path, field: str,
                                                        value: object, message: str) -> None:
@@ -88,6 +94,8 @@ def test_checksummed_but_inconsistent_model_is_refused(small_model_path: Path, t
         solver["kinds"][0] = 42
     elif value == "out-of-range":
         solver["idx"][0][0] = 99
+    elif value == "short":
+        solver["score_precision"] = solver["score_precision"][:-1]
     else:
         solver[field] = value
     with pytest.raises(ModelFormatError, match=message):

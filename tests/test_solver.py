@@ -58,6 +58,34 @@ def test_wide_tier_labels_frames_the_strict_tier_rejects_and_changes_nothing_els
     assert len(solver.solve(clouds.frame(int(rejected[0])), fallback=False).solutions) == 0
 
 
+def test_typicality_score_prefers_the_truth_over_a_near_ghost(small_model) -> None:
+    """With ghosts 40-200 mm from markers, a frame often has a second feasible labelling (a ghost in
+    a marker's place). The covariance-aware score must pick the truth in most such frames, and at least
+    as often as the per-feature (diagonal) score it replaced."""
+    solver = small_model.solvers[0]
+    precision = solver.score_precision_
+    assert precision is not None and np.allclose(precision, precision.T)
+    assert np.linalg.eigvalsh(precision).min() > 0
+    clouds = corrupt(_held_out_frames(2), np.random.default_rng(9), n_ghosts=2, near_fraction=1.0)
+    sols, nsol, _, _ = solver.solve_many(clouds.points, clouds.offsets)
+    truth = clouds.truth[:, solver.order_]
+    picks: dict[str, list[bool]] = {"covariance": [], "diagonal": []}
+    try:
+        for f in np.flatnonzero(nsol > 1):
+            found = sols[f, : nsol[f]]
+            hit = [k for k in range(len(found)) if np.array_equal(found[k], truth[f])]
+            if not hit:
+                continue
+            for name, p in (("covariance", precision), ("diagonal", None)):
+                solver.score_precision_ = p
+                picks[name].append(int(np.argmin(solver.scores(clouds.frame(f), found))) == hit[0])
+    finally:
+        solver.score_precision_ = precision
+    assert len(picks["covariance"]) >= 100
+    assert np.mean(picks["covariance"]) >= 0.9
+    assert np.mean(picks["covariance"]) >= np.mean(picks["diagonal"])
+
+
 def test_ghosts_do_not_take_markers(small_model) -> None:
     solver = small_model.solvers[0]
     clouds = corrupt(_held_out_frames(6), np.random.default_rng(4), n_ghosts=2, near_fraction=0.0)
