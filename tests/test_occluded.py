@@ -167,3 +167,23 @@ def test_subject_specificity_flags_placement_signatures() -> None:
     motion = rng.normal(size=500)
     spec = subject_specificity(np.stack([signature, motion], axis=1), groups)
     assert spec[0] > 5.0 > 1.0 > spec[1]
+
+
+def test_eval_cli_measures_the_occlusion_search(occ_model, tmp_path: Path) -> None:
+    """`mocaplabel eval --occlusion-search --min-margin`: the rules reach the protocol and the report."""
+    import json
+    import subprocess
+    import sys
+
+    path = tmp_path / "occ.model"
+    model_io.save(occ_model, path)
+    out = tmp_path / "r.json"
+    res = subprocess.run([sys.executable, "-m", "mocaplabel.cli", "eval",
+                          str(data_path("gait-walknorm", HELD_OUT_TRIALS[0])), "--model", str(path),
+                          "--frames", "40", "--occlusions", "2", "--min-margin", "0.02",
+                          "--occlusion-ratio", "0.1", "--json", str(out)], capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr
+    report = json.loads(out.read_text())
+    assert report["rules"]["occlusion_search"] and report["rules"]["min_margin"] == 0.02
+    assert report["total"]["assigned"] > 0 and report["rates"]["fa"] < 0.05

@@ -25,6 +25,10 @@ from . import main
 @click.option("--min-hit-rate", type=float, help="Rule: votes only from solvers with this hit rate.")
 @click.option("--min-confidence", type=float, help="Rule: assign only with this confidence.")
 @click.option("--full-check/--no-full-check", default=None, help="Rule: full-solver check of the result.")
+@click.option("--occlusion-search/--no-occlusion-search", default=None,
+              help="Rule: occlusion-tolerant full-solver search instead of the labelling matrix.")
+@click.option("--occlusion-ratio", type=float, help="Occlusion search: typicality ratio (0 = safe rule).")
+@click.option("--min-margin", type=float, help="Occlusion search: minimum margin inside each interval.")
 @click.option("--grid", is_flag=True, help="Add the target x occlusions 1..5 grid (Tables 5.4, 5.5).")
 @click.option("--grid-occlusions", default="1..5", show_default=True,
               help="Occlusion counts of the grid rows: a range or a list (0 shows what the targets cost a "
@@ -33,7 +37,8 @@ from . import main
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the full report as JSON.")
 def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghosts: int,
                  near_fraction: float, n_frames: int, step: int, seed: int, min_hit_rate: float | None,
-                 min_confidence: float | None, full_check: bool | None, grid: bool, grid_occlusions: str,
+                 min_confidence: float | None, full_check: bool | None, occlusion_search: bool | None,
+                 occlusion_ratio: float | None, min_margin: float | None, grid: bool, grid_occlusions: str,
                  plot_path: str | None, json_path: str | None) -> None:
     """Measure FA/FO of a model on labelled C3D/TRC FILES: shuffle, hide, add ghosts, label, compare."""
     import dataclasses
@@ -49,7 +54,9 @@ def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghost
             raise MocapError(f"no such file: {f}")
     model = model_io.load(model_path)
     changes = {k: v for k, v in (("min_hit_rate", min_hit_rate), ("min_confidence", min_confidence),
-                                 ("full_check", full_check)) if v is not None}
+                                 ("full_check", full_check), ("occlusion_search", occlusion_search),
+                                 ("occlusion_ratio", occlusion_ratio), ("min_margin", min_margin))
+               if v is not None}
     rules = dataclasses.replace(model.rules, **changes)
     trials = [read_trial(f) for f in files]
     for t in trials:
