@@ -188,12 +188,14 @@ def _screened_pool(solver: Solver, frames: np.ndarray, groups: np.ndarray, pool:
 
 
 def _append(solver: Solver, sc: _Screened, cols: np.ndarray) -> None:
+    """Add pool columns ``cols`` to the solver's classifiers. The full-labelling score falls back to its
+    diagonal form (no ``score_precision``): the fitted precision covers the old classifiers only."""
     solver.set_fitted(np.concatenate([solver.kinds_, sc.pool.kinds[cols]]),
                       np.concatenate([solver.idx_, sc.pool.idx[cols]]),
                       np.concatenate([solver.lo_, sc.lo[cols]]), np.concatenate([solver.hi_, sc.hi[cols]]),
                       np.concatenate([solver.gains_, np.zeros(len(cols))]),
                       np.concatenate([solver.mean_, sc.mean[cols]]),
-                      np.concatenate([solver.std_, sc.std[cols]]))
+                      np.concatenate([solver.std_, sc.std[cols]]), score_precision=None)
 
 
 def _complete(solver: Solver, frames: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
