@@ -60,7 +60,7 @@ def capturability_cmd(model_path: str, files: tuple[str, ...], json_path: str | 
                            seed=seed, step=step, min_assigned=min_assigned, target=target)
     report["files"] = [Path(f).name for f in files]
     click.echo(f"{report['source_frames']} labelled frames, {report['rows'][0]['frames']} clouds per "
-               f"occlusion count, {ghosts} ghosts; best hit rate (coverage of that solver):")
+               f"occlusion count, {ghosts} ghosts; best hit rate (its coverage of present markers):")
     click.echo(table(report))
     if json_path:
         Path(json_path).write_text(json.dumps(report, indent=1))
@@ -87,7 +87,8 @@ def plot(report: dict, path: str) -> None:
         ax1.plot(occ, [float("nan") if r is None else 100 * r for r in rates], **style)
         ax2.plot(occ, [100 * c for c in cover], **style)
     ax1.axhline(100 * report["target"], color="grey", ls="--", lw=0.8)
-    ax1.set_ylim(0, 101)
+    shown = [100 * m["best_hit_rate"] for r in report["rows"] for m in r["markers"] if m["best_hit_rate"]]
+    ax1.set_ylim(max(0.0, 5 * (min(shown, default=0.0) // 5) - 5), 100.5)  # low rates would squash the rest
     ax1.set_ylabel("best hit rate of one solver or the labeller (%)")
     ax2.set_ylabel("frames it answers (% of present)")
     for ax in (ax1, ax2):
