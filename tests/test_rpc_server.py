@@ -97,10 +97,33 @@ def test_message_over_the_limit_is_refused(labeller):
     assert code == grpc.StatusCode.RESOURCE_EXHAUSTED
 
 
+class _Context:
+    def __init__(self, remaining: float | None) -> None:
+        self.remaining = remaining
+
+    def time_remaining(self) -> float | None:
+        return self.remaining
+
+
+@pytest.mark.parametrize("remaining", [0.0, -0.5])
+def test_a_passed_deadline_is_refused_before_any_work(remaining):
+    from services.rpc.server import _Abort, _check_deadline
+
+    with pytest.raises(_Abort) as err:
+        _check_deadline(_Context(remaining))
+    assert err.value.code == grpc.StatusCode.DEADLINE_EXCEEDED
+    _check_deadline(_Context(None))  # no deadline set
+    _check_deadline(_Context(0.5))
+
+
 def test_expired_deadline_is_deadline_exceeded(labeller):
+    """gRPC deadlines have millisecond resolution: a 1 µs timeout (even timeout=0) reaches a handler with
+    0-3 ms left (measured on this machine), so such a call may legitimately be answered before its
+    deadline (here: nothing is promoted). What must hold over many calls: each ends in DEADLINE_EXCEEDED
+    or the answer the server owes in time, never another error; the server's own check is tested above."""
     req = pb2.LabelFrameRequest(motion="gait", cloud=cloud_pb(CLOUD))
-    code, _ = _code(lambda: labeller.stub.LabelFrame(req, timeout=1e-6))
-    assert code == grpc.StatusCode.DEADLINE_EXCEEDED
+    codes = {_code(lambda: labeller.stub.LabelFrame(req, timeout=1e-6))[0] for _ in range(50)}
+    assert codes <= {grpc.StatusCode.DEADLINE_EXCEEDED, grpc.StatusCode.FAILED_PRECONDITION}
 
 
 def test_list_models(labeller):

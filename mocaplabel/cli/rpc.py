@@ -31,8 +31,8 @@ from . import main
     "--engine",
     type=click.Choice(["process", "thread", "inline"]),
     default=None,
-    help="run the solver in worker processes (default), a thread of the server, or on its event loop "
-    "for small frames (worker processes for the rest)",
+    help="run the solver on the event loop for small frames with worker processes for the rest "
+    "(default), in worker processes only, or in a thread of the server",
 )
 @click.option(
     "--inline-extra-candidates",

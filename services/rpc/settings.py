@@ -15,9 +15,9 @@ class RpcSettings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(50051, description="0: any free port (the chosen one is printed)")
     engine: Literal["process", "thread", "inline"] = Field(
-        "process",
-        description="where the solver runs: worker processes, a thread of the server process, or the event "
-        "loop for small frames with worker processes for the rest",
+        "inline",
+        description="where the solver runs: the event loop for small frames with worker processes for the "
+        "rest (the low-latency default), worker processes only, or a thread of the server process",
     )
     workers: int = Field(0, ge=0, description="solver worker processes; 0: one per core less one, at least 1")
     store_url: str | None = Field(None, description="model store URL; None: the store's own settings")
