@@ -457,7 +457,7 @@ def search_occluded(
     """
     n = order.shape[0]
     m = cloud.shape[0]
-    if n == 0:
+    if n == 0 or m == 0:  # nothing to label (and no candidate row for the domains to start from)
         return 0, -1, 0, 0
     compat = pair_compat(cloud, kinds, idx, lo, hi, n_model)
     nodes = 0

@@ -193,14 +193,11 @@ class CandidateResult:
 
 
 def solver_to_dict(solver: Solver) -> dict:
-    """A fitted solver in the model file's solver layout (see :mod:`mocaplabel.model_io`)."""
-    return {
-        "markers": [int(x) for x in solver.markers_], "n_model": int(solver.n_model_),
-        "kinds": [int(x) for x in solver.kinds_], "idx": [[int(v) for v in r] for r in solver.idx_],
-        "lo": [float(x) for x in solver.lo_], "hi": [float(x) for x in solver.hi_],
-        "gains": [float(x) for x in solver.gains_], "mean": [float(x) for x in solver.mean_],
-        "std": [float(x) for x in solver.std_], "hit_rates": [None] * int(solver.n_model_),
-    }
+    """A fitted solver in the model file's solver layout (see :mod:`mocaplabel.model_io`), all of it:
+    the wide-tier setting and the score's covariance travel with the classifiers."""
+    from .model_io import solver_payload
+
+    return solver_payload(solver)
 
 
 def solver_from_dict(d: dict) -> Solver:
@@ -242,8 +239,9 @@ def evaluate_candidate(subset: Sequence[int], data: MiningData | dict,
         if settings.whole_cloud_mining:
             solver: Solver = PartialSolver(list(markers), mining_occlusions=settings.mining_occlusions,
                                            seed=settings.seed, **settings.solver)
-        else:
-            solver = Solver(markers=list(markers), seed=settings.seed, **settings.solver)
+        else:  # partial solvers have no wide tier: "none" is their answer when their markers are hidden
+            kw = {"fallback_widen": 1.0, **settings.solver}
+            solver = Solver(markers=list(markers), seed=settings.seed, **kw)
         solver.fit(data.fit_frames, data.fit_groups)
     except (ValueError, IndexError) as exc:  # e.g. a subset with no feature, too few complete frames
         return CandidateResult(markers, tuple(0.0 for _ in markers), zeros, zeros,

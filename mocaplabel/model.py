@@ -20,10 +20,12 @@ model file keeps them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .errors import ModelFormatError
 from .geometry import to_canonical
 from .markers import MarkerModel
 from .occluded import combine_occluded, label_occluded
@@ -71,7 +73,24 @@ class LabellingRules:
 
     @classmethod
     def from_dict(cls, d: dict) -> LabellingRules:
-        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+        """Rules from a model file or a request, checked: the compiled searches take these numbers as
+        array sizes and budgets, so a wrong type or range is refused here, not met there."""
+        if not isinstance(d, dict):
+            raise ModelFormatError(f"labelling rules must be an object, not {type(d).__name__}")
+        kw = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        minimum = {"occlusion_labellings": 1, "occlusion_nodes": 1}  # other counts: >= 0
+        for name, value in kw.items():
+            kind = type(cls.__dataclass_fields__[name].default)
+            if kind is bool:
+                ok = isinstance(value, bool)
+            elif kind is int:
+                ok = isinstance(value, int) and not isinstance(value, bool) and value >= minimum.get(name, 0)
+            else:
+                ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) \
+                    and value >= 0
+            if not ok:
+                raise ModelFormatError(f"labelling rule {name}={value!r} is not a valid {kind.__name__}")
+        return cls(**kw)
 
 
 @dataclass

@@ -18,6 +18,7 @@ Layout (``format: mocaplabel-model``, ``version: 1``)::
            "gains": [..], "mean": [..], "std": [..],    # selection gain; training mean/std (scoring)
            "hit_rates": [per model marker, null off the subset],
            "fallback_widen": 1.25,                      # wide tier (1 = none; absent in older files)
+           "fallback_max_violations": 3,                # strict classifiers a wide-tier answer may fail
            "score_precision": [..]}                     # upper triangle of the typicality score's inverse
                                                         # covariance (absent: diagonal score)
         ]
@@ -70,26 +71,35 @@ def _precision_from(d: dict, j: int, problems: list[str]) -> np.ndarray | None:
         return None
     out = np.zeros((j, j))
     out[np.triu_indices(j)] = tri
-    return out + np.triu(out, 1).T
+    out = out + np.triu(out, 1).T
+    if j and np.linalg.eigvalsh(out).min() <= 0:  # a negative score would flip the decision rule
+        problems.append("score_precision is not positive definite")
+        return None
+    return out
+
+
+def solver_payload(solver: Solver, rates: np.ndarray | None = None) -> dict:
+    """One fitted solver in the file layout; ``rates`` None writes unmeasured (null) hit rates."""
+    rates = np.full(int(solver.n_model_), np.nan) if rates is None else np.asarray(rates, dtype=float)
+    return {
+        "markers": [int(x) for x in solver.markers_],
+        "n_model": int(solver.n_model_),
+        "kinds": [int(x) for x in solver.kinds_],
+        "idx": [[int(v) for v in row] for row in solver.idx_],
+        "lo": [float(x) for x in solver.lo_],
+        "hi": [float(x) for x in solver.hi_],
+        "gains": [float(x) for x in solver.gains_],
+        "mean": [float(x) for x in solver.mean_],
+        "std": [float(x) for x in solver.std_],
+        "hit_rates": _nan_to_none(rates),
+        "fallback_widen": float(solver.fallback_widen),
+        "fallback_max_violations": int(solver.fallback_max_violations),
+        **_precision_entry(solver.score_precision_),
+    }
 
 
 def to_payload(model: LabellingModel) -> dict:
-    solvers = []
-    for solver, rates in zip(model.solvers, model.hit_rates, strict=True):
-        solvers.append({
-            "markers": [int(x) for x in solver.markers_],
-            "n_model": int(solver.n_model_),
-            "kinds": [int(x) for x in solver.kinds_],
-            "idx": [[int(v) for v in row] for row in solver.idx_],
-            "lo": [float(x) for x in solver.lo_],
-            "hi": [float(x) for x in solver.hi_],
-            "gains": [float(x) for x in solver.gains_],
-            "mean": [float(x) for x in solver.mean_],
-            "std": [float(x) for x in solver.std_],
-            "hit_rates": _nan_to_none(np.asarray(rates, dtype=float)),
-            "fallback_widen": float(solver.fallback_widen),
-            **_precision_entry(solver.score_precision_),
-        })
+    solvers = [solver_payload(s, rates) for s, rates in zip(model.solvers, model.hit_rates, strict=True)]
     return {
         "motion": model.motion,
         "marker_model": model.marker_model.to_dict(),
@@ -136,10 +146,13 @@ def _solver_from(d: dict, n_model: int) -> tuple[Solver, np.ndarray]:
     widen = d.get("fallback_widen", 1.0)  # files written before the wide tier existed search strictly
     if isinstance(widen, bool) or not isinstance(widen, int | float) or not 1.0 <= widen <= 4.0:
         problems.append("fallback_widen outside 1..4")
+    cap = d.get("fallback_max_violations", 3)
+    if isinstance(cap, bool) or not isinstance(cap, int) or not 0 <= cap <= j:
+        problems.append("fallback_max_violations is not a count of classifiers")
     precision = _precision_from(d, j, problems)
     if problems:
         raise ModelFormatError(f"model solver is inconsistent: {'; '.join(problems)}")
-    s = Solver(markers=markers.tolist(), fallback_widen=float(widen))
+    s = Solver(markers=markers.tolist(), fallback_widen=float(widen), fallback_max_violations=int(cap))
     s.markers_ = markers
     s.n_model_ = n_model
     s.set_fitted(kinds, idx, arrays["lo"], arrays["hi"], arrays["gains"], arrays["mean"], arrays["std"],

@@ -172,7 +172,10 @@ def unique_fills(trial: Trial, model: LabellingModel, own: np.ndarray, out: np.n
             vals = evaluate_pool(pool, lab)[:, usable]
             ok = ((vals > lo[usable]) & (vals < hi[usable])).all(axis=1)
             if not ok[0] or ok[1:].any():
-                out[t, mk] = -1
+                out[t, mk] = -1  # undone: no longer context for the frame's later fills, its point free
+                on[mk] = False
+                base[mk] = np.nan
+                free = np.append(free, cands[0])
 
 
 def labelled_points(trial: Trial, labels: TrialLabels) -> tuple[np.ndarray, np.ndarray]:

@@ -16,7 +16,10 @@ Searching (``solve``/``solve_many``) is a two-tier cascade. A new person's frame
 passes usually fails one or two classifiers by a few percent of their interval (measured on held-out
 walkNorm subjects: at most 14 %), so such frames, and only those, are searched again with every interval
 widened ``fallback_widen`` times about its centre. The strict tier keeps its speed and its rejection of
-wrong labellings; the wide tier only ever sees frames that would otherwise get no labelling at all.
+wrong labellings; the wide tier only ever sees frames that would otherwise get no labelling at all, and a
+labelling it finds is kept only when it fails at most ``fallback_max_violations`` strict classifiers (a
+ghost standing in for a hidden marker often fails more; a rescued true frame failed at most 3 on the three
+held-out splits measured).
 """
 
 from __future__ import annotations
@@ -96,6 +99,7 @@ class Solver:
         max_solutions: int = 16,
         max_nodes: int = 200_000,
         fallback_widen: float = 1.25,
+        fallback_max_violations: int = 3,
         score_shrinkage: float = 0.3,
         seed: int = 0,
     ) -> None:
@@ -122,6 +126,7 @@ class Solver:
         self.max_solutions = max_solutions
         self.max_nodes = max_nodes
         self.fallback_widen = fallback_widen
+        self.fallback_max_violations = fallback_max_violations
         self.score_shrinkage = score_shrinkage
         self.seed = seed
 
@@ -343,7 +348,8 @@ class Solver:
         res = self._solve_one(self._plan, cloud, max_solutions, max_nodes)
         if fallback and self._fallback_plan is not None and not len(res.solutions) and res.status == 0:
             wide = self._solve_one(self._fallback_plan, cloud, max_solutions, max_nodes)
-            res = SolveResult(wide.solutions, res.nodes + wide.nodes, wide.status)
+            res = SolveResult(self._within_violations(cloud, wide.solutions), res.nodes + wide.nodes,
+                              wide.status)
         return res
 
     def _solve_one(self, plan: tuple, cloud: np.ndarray, max_solutions: int | None,
@@ -360,6 +366,7 @@ class Solver:
         """Batch search; see :func:`mocaplabel.search.search_many`. Frames the strict tier finds no
         labelling for (and did not cut short) are searched again by the wide tier."""
         points = np.ascontiguousarray(points, dtype=np.float64)
+        offsets = np.asarray(offsets, dtype=np.int64)
         k = max_solutions or self.max_solutions
         sols, nsol, nodes, status = self._search_batch(self._plan, points, offsets, k, max_nodes)
         if not fallback or self._fallback_plan is None:
@@ -370,9 +377,22 @@ class Solver:
             sub_off = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
             sub_pts = np.concatenate([points[offsets[f]:offsets[f + 1]] for f in redo])
             s2, n2, d2, st2 = self._search_batch(self._fallback_plan, sub_pts, sub_off, k, max_nodes)
+            for i, f in enumerate(redo):
+                kept = self._within_violations(points[offsets[f]:offsets[f + 1]], s2[i, : n2[i]])
+                s2[i, : len(kept)], s2[i, len(kept):], n2[i] = kept, -1, len(kept)
             sols[redo], nsol[redo], status[redo] = s2, n2, st2
             nodes[redo] += d2
         return sols, nsol, nodes, status
+
+    def _within_violations(self, cloud: np.ndarray, solutions: np.ndarray) -> np.ndarray:
+        """The wide tier's labellings that fail at most ``fallback_max_violations`` strict classifiers."""
+        if not len(solutions):
+            return solutions
+        labelled = np.full((len(solutions), self.n_model_, 3), np.nan)
+        labelled[:, self.order_] = cloud[solutions]
+        vals = evaluate_pool(FeaturePool(self.kinds_, self.idx_), labelled)
+        failed = (~self._accepts(vals, self.lo_, self.hi_)).sum(axis=1)
+        return solutions[failed <= self.fallback_max_violations]
 
     def _search_batch(self, plan: tuple, points: np.ndarray, offsets: np.ndarray, k: int,
                       max_nodes: int | None):

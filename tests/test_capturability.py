@@ -37,3 +37,6 @@ def test_capturability_refuses_bad_arguments(small_model_path: Path, tmp_path: P
     assert res.exit_code == 2 and "--occlusions" in res.output
     res = CliRunner().invoke(main, ["capturability", str(small_model_path), str(tmp_path / "none.c3d")])
     assert res.exit_code == 2 and "no such file" in res.output
+    for option, value in (("--step", "0"), ("--frames", "-3"), ("--ghosts", "-1"), ("--target", "2")):
+        res = CliRunner().invoke(main, ["capturability", str(small_model_path), trial, option, value])
+        assert res.exit_code == 2 and option in res.output and "Traceback" not in res.output, option

@@ -52,6 +52,18 @@ def test_new_settings_round_trip_and_older_files_behave_as_before(small_model_pa
     assert z.shape == (2,) and np.isfinite(z).all()
 
 
+@pytest.mark.parametrize("rules", [[], {"occlusion_search": True, "max_hidden": "5"},
+                                   {"occlusion_labellings": 0}, {"min_margin": -0.5}, {"full_check": 1}])
+def test_checksummed_but_wrong_labelling_rules_are_refused(small_model_path: Path, tmp_path: Path,
+                                                           rules: object) -> None:
+    """The rules live in the checksummed meta and size the compiled searches' arrays: a wrong type or
+    range must be refused at load, not fail (or silently truncate) on every frame."""
+    doc = json.loads(small_model_path.read_bytes())
+    doc["payload"]["meta"]["labelling_rules"] = rules
+    with pytest.raises(ModelFormatError, match="labelling rule"):
+        model_io.load(_resign(doc, tmp_path / "rules.model"))
+
+
 def test_corrupted_model_is_refused(small_model_path: Path, tmp_path: Path) -> None:
     doc = json.loads(small_model_path.read_bytes())
     doc["payload"]["solvers"][0]["lo"][0] -= 1.0
@@ -82,7 +94,9 @@ def test_missing_model_file_is_a_clear_error(tmp_path: Path) -> None:
     ("field", "value", "message"),
     [("n_model", 3, "n_model"), ("kinds", "bad-kind", "geometric function"),
      ("idx", "out-of-range", "indices"), ("fallback_widen", 0.5, "fallback_widen"),
-     ("fallback_widen", "wide", "fallback_widen"), ("score_precision", "short", "score_precision")],
+     ("fallback_widen", "wide", "fallback_widen"), ("score_precision", "short", "score_precision"),
+     ("score_precision", "indefinite", "positive definite"),
+     ("fallback_max_violations", -1, "fallback_max_violations")],
 )
 def test_checksummed_but_inconsistent_model_is_refused(small_model_path: Path, tmp_path: Path, field: str,
                                                        value: object, message: str) -> None:
@@ -96,6 +110,8 @@ def test_checksummed_but_inconsistent_model_is_refused(small_model_path: Path, t
         solver["idx"][0][0] = 99
     elif value == "short":
         solver["score_precision"] = solver["score_precision"][:-1]
+    elif value == "indefinite":
+        solver["score_precision"] = [-abs(x) for x in solver["score_precision"]]
     else:
         solver[field] = value
     with pytest.raises(ModelFormatError, match=message):

@@ -95,6 +95,8 @@ def test_max_hidden_and_node_budget_are_respected(occ_model, held_out) -> None:
     assert cut.status & TRUNCATED_NODES and cut.nodes <= 20 + len(cloud) + 1
     a, _ = decide_occluded(solver, cut.solutions, cut.support, cut.status)
     assert (a == -1).all()  # a search cut short is not trusted
+    empty = solve_occluded(solver, np.zeros((0, 3)), max_hidden=15)  # no candidate at all
+    assert len(empty.solutions) == 0 and empty.best == -1
 
 
 def test_model_labels_occluded_frames_and_round_trips(occ_model, small_model_path: Path, held_out,

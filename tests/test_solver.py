@@ -9,6 +9,7 @@ from mocaplabel.corruption import corrupt
 from mocaplabel.dataset import labelled_frames
 from mocaplabel.io import read_trial
 from mocaplabel.markers import load_marker_model
+from mocaplabel.pool import FeaturePool, evaluate_pool
 
 
 def _held_out_frames(step: int = 3) -> np.ndarray:
@@ -56,6 +57,24 @@ def test_wide_tier_labels_frames_the_strict_tier_rejects_and_changes_nothing_els
     one = solver.solve(clouds.frame(int(rejected[0])))  # the single-frame path cascades the same way
     assert np.array_equal(one.solutions, c_sols[rejected[0], : c_n[rejected[0]]])
     assert len(solver.solve(clouds.frame(int(rejected[0])), fallback=False).solutions) == 0
+
+
+def test_wide_tier_keeps_only_labellings_within_its_violation_cap(small_model) -> None:
+    """A marker hidden + ghosts: a full labelling then needs a ghost in its place, which the wide tier
+    may accept. Whatever it keeps must fail at most ``fallback_max_violations`` strict classifiers."""
+    solver = small_model.solvers[0]
+    clouds = corrupt(_held_out_frames(2), np.random.default_rng(12), n_occluded=1, n_ghosts=2)
+    strict = solver.solve_many(clouds.points, clouds.offsets, fallback=False)
+    sols, nsol, _, _ = solver.solve_many(list(clouds.points), list(clouds.offsets))  # lists work too
+    wide = np.flatnonzero((strict[1] == 0) & (nsol > 0))
+    assert len(wide) >= 3  # the case exists: this small model's wide tier does answer some such frames
+    for f in wide:
+        labelled = np.full((nsol[f], 15, 3), np.nan)
+        labelled[:, solver.order_] = clouds.frame(f)[sols[f, : nsol[f]]]
+        vals = evaluate_pool(FeaturePool(solver.kinds_, solver.idx_), labelled)
+        failed = (~((vals > solver.lo_) & (vals < solver.hi_))).sum(axis=1)
+        assert (failed <= solver.fallback_max_violations).all()
+    assert np.array_equal(nsol[strict[1] > 0], strict[1][strict[1] > 0])
 
 
 def test_typicality_score_prefers_the_truth_over_a_near_ghost(small_model) -> None:

@@ -28,14 +28,17 @@ def occlusion_counts(text: str) -> tuple[int, ...]:
 @click.option("-o", "--output", "json_path", type=click.Path(dir_okay=False), help="Report JSON to write.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="Write the hit-rate plot as PNG.")
 @click.option("--occlusions", default="0..5", show_default=True, help="Occlusion counts: a range or a list.")
-@click.option("--ghosts", default=2, show_default=True, help="Ghosts added per frame.")
-@click.option("--frames", "n_frames", default=1000, show_default=True,
+@click.option("--ghosts", default=2, show_default=True, type=click.IntRange(min=0),
+              help="Ghosts added per frame.")
+@click.option("--frames", "n_frames", default=1000, show_default=True, type=click.IntRange(min=0),
               help="Corrupted clouds per occlusion count (sampled with replacement); 0 = every frame once.")
-@click.option("--step", default=1, show_default=True, help="Use every step-th frame of the trials.")
+@click.option("--step", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Use every step-th frame of the trials.")
 @click.option("--seed", default=0, show_default=True)
-@click.option("--min-assigned", default=20, show_default=True,
+@click.option("--min-assigned", default=20, show_default=True, type=click.IntRange(min=1),
               help="A solver's hit rate counts only when it assigned the marker this often.")
-@click.option("--target", default=0.99, show_default=True, help="Hit rate a supported marker keeps.")
+@click.option("--target", default=0.99, show_default=True, type=click.FloatRange(0, 1),
+              help="Hit rate a supported marker keeps.")
 def capturability_cmd(model_path: str, files: tuple[str, ...], json_path: str | None, plot_path: str | None,
                       occlusions: str, ghosts: int, n_frames: int, step: int, seed: int, min_assigned: int,
                       target: float) -> None:

@@ -186,8 +186,11 @@ class InlineEngine:
         t0 = time.thread_time()  # CPU time: a preemption on a busy machine is not the frame's cost
         try:
             fut.set_result(_label(entry.model, cloud, vertical_axis))
-        except Exception as exc:
+        except MocapError as exc:  # the user's input: its own status and message
             fut.set_exception(exc)
+        except Exception:  # ours: the log gets the traceback, the client one line (as from a worker)
+            log.exception("labelling on the event loop failed")
+            fut.set_exception(LabelFailed("internal error in the labeller"))
         spent = time.thread_time() - t0
         if spent > self._max_s:
             # the search is deterministic: a slow cloud is as slow again, while a collection or network
