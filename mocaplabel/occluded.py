@@ -329,8 +329,16 @@ def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: 
     is bypassed because its wide fallback tier would let a ghost stand in for a hidden marker.
     Confidence is the full solver's measured per-marker hit rate (no occlusion-specific calibration)."""
     assignment = occluded_labels(model.solvers[0], points, np.asarray(offsets, dtype=np.int64), rules)
+    rate = _trusted_rates(model, assignment, rules)
+    return assignment, np.where(assignment >= 0, rate, 0.0)
+
+
+def _trusted_rates(model, assignment: np.ndarray, rules) -> np.ndarray:
+    """In place: markers whose hit rate is below ``min_hit_rate``/``min_confidence`` are left unassigned
+    (the target hit rate of Tables 5.4/5.5 governs this mode too); returns the per-marker rates."""
     rate = np.nan_to_num(np.asarray(model.hit_rates[0], dtype=float))
-    return assignment, np.where(assignment >= 0, rate[None, :], 0.0)
+    assignment[..., (rate < rules.min_hit_rate) | (rate < rules.min_confidence)] = -1
+    return rate
 
 
 def label_occluded(model, pts: np.ndarray, rules):
@@ -338,7 +346,7 @@ def label_occluded(model, pts: np.ndarray, rules):
     from .trial import FrameLabels
 
     a = occluded_labels(model.solvers[0], pts, np.array([0, len(pts)], dtype=np.int64), rules)[0]
-    rate = np.nan_to_num(np.asarray(model.hit_rates[0], dtype=float))
+    rate = _trusted_rates(model, a, rules)
     return FrameLabels(a, np.where(a >= 0, rate, 0.0))
 
 

@@ -116,6 +116,16 @@ def test_model_labels_occluded_frames_and_round_trips(occ_model, small_model_pat
     assert (batch >= 0).mean() > 0.3 and ((batch < 0) | (conf > 0)).all()
     off, _ = dataclasses.replace(again, rules=LabellingRules()).label_batch(clouds.points, clouds.offsets)
     assert (off >= 0).sum() < (batch >= 0).sum()  # without it, the full solver alone finds ~nothing
+    # the target hit rate governs this mode too: markers below it are left unassigned, in both paths
+    rate = np.nan_to_num(again.hit_rates[0])
+    target = float(np.median(rate))
+    assert (rate < target).any() and ((batch[:, rate < target]) >= 0).any()  # the check can bite
+    strict = dataclasses.replace(again.rules, min_hit_rate=target)
+    high, _ = again.label_batch(clouds.points, clouds.offsets, rules=strict)
+    assert not (high[:, rate < target] >= 0).any()
+    assert np.array_equal(high[:, rate >= target], batch[:, rate >= target])
+    cut = dataclasses.replace(again, rules=strict)
+    assert np.array_equal(cut.label(clouds.frame(0), vertical_axis=2).assignment, high[0])
 
 
 def test_typicality_ratio_prefers_the_plausible_labelling(occ_model, held_out) -> None:
