@@ -146,13 +146,14 @@ def _solver_from(d: dict, n_model: int) -> tuple[Solver, np.ndarray]:
     widen = d.get("fallback_widen", 1.0)  # files written before the wide tier existed search strictly
     if isinstance(widen, bool) or not isinstance(widen, int | float) or not 1.0 <= widen <= 4.0:
         problems.append("fallback_widen outside 1..4")
-    cap = d.get("fallback_max_violations", 3)
-    if isinstance(cap, bool) or not isinstance(cap, int) or not 0 <= cap <= j:
+    cap = d.get("fallback_max_violations")  # absent (files before it): the Solver's default
+    if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or not 0 <= cap <= j):
         problems.append("fallback_max_violations is not a count of classifiers")
     precision = _precision_from(d, j, problems)
     if problems:
         raise ModelFormatError(f"model solver is inconsistent: {'; '.join(problems)}")
-    s = Solver(markers=markers.tolist(), fallback_widen=float(widen), fallback_max_violations=int(cap))
+    extra = {} if cap is None else {"fallback_max_violations": int(cap)}
+    s = Solver(markers=markers.tolist(), fallback_widen=float(widen), **extra)
     s.markers_ = markers
     s.n_model_ = n_model
     s.set_fitted(kinds, idx, arrays["lo"], arrays["hi"], arrays["gains"], arrays["mean"], arrays["std"],

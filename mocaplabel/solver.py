@@ -388,11 +388,14 @@ class Solver:
         """The wide tier's labellings that fail at most ``fallback_max_violations`` strict classifiers."""
         if not len(solutions):
             return solutions
+        failed = (~self._accepts(self._values(cloud, solutions), self.lo_, self.hi_)).sum(axis=1)
+        return solutions[failed <= self.fallback_max_violations]
+
+    def _values(self, cloud: np.ndarray, solutions: np.ndarray) -> np.ndarray:
+        """(k, classifiers) feature values of each labelling (candidate indices in search order)."""
         labelled = np.full((len(solutions), self.n_model_, 3), np.nan)
         labelled[:, self.order_] = cloud[solutions]
-        vals = evaluate_pool(FeaturePool(self.kinds_, self.idx_), labelled)
-        failed = (~self._accepts(vals, self.lo_, self.hi_)).sum(axis=1)
-        return solutions[failed <= self.fallback_max_violations]
+        return evaluate_pool(FeaturePool(self.kinds_, self.idx_), labelled).astype(np.float64)
 
     def _search_batch(self, plan: tuple, points: np.ndarray, offsets: np.ndarray, k: int,
                       max_nodes: int | None):
@@ -404,10 +407,7 @@ class Solver:
         """How typical each feasible labelling looks, lower is more plausible: the squared Mahalanobis
         distance of its standardised features from the training frames' (per feature), or their mean
         squared deviation when the solver has no covariance (``score_shrinkage`` 1, older files)."""
-        labelled = np.full((len(solutions), self.n_model_, 3), np.nan)
-        labelled[:, self.order_] = cloud[solutions]
-        vals = evaluate_pool(FeaturePool(self.kinds_, self.idx_), labelled).astype(np.float64)
-        z = np.nan_to_num((vals - self.mean_) / self.std_, nan=1e3)
+        z = np.nan_to_num((self._values(cloud, solutions) - self.mean_) / self.std_, nan=1e3)
         if self.score_precision_ is None:
             return np.mean(z**2, axis=1)
         return np.einsum("ij,jk,ik->i", z, self.score_precision_, z) / z.shape[1]

@@ -144,14 +144,19 @@ def test_a_job_over_its_soft_time_limit_fails_with_a_clear_error(model_bytes, tm
         assert stored.status == "failed" and stack.store.trials.labelled_bytes(trial.id) is None
 
 
-def test_2d_centroids_are_triangulated_and_labelled_by_a_worker(tmp_path):
-
+def _need_services_and_shipped_model() -> None:
     from models_store.default import default_model_files
 
     if not (postgres_available() and redis_available()):
         pytest.skip("needs PostgreSQL on 127.0.0.1:5432 and Redis on 127.0.0.1:6379")
     if default_model_files("gait") is None:
         pytest.skip("mocaplabel/data/gait-default.model (the core's shipped gait model) is not built")
+
+
+def test_2d_centroids_are_triangulated_and_labelled_by_a_worker(tmp_path):
+    from models_store.default import default_model_files
+
+    _need_services_and_shipped_model()
     with ServiceStack() as stack:
         stack.store.models.register(
             "gait",
@@ -201,12 +206,8 @@ def _label_2d(stack, tmp_path):
 
 def test_the_shipped_gait_model_labels_a_held_out_subject_through_the_queue(tmp_path):
     from models_store import open_store
-    from models_store.default import default_model_files
 
-    if not (postgres_available() and redis_available()):
-        pytest.skip("needs PostgreSQL on 127.0.0.1:5432 and Redis on 127.0.0.1:6379")
-    if default_model_files("gait") is None:
-        pytest.skip("mocaplabel/data/gait-default.model (the core's shipped gait model) is not built")
+    _need_services_and_shipped_model()
     with ServiceStack() as stack:
         store = open_store(stack.settings.database_url, settings=stack.settings, install_default=True)
         assert store.models.resolve("gait").note.startswith("shipped default")  # installed on first use
