@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from pydantic import Field, model_validator
+from pydantic import AliasChoices, Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,7 +31,12 @@ class Settings(BaseSettings):
     artifact_dir: Path | None = Field(
         None, description="shared folder for model artifacts (every node must see it); None: in the database"
     )
-    data_dir: Path = Field(ROOT.parent / "shared" / "data", description="folder of the reference trials")
+    data_dir: Path = Field(
+        ROOT.parent / "shared" / "data",
+        # MOCAPLABEL_DATA is the path setting the tests and benchmarks read: one folder, one setting
+        validation_alias=AliasChoices("data_dir", "MOCAPLABEL_DATA_DIR", "MOCAPLABEL_DATA"),
+        description="folder of the reference trials (MOCAPLABEL_DATA_DIR or MOCAPLABEL_DATA)",
+    )
     install_default_model: bool = Field(True, description="install the shipped gait model into a fresh store")
 
     # -- job queue --------------------------------------------------------------------------------

@@ -23,3 +23,19 @@ def test_paths_outside_the_data_folder_are_refused_without_probing(tmp_path: Pat
     (tmp_path / "outside.c3d").write_bytes(b"x")
     with pytest.raises(MocapError, match="outside the data folder"):
         resolve_files([name], root)
+
+
+def test_workers_read_the_data_folder_from_the_tests_setting(tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """MOCAPLABEL_DATA (what tests and benchmarks read) moves the workers' data folder too, so a clone
+    outside the shared tree finds the trials; MOCAPLABEL_DATA_DIR, the settings' own name, wins."""
+    from models_store.settings import Settings
+
+    monkeypatch.delenv("MOCAPLABEL_DATA_DIR", raising=False)
+    monkeypatch.setenv("MOCAPLABEL_DATA", str(tmp_path / "a"))
+    assert Settings().data_dir == tmp_path / "a"
+    monkeypatch.setenv("MOCAPLABEL_DATA_DIR", str(tmp_path / "b"))
+    assert Settings().data_dir == tmp_path / "b"
+    (tmp_path / "b" / "x.c3d").parent.mkdir()
+    (tmp_path / "b" / "x.c3d").write_bytes(b"")
+    assert resolve_files(["x.c3d"], Settings().data_dir) == [(tmp_path / "b" / "x.c3d").resolve()]
