@@ -32,6 +32,7 @@ from .occluded import combine_occluded, label_occluded
 from .pool import FeaturePool, evaluate_pool
 from .solver import Solver
 from .trial import FrameLabels, as_cloud
+from .verify import Verifier
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,11 @@ class LabellingRules:
     must agree on a marker, which needs ``min_support`` evaluated classifiers reading it and a margin of
     ``min_margin`` (fraction of the interval width) inside each of them; ``occlusion_ratio`` > 0 first
     keeps only the most typical maximal labelling when it beats the runner-up by that ratio.
+    verify_markers: occlusion search only; afterwards every assigned marker whose deviation from where the
+    rest of the labelled body predicts it (:mod:`mocaplabel.verify`, the model's fitted ``verifier``)
+    exceeds ``max_deviation`` (a normal-deviate scale, shifted down by the between-subject tolerance:
+    -4.5 chosen on validation subjects) is left unassigned: a ghost standing in
+    for a hidden marker passes each subject-tolerant interval but rarely their correlated combination.
     """
 
     min_hit_rate: float = 0.0
@@ -67,6 +73,8 @@ class LabellingRules:
     occlusion_labellings: int = 32
     occlusion_nodes: int = 100_000
     occlusion_ratio: float = 0.0
+    verify_markers: bool = False
+    max_deviation: float = -4.5
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -85,9 +93,9 @@ class LabellingRules:
                 ok = isinstance(value, bool)
             elif kind is int:
                 ok = isinstance(value, int) and not isinstance(value, bool) and value >= minimum.get(name, 0)
-            else:
+            else:  # max_deviation is a normal deviate: a negative threshold is meaningful
                 ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) \
-                    and value >= 0
+                    and (value >= 0 or name == "max_deviation")
             if not ok:
                 raise ModelFormatError(f"labelling rule {name}={value!r} is not a valid {kind.__name__}")
         return cls(**kw)
@@ -110,6 +118,8 @@ class LabellingModel:
     # ghosts can need millions. A search cut short may have missed the true labelling, so its answer is
     # dropped (the markers are reported occluded) instead of trusted.
     node_budget: int = 50_000
+    # Gaussian model of the full solver's features for the verify_markers rule (None: not fitted)
+    verifier: Verifier | None = None
 
     def __post_init__(self) -> None:
         if self.rules is None:

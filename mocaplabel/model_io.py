@@ -21,9 +21,17 @@ Layout (``format: mocaplabel-model``, ``version: 1``)::
            "fallback_max_violations": 3,                # strict classifiers a wide-tier answer may fail
            "score_precision": [..]}                     # upper triangle of the typicality score's inverse
                                                         # covariance (absent: diagonal score)
-        ]
+        ],
+        "verifier": {                      # optional (absent: not fitted); see mocaplabel.verify
+          "mean": [..], "std": [..],       # per classifier of solvers[0], on its training frames
+          "loadings": [[..] * rank, ..],   # classifiers x rank factor loadings of the correlation
+          "uniqueness": [..],              # per classifier, > 0 (correlation = L L' + diag(uniqueness))
+          "shrinkage": 0.3,                # weight of the identity, and of the between-subject
+          "between": 3.0}                  # variance, already folded into the two above
       }
     }
+
+A model whose rules ask for ``verify_markers`` must carry a verifier for its full solver's classifiers.
 
 Canonical JSON = ``json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False)``;
 floats round-trip exactly. A file whose checksum does not match is refused, never half-loaded.
@@ -42,6 +50,7 @@ from .errors import MarkerModelError, ModelFormatError
 from .markers import MarkerModel, with_builtin_aliases
 from .model import LabellingModel
 from .solver import Solver
+from .verify import Verifier
 
 FORMAT = "mocaplabel-model"
 VERSION = 1
@@ -108,6 +117,7 @@ def to_payload(model: LabellingModel) -> dict:
         "min_votes": int(model.min_votes),
         "meta": model.meta,
         "solvers": solvers,
+        **({} if model.verifier is None else {"verifier": model.verifier.to_dict()}),
     }
 
 
@@ -183,7 +193,8 @@ def loads(data: bytes) -> LabellingModel:
         pairs = [_solver_from(d, marker_model.n) for d in payload["solvers"]]
         if not pairs:
             raise ModelFormatError("model has no solver")
-        return LabellingModel(
+        verifier = _verifier_from(payload, len(pairs[0][0].kinds_))
+        model = LabellingModel(
             marker_model=marker_model,
             solvers=[p[0] for p in pairs],
             hit_rates=[p[1] for p in pairs],
@@ -192,9 +203,27 @@ def loads(data: bytes) -> LabellingModel:
             node_budget=int(payload.get("node_budget", 50_000)),
             min_votes=int(payload.get("min_votes", 1)),
             meta=dict(payload.get("meta", {})),
+            verifier=verifier,
         )
     except (KeyError, TypeError, ValueError, MarkerModelError) as exc:
         raise ModelFormatError(f"model payload is malformed: {exc}") from None
+    if model.rules.verify_markers and model.verifier is None:
+        raise ModelFormatError("model rules ask for verify_markers but the model has no verifier")
+    return model
+
+
+def _verifier_from(payload: dict, n_classifiers: int) -> Verifier | None:
+    """The optional verifier, checked against the full solver it was fitted for."""
+    if "verifier" not in payload:
+        return None
+    try:
+        verifier = Verifier.from_dict(payload["verifier"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelFormatError(f"model verifier is malformed: {exc}") from None
+    if len(verifier.mean) != n_classifiers:
+        raise ModelFormatError(f"model verifier covers {len(verifier.mean)} classifiers, the full solver has "
+                               f"{n_classifiers}")
+    return verifier
 
 
 def save(model: LabellingModel, path: str | Path) -> None:

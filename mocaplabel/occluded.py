@@ -25,6 +25,7 @@ from .geometry import SCALE_FREE
 from .kernels import TRUNCATED_NODES, TRUNCATED_SOLUTIONS, search_occluded, search_occluded_many
 from .pool import FeaturePool, build_pool, evaluate_pool
 from .solver import Solver
+from .verify import verify_occluded
 from .weak import fit_intervals, loso_rejection
 
 __all__ = [
@@ -328,7 +329,9 @@ def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: 
     solver's strict search, so complete frames get the full labelling; the full solver's own fast path
     is bypassed because its wide fallback tier would let a ghost stand in for a hidden marker.
     Confidence is the full solver's measured per-marker hit rate (no occlusion-specific calibration)."""
-    assignment = occluded_labels(model.solvers[0], points, np.asarray(offsets, dtype=np.int64), rules)
+    offsets = np.asarray(offsets, dtype=np.int64)
+    assignment = occluded_labels(model.solvers[0], points, offsets, rules)
+    verify_occluded(model, points, offsets, assignment, rules)
     rate = _trusted_rates(model, assignment, rules)
     return assignment, np.where(assignment >= 0, rate, 0.0)
 
@@ -345,7 +348,10 @@ def label_occluded(model, pts: np.ndarray, rules):
     """One canonical cloud through the occlusion search; a FrameLabels (``LabellingModel.label``)."""
     from .trial import FrameLabels
 
-    a = occluded_labels(model.solvers[0], pts, np.array([0, len(pts)], dtype=np.int64), rules)[0]
+    offsets = np.array([0, len(pts)], dtype=np.int64)
+    a = occluded_labels(model.solvers[0], pts, offsets, rules)
+    verify_occluded(model, pts, offsets, a, rules)
+    a = a[0]
     rate = _trusted_rates(model, a, rules)
     return FrameLabels(a, np.where(a >= 0, rate, 0.0))
 

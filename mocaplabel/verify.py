@@ -1,0 +1,203 @@
+"""Per-marker verification of an occlusion-search labelling: does each assigned point fit where the rest
+of the labelled body says that marker should be?
+
+The occlusion search keeps the labellings that assign the most markers, so a hidden marker that a ghost
+or a neighbour's point can stand in for *within the subject-tolerant intervals* gets assigned: on
+held-out walkNorm subjects about half the false assignments are a ghost given to a truly hidden marker, a
+median 75 mm from where it really is. Each interval alone must tolerate a new person; the *combination*
+of a marker's features is much tighter, because a body's features are correlated (a long thigh goes with
+a long shank, one moved point shifts dozens of features together).
+
+:class:`Verifier` models the solver's standardised weak-classifier features on complete training frames
+as a Gaussian with a low-rank correlation (factor model: ``loadings`` (P, r) and ``uniqueness`` (P,),
+shrunk towards the identity), small enough to ride in the model file. For an assigned marker ``m`` its
+*deviation* is the Mahalanobis distance of the evaluated features that read ``m`` from their Gaussian
+*conditioned on the evaluated features that do not read it* (the rest of the body predicts them), put on
+one scale for any number of features by the Wilson-Hilferty normal approximation of chi-squared: about
+a standard normal deviate for a point that fits, large for one that does not. :func:`verify_assignment`
+drops every marker above a threshold (the ``verify_markers`` / ``max_deviation`` rules).
+
+Measured on the validation split (walkNorm, model fitted on 8 subjects, 4 others labelled, 4 hidden + 2
+ghosts; ``benchmarks/bench_verify.py``): the deviation separates wrong from right assignments with AUC
+0.97-0.98, against 0.94 for the largest unconditioned |z| of a marker's features, 0.86 for their mean z^2
+and 0.87 for a full-covariance model of pair distances and height differences; ranks 3/6/10/15/30/80
+gave AUC 0.96/0.97/0.98/0.98/0.98/0.98. The threshold trades false assignments for false occlusions
+(no separation is clean: a ghost 20-40 mm from the hidden marker's place fits as well as the marker).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .pool import FeaturePool, evaluate_pool
+
+__all__ = ["Verifier", "fit_verifier", "marker_deviations", "verify_assignment", "verify_occluded"]
+
+
+@dataclass(frozen=True, eq=False)
+class Verifier:
+    """Gaussian factor model of a solver's P weak-classifier features: standardise with ``mean``/``std``
+    (P,), then covariance = loadings @ loadings.T + diag(uniqueness) (``shrinkage`` and ``between``, how
+    it was fitted, are already folded in; see :func:`fit_verifier`)."""
+
+    mean: np.ndarray
+    std: np.ndarray
+    loadings: np.ndarray
+    uniqueness: np.ndarray
+    shrinkage: float
+    between: float = 0.0
+
+    def __post_init__(self) -> None:
+        p = len(self.mean)
+        if self.std.shape != (p,) or self.uniqueness.shape != (p,) or self.loadings.ndim != 2 \
+                or self.loadings.shape[0] != p:
+            raise ValueError("verifier arrays of inconsistent shapes")
+        ok = np.isfinite(self.mean).all() and np.isfinite(self.loadings).all() and (self.std > 0).all() \
+            and (self.uniqueness > 0).all() and np.isfinite(self.std).all()
+        if not ok or not 0.0 <= self.shrinkage < 1.0 or not 0.0 <= self.between < 1e6:
+            raise ValueError("verifier statistics are not finite and positive")
+
+    @property
+    def rank(self) -> int:
+        return int(self.loadings.shape[1])
+
+    def to_dict(self) -> dict:
+        return {"mean": [float(x) for x in self.mean], "std": [float(x) for x in self.std],
+                "loadings": [[float(x) for x in row] for row in self.loadings],
+                "uniqueness": [float(x) for x in self.uniqueness], "shrinkage": float(self.shrinkage),
+                "between": float(self.between)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Verifier:
+        """Raises ValueError/KeyError/TypeError on a malformed document (model_io turns that into a
+        ModelFormatError)."""
+        loadings = np.array(d["loadings"], dtype=float)
+        if loadings.ndim == 1 and loadings.size == 0:
+            loadings = loadings.reshape(0, 0)
+        return cls(np.array(d["mean"], dtype=float), np.array(d["std"], dtype=float), loadings,
+                   np.array(d["uniqueness"], dtype=float), float(d["shrinkage"]),
+                   float(d.get("between", 0.0)))
+
+
+def fit_verifier(solver, frames: np.ndarray, groups: np.ndarray, *, rank: int = 10, shrinkage: float = 0.3,
+                 between: float = 3.0) -> Verifier:
+    """Fit on labelled canonical training frames (F, n_model, 3) of the solver's *training* subjects and
+    their subject ids ``groups`` (F,); frames missing a marker are skipped.
+
+    ``between`` adds that many times each feature's between-subject variance (of the per-subject means)
+    to its uniqueness: a new person may be offset in any feature independently (a marker placed
+    differently), which the training people's correlations cannot predict. Without it the complete,
+    correctly labelled frames of validation subject NP1012 had 26 % of their markers above the
+    threshold (the other three: 0 %); with 3, 0.5 %, at the same share of wrong assignments caught.
+    ``rank`` 10 and ``shrinkage`` 0.3 were chosen on the same validation split."""
+    complete = np.isfinite(frames[:, solver.markers_]).all(axis=(1, 2))
+    vals = evaluate_pool(FeaturePool(solver.kinds_, solver.idx_), frames[complete]).astype(np.float64)
+    groups = np.asarray(groups)[complete]
+    finite = np.isfinite(vals).all(axis=1)
+    vals, groups = vals[finite], groups[finite]
+    if len(vals) < max(20, 2 * rank):
+        raise ValueError("too few complete training frames to fit a verifier")
+    mean = vals.mean(axis=0)
+    std = np.maximum(vals.std(axis=0), 1e-9)
+    z = (vals - mean) / std
+    corr = np.nan_to_num(np.atleast_2d(np.corrcoef(z, rowvar=False)))
+    np.fill_diagonal(corr, 1.0)
+    rank = int(min(rank, len(corr)))
+    ev, vec = np.linalg.eigh(corr)
+    ev, vec = ev[::-1][:rank], vec[:, ::-1][:, :rank]
+    loadings = vec * np.sqrt(np.maximum(ev, 0.0))
+    unique = np.maximum(1.0 - (loadings**2).sum(axis=1), 0.02)
+    subject_means = np.array([z[groups == g].mean(axis=0) for g in np.unique(groups)])
+    spread = subject_means.var(axis=0) if len(subject_means) > 1 else np.zeros(len(mean))
+    return Verifier(mean, std, loadings * np.sqrt(1.0 - shrinkage),
+                    (1.0 - shrinkage) * unique + shrinkage + between * spread, float(shrinkage),
+                    float(between))
+
+
+def _reads(solver) -> np.ndarray:
+    """(n_model, P) whether classifier j reads marker m."""
+    out = np.zeros((solver.n_model_, len(solver.kinds_)), dtype=bool)
+    for slot in range(solver.idx_.shape[1]):
+        out[solver.idx_[:, slot], np.arange(len(solver.kinds_))] = True
+    return out
+
+
+def _wilson_hilferty(d2: float, k: int) -> float:
+    """chi-squared(k) value -> approximately standard normal deviate (one scale for any k)."""
+    a = 2.0 / (9.0 * k)
+    return float(((max(d2, 0.0) / k) ** (1.0 / 3.0) - (1.0 - a)) / np.sqrt(a))
+
+
+def marker_deviations(verifier: Verifier, solver, pts: np.ndarray, assignment: np.ndarray,
+                      reads: np.ndarray | None = None) -> np.ndarray:
+    """(n_model,) deviation of each assigned marker of ``assignment`` (candidate per model marker, -1
+    none) in cloud ``pts``; NaN where unassigned or where no evaluated feature reads the marker."""
+    n_model = len(assignment)
+    out = np.full(n_model, np.nan)
+    on = assignment >= 0
+    if on.sum() < 3:
+        return out
+    if len(verifier.mean) != len(solver.kinds_):
+        raise ValueError("verifier was fitted for other classifiers than the solver's")
+    reads = _reads(solver) if reads is None else reads
+    labelled = np.full((1, n_model, 3), np.nan)
+    labelled[0, on] = pts[assignment[on]]
+    v = evaluate_pool(FeaturePool(solver.kinds_, solver.idx_), labelled)[0].astype(np.float64)
+    ev = np.flatnonzero(np.isfinite(v))
+    z = (v[ev] - verifier.mean[ev]) / verifier.std[ev]
+    w, psi = verifier.loadings[ev], verifier.uniqueness[ev]
+    wp = w / psi[:, None]
+    gram, proj = w.T @ wp, wp.T @ z  # W' Psi^-1 W and W' Psi^-1 z over every evaluated feature
+    eye = np.eye(verifier.rank)
+    for m in np.flatnonzero(on):
+        f = reads[m, ev]
+        k = int(f.sum())
+        if not k:
+            continue
+        wf, wpf, zf, pf = w[f], wp[f], z[f], psi[f]
+        # factors' posterior given the features not reading m, and the features of m it predicts
+        s_inv = eye + gram - wf.T @ wpf
+        mu = wf @ np.linalg.solve(s_inv, proj - wpf.T @ zf)
+        e = zf - mu
+        # e' (Psi_f + W_f S W_f')^-1 e by Woodbury
+        u = wpf.T @ e
+        d2 = float(e @ (e / pf) - u @ np.linalg.solve(s_inv + wf.T @ wpf, u))
+        out[m] = _wilson_hilferty(d2, k)
+    return out
+
+
+def verify_assignment(verifier: Verifier, solver, pts: np.ndarray, assignment: np.ndarray,
+                      max_deviation: float, *, iterative: bool = False,
+                      reads: np.ndarray | None = None) -> np.ndarray:
+    """In place and returned: unassign every marker whose deviation exceeds ``max_deviation``, all at
+    once. ``iterative`` instead drops the worst one and recomputes until none exceeds it; on the
+    validation split that was worse (at equal false occlusions 27 vs 10 false assignments of 10,000):
+    a wrong point rarely comes alone (a swap, a mirrored body) and the points that fit it are suspect too.
+    """
+    reads = _reads(solver) if reads is None else reads
+    while (assignment >= 0).sum() >= 3:
+        dev = np.nan_to_num(marker_deviations(verifier, solver, pts, assignment, reads), nan=-np.inf)
+        if not iterative:
+            assignment[dev > max_deviation] = -1
+            break
+        worst = int(np.argmax(dev))
+        if dev[worst] <= max_deviation:
+            break
+        assignment[worst] = -1
+    return assignment
+
+
+def verify_occluded(model, points: np.ndarray, offsets: np.ndarray, assignment: np.ndarray, rules) -> None:
+    """The ``verify_markers`` rule of a :class:`~mocaplabel.model.LabellingRules` on an occlusion-search
+    batch (assignment (F, n_model), in place; nothing when the rule is off)."""
+    if not rules.verify_markers:
+        return
+    if model.verifier is None:
+        raise ValueError("the verify_markers rule needs a model with a fitted verifier")
+    solver = model.solvers[0]
+    reads = _reads(solver)
+    for f in range(len(offsets) - 1):
+        verify_assignment(model.verifier, solver, points[offsets[f]:offsets[f + 1]], assignment[f],
+                          rules.max_deviation, reads=reads)

@@ -1,0 +1,150 @@
+"""Per-marker verification (mocaplabel.verify) on real held-out walkNorm frames."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, data_path
+
+from mocaplabel import model_io
+from mocaplabel.corruption import corrupt
+from mocaplabel.dataset import labelled_frames
+from mocaplabel.errors import ModelFormatError
+from mocaplabel.io import read_trial
+from mocaplabel.markers import load_marker_model
+from mocaplabel.model import LabellingRules
+from mocaplabel.occluded import add_pair_classifiers
+from mocaplabel.verify import Verifier, fit_verifier, marker_deviations, verify_assignment
+
+# The small test model (8 subjects, fast settings, pairs but no occlusion mining) sits about 1.5 higher on
+# this scale than the benchmark's mined one (chosen there on validation subjects: -4.5): at -3 it keeps
+# 95 % of the correct markers of complete held-out frames and rejects 93 % of near ghosts.
+THRESHOLD = -3.0
+
+
+def _frames(names: tuple[str, ...], step: int) -> tuple[np.ndarray, np.ndarray]:
+    mm = load_marker_model("helen-hayes-15")
+    frames, groups = labelled_frames([read_trial(data_path("gait-walknorm", n)) for n in names], mm, step)
+    keep = np.isfinite(frames).all(axis=(1, 2))
+    return frames[keep], groups[keep]
+
+
+@pytest.fixture(scope="module")
+def model(small_model_path: Path):
+    """The small model (fresh copy) with pair classifiers, a verifier fitted on its training subjects and
+    the occlusion search with verification on."""
+    m = model_io.load(small_model_path)
+    frames, groups = _frames(TRAIN_TRIALS, 4)
+    add_pair_classifiers(m.solvers[0], frames, groups)
+    m.verifier = fit_verifier(m.solvers[0], frames, groups)
+    m.rules = LabellingRules(occlusion_search=True, occlusion_ratio=0.1, verify_markers=True,
+                             max_deviation=THRESHOLD)
+    m.meta["labelling_rules"] = m.rules.to_dict()
+    return m
+
+
+@pytest.fixture(scope="module")
+def held_out() -> np.ndarray:
+    return _frames(HELD_OUT_TRIALS, 10)[0]
+
+
+def test_correct_markers_of_unseen_people_fit(model, held_out) -> None:
+    """Complete held-out frames labelled correctly: nearly every marker stays (a new person's
+    proportions are not mistaken for a wrong point)."""
+    s = model.solvers[0]
+    truth = np.arange(15)
+    kept = total = 0
+    for frame in held_out:
+        a = verify_assignment(model.verifier, s, frame, truth.copy(), THRESHOLD)
+        kept += int((a >= 0).sum())
+        total += 15
+        assert ((a == truth) | (a == -1)).all()
+    assert kept >= 0.92 * total
+
+
+def test_a_ghost_near_a_hidden_markers_place_is_rejected(model, held_out) -> None:
+    """One marker hidden and a ghost 75 mm from where it really is (the median of the search's wrong
+    ghost assignments) given to it: the ghost is dropped. The rule drops every marker above the threshold
+    at once, so some of the ghost's neighbours go too (about a quarter here; dropping the worst and
+    recomputing, or re-admitting, kept more of them but let more wrong ones through on validation)."""
+    s = model.solvers[0]
+    rng = np.random.default_rng(7)
+    rejected = trials = others_kept = others = worse = 0
+    for frame in held_out:
+        for m in rng.choice(15, size=3, replace=False):
+            d = rng.normal(size=3)
+            cloud = frame.copy()
+            cloud[m] = frame[m] + 75.0 * d / np.linalg.norm(d)
+            dev = marker_deviations(model.verifier, s, cloud, np.arange(15))
+            true_dev = marker_deviations(model.verifier, s, frame, np.arange(15))[m]
+            worse += int(dev[m] > true_dev)
+            rejected += int(dev[m] > THRESHOLD)
+            trials += 1
+            a = verify_assignment(model.verifier, s, cloud, np.arange(15), THRESHOLD)
+            others_kept += int((np.delete(a, m) >= 0).sum())
+            others += 14
+    assert worse >= 0.95 * trials  # the ghost fits worse than the marker it replaces
+    assert rejected >= 0.9 * trials
+    assert others_kept >= 0.65 * others
+
+
+def test_verification_cuts_false_assignments_of_the_occlusion_search(model, held_out) -> None:
+    """Held-out frames, 3 hidden + 2 ghosts, through label_batch: the rule leaves fewer wrong markers
+    and never assigns a marker the search alone did not."""
+    clouds = corrupt(held_out, np.random.default_rng(8), n_occluded=3, n_ghosts=2)
+    off = dataclasses.replace(model.rules, verify_markers=False)
+    a_off, _ = model.label_batch(clouds.points, clouds.offsets, off)
+    a_on, conf = model.label_batch(clouds.points, clouds.offsets)
+    assert ((a_on == a_off) | (a_on == -1)).all()
+
+    def wrong(a: np.ndarray) -> int:
+        return int(((a >= 0) & (a != clouds.truth)).sum())
+
+    assert wrong(a_off) > 0 and wrong(a_on) < wrong(a_off)
+    assert (a_on >= 0).sum() >= 0.8 * (a_off >= 0).sum()
+    assert ((a_on < 0) | (conf > 0)).all()
+    for f in range(0, clouds.n_frames, 7):  # one frame a call gives the batch's answer
+        assert np.array_equal(model.label(clouds.frame(f), vertical_axis=2).assignment, a_on[f])
+
+
+def test_verifier_and_rule_round_trip_and_are_validated(model, small_model_path: Path,
+                                                        tmp_path: Path) -> None:
+    old = model_io.load(small_model_path)  # written before verification existed: loads with it off
+    assert old.verifier is None and old.rules.verify_markers is False
+    path = tmp_path / "v.model"
+    model_io.save(model, path)
+    again = model_io.load(path)
+    assert again.rules == model.rules and again.rules.verify_markers
+    for name in ("mean", "std", "loadings", "uniqueness"):
+        assert np.array_equal(getattr(again.verifier, name), getattr(model.verifier, name))
+    assert again.verifier.shrinkage == model.verifier.shrinkage
+    assert model_io.dumps(again) == model_io.dumps(model)
+
+    def rewritten(change) -> bytes:
+        doc = json.loads(model_io.dumps(model))
+        change(doc["payload"])
+        body = model_io._canonical(doc["payload"])
+        doc["sha256"] = hashlib.sha256(body).hexdigest()
+        return json.dumps(doc).encode()
+
+    with pytest.raises(ModelFormatError, match="verifier covers"):
+        model_io.loads(rewritten(lambda p: p["verifier"].update(
+            {k: p["verifier"][k][:-1] for k in ("mean", "std", "loadings", "uniqueness")})))
+    with pytest.raises(ModelFormatError, match="verifier is malformed"):
+        model_io.loads(rewritten(lambda p: p["verifier"]["uniqueness"].__setitem__(0, -1.0)))
+    with pytest.raises(ModelFormatError, match="no verifier"):
+        model_io.loads(rewritten(lambda p: p.pop("verifier")))
+    with pytest.raises(ModelFormatError):
+        LabellingRules.from_dict({"max_deviation": float("nan")})
+    assert LabellingRules.from_dict({"max_deviation": -4.5}).max_deviation == -4.5  # a deviate: signed
+    with pytest.raises(ModelFormatError):
+        LabellingRules.from_dict({"min_margin": -0.1})  # the other thresholds stay >= 0
+    with pytest.raises(ModelFormatError):
+        LabellingRules.from_dict({"verify_markers": 1})
+    with pytest.raises(ValueError):
+        Verifier(np.zeros(3), np.ones(3), np.zeros((2, 1)), np.ones(3), 0.3)
