@@ -36,6 +36,11 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("MOCAPLABEL_DATA", ROOT.parent / "shared" / "data")) / "gait-walknorm"
+VARIANTS = {  # consolidate_trial options: the default (what --temporal runs) and its steps alone
+    "--temporal": {},
+    "--temporal without interpolation fills": {"interpolate": False},
+    "--temporal, tracklet fills only (no veto, no interpolation)": {"veto": False, "interpolate": False},
+}
 HELD_OUT = ("NP1001", "NP1005", "NP1006", "NP1009", "NP1010", "NP1013")  # the shipped model's test subjects
 
 
@@ -156,9 +161,10 @@ def main() -> None:
                     continue
                 trial = Trial(tuple(f"*{k}" for k in range(pts.shape[1])), pts, src.rate, "mm", vertical)
                 per = label_trial(trial, model)
-                cons = consolidate_trial(trial, per, model=model)  # as label_trial(temporal=True)
                 acc.setdefault(f"{kind}: per frame", []).append(per.assignment)
-                acc.setdefault(f"{kind}: --temporal ({cons.tracklets})", []).append(cons.assignment)
+                for name, opts in VARIANTS.items():
+                    cons = consolidate_trial(trial, per, model=model, **opts)  # as label_trial(temporal=True)
+                    acc.setdefault(f"{kind}: {name} ({cons.tracklets})", []).append(cons.assignment)
                 truths[kind].append(truth)
                 if kind == kinds[-1]:  # the tracker sees what a user's tracker would: a cloud per frame
                     here = [np.flatnonzero(np.isfinite(pts[t]).all(axis=1)) for t in range(len(pts))]

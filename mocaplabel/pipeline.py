@@ -25,13 +25,16 @@ class TrialLabels:
     """assignment (T, n): input channel given to each model marker, -1 where unlabelled.
     confidence (T, n) in [0, 1]. markers: the model's marker names, in output order.
     temporal (T, n) bool: the label came from temporal consolidation, not from that frame's own labelling
-    (None: consolidation was not run); tracklets: how tracklets were built ("channels" or "nearest")."""
+    (None: consolidation was not run); removed (T, n) bool: the frame's own label was withdrawn by
+    consolidation because continuity contradicts it (None: not run); tracklets: how tracklets were built
+    ("channels" or "nearest")."""
 
     markers: tuple[str, ...]
     assignment: np.ndarray
     confidence: np.ndarray
     temporal: np.ndarray | None = None
     tracklets: str | None = None
+    removed: np.ndarray | None = None
 
     @property
     def coverage(self) -> np.ndarray:
@@ -52,6 +55,8 @@ class TrialLabels:
         if self.temporal is not None:
             out["temporal"] = {"tracklets": self.tracklets,
                                "filled": [int(x) for x in self.temporal.sum(axis=0)]}
+            if self.removed is not None:
+                out["temporal"]["removed"] = [int(x) for x in self.removed.sum(axis=0)]
         return out
 
 
@@ -81,30 +86,48 @@ def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None =
 
 
 def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto",
-                      gate: float | None = None, model: LabellingModel | None = None) -> TrialLabels:
-    """Temporal consolidation (thesis §6.2) of per-frame ``labels``: a marker left unlabelled in a frame
-    takes its tracklet's label when the tracklet's nearest labelled frames on both sides agree (a
-    disagreeing tracklet is split, never forced; a frame's own labels are never changed). A point left
-    out of a frame whose every marker was labelled votes "ghost" (:func:`mocaplabel.temporal.consolidate`).
+                      gate: float | None = None, model: LabellingModel | None = None, *, veto: bool = True,
+                      interpolate: bool = True, min_share: float = 0.5, window: float = 0.05,
+                      ) -> TrialLabels:
+    """Temporal consolidation (thesis §6.2) of per-frame ``labels``, in three steps, each measurable alone.
+
+    1. ``veto``: a per-frame label continuity contradicts is withdrawn (never replaced by another):
+       its tracklet also carried the marker while the marker was on another point, or carries it in fewer
+       than ``min_share`` of its frames (:func:`mocaplabel.temporal.tracklet_contradictions`), or its
+       point lies off every line through the marker's labelled neighbours within 0.1 s
+       (:func:`mocaplabel.temporal.interpolation_outliers`).
+    2. Tracklet fills: a marker left unlabelled in a frame takes its tracklet's label when the tracklet's
+       nearest labelled frames on both sides agree (a disagreeing tracklet is split, never forced); a point
+       left out of a frame whose every marker was labelled votes "ghost"
+       (:func:`mocaplabel.temporal.consolidate`). With ``model``, a fill must also be the only free point
+       of its frame that the full solver's classifiers linking the marker to the frame's labelled markers
+       accept (:func:`unique_fills`).
+    3. ``interpolate``: a gap of at most ``window`` s between two labels of a marker takes the one free
+       point near the line between them (:func:`mocaplabel.temporal.interpolation_fills`), across
+       tracklet breaks.
 
     tracklets: "channels" (the input's channels are anonymous trajectories: runs between gaps, broken at
     jumps longer than 3 x gate), "nearest" (mutual nearest neighbours between consecutive frames within
     ``gate``, for clouds re-shuffled every frame) or "auto" (channels when they are continuous in time).
     gate: mm, default from the frame rate (:func:`mocaplabel.temporal.default_gate`). A filled label's
-    confidence is the lowest per-frame confidence its tracklet had for that marker. With ``model``, a fill
-    must also be the only free point of its frame that the full solver's classifiers linking the marker
-    to the frame's labelled markers accept (:func:`unique_fills`)."""
+    confidence is the lowest per-frame confidence its tracklet had for that marker (interpolated: the
+    lower of its two neighbours'); a withdrawn one has 0."""
     from .errors import MocapError
     from .temporal import (
         channels_are_trajectories,
         consolidate,
         default_gate,
+        interpolation_fills,
+        interpolation_outliers,
+        tracklet_contradictions,
         tracklets_from_clouds,
         tracklets_from_trajectories,
     )
 
     if tracklets not in ("auto", "channels", "nearest"):
         raise MocapError(f"tracklets must be auto, channels or nearest, not {tracklets!r}")
+    if not 0.0 <= min_share <= 1.0 or window < 0:
+        raise MocapError(f"min_share must be in [0, 1] and window >= 0 s, not {min_share!r}, {window!r}")
     gate = float(gate) if gate else default_gate(trial.rate)
     pts = trial.points
     if tracklets == "auto":
@@ -117,19 +140,34 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
         chans = [np.flatnonzero(present[t]) for t in range(trial.n_frames)]
         for t, tid in enumerate(tracklets_from_clouds([pts[t, c] for t, c in enumerate(chans)], gate=gate)):
             ids[t, chans[t]] = tid
-    out = consolidate(list(ids), labels.assignment, ghost_votes=True)
+    own = labels.assignment.copy()
+    if veto:
+        own[tracklet_contradictions(ids, own, min_share=min_share)] = -1
+        if trial.rate > 0:
+            own[interpolation_outliers(pts, own, trial.rate)] = -1
+    removed = (labels.assignment >= 0) & (own < 0)
+    out = consolidate(list(ids), own, ghost_votes=True)
     if model is not None:
-        unique_fills(trial, model, labels.assignment, out)
-    filled = (out >= 0) & (labels.assignment < 0)
-    confidence = labels.confidence.copy()
-    if filled.any():
+        unique_fills(trial, model, own, out)
+    by_tracklet = (out >= 0) & (own < 0)
+    if interpolate and trial.rate > 0 and window > 0:
+        out = interpolation_fills(pts, out, trial.rate, window=window)
+    filled = (out >= 0) & (own < 0)
+    confidence = np.where(own >= 0, labels.confidence, 0.0)
+    if by_tracklet.any():
         lowest: dict[tuple[int, int], float] = {}  # (tracklet, marker) -> lowest own confidence
-        for t, mk in zip(*np.nonzero(labels.assignment >= 0), strict=True):
-            key = (int(ids[t, labels.assignment[t, mk]]), int(mk))
+        for t, mk in zip(*np.nonzero(own >= 0), strict=True):
+            key = (int(ids[t, own[t, mk]]), int(mk))
             lowest[key] = min(lowest.get(key, 1.0), float(labels.confidence[t, mk]))
-        for t, mk in zip(*np.nonzero(filled), strict=True):
+        for t, mk in zip(*np.nonzero(by_tracklet), strict=True):
             confidence[t, mk] = lowest.get((int(ids[t, out[t, mk]]), int(mk)), 0.0)
-    return TrialLabels(labels.markers, out, confidence, filled, tracklets)
+    for t, mk in zip(*np.nonzero(filled & ~by_tracklet), strict=True):
+        known = np.flatnonzero(out[:, mk] >= 0)  # the two labels the gap was interpolated between
+        known = known[~(filled & ~by_tracklet)[known, mk]]
+        i = np.searchsorted(known, t)
+        near = known[max(i - 1, 0) : i + 1]
+        confidence[t, mk] = float(confidence[near, mk].min()) if len(near) else 0.0
+    return TrialLabels(labels.markers, out, confidence, filled, tracklets, removed)
 
 
 def unique_fills(trial: Trial, model: LabellingModel, own: np.ndarray, out: np.ndarray,

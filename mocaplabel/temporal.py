@@ -1,9 +1,14 @@
 """Temporal consolidation (thesis §6.2; ``mocaplabel label --temporal`` and ``evaluate_temporal``).
 
 Per-frame labels of points that are continuous in time vote: a candidate the ensemble left unlabelled in
-one frame inherits the label of its tracklet. Tracklets are anonymous channels broken at gaps when the
-input has them (:func:`tracklets_from_channels`), else short chains of mutual nearest neighbours between
-consecutive frames within a gate (:func:`tracklets_from_clouds`), for clouds re-shuffled every frame.
+one frame inherits the label of its tracklet. Before that, labels continuity contradicts are withdrawn
+(:func:`tracklet_contradictions`, :func:`interpolation_outliers`), and after it, short gaps of a marker
+are bridged by the one free point on its own path (:func:`interpolation_fills`); the order and the
+options live in :func:`mocaplabel.pipeline.consolidate_trial`.
+
+Tracklets are anonymous channels broken at gaps when the input has them (:func:`tracklets_from_channels`),
+else short chains of mutual nearest neighbours between consecutive frames within a gate
+(:func:`tracklets_from_clouds`), for clouds re-shuffled every frame.
 
 A mistake must not propagate: a frame is filled only when the nearest labelled frames of its tracklet on
 both sides carry the same marker (at a tracklet's end, when the whole tracklet agrees), so a tracklet whose
@@ -143,4 +148,131 @@ def consolidate(track_ids: Sequence[np.ndarray], assignment: np.ndarray, ghost_v
     for (t, vote), cands in fills.items():
         if len(cands) == 1:  # two tracklets voting one marker in one frame: ambiguous, neither gets it
             out[t, vote] = cands[0]
+    return out
+
+
+# --- veto: per-frame labels that continuity contradicts ------------------------------------------------
+
+
+def tracklet_contradictions(track_ids: np.ndarray, assignment: np.ndarray, min_share: float = 0.5,
+                            min_frames: int = 3, conflict_ratio: float = 2.0) -> np.ndarray:
+    """(T, n) bool: per-frame labels a tracklet's own history contradicts (to be declared occluded).
+
+    ``track_ids`` (T, C): tracklet of each input channel per frame (-1 absent); ``assignment`` (T, n):
+    channel per marker (-1 none). A tracklet is one physical point, so two things cannot both be true:
+    - *conflict*: it carries marker X in some frames while, in other frames of its life, X was given to a
+      different point. The weaker claim goes: the tracklet's X labels are dropped when they number at most
+      ``conflict_ratio`` times the frames it saw X elsewhere. A ghost that follows a marker is taken for it
+      only while the marker is hidden, and is present, unlabelled, while the marker is labelled
+      elsewhere; the marker's own long tracklet keeps its labels when one frame gave X to the ghost;
+    - *rare label*: it carries X in fewer than ``min_share`` of its frames (when it lives at least
+      ``min_frames``): a real marker is labelled in most frames it is seen, a ghost the labeller keeps
+      declining (ambiguous with the marker itself) only in the frames where the marker is hidden.
+    """
+    t_count, n = assignment.shape
+    drop = np.zeros((t_count, n), dtype=bool)
+    present = track_ids >= 0
+    if not present.any():
+        return drop
+    size = int(track_ids.max()) + 1
+    cell_ids = track_ids[present]
+    lives = np.bincount(cell_ids, minlength=size)
+    rows = np.nonzero(present)[0]
+    for mk in range(n):
+        lab = assignment[:, mk]
+        on = lab >= 0
+        if not on.any():
+            continue
+        owner = np.full(t_count, -1, dtype=np.int64)  # tracklet given X in each frame
+        owner[on] = track_ids[np.flatnonzero(on), lab[on]]
+        elsewhere = (owner[rows] >= 0) & (owner[rows] != cell_ids)
+        seen_else = np.bincount(cell_ids, weights=elsewhere, minlength=size)
+        claims = np.bincount(owner[owner >= 0], minlength=size)
+        conflicted = (seen_else > 0) & (claims <= conflict_ratio * seen_else)
+        bad = on & (owner >= 0)
+        bad[bad] = conflicted[owner[bad]]
+        kept = on & ~bad & (owner >= 0)
+        count = np.bincount(owner[kept], minlength=size)
+        rare = (lives >= min_frames) & (count < min_share * lives)
+        bad |= kept & rare[np.maximum(owner, 0)]
+        drop[:, mk] = bad
+    return drop
+
+
+def interpolation_tolerance(span: np.ndarray | float, rate: float, noise: float = 5.0,
+                            accel: float = 60_000.0) -> np.ndarray:
+    """mm a point may lie from the straight line between two samples ``span`` frames apart: measurement
+    noise plus what an acceleration of ``accel`` mm/s^2 bends the path in that time (a t^2 / 8). The
+    defaults hold 99.99 % of linear-interpolation errors of the 12 training subjects' walkNorm markers at
+    150 Hz for spans of 2-9 frames (4.0-24.9 mm measured, 6.3-32 mm allowed)."""
+    dt = np.asarray(span, dtype=np.float64) / rate
+    return noise + accel * dt * dt / 8.0
+
+
+def interpolation_outliers(points: np.ndarray, assignment: np.ndarray, rate: float, window: float = 0.1,
+                           neighbours: int = 3, noise: float = 5.0, accel: float = 60_000.0) -> np.ndarray:
+    """(T, n) bool: labels whose point lies off every straight line through two other samples of the same
+    marker around it (one of the ``neighbours`` nearest labelled frames before, one after, each within
+    ``window`` s). A label with no such pair is not judged. A ghost taken for a hidden marker for a frame
+    or two sits tens of mm from where the marker's labelled neighbours put it."""
+    t_count, n = assignment.shape
+    drop = np.zeros((t_count, n), dtype=bool)
+    reach = max(1, round(window * rate))
+    for mk in range(n):
+        frames = np.flatnonzero(assignment[:, mk] >= 0)
+        k = len(frames)
+        if k < 3:
+            continue
+        pos = points[frames, assignment[frames, mk]]
+        judged = np.zeros(k, dtype=bool)
+        fits = np.zeros(k, dtype=bool)
+        at = np.arange(k)
+        for back in range(1, neighbours + 1):
+            for ahead in range(1, neighbours + 1):
+                lo, hi = at - back, at + ahead
+                ok = (lo >= 0) & (hi < k)
+                i, a, b = at[ok], lo[ok], hi[ok]
+                ok2 = (frames[i] - frames[a] <= reach) & (frames[b] - frames[i] <= reach)
+                i, a, b = i[ok2], a[ok2], b[ok2]
+                w = ((frames[i] - frames[a]) / (frames[b] - frames[a]))[:, None]
+                off = np.linalg.norm(pos[i] - (pos[a] + w * (pos[b] - pos[a])), axis=1)
+                judged[i] = True
+                fits[i] |= off <= interpolation_tolerance(frames[b] - frames[a], rate, noise, accel)
+        drop[frames[judged & ~fits], mk] = True
+    return drop
+
+
+def interpolation_fills(points: np.ndarray, assignment: np.ndarray, rate: float, window: float = 0.1,
+                        noise: float = 5.0, accel: float = 60_000.0, exclusion: float = 3.0) -> np.ndarray:
+    """(T, n) assignment with gaps between two labelled frames of a marker (at most ``window`` s apart)
+    filled by the one free point near the straight line between them: within the
+    :func:`interpolation_tolerance` of the span, and no other free point within ``exclusion`` times it.
+    Works across tracklet breaks (a channel split at each hidden frame). Two markers claiming one point in
+    a frame get neither."""
+    out = assignment.copy()
+    n = assignment.shape[1]
+    present = np.isfinite(points).all(axis=2)
+    reach = max(2, round(window * rate))
+    claims: dict[tuple[int, int], list[int]] = {}  # (frame, point) -> markers
+    for mk in range(n):
+        frames = np.flatnonzero(assignment[:, mk] >= 0)
+        if len(frames) < 2:
+            continue
+        span = np.diff(frames)
+        for g in np.flatnonzero((span >= 2) & (span <= reach)):
+            t1, t2 = frames[g], frames[g + 1]
+            p1, p2 = points[t1, assignment[t1, mk]], points[t2, assignment[t2, mk]]
+            tol = float(interpolation_tolerance(t2 - t1, rate, noise, accel))
+            for t in range(t1 + 1, t2):
+                free = present[t].copy()
+                free[assignment[t][assignment[t] >= 0]] = False
+                cands = np.flatnonzero(free)
+                if not len(cands):
+                    continue
+                d = np.linalg.norm(points[t, cands] - (p1 + (p2 - p1) * (t - t1) / (t2 - t1)), axis=1)
+                if (d <= tol).sum() == 1 and (d <= exclusion * tol).sum() == 1:
+                    claims.setdefault((t, int(cands[np.argmin(d)])), []).append(mk)
+    for (t, c), markers in claims.items():
+        if len(markers) == 1:
+            out[t, markers[0]] = c
     return out

@@ -57,9 +57,12 @@ def test_label_cli_temporal_json_marks_filled_labels(small_model_path: Path, tmp
     a_per, a_tmp = np.array(per["assignment"]), np.array(tmp["assignment"])
     conf, filled = np.array(tmp["confidence"]), np.array(tmp["temporal_filled"], dtype=bool)
     assert a_tmp.shape == conf.shape == filled.shape == (trial.n_frames, 15)
+    removed = np.array(tmp["temporal_removed"], dtype=bool)
     # filled exactly where the frame itself left a marker unlabelled and consolidation found it
     assert np.array_equal(filled, (a_per < 0) & (a_tmp >= 0))
-    assert np.array_equal(a_tmp[~filled], a_per[~filled])  # a frame's own labels are never changed
+    # a frame's own labels are never relabelled, only withdrawn where continuity contradicts them; on
+    # this trial (no ghosts) none is
+    assert not removed.any() and np.array_equal(a_tmp[~filled], a_per[~filled])
     gaps = (a_per < 0) & (truth >= 0)
     assert filled.sum() > 0.8 * gaps.sum() > 0
     assert (a_tmp[filled] == truth[filled]).all()
@@ -83,13 +86,22 @@ def test_an_injected_wrong_label_splits_its_tracklet_and_is_not_spread(small_mod
     a[121:130, mk] = -1
     a[104:108, mk] = -1  # a control gap with agreeing labels on both sides
     injected = type(labels)(labels.markers, a, np.where(a >= 0, labels.confidence, 0.0))
-    out = consolidate_trial(trial, injected, "channels")
-    assert out.tracklets == "channels"
+    # tracklet fills alone (no veto, no interpolation): the disagreeing tracklet is split, not forced
+    out = consolidate_trial(trial, injected, "channels", veto=False, interpolate=False)
+    assert out.tracklets == "channels" and not out.removed.any()
     assert (out.assignment[104:108, mk] == c).all()  # the agreeing gap is filled
     assert out.assignment[120, wrong] == c  # the frame's own (wrong) answer is kept, as labelled
     # neither side of the disagreement is forced: no label for c in the gaps next to the wrong frame
     assert (out.assignment[112:120, mk] == -1).all() and (out.assignment[121:130, mk] == -1).all()
     assert not (out.assignment[np.r_[100:120, 121:141], wrong] == c).any()
+    # the default also vetoes: a point labelled ``wrong`` in one frame of its 41 is withdrawn there (never
+    # relabelled by the veto); the tracklet then agrees on both sides and fills the frame with its marker
+    out = consolidate_trial(trial, injected, "channels")
+    assert out.removed[120, wrong] and out.removed.sum() == 1
+    assert not (out.assignment[100:141, wrong] == c).any()
+    assert (out.assignment[100:141, mk] == c).all()
+    # and ``wrong``'s own point, which that frame left unlabelled, takes it back from its tracklet
+    assert out.assignment[120, wrong] == truth[120, wrong] >= 0 and out.temporal[120, wrong]
 
 
 def test_tracklet_mode_is_detected_from_the_channels(small_model) -> None:
@@ -123,9 +135,15 @@ def test_a_ghost_mistaken_for_a_hidden_marker_is_not_spread_along_its_tracklet()
     a[110:112, heel] = 15  # the mistake: the ghost is LHEE there
     a[112:121] = -1  # and the frames after it labelled nothing
     labels = TrialLabels(MARKERS, a, np.where(a >= 0, 0.99, 0.0))
-    out = consolidate_trial(with_ghost, labels, "channels")
+    out = consolidate_trial(with_ghost, labels, "channels", veto=False)
     assert not (out.assignment[np.r_[100:110, 112:131], heel] == 15).any()  # the ghost is not spread
     assert (out.assignment[112:121, heel] == c_heel).all()  # LHEE's own channel is filled after its gap
+    # with the veto (default) the mistake itself goes: the ghost's tracklet was present, unlabelled,
+    # while LHEE was labelled on its own channel
+    out = consolidate_trial(with_ghost, labels, "channels")
+    assert (out.assignment[110:112, heel] == -1).all() and out.removed[110:112, heel].all()
+    assert not (out.assignment[:, heel] == 15).any()
+    assert (out.assignment[112:121, heel] == c_heel).all()
 
 
 def test_a_fill_with_a_rival_point_that_fits_as_well_is_undone(small_model) -> None:

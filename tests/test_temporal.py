@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 from mocaplabel.corruption import corrupt
-from mocaplabel.temporal import consolidate, tracklets_from_channels, tracklets_from_clouds
+from mocaplabel.temporal import (
+    consolidate,
+    interpolation_fills,
+    interpolation_outliers,
+    tracklet_contradictions,
+    tracklets_from_channels,
+    tracklets_from_clouds,
+)
 from tests.conftest import data_path
 
 
@@ -42,3 +49,67 @@ def test_channel_tracklets_break_at_gaps() -> None:
     ids = tracklets_from_channels(present)
     assert ids[0, 0] == ids[1, 0] != ids[3, 0] and ids[2, 0] == -1
     assert ids[0, 1] != ids[2, 1] == ids[3, 1]
+
+
+def _trajectories(frames: int = 300) -> tuple[np.ndarray, float]:
+    """(T, 15, 3) the 15 Helen Hayes markers of a real walkNorm trial, and its frame rate."""
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+
+    src = read_trial(data_path("gait-walknorm", "walkNorm_NP1003a09.c3d"))
+    markers, _ = load_marker_model("helen-hayes-15").extract(src)
+    return markers[:frames], src.rate
+
+
+def test_a_tracklet_cannot_be_a_marker_that_is_elsewhere_meanwhile() -> None:
+    # tracklet 0 is marker 0 throughout; tracklet 1 (a ghost) is called marker 0 in the frame where
+    # tracklet 0 is absent, and present unlabelled while marker 0 is on tracklet 0
+    ids = np.array([[0, 1], [0, 1], [-1, 1], [0, 1], [0, 1]])
+    a = np.array([[0], [0], [1], [0], [0]])
+    drop = tracklet_contradictions(ids, a)
+    assert drop[:, 0].tolist() == [False, False, True, False, False]
+    # a point labelled in fewer than min_share of its frames loses that label (here 1 of 5)
+    ids = np.array([[0], [0], [0], [0], [0]])
+    a = np.array([[-1], [-1], [0], [-1], [-1]])
+    assert tracklet_contradictions(ids, a, min_share=0.5)[2, 0]
+    assert not tracklet_contradictions(ids, a, min_share=0.2).any()
+
+
+def test_interpolation_keeps_every_true_label_and_catches_a_ghost_taken_for_a_hidden_marker() -> None:
+    markers, rate = _trajectories()
+    n = markers.shape[1]
+    points = markers.copy()
+    a = np.tile(np.arange(n), (len(markers), 1))
+    a[~np.isfinite(markers).all(axis=2)] = -1
+    assert not interpolation_outliers(points, a, rate).any()  # real motion fits its own neighbours
+    # frame 150: LHEE (11) hidden, and a ghost 40 mm from it taken for it
+    ghost = np.full((len(markers), 1, 3), np.nan)
+    ghost[150, 0] = markers[150, 11] + [40.0, 0.0, 0.0]
+    points = np.concatenate([points, ghost], axis=1)
+    points[150, 11] = np.nan
+    a[150, 11] = n
+    drop = interpolation_outliers(points, a, rate)
+    assert drop[150, 11] and drop.sum() == 1
+
+
+def test_interpolation_fills_the_one_free_point_near_the_marker_path_and_nothing_else() -> None:
+    markers, rate = _trajectories()
+    n = markers.shape[1]
+    truth = np.tile(np.arange(n), (len(markers), 1))
+    a = truth.copy()
+    a[100:103, 5] = -1  # the labeller left LKNE out for three frames; the point is there
+    a[200:203, 9] = -1  # and LANK, whose point is hidden there, with a ghost 40 mm off in its place
+    points = markers.copy()
+    points[200:203, 9] = np.nan
+    ghost = np.full((len(markers), 1, 3), np.nan)
+    ghost[200:203, 0] = markers[200:203, 9] + [0.0, 40.0, 0.0]
+    points = np.concatenate([points, ghost], axis=1)
+    out = interpolation_fills(points, a, rate, window=0.05)
+    assert (out[100:103, 5] == 5).all()  # filled right
+    assert (out[200:203, 9] == -1).all()  # the ghost is too far from LANK's path to be taken for it
+    assert np.array_equal(out[a >= 0], a[a >= 0])  # nothing else touched
+    # a second point as close to the path makes the fill ambiguous: left open
+    twin = np.full((len(markers), 1, 3), np.nan)
+    twin[100:103, 0] = markers[100:103, 5] + [3.0, 0.0, 0.0]
+    out = interpolation_fills(np.concatenate([points, twin], axis=1), a, rate, window=0.05)
+    assert (out[100:103, 5] == -1).all()

@@ -26,7 +26,8 @@ from . import main
 @click.option("--vertical-axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
               help="With --calibration: the world axis that points up.")
 @click.option("--temporal", is_flag=True,
-              help="Fill markers a frame left unlabelled from their tracklet's agreeing labels (§6.2).")
+              help="Consolidate over time (§6.2): withdraw per-frame labels continuity contradicts, then "
+              "fill gaps from tracklets' agreeing labels and from each marker's own trajectory.")
 @click.option("--tracklets", type=click.Choice(["auto", "channels", "nearest"]), default="auto",
               show_default=True, help="With --temporal: input channels as trajectories, nearest-neighbour "
               "chains, or channels when they are continuous in time.")
@@ -65,15 +66,19 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
             labels = label_file(input_file, output, model, progress, **opts)
     if json_path:
         # per frame, per model marker: the input channel given to it (-1 = none) and its confidence;
-        # with --temporal, 1 where that label came from temporal consolidation
+        # with --temporal, 1 where that label came from temporal consolidation, and 1 where the frame's
+        # own label was withdrawn because continuity contradicts it
         doc = {**labels.summary(), "assignment": labels.assignment.tolist(),
                "confidence": [[round(float(c), 4) for c in row] for row in labels.confidence]}
         if labels.temporal is not None:
             doc["temporal_filled"] = labels.temporal.astype(int).tolist()
+        if labels.removed is not None:
+            doc["temporal_removed"] = labels.removed.astype(int).tolist()
         Path(json_path).write_text(json.dumps(doc))
     cov = labels.coverage
     extra = ""
     if labels.temporal is not None:
-        extra = f" ({int(labels.temporal.sum())} labels filled from {labels.tracklets} tracklets)"
+        extra = f" ({int(labels.temporal.sum())} labels filled from {labels.tracklets} tracklets"
+        extra += f", {int(labels.removed.sum())} withdrawn)" if labels.removed is not None else ")"
     click.echo(f"wrote {output}: {labels.assignment.shape[0]} frames, mean marker coverage {cov.mean():.1%}"
                + extra)
