@@ -128,5 +128,10 @@ def train(
 
         make_occlusion_model(model, frames, groups, mining=dict(config.occlusion_mining),
                              progress=lambda m: report(0.97, m))
+        # the per-marker check's statistics ride along; the rule stays off until asked for
+        # (LabellingRules.verify_markers, `mocaplabel eval --max-deviation`)
+        from .verify import fit_verifier
+
+        model.verifier = fit_verifier(model.solvers[0], frames, groups)
     report(1.0, f"trained {n_solvers} solver(s)")
     return model

@@ -163,6 +163,7 @@ def test_train_cli_builds_an_occlusion_model(tmp_path: Path, held_out) -> None:
     assert model.rules.occlusion_search and model.rules.occlusion_ratio == 0.1
     mining = model.meta["occlusion_mining"]
     assert mining["pair_classifiers"] > 50 and mining["rounds"]
+    assert model.verifier is not None and not model.rules.verify_markers  # fitted, off until asked for
     clouds = corrupt(held_out[:6], np.random.default_rng(4), n_occluded=2)
     labels, _ = model.label_batch(clouds.points, clouds.offsets)
     assert (labels >= 0).sum() > 0

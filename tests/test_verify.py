@@ -148,3 +148,24 @@ def test_verifier_and_rule_round_trip_and_are_validated(model, small_model_path:
         LabellingRules.from_dict({"verify_markers": 1})
     with pytest.raises(ValueError):
         Verifier(np.zeros(3), np.ones(3), np.zeros((2, 1)), np.ones(3), 0.3)
+
+
+def test_eval_cli_measures_the_verification(model, tmp_path: Path) -> None:
+    """`mocaplabel eval --max-deviation`: the rule reaches the protocol and the report."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "v.model"
+    off = LabellingRules(occlusion_search=True)  # verification off in the file: the option turns it on
+    meta = {**model.meta, "labelling_rules": off.to_dict()}
+    model_io.save(dataclasses.replace(model, rules=off, meta=meta), path)
+    assert not model_io.load(path).rules.verify_markers
+    out = tmp_path / "r.json"
+    res = subprocess.run([sys.executable, "-m", "mocaplabel.cli", "eval",
+                          str(data_path("gait-walknorm", HELD_OUT_TRIALS[0])), "--model", str(path),
+                          "--frames", "40", "--occlusions", "2", "--max-deviation", "-3",
+                          "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    report = json.loads(out.read_text())
+    assert report["rules"]["verify_markers"] and report["rules"]["max_deviation"] == -3.0
+    assert report["total"]["assigned"] > 0

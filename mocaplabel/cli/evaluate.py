@@ -29,6 +29,9 @@ from . import main
               help="Rule: occlusion-tolerant full-solver search instead of the labelling matrix.")
 @click.option("--occlusion-ratio", type=float, help="Occlusion search: typicality ratio (0 = safe rule).")
 @click.option("--min-margin", type=float, help="Occlusion search: minimum margin inside each interval.")
+@click.option("--max-deviation", type=float,
+              help="Occlusion search: turn on the per-marker verification at this deviation threshold "
+              "(the model needs a fitted verifier; see mocaplabel.verify).")
 @click.option("--grid", is_flag=True, help="Add the target x occlusions 1..5 grid (Tables 5.4, 5.5).")
 @click.option("--grid-occlusions", default="1..5", show_default=True,
               help="Occlusion counts of the grid rows: a range or a list (0 shows what the targets cost a "
@@ -38,7 +41,8 @@ from . import main
 def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghosts: int,
                  near_fraction: float, n_frames: int, step: int, seed: int, min_hit_rate: float | None,
                  min_confidence: float | None, full_check: bool | None, occlusion_search: bool | None,
-                 occlusion_ratio: float | None, min_margin: float | None, grid: bool, grid_occlusions: str,
+                 occlusion_ratio: float | None, min_margin: float | None, max_deviation: float | None,
+                 grid: bool, grid_occlusions: str,
                  plot_path: str | None, json_path: str | None) -> None:
     """Measure FA/FO of a model on labelled C3D/TRC FILES: shuffle, hide, add ghosts, label, compare."""
     import dataclasses
@@ -57,6 +61,10 @@ def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghost
                                  ("full_check", full_check), ("occlusion_search", occlusion_search),
                                  ("occlusion_ratio", occlusion_ratio), ("min_margin", min_margin))
                if v is not None}
+    if max_deviation is not None:
+        if model.verifier is None:
+            raise MocapError("--max-deviation needs a model with a fitted verifier (mocaplabel.verify)")
+        changes.update(verify_markers=True, max_deviation=max_deviation)
     rules = dataclasses.replace(model.rules, **changes)
     trials = [read_trial(f) for f in files]
     for t in trials:
