@@ -12,7 +12,9 @@ at most once.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.cpython.unsafe.numbers import trailing_zeros
+from numba.extending import intrinsic
 
 
 @njit(cache=True, inline="always")
@@ -424,6 +426,444 @@ def _search_hidden(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, ki
     return nsol, nodes, status
 
 
+# ------------------------------------------------- occlusion search: dynamic order (n_model <= 64)
+# The static search above fixes the marker order; with markers hidden, a marker late in that order is
+# often narrowed by few assigned ones and tried against many candidates that a 3-4 marker classifier then
+# rejects. The search below picks, at every node, the undecided marker with the fewest free candidates
+# left (most constrained first; ties: the solver's order), and checks a classifier as soon as its last
+# marker is assigned, whatever the order: per marker a bitset over the 3-4 marker classifiers that read
+# it, and "every other marker assigned" is one AND with the bitsets of the markers that are not. Every
+# labelling is still checked against exactly the classifiers whose markers it all assigns (pairs through
+# the table), so the labellings found are the same; only the order they are found in and the node count
+# change (median nodes at 4 hidden + 2 ghosts: 11.7k -> 5.5k).
+@intrinsic
+def _ctpop(typingctx, x):  # type: ignore[no-untyped-def]
+    """Population count of an unsigned 64-bit word (LLVM ctpop: one instruction on current CPUs)."""
+    if not isinstance(x, types.Integer):
+        return None
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        return builder.zext(builder.ctpop(args[0]), context.get_value_type(sig.return_type))
+
+    return types.int64(x), codegen
+
+
+@njit(cache=True, inline="always")
+def _ctz(x: np.uint64) -> int:
+    """Index of the lowest set bit (x != 0)."""
+    return np.int64(trailing_zeros(x))
+
+
+@njit(cache=True, inline="always")
+def _is_pair_kind(kd: int) -> bool:
+    return kd == 2 or kd == 4 or kd == 7 or kd == 17
+
+
+@njit(cache=True)
+def occlusion_tables(order: np.ndarray, kinds: np.ndarray, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                     n_model: int) -> tuple:
+    """The plan split once per batch: (q_kind, q_idx, q_lo, q_hi, cont, prio, p_kind, p_swap, p_lo, p_hi,
+    g_a, g_b, g_ptr).
+
+    q_*: the classifiers the search evaluates (not g2/g4/g7), cont[y] a bitset over them: those reading
+    marker y; prio[y]: y's place in the solver's order (MRV ties). p_*/g_*: the two-marker classifiers
+    grouped by marker pair g_a[g] < g_b[g] (rows g_ptr[g]:g_ptr[g+1], a distance first when the pair has
+    one, the most selective kind); p_swap: the classifier reads (g_b, g_a). Two-marker kinds reading one
+    marker twice are neither checked nor tabled, as in :func:`pair_compat` and :func:`_search_hidden`."""
+    n = order.shape[0]
+    cnt = 0
+    for j in range(kinds.shape[0]):
+        if not _is_pair_kind(kinds[j]):
+            cnt += 1
+    cw = max(1, (cnt + 63) // 64)
+    q_kind = np.empty(cnt, dtype=np.int64)
+    q_idx = np.empty((cnt, 4), dtype=np.int64)
+    q_lo = np.empty(cnt)
+    q_hi = np.empty(cnt)
+    cont = np.zeros((n_model, cw), dtype=np.uint64)
+    t = 0
+    for j in range(kinds.shape[0]):
+        if _is_pair_kind(kinds[j]):
+            continue
+        q_kind[t] = kinds[j]
+        q_lo[t] = lo[j]
+        q_hi[t] = hi[j]
+        for s in range(4):
+            q_idx[t, s] = idx[j, s]
+            cont[idx[j, s], t >> 6] |= _bit(t)
+        t += 1
+    prio = np.full(n_model, n_model + 1, dtype=np.int64)
+    for k in range(n):
+        prio[order[k]] = k
+    n_pair = 0
+    for j in range(kinds.shape[0]):
+        if _is_pair_kind(kinds[j]) and idx[j, 0] != idx[j, 1]:
+            n_pair += 1
+    key = np.empty(n_pair, dtype=np.int64)
+    sel = np.empty(n_pair, dtype=np.int64)
+    t = 0
+    for j in range(kinds.shape[0]):
+        if _is_pair_kind(kinds[j]) and idx[j, 0] != idx[j, 1]:
+            a = min(idx[j, 0], idx[j, 1])
+            b = max(idx[j, 0], idx[j, 1])
+            key[t] = (a * n_model + b) * 2 + (0 if kinds[j] == 2 else 1)
+            sel[t] = j
+            t += 1
+    srt = np.argsort(key, kind="mergesort")
+    p_kind = np.empty(n_pair, dtype=np.int64)
+    p_swap = np.zeros(n_pair, dtype=np.bool_)
+    p_lo = np.empty(n_pair)
+    p_hi = np.empty(n_pair)
+    g_a = np.empty(n_pair, dtype=np.int64)
+    g_b = np.empty(n_pair, dtype=np.int64)
+    g_ptr = np.zeros(n_pair + 1, dtype=np.int64)
+    n_group = 0
+    last = -1
+    for t in range(n_pair):
+        j = sel[srt[t]]
+        a = min(idx[j, 0], idx[j, 1])
+        b = max(idx[j, 0], idx[j, 1])
+        if a * n_model + b != last:
+            g_a[n_group] = a
+            g_b[n_group] = b
+            g_ptr[n_group] = t
+            n_group += 1
+            last = a * n_model + b
+        p_kind[t] = kinds[j]
+        p_swap[t] = idx[j, 0] != a
+        p_lo[t] = lo[j]
+        p_hi[t] = hi[j]
+    g_ptr[n_group] = n_pair
+    return (q_kind, q_idx, q_lo, q_hi, cont, prio, p_kind, p_swap, p_lo, p_hi, g_a[:n_group].copy(),
+            g_b[:n_group].copy(), g_ptr[: n_group + 1].copy())
+
+
+@njit(cache=True, inline="always")
+def _pair_value(kd: int, vals: np.ndarray, cloud: np.ndarray, x: int, y: int) -> float:
+    if kd == 2:
+        return vals[0, x, y]
+    if kd == 4:
+        return vals[1, x, y]
+    if kd == 17:
+        return vals[2, x, y]
+    return feature_value(kd, cloud, x, y, x, x)
+
+
+@njit(cache=True)
+def pair_table(cloud: np.ndarray, p_kind: np.ndarray, p_swap: np.ndarray, p_lo: np.ndarray, p_hi: np.ndarray,
+               g_a: np.ndarray, g_b: np.ndarray, g_ptr: np.ndarray, compat: np.ndarray, vals: np.ndarray,
+               dist: np.ndarray, pairs: np.ndarray) -> None:
+    """:func:`pair_compat` into ``compat`` (n_model, n_model, >= m, words), bit for bit, ~10x faster:
+    g2/g4/g7 values come from per-frame candidate-pair matrices ``vals`` (3, m, m) computed as
+    :func:`feature_value` does, and a pair with a distance classifier only visits the candidate pairs
+    inside its interval (a binary search in the sorted distances ``dist``/``pairs``, scratch of m^2)."""
+    m = cloud.shape[0]
+    words = compat.shape[3]
+    n_model = compat.shape[0]
+    for w in range(words):
+        k = min(64, m - 64 * w)
+        word = _ALL if k == 64 else (_ONE << np.uint64(k)) - _ONE
+        for a in range(n_model):
+            for b in range(n_model):
+                for c in range(m):
+                    compat[a, b, c, w] = word
+    n_d = 0
+    for ca in range(m):
+        for cb in range(m):
+            if ca == cb:
+                continue
+            ux = cloud[cb, 0] - cloud[ca, 0]
+            uy = cloud[cb, 1] - cloud[ca, 1]
+            uz = cloud[cb, 2] - cloud[ca, 2]
+            nrm = _norm3(ux, uy, uz)
+            vals[0, ca, cb] = nrm
+            vals[1, ca, cb] = -uz
+            c = uz / nrm if nrm > 0 else np.nan
+            if c == c:
+                c = min(1.0, max(-1.0, c))
+            vals[2, ca, cb] = c
+            if ca < cb and nrm == nrm:  # |AB| = |BA| exactly (the squares of negated differences)
+                dist[n_d] = nrm
+                pairs[n_d] = ca * m + cb
+                n_d += 1
+    srt = np.argsort(dist[:n_d])
+    sd = dist[:n_d][srt]
+    for g in range(g_a.shape[0]):
+        a = g_a[g]
+        b = g_b[g]
+        for w in range(words):
+            for c in range(m):
+                compat[a, b, c, w] = 0
+                compat[b, a, c, w] = 0
+        for c in range(m):  # the candidate itself: never narrowed (as pair_compat), never free anyway
+            compat[a, b, c, c >> 6] |= _bit(c)
+            compat[b, a, c, c >> 6] |= _bit(c)
+        t0 = g_ptr[g]
+        t1 = g_ptr[g + 1]
+        if p_kind[t0] == 2:
+            i0 = np.searchsorted(sd, p_lo[t0], side="right")  # first distance > lo
+            i1 = np.searchsorted(sd, p_hi[t0], side="left")  # first distance >= hi
+            for i in range(i0, i1):
+                p = pairs[srt[i]]
+                for flip in range(2):
+                    x = p // m if flip == 0 else p % m  # x: a's candidate, y: b's
+                    y = p % m if flip == 0 else p // m
+                    ok = True
+                    for t in range(t0 + 1, t1):
+                        v = _pair_value(p_kind[t], vals, cloud, y if p_swap[t] else x, x if p_swap[t] else y)
+                        if not (v > p_lo[t] and v < p_hi[t]):
+                            ok = False
+                            break
+                    if ok:
+                        compat[a, b, x, y >> 6] |= _bit(y)
+                        compat[b, a, y, x >> 6] |= _bit(x)
+            continue
+        for x in range(m):
+            for y in range(m):
+                if x == y:
+                    continue
+                ok = True
+                for t in range(t0, t1):
+                    v = _pair_value(p_kind[t], vals, cloud, y if p_swap[t] else x, x if p_swap[t] else y)
+                    if not (v > p_lo[t] and v < p_hi[t]):
+                        ok = False
+                        break
+                if ok:
+                    compat[a, b, x, y >> 6] |= _bit(y)
+                    compat[b, a, y, x >> 6] |= _bit(x)
+
+
+@njit(cache=True, inline="always")
+def _narrow_select(dom: np.ndarray, d: int, und: np.uint64, used: np.ndarray, prio: np.ndarray,
+                   compat: np.ndarray, x: int, c: int) -> tuple[int, int]:
+    """dom[d + 1] for the undecided markers ``und`` (narrowed by x = c; c < 0: x hidden); returns the
+    marker to decide next (fewest free candidates, ties by ``prio``) and how many more markers can still
+    be assigned at most: min(undecided markers with a free candidate, free candidates one may take)."""
+    words = used.shape[0]
+    best = -1
+    best_cnt = 1 << 30
+    feasible = 0
+    if words == 1:
+        union = np.uint64(0)
+        free = ~used[0]
+        rest = und
+        while rest:
+            y = _ctz(rest)
+            rest &= rest - _ONE
+            dd = dom[d, y, 0]
+            if c >= 0:
+                dd &= compat[x, y, c, 0]
+            dom[d + 1, y, 0] = dd
+            dd &= free
+            union |= dd
+            k = _ctpop(dd)
+            if k > 0:
+                feasible += 1
+            if k < best_cnt or (k == best_cnt and prio[y] < prio[best]):
+                best = y
+                best_cnt = k
+        return best, min(feasible, _ctpop(union))
+    reach = 0
+    rest = und
+    while rest:
+        y = _ctz(rest)
+        rest &= rest - _ONE
+        k = 0
+        for w in range(words):
+            dd = dom[d, y, w]
+            if c >= 0:
+                dd &= compat[x, y, c, w]
+            dom[d + 1, y, w] = dd
+            k += _ctpop(dd & ~used[w])
+        if k > 0:
+            feasible += 1
+        if k < best_cnt or (k == best_cnt and prio[y] < prio[best]):
+            best = y
+            best_cnt = k
+    for w in range(words):
+        union = np.uint64(0)
+        rest = und
+        while rest:
+            y = _ctz(rest)
+            rest &= rest - _ONE
+            union |= dom[d + 1, y, w] & ~used[w]
+        reach += _ctpop(union)
+    return best, min(feasible, reach)
+
+
+@njit(cache=True)
+def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np.ndarray, n_hidden: int,
+                    max_solutions: int, max_nodes: int, compat: np.ndarray, dom: np.ndarray, newc: np.ndarray,
+                    blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray, ptr: np.ndarray,
+                    solutions: np.ndarray, support: np.ndarray, nodes: int) -> tuple[int, int, int]:
+    """:func:`_search_hidden` with the most constrained undecided marker decided next (n_model <= 64).
+    ``solutions`` rows are still in the solver's order; scratch arrays are the caller's (no allocation)."""
+    q_kind, q_idx, q_lo, q_hi, cont, prio = tables[0], tables[1], tables[2], tables[3], tables[4], tables[5]
+    n = order.shape[0]
+    n_model = compat.shape[0]
+    m = cloud.shape[0]
+    words = used.shape[0]
+    cw = cont.shape[1]
+    need = n - n_hidden
+    for k in range(n_model):
+        assign[k] = -1
+    for w in range(words):
+        used[w] = 0
+    und = np.uint64(0)  # undecided markers
+    for k in range(n):
+        und |= _bit(order[k])
+    for y in range(n_model):
+        for w in range(words):
+            dom[0, y, w] = compat[0, 0, 0, w]  # all candidates (compat[a, a] is never narrowed)
+    others = np.uint64(0)  # markers not assigned: with und, the ones whose classifiers cannot complete
+    for y in range(n_model):
+        others |= _bit(y)
+    nsol = 0
+    status = 0
+    n_on = 0
+    d = 0
+    best0 = -1
+    for k in range(n):  # all domains are equal at the root: the solver's first marker
+        if best0 < 0 or prio[order[k]] < prio[best0]:
+            best0 = order[k]
+    sel[0] = best0
+    ptr[0] = 0
+    entering = True
+    while d >= 0:
+        x = sel[d]
+        xb = _bit(x)
+        if entering:  # classifiers x completes: read x, every other marker they read is assigned
+            und &= ~xb
+            for t in range(cw):
+                blk[t] = 0
+            rest = others & ~xb
+            while rest:
+                y = _ctz(rest)
+                rest &= rest - _ONE
+                for t in range(cw):
+                    blk[t] |= cont[y, t]
+            for t in range(cw):
+                newc[d, t] = cont[x, t] & ~blk[t]
+            entering = False
+        if assign[x] >= 0:
+            used[assign[x] >> 6] &= ~_bit(assign[x])
+            assign[x] = -1
+            others |= xb
+            n_on -= 1
+        c = ptr[d]
+        advanced = False
+        while c < m:
+            w = c >> 6
+            avail = dom[d, x, w] & ~used[w] & (_ALL << np.uint64(c & 63))
+            if avail == 0:
+                c = min(m, (w + 1) << 6)
+                continue
+            c = (w << 6) + _ctz(avail)
+            b = _bit(c)
+            assign[x] = c
+            nodes += 1
+            ok = True
+            for t in range(cw):
+                bits = newc[d, t]
+                while bits:
+                    j = (t << 6) + _ctz(bits)
+                    bits &= bits - _ONE
+                    v = feature_value(q_kind[j], cloud, assign[q_idx[j, 0]], assign[q_idx[j, 1]],
+                                      assign[q_idx[j, 2]], assign[q_idx[j, 3]])
+                    if not (v > q_lo[j] and v < q_hi[j]):
+                        ok = False
+                        break
+                if not ok:
+                    break
+            if ok:
+                used[w] |= b
+                n_on += 1
+                nxt, feasible = _narrow_select(dom, d, und, used, prio, compat, x, c)
+                if n_on + feasible >= need:
+                    others &= ~xb
+                    ptr[d] = c + 1
+                    sel[d + 1] = nxt
+                    advanced = True
+                    break
+                used[w] &= ~b
+                n_on -= 1
+            assign[x] = -1
+            c += 1
+        if not advanced and c == m and d + 1 - n_on <= n_hidden:
+            nodes += 1
+            ptr[d] = m + 1  # hidden: the last option at this depth
+            nxt, feasible = _narrow_select(dom, d, und, used, prio, compat, x, -1)
+            sel[d + 1] = nxt
+            advanced = n_on + feasible >= need
+        if not advanced:
+            und |= xb
+            ptr[d] = 0
+            d -= 1
+            continue
+        if d == n - 1:
+            if nsol >= max_solutions:
+                status |= TRUNCATED_SOLUTIONS
+                break
+            for k in range(n):
+                solutions[nsol, k] = assign[order[k]]
+            _leaf_support(assign, order, idx, support[nsol])
+            nsol += 1
+            if nodes >= max_nodes:
+                status |= TRUNCATED_NODES
+                break
+            continue
+        if nodes >= max_nodes:
+            status |= TRUNCATED_NODES
+            break
+        d += 1
+        ptr[d] = 0
+        entering = True
+    return nsol, nodes, status
+
+
+@njit(cache=True)
+def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, kinds: np.ndarray,
+                    idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_model: int, max_hidden: int,
+                    max_solutions: int, max_nodes: int, solutions: np.ndarray, support: np.ndarray,
+                    tables: tuple, compat: np.ndarray, vals: np.ndarray, dist: np.ndarray, pairs: np.ndarray,
+                    dom: np.ndarray, newc: np.ndarray, blk: np.ndarray, sel: np.ndarray, assign: np.ndarray,
+                    used: np.ndarray, ptr: np.ndarray) -> tuple[int, int, int, int]:
+    """:func:`search_occluded` on one frame with the batch's tables and scratch arrays."""
+    n = order.shape[0]
+    m = cloud.shape[0]
+    if n == 0 or m == 0:  # nothing to label (and no candidate row for the domains to start from)
+        return 0, -1, 0, 0
+    words = max(1, (m + 63) // 64)
+    cp = compat[:, :, :m, :words]
+    pair_table(cloud, tables[6], tables[7], tables[8], tables[9], tables[10], tables[11], tables[12], cp,
+               vals, dist, pairs)
+    nodes = 0
+    for h in range(max(n - m, 0), min(max_hidden, n) + 1):
+        if n_model <= 64:
+            nsol, nodes, status = _search_dynamic(cloud, order, tables, idx, h, max_solutions, max_nodes, cp,
+                                                  dom[:, :, :words], newc, blk, sel, assign, used[:words],
+                                                  ptr, solutions, support, nodes)
+        else:
+            nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
+                                                 max_solutions, max_nodes, cp, solutions, support, nodes)
+        if nsol > 0 or status & TRUNCATED_NODES:
+            return nsol, (n - h) if nsol > 0 else -1, nodes, status
+    return 0, -1, nodes, 0
+
+
+@njit(cache=True)
+def _scratch(n: int, n_model: int, m_max: int, class_words: int) -> tuple:
+    """Work arrays for frames of up to ``m_max`` candidates, made once per batch: compat, vals, dist,
+    pairs, dom, newc, blk, sel, assign, used, ptr."""
+    words = max(1, (m_max + 63) // 64)
+    u64 = np.uint64
+    return (np.empty((n_model, n_model, m_max, words), dtype=u64), np.empty((3, m_max, m_max)),
+            np.empty(m_max * m_max), np.empty(m_max * m_max, dtype=np.int64),
+            np.empty((n + 1, n_model, words), dtype=u64), np.empty((n + 1, class_words), dtype=u64),
+            np.empty(class_words, dtype=u64), np.empty(n + 1, dtype=np.int64),
+            np.empty(n_model, dtype=np.int64), np.empty(words, dtype=u64), np.empty(n + 1, dtype=np.int64))
+
+
 @njit(cache=True)
 def search_occluded(
     cloud: np.ndarray,
@@ -442,31 +882,25 @@ def search_occluded(
 ) -> tuple[int, int, int, int]:
     """Tree search where a marker may also be hidden (-1): the maximal labellings of an occluded frame.
 
-    A weak classifier is checked only when none of its markers is hidden (classifiers of level L read
-    markers of levels <= L only, all decided there, so assign == -1 means hidden). The number of hidden
-    markers is deepened from its lower bound max(n - m, 0) to ``max_hidden``; the first count with any
-    labelling is the maximal one, and every labelling there is kept (up to ``max_solutions``; beyond:
-    TRUNCATED_SOLUTIONS). Within a count, real candidates are tried before "hidden", each marker's
-    candidates are narrowed by the two-marker classifiers to markers already assigned
-    (:func:`pair_compat`; those classifiers are then not evaluated again), and a branch is cut when the
-    assigned markers plus what is still assignable (later markers with a free candidate left, free
-    candidates some later marker may take) cannot reach the count. ``support`` (max_solutions, n): per
-    marker, the weak classifiers evaluated that read it (0 when hidden): how firmly it is pinned down.
+    A weak classifier is checked only when none of its markers is hidden. The number of hidden markers is
+    deepened from its lower bound max(n - m, 0) to ``max_hidden``; the first count with any labelling is
+    the maximal one, and every labelling there is kept (up to ``max_solutions``; beyond:
+    TRUNCATED_SOLUTIONS). Within a count, the undecided marker with the fewest free candidates is decided
+    next (:func:`_search_dynamic`; the static order of :func:`_search_hidden` beyond 64 markers), real
+    candidates before "hidden"; each marker's candidates are narrowed by the two-marker classifiers to
+    markers already assigned (:func:`pair_table`; those classifiers are then not evaluated again), and a
+    branch is cut when the assigned markers plus what is still assignable (undecided markers with a free
+    candidate left, free candidates some undecided marker may take) cannot reach the count. ``support``
+    (max_solutions, n): per marker, the weak classifiers evaluated that read it (0 when hidden): how
+    firmly it is pinned down. Rows of ``solutions``/``support`` follow ``order``.
 
     Returns (n_solutions, assigned markers per solution (-1: none within max_hidden), nodes, status).
     """
-    n = order.shape[0]
-    m = cloud.shape[0]
-    if n == 0 or m == 0:  # nothing to label (and no candidate row for the domains to start from)
-        return 0, -1, 0, 0
-    compat = pair_compat(cloud, kinds, idx, lo, hi, n_model)
-    nodes = 0
-    for h in range(max(n - m, 0), min(max_hidden, n) + 1):
-        nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
-                                             max_solutions, max_nodes, compat, solutions, support, nodes)
-        if nsol > 0 or status & TRUNCATED_NODES:
-            return nsol, (n - h) if nsol > 0 else -1, nodes, status
-    return 0, -1, nodes, 0
+    tables = occlusion_tables(order, kinds, idx, lo, hi, n_model)
+    s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), tables[4].shape[1])
+    return _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden, max_solutions,
+                           max_nodes, solutions, support, tables, s[0], s[1], s[2], s[3], s[4], s[5], s[6],
+                           s[7], s[8], s[9], s[10])
 
 
 @njit(cache=True)
@@ -484,7 +918,8 @@ def search_occluded_many(
     max_solutions: int,
     max_nodes: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`search_occluded` on every frame of a batch (frame f = points[offsets[f]:offsets[f+1]]).
+    """:func:`search_occluded` on every frame of a batch (frame f = points[offsets[f]:offsets[f+1]]); the
+    classifier tables and work arrays are made once for the batch.
 
     Returns (solutions (F, S, n), support (F, S, n), n_solutions (F,), best (F,), nodes (F,), status (F,)).
     """
@@ -496,10 +931,16 @@ def search_occluded_many(
     best = np.zeros(n_frames, dtype=np.int64)
     nodes = np.zeros(n_frames, dtype=np.int64)
     status = np.zeros(n_frames, dtype=np.int64)
+    tables = occlusion_tables(order, kinds, idx, lo, hi, n_model)
+    m_max = 1
+    for f in range(n_frames):
+        m_max = max(m_max, offsets[f + 1] - offsets[f])
+    s = _scratch(n, n_model, m_max, tables[4].shape[1])
     for f in range(n_frames):
         cloud = points[offsets[f] : offsets[f + 1]]
-        a, b, c, d = search_occluded(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden,
-                                     max_solutions, max_nodes, sols[f], sup[f])
+        a, b, c, d = _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden,
+                                     max_solutions, max_nodes, sols[f], sup[f], tables, s[0], s[1], s[2],
+                                     s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10])
         nsol[f] = a
         best[f] = b
         nodes[f] = c

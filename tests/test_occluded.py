@@ -200,3 +200,89 @@ def test_eval_cli_measures_the_occlusion_search(occ_model, tmp_path: Path) -> No
     report = json.loads(out.read_text())
     assert report["rules"]["occlusion_search"] and report["rules"]["min_margin"] == 0.02
     assert report["total"]["assigned"] > 0 and report["rates"]["fa"] < 0.05
+
+
+def _reference_labellings(solver, cloud: np.ndarray, max_hidden: int) -> tuple[set, int]:
+    """The maximal labellings by the definition, as plainly as possible: markers in the solver's order
+    take a free candidate or stay hidden; every weak classifier whose markers are all assigned must
+    accept (two-marker kinds reading one marker twice are never checked by the search, nor here); the
+    smallest hidden count with any labelling wins. Returns (labellings as tuples, hidden count)."""
+    from mocaplabel.kernels import feature_value
+
+    kinds, idx, lo, hi, ptr = solver._plan
+    order, n, m = solver.order_, len(solver.order_), len(cloud)
+    assign = np.full(solver.n_model_, -1, dtype=np.int64)
+    never = np.isin(kinds, (2, 4, 7, 17)) & (idx[:, 0] == idx[:, 1])
+    checked = [[j for j in range(ptr[lv], ptr[lv + 1]) if not never[j]] for lv in range(n)]
+
+    def accepts(level: int) -> bool:
+        for j in checked[level]:
+            a = assign[idx[j]]
+            if (a >= 0).all():
+                v = feature_value(int(kinds[j]), cloud, int(a[0]), int(a[1]), int(a[2]), int(a[3]))
+                if not (lo[j] < v < hi[j]):
+                    return False
+        return True
+
+    def walk(level: int, hidden: int, h: int, out: set) -> None:
+        if level == n:
+            out.add(tuple(assign[order]))
+            return
+        mk = order[level]
+        taken = set(assign[assign >= 0].tolist())
+        for c in [*range(m), -1]:
+            if (c >= 0 and c in taken) or (c < 0 and hidden == h):
+                continue
+            assign[mk] = c
+            if c < 0 or accepts(level):
+                walk(level + 1, hidden + (c < 0), h, out)
+            assign[mk] = -1
+
+    for h in range(max(n - m, 0), max_hidden + 1):
+        found: set = set()
+        walk(0, 0, h, found)
+        if found:
+            return found, h
+    return set(), -1
+
+
+def test_search_finds_exactly_the_maximal_labellings_of_the_definition(occ_model, held_out) -> None:
+    """The occlusion search (pair table, most-constrained-first order, bounds) against the plain
+    definition on real held-out frames with markers hidden and ghosts added: the same labellings, the
+    same count, and batch and single-frame calls agree."""
+    from mocaplabel.occluded import solve_occluded_many
+
+    solver = occ_model.solvers[0]
+    n = len(solver.order_)
+    for seed, (k, g) in enumerate([(2, 1), (3, 1), (1, 2)]):
+        clouds = corrupt(held_out[seed * 7: seed * 7 + 3], np.random.default_rng(10 + seed), n_occluded=k,
+                         n_ghosts=g)
+        sols, sup, nsol, best, _, status = solve_occluded_many(solver, clouds.points, clouds.offsets, 4, 64)
+        for f in range(clouds.n_frames):
+            cloud = clouds.frame(f)
+            want, h = _reference_labellings(solver, cloud, 4)
+            assert status[f] == 0
+            got = {tuple(s) for s in sols[f, : nsol[f]]}
+            assert got == want and nsol[f] == len(want)
+            assert best[f] == (n - h if want else -1)
+            one = solve_occluded(solver, cloud, max_hidden=4, max_solutions=64)
+            assert {tuple(s) for s in one.solutions} == want
+            assert np.array_equal(one.support, sup[f, : nsol[f]])
+
+
+def test_pair_table_matches_the_generic_one(occ_model, held_out) -> None:
+    """The specialised two-marker table (candidate-pair matrices, sorted distances) is the generic
+    feature_value table bit for bit."""
+    from mocaplabel.kernels import occlusion_tables, pair_compat, pair_table
+
+    solver = occ_model.solvers[0]
+    kinds, idx, lo, hi, _ = solver._plan
+    t = occlusion_tables(solver.order_, kinds, idx, lo, hi, solver.n_model_)
+    clouds = corrupt(held_out[:20], np.random.default_rng(7), n_occluded=3, n_ghosts=3)
+    for f in range(clouds.n_frames):
+        cloud = clouds.frame(f)
+        m = len(cloud)
+        compat = np.empty((solver.n_model_, solver.n_model_, m, 1), dtype=np.uint64)
+        scratch = np.empty((3, m, m)), np.empty(m * m), np.empty(m * m, dtype=np.int64)
+        pair_table(cloud, *t[6:], compat, *scratch)
+        assert np.array_equal(compat, pair_compat(cloud, kinds, idx, lo, hi, solver.n_model_))
