@@ -121,8 +121,18 @@ def main() -> None:
     ap.add_argument("--rules", default="{}", help='rule changes (JSON): {"occlusion_search": true}')
     ap.add_argument("--max-frames", type=int, default=0, help="first N frames of each trial (0 = all)")
     ap.add_argument("--kinds", default="trajectories,re-shuffled")
+    ap.add_argument("--sweep", action="store_true",
+                    help="also the grid conflict_ratio x min_share x window of consolidate_trial (tuning; "
+                    "run it on benchmarks/validation_model.py's model and subjects, not the test ones)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    variants = dict(VARIANTS)
+    if args.sweep:
+        for ratio in (1.0, 2.0, 10.0):
+            for share in (0.3, 0.5, 0.7):
+                for window in (0.03, 0.05, 0.075):
+                    variants[f"sweep ratio {ratio} share {share} window {window}"] = {
+                        "conflict_ratio": ratio, "min_share": share, "window": window}
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from baseline_tracker import track
@@ -162,7 +172,7 @@ def main() -> None:
                 trial = Trial(tuple(f"*{k}" for k in range(pts.shape[1])), pts, src.rate, "mm", vertical)
                 per = label_trial(trial, model)
                 acc.setdefault(f"{kind}: per frame", []).append(per.assignment)
-                for name, opts in VARIANTS.items():
+                for name, opts in variants.items():
                     cons = consolidate_trial(trial, per, model=model, **opts)  # as label_trial(temporal=True)
                     acc.setdefault(f"{kind}: {name} ({cons.tracklets})", []).append(cons.assignment)
                 truths[kind].append(truth)

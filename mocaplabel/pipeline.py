@@ -87,14 +87,15 @@ def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None =
 
 def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto",
                       gate: float | None = None, model: LabellingModel | None = None, *, veto: bool = True,
-                      interpolate: bool = True, min_share: float = 0.5, window: float = 0.05,
-                      ) -> TrialLabels:
+                      interpolate: bool = True, min_share: float = 0.5, conflict_ratio: float = 10.0,
+                      window: float = 0.05) -> TrialLabels:
     """Temporal consolidation (thesis §6.2) of per-frame ``labels``, in three steps, each measurable alone.
 
     1. ``veto``: a per-frame label continuity contradicts is withdrawn (never replaced by another):
-       its tracklet also carried the marker while the marker was on another point, or carries it in fewer
-       than ``min_share`` of its frames (:func:`mocaplabel.temporal.tracklet_contradictions`), or its
-       point lies off every line through the marker's labelled neighbours within 0.1 s
+       its tracklet also carried the marker while the marker was on another point (and that claim is the
+       weaker, by ``conflict_ratio``), or carries it in fewer than ``min_share`` of its frames
+       (:func:`mocaplabel.temporal.tracklet_contradictions`), or its point lies off every line through
+       the marker's labelled neighbours within 0.1 s
        (:func:`mocaplabel.temporal.interpolation_outliers`).
     2. Tracklet fills: a marker left unlabelled in a frame takes its tracklet's label when the tracklet's
        nearest labelled frames on both sides agree (a disagreeing tracklet is split, never forced); a point
@@ -126,8 +127,9 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
 
     if tracklets not in ("auto", "channels", "nearest"):
         raise MocapError(f"tracklets must be auto, channels or nearest, not {tracklets!r}")
-    if not 0.0 <= min_share <= 1.0 or window < 0:
-        raise MocapError(f"min_share must be in [0, 1] and window >= 0 s, not {min_share!r}, {window!r}")
+    if not 0.0 <= min_share <= 1.0 or window < 0 or conflict_ratio < 0:
+        raise MocapError(f"min_share must be in [0, 1], window and conflict_ratio >= 0, not {min_share!r}, "
+                         f"{window!r}, {conflict_ratio!r}")
     gate = float(gate) if gate else default_gate(trial.rate)
     pts = trial.points
     if tracklets == "auto":
@@ -142,7 +144,7 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
             ids[t, chans[t]] = tid
     own = labels.assignment.copy()
     if veto:
-        own[tracklet_contradictions(ids, own, min_share=min_share)] = -1
+        own[tracklet_contradictions(ids, own, min_share=min_share, conflict_ratio=conflict_ratio)] = -1
         if trial.rate > 0:
             own[interpolation_outliers(pts, own, trial.rate)] = -1
     removed = (labels.assignment >= 0) & (own < 0)

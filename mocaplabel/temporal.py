@@ -155,16 +155,17 @@ def consolidate(track_ids: Sequence[np.ndarray], assignment: np.ndarray, ghost_v
 
 
 def tracklet_contradictions(track_ids: np.ndarray, assignment: np.ndarray, min_share: float = 0.5,
-                            min_frames: int = 3, conflict_ratio: float = 2.0) -> np.ndarray:
+                            min_frames: int = 3, conflict_ratio: float = 10.0) -> np.ndarray:
     """(T, n) bool: per-frame labels a tracklet's own history contradicts (to be declared occluded).
 
     ``track_ids`` (T, C): tracklet of each input channel per frame (-1 absent); ``assignment`` (T, n):
     channel per marker (-1 none). A tracklet is one physical point, so two things cannot both be true:
     - *conflict*: it carries marker X in some frames while, in other frames of its life, X was given to a
-      different point. The weaker claim goes: the tracklet's X labels are dropped when they number at most
-      ``conflict_ratio`` times the frames it saw X elsewhere. A ghost that follows a marker is taken for it
-      only while the marker is hidden, and is present, unlabelled, while the marker is labelled
-      elsewhere; the marker's own long tracklet keeps its labels when one frame gave X to the ghost;
+      different point. Its X labels are dropped unless they outnumber the frames it saw X elsewhere by
+      more than ``conflict_ratio``: a ghost that follows a marker is taken for it mostly while the marker
+      is hidden, and the marker's own tracklets break at every hidden frame, so two rivals can hold
+      similar counts and then neither is trusted; a marker's long tracklet keeps its labels when one
+      frame gave X to a ghost (10, chosen on the validation model's subjects, three draws);
     - *rare label*: it carries X in fewer than ``min_share`` of its frames (when it lives at least
       ``min_frames``): a real marker is labelled in most frames it is seen, a ghost the labeller keeps
       declining (ambiguous with the marker itself) only in the frames where the marker is hidden.
