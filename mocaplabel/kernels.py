@@ -946,3 +946,225 @@ def search_occluded_many(
         nodes[f] = c
         status[f] = d
     return sols, sup, nsol, best, nodes, status
+
+
+# ------------------------------------------------- occlusion search: typicality and the decision, batched
+@njit(cache=True, inline="always")
+def _np_norm3(x: float, y: float, z: float) -> float:
+    """|(x, y, z)| summed in the order numpy's ``linalg.norm`` reduces a length-3 axis."""
+    return np.sqrt((x * x + y * y) + z * z)
+
+
+@njit(cache=True, inline="always")
+def _np_dot3(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> float:
+    """a . b summed in the order numpy's ``einsum('...k,...k->...')`` sums a length-3 axis."""
+    return (ax * bx + az * bz) + ay * by
+
+
+@njit(cache=True, inline="always")
+def _np_clip1(c: float) -> float:
+    return c if c != c else min(1.0, max(-1.0, c))
+
+
+@njit(cache=True, error_model="numpy")
+def labelling_feature_values(points: np.ndarray, offsets: np.ndarray, sols: np.ndarray, nsol: np.ndarray,
+                             frames: np.ndarray, order: np.ndarray, kinds: np.ndarray, idx: np.ndarray,
+                             n_points: np.ndarray, angle_cols: np.ndarray, out: np.ndarray,
+                             angles: np.ndarray) -> None:
+    """out[r, j]: weak classifier j (original kinds 1-9) on maximal labelling r, rows frame by frame over
+    ``frames`` (all nsol[f] labellings of each); NaN where it reads a hidden marker. The same float64
+    value ``geometry.feature_values`` gives (same operations in the same order), except for the angles
+    (g1, g6, g7, columns ``angle_cols``): their clipped cosine goes to angles[r, a] for numpy's arccos,
+    since numpy's (SIMD) and libm's differ in the last bit. With :func:`typicality_rows` this reproduces
+    :func:`mocaplabel.occluded.typicality` bit for bit."""
+    cand = np.full(idx.max() + 1 if idx.size else 1, -1, dtype=np.int64)  # per model marker
+    r = 0
+    for q in range(frames.shape[0]):
+        f = frames[q]
+        cloud = points[offsets[f] : offsets[f + 1]]
+        for s in range(nsol[f]):
+            for p in range(order.shape[0]):
+                if order[p] < cand.shape[0]:
+                    cand[order[p]] = sols[f, s, p]
+            for j in range(kinds.shape[0]):
+                kd = kinds[j]
+                c0 = cand[idx[j, 0]]
+                c1 = cand[idx[j, 1]]
+                c2 = cand[idx[j, 2]] if n_points[kd] > 2 else c0
+                c3 = cand[idx[j, 3]] if n_points[kd] > 3 else c0
+                if c0 < 0 or c1 < 0 or c2 < 0 or c3 < 0:
+                    out[r, j] = np.nan
+                    continue
+                ax, ay, az = cloud[c0, 0], cloud[c0, 1], cloud[c0, 2]
+                ux, uy, uz = cloud[c1, 0] - ax, cloud[c1, 1] - ay, cloud[c1, 2] - az
+                if kd == 2:
+                    v = _np_norm3(ux, uy, uz)
+                elif kd == 4:
+                    v = az - cloud[c1, 2]
+                elif kd == 7:
+                    v = _np_clip1(uz / _np_norm3(ux, uy, uz))
+                elif kd == 3 or kd == 6:
+                    wx = cloud[c3, 0] - cloud[c2, 0]
+                    wy = cloud[c3, 1] - cloud[c2, 1]
+                    wz = cloud[c3, 2] - cloud[c2, 2]
+                    if kd == 3:
+                        ab = _np_norm3(ux, uy, uz)
+                        cd = _np_norm3(wx, wy, wz)
+                        v = 2.0 * (ab - cd) / (ab + cd)
+                    else:
+                        v = _np_clip1(_np_dot3(ux, uy, uz, wx, wy, wz)
+                                      / (_np_norm3(ux, uy, uz) * _np_norm3(wx, wy, wz)))
+                else:
+                    vx, vy, vz = cloud[c2, 0] - ax, cloud[c2, 1] - ay, cloud[c2, 2] - az
+                    if kd == 1:
+                        v = _np_clip1(_np_dot3(ux, uy, uz, vx, vy, vz)
+                                      / (_np_norm3(ux, uy, uz) * _np_norm3(vx, vy, vz)))
+                    elif kd == 5:
+                        den = _np_norm3(vx, vy, vz)
+                        v = _np_norm3(ux, uy, uz) / den if den > 0 else np.nan
+                    else:
+                        cz = ux * vy - uy * vx
+                        v = cz if kd == 9 else 0.5 * _np_norm3(uy * vz - uz * vy, uz * vx - ux * vz, cz)
+                out[r, j] = v
+            for a in range(angle_cols.shape[0]):
+                angles[r, a] = out[r, angle_cols[a]]
+            r += 1
+
+
+@njit(cache=True, inline="always")
+def _np_block_sum(a: np.ndarray, lo: int, n: int) -> float:
+    """numpy's pairwise-summation leaf (n <= 128): eight running sums, then the remainder."""
+    if n < 8:
+        res = -0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _np_pairwise_sum(a: np.ndarray, n: int, stack: np.ndarray, partial: np.ndarray) -> float:
+    """sum(a[:n]) as numpy's pairwise summation adds a contiguous row (leaves of <= 128, halves rounded
+    to multiples of 8 beyond), so a row mean here is numpy's to the last bit. The recursion is unrolled
+    onto ``stack`` (rows lo, n, combine?) and ``partial``: numba's cache mishandles recursive functions."""
+    top = 0
+    depth = 0
+    stack[0, 0] = 0
+    stack[0, 1] = n
+    stack[0, 2] = 0
+    while top >= 0:
+        lo = stack[top, 0]
+        k = stack[top, 1]
+        combine = stack[top, 2]
+        top -= 1
+        if combine:
+            depth -= 1
+            partial[depth - 1] = partial[depth - 1] + partial[depth]
+        elif k <= 128:
+            partial[depth] = _np_block_sum(a, lo, k)
+            depth += 1
+        else:
+            k2 = k // 2
+            k2 -= k2 % 8
+            stack[top + 1, 0] = lo
+            stack[top + 1, 1] = k
+            stack[top + 1, 2] = 1
+            stack[top + 2, 0] = lo + k2
+            stack[top + 2, 1] = k - k2
+            stack[top + 2, 2] = 0
+            stack[top + 3, 0] = lo
+            stack[top + 3, 1] = k2
+            stack[top + 3, 2] = 0
+            top += 3
+    return partial[0]
+
+
+@njit(cache=True, error_model="numpy")
+def typicality_rows(values: np.ndarray, angles: np.ndarray, angle_cols: np.ndarray, mean: np.ndarray,
+                    std: np.ndarray, out: np.ndarray) -> None:
+    """out[r] = nanmean(((float32(values[r]) - mean) / std) ** 2) as ``occluded.typicality`` computes it
+    from ``evaluate_pool``'s float32 values; angles[r, a] (already through arccos) fill the columns
+    ``angle_cols``. A row with nothing evaluated is NaN."""
+    p = values.shape[1]
+    buf = np.empty(p)
+    stack = np.empty((192, 3), dtype=np.int64)  # depth <= log2(p / 64): far below 64 for any row
+    partial = np.empty(192)
+    for r in range(values.shape[0]):
+        for a in range(angle_cols.shape[0]):
+            values[r, angle_cols[a]] = angles[r, a]
+        cnt = 0
+        for j in range(p):
+            z = (np.float64(np.float32(values[r, j])) - mean[j]) / std[j]
+            z2 = z * z
+            if z2 != z2:
+                buf[j] = 0.0
+            else:
+                buf[j] = z2
+                cnt += 1
+        out[r] = _np_pairwise_sum(buf, p, stack, partial) / cnt
+
+
+@njit(cache=True)
+def decide_occluded_many(sols: np.ndarray, sup: np.ndarray, nsol: np.ndarray, status: np.ndarray,
+                         scores: np.ndarray, score_ptr: np.ndarray, ratio: float, min_support: int,
+                         trust_truncated: bool, order: np.ndarray, n_model: int
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """``occluded.decide_occluded`` on every frame: (assignment (F, n_model), support (F, n_model)).
+    scores[score_ptr[f] + k]: typicality of labelling k of frame f (score_ptr[f] < 0: none computed).
+    The ratio rule as argsort does it: the lowest score (NaN last) wins when it times 1 + ratio is below
+    the runner-up's, so ties and NaN never narrow."""
+    n_frames = nsol.shape[0]
+    n = order.shape[0]
+    assignment = np.full((n_frames, n_model), -1, dtype=np.int64)
+    support = np.zeros((n_frames, n_model), dtype=np.int64)
+    floor = max(min_support, 0)
+    for f in range(n_frames):
+        k = nsol[f]
+        if k == 0 or (status[f] != 0 and not trust_truncated):
+            continue
+        r0 = 0
+        r1 = k
+        if ratio > 0 and k > 1 and score_ptr[f] >= 0:
+            base = score_ptr[f]
+            i0 = -1
+            for r in range(k):
+                v = scores[base + r]
+                if v == v and (i0 < 0 or v < scores[base + i0]):
+                    i0 = r
+            i1 = -1
+            for r in range(k):
+                v = scores[base + r]
+                if r != i0 and v == v and (i1 < 0 or v < scores[base + i1]):
+                    i1 = r
+            if i0 >= 0 and i1 >= 0 and scores[base + i0] * (1.0 + ratio) < scores[base + i1]:
+                r0 = i0
+                r1 = i0 + 1
+        for p in range(n):
+            c = sols[f, r0, p]
+            least = sup[f, r0, p]
+            agree = c >= 0
+            for r in range(r0 + 1, r1):
+                if sols[f, r, p] != c:
+                    agree = False
+                least = min(least, sup[f, r, p])
+            if agree and least >= floor:
+                assignment[f, order[p]] = c
+                support[f, order[p]] = least
+    return assignment, support

@@ -21,8 +21,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .corruption import corrupt
-from .geometry import SCALE_FREE
-from .kernels import TRUNCATED_NODES, TRUNCATED_SOLUTIONS, search_occluded, search_occluded_many
+from .geometry import N_POINTS, SCALE_FREE
+from .kernels import (
+    TRUNCATED_NODES,
+    TRUNCATED_SOLUTIONS,
+    decide_occluded_many,
+    labelling_feature_values,
+    search_occluded,
+    search_occluded_many,
+    typicality_rows,
+)
 from .pool import FeaturePool, build_pool, evaluate_pool
 from .solver import Solver
 from .verify import verify_occluded
@@ -40,6 +48,7 @@ __all__ = [
     "solve_occluded",
     "solve_occluded_many",
     "typicality",
+    "typicality_many",
 ]
 
 
@@ -100,6 +109,30 @@ def typicality(solver: Solver, cloud: np.ndarray, solutions: np.ndarray) -> np.n
     return np.nanmean(z2, axis=1)
 
 
+def typicality_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, sols: np.ndarray,
+                    nsol: np.ndarray, frames: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """:func:`typicality` of every maximal labelling of ``frames`` (rows frame by frame, nsol[f] each),
+    the same float64 numbers: compiled passes doing numpy's operations in numpy's order, with the angles'
+    arccos taken from numpy itself (``kernels.labelling_feature_values``, ``kernels.typicality_rows``),
+    ``chunk`` frames at a time. Per frame, ``typicality`` spends ~0.5 ms in numpy calls; this ~20 us."""
+    angle_cols = np.flatnonzero(np.isin(solver.kinds_, (1, 6, 7))).astype(np.int64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    out = np.empty(int(nsol[frames].sum()))
+    row = 0
+    for start in range(0, len(frames), chunk):
+        fr = np.ascontiguousarray(frames[start:start + chunk], dtype=np.int64)
+        rows = int(nsol[fr].sum())
+        values = np.empty((rows, len(solver.kinds_)))
+        angles = np.empty((rows, len(angle_cols)))
+        labelling_feature_values(points, offsets, sols, nsol, fr, solver.order_, solver.kinds_, solver.idx_,
+                                 N_POINTS, angle_cols, values, angles)
+        np.arccos(angles, out=angles)
+        typicality_rows(values, angles, angle_cols, solver.mean_, solver.std_, out[row:row + rows])
+        row += rows
+    return out
+
+
 def decide_occluded(solver: Solver, solutions: np.ndarray, support: np.ndarray, status: int,
                     min_support: int = 0, trust_truncated: bool = False, cloud: np.ndarray | None = None,
                     ratio: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -133,18 +166,21 @@ def decide_occluded(solver: Solver, solutions: np.ndarray, support: np.ndarray, 
 def label_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, *, max_hidden: int = 5,
                         max_solutions: int = 16, max_nodes: int = 200_000, min_support: int = 0,
                         trust_truncated: bool = False, ratio: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """(assignment (F, n_model), support (F, n_model)) for a batch of canonical clouds."""
+    """(assignment (F, n_model), support (F, n_model)) for a batch of canonical clouds: what
+    :func:`decide_occluded` gives frame by frame, decided in one compiled pass (scores from
+    :func:`typicality_many` for the frames the ratio rule needs them for)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
     sols, sup, nsol, _, _, status = solve_occluded_many(solver, points, offsets, max_hidden, max_solutions,
                                                         max_nodes)
-    n_frames = len(offsets) - 1
-    assignment = np.full((n_frames, solver.n_model_), -1, dtype=np.int64)
-    support = np.zeros((n_frames, solver.n_model_), dtype=np.int64)
-    for f in range(n_frames):
-        k = nsol[f]
-        assignment[f], support[f] = decide_occluded(solver, sols[f, :k], sup[f, :k], int(status[f]),
-                                                    min_support, trust_truncated,
-                                                    points[offsets[f]:offsets[f + 1]], ratio)
-    return assignment, support
+    score_ptr = np.full(len(nsol), -1, dtype=np.int64)
+    scores = np.zeros(0)
+    if ratio > 0:
+        frames = np.flatnonzero((nsol > 1) & ((status == 0) | trust_truncated))
+        scores = typicality_many(solver, points, offsets, sols, nsol, frames)
+        score_ptr[frames] = np.cumsum(nsol[frames]) - nsol[frames]
+    return decide_occluded_many(sols, sup, nsol, status, scores, score_ptr, float(ratio), int(min_support),
+                                bool(trust_truncated), solver.order_, solver.n_model_)
 
 
 @dataclass(frozen=True, eq=False)

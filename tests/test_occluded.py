@@ -286,3 +286,29 @@ def test_pair_table_matches_the_generic_one(occ_model, held_out) -> None:
         scratch = np.empty((3, m, m)), np.empty(m * m), np.empty(m * m, dtype=np.int64)
         pair_table(cloud, *t[6:], compat, *scratch)
         assert np.array_equal(compat, pair_compat(cloud, kinds, idx, lo, hi, solver.n_model_))
+
+
+def test_batched_typicality_and_decisions_are_the_per_frame_ones(occ_model, held_out) -> None:
+    """label_occluded_many decides all frames in one compiled pass; its typicality scores are numpy's
+    typicality bit for bit and its answers decide_occluded's, frame by frame (ratio and support rules)."""
+    from mocaplabel.occluded import label_occluded_many, solve_occluded_many, typicality, typicality_many
+
+    solver = occ_model.solvers[0]
+    clouds = corrupt(held_out[:40], np.random.default_rng(8), n_occluded=3, n_ghosts=2)
+    sols, sup, nsol, _, _, status = solve_occluded_many(solver, clouds.points, clouds.offsets, 4, 8, 20_000)
+    frames = np.flatnonzero(nsol > 1)
+    assert len(frames) >= 5 and (status != 0).any()  # ties, truncation and several labellings all occur
+    scores = typicality_many(solver, clouds.points, clouds.offsets, sols, nsol, frames, chunk=7)
+    start = np.cumsum(nsol[frames]) - nsol[frames]
+    for f, s in zip(frames, start, strict=True):
+        want = typicality(solver, clouds.frame(f), sols[f, : nsol[f]])
+        assert np.array_equal(scores[s: s + nsol[f]], want, equal_nan=True)
+    for ratio, min_support, trust in [(0.1, 0, False), (0.0, 60, False), (0.3, 0, True)]:
+        a, s = label_occluded_many(solver, clouds.points, clouds.offsets, max_hidden=4, max_solutions=8,
+                                   max_nodes=20_000, min_support=min_support, trust_truncated=trust,
+                                   ratio=ratio)
+        for f in range(clouds.n_frames):
+            k = nsol[f]
+            want_a, want_s = decide_occluded(solver, sols[f, :k], sup[f, :k], int(status[f]), min_support,
+                                             trust, clouds.frame(f), ratio)
+            assert np.array_equal(a[f], want_a) and np.array_equal(s[f], want_s)
