@@ -39,6 +39,7 @@ DATA = Path(os.environ.get("MOCAPLABEL_DATA", ROOT.parent / "shared" / "data")) 
 VARIANTS = {  # consolidate_trial options: the default (what --temporal runs) and its steps alone
     "--temporal": {},
     "--temporal without interpolation fills": {"interpolate": False},
+    "--temporal without linking tracklets across gaps": {"link_gap": 0.0},
     "--temporal, tracklet fills only (no veto, no interpolation)": {"veto": False, "interpolate": False},
 }
 HELD_OUT = ("NP1001", "NP1005", "NP1006", "NP1009", "NP1010", "NP1013")  # the shipped model's test subjects

@@ -87,13 +87,17 @@ def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None =
 
 def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto",
                       gate: float | None = None, model: LabellingModel | None = None, *, veto: bool = True,
-                      interpolate: bool = True, min_share: float = 0.5, conflict_ratio: float = 10.0,
-                      window: float = 0.05) -> TrialLabels:
+                      interpolate: bool = True, min_share: float = 0.5, conflict_ratio: float = 2.0,
+                      window: float = 0.05, link_gap: float = 0.02) -> TrialLabels:
     """Temporal consolidation (thesis §6.2) of per-frame ``labels``, in three steps, each measurable alone.
 
+    Tracklets are first joined into chains across gaps of up to ``link_gap`` s where that is unambiguous
+    (:func:`mocaplabel.temporal.link_tracklets`; 0: not joined), so a marker hidden now and then keeps
+    one identity in time.
     1. ``veto``: a per-frame label continuity contradicts is withdrawn (never replaced by another):
-       its tracklet also carried the marker while the marker was on another point (and that claim is the
-       weaker, by ``conflict_ratio``), or carries it in fewer than ``min_share`` of its frames
+       another chain seen in the same frame also carries the marker (the weaker claim goes, and the
+       stronger too unless it outnumbers the rival by more than ``conflict_ratio``), or its chain carries it
+       in fewer than ``min_share`` of its frames
        (:func:`mocaplabel.temporal.tracklet_contradictions`), or its point lies off every line through
        the marker's labelled neighbours within 0.1 s
        (:func:`mocaplabel.temporal.interpolation_outliers`).
@@ -120,6 +124,7 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
         default_gate,
         interpolation_fills,
         interpolation_outliers,
+        link_tracklets,
         tracklet_contradictions,
         tracklets_from_clouds,
         tracklets_from_trajectories,
@@ -127,9 +132,9 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
 
     if tracklets not in ("auto", "channels", "nearest"):
         raise MocapError(f"tracklets must be auto, channels or nearest, not {tracklets!r}")
-    if not 0.0 <= min_share <= 1.0 or window < 0 or conflict_ratio < 0:
-        raise MocapError(f"min_share must be in [0, 1], window and conflict_ratio >= 0, not {min_share!r}, "
-                         f"{window!r}, {conflict_ratio!r}")
+    if not 0.0 <= min_share <= 1.0 or min(window, conflict_ratio, link_gap) < 0:
+        raise MocapError(f"min_share must be in [0, 1], window, conflict_ratio and link_gap >= 0, not "
+                         f"{min_share!r}, {window!r}, {conflict_ratio!r}, {link_gap!r}")
     gate = float(gate) if gate else default_gate(trial.rate)
     pts = trial.points
     if tracklets == "auto":
@@ -142,6 +147,8 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
         chans = [np.flatnonzero(present[t]) for t in range(trial.n_frames)]
         for t, tid in enumerate(tracklets_from_clouds([pts[t, c] for t, c in enumerate(chans)], gate=gate)):
             ids[t, chans[t]] = tid
+    if link_gap > 0:
+        ids = link_tracklets(pts, ids, trial.rate, max_gap=link_gap)
     own = labels.assignment.copy()
     if veto:
         own[tracklet_contradictions(ids, own, min_share=min_share, conflict_ratio=conflict_ratio)] = -1

@@ -154,18 +154,77 @@ def consolidate(track_ids: Sequence[np.ndarray], assignment: np.ndarray, ghost_v
 # --- veto: per-frame labels that continuity contradicts ------------------------------------------------
 
 
+def link_tracklets(points: np.ndarray, track_ids: np.ndarray, rate: float, max_gap: float = 0.02,
+                   noise: float = 5.0, accel: float = 60_000.0, exclusion: float = 2.0) -> np.ndarray:
+    """(T, C) chain ids: tracklets joined across gaps of up to ``max_gap`` s (a marker hidden for a frame
+    or two breaks its channel) when each end lies where the other's constant-velocity extrapolation puts
+    it, within ``noise`` + ``accel`` dt^2 / 2 mm, and neither end has another candidate within
+    ``exclusion`` times that. The veto and the fills then see a marker's whole path, not 3-4 frame
+    pieces; a link is only ever made where it is unambiguous, so a chain stays one physical point."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    present = track_ids >= 0
+    if not present.any() or rate <= 0:
+        return track_ids.copy()
+    t_idx, c_idx = np.nonzero(present)
+    tid = track_ids[t_idx, c_idx]
+    order = np.lexsort((t_idx, tid))
+    tid, t_idx, pos = tid[order], t_idx[order], points[t_idx[order], c_idx[order]]
+    size = int(tid.max()) + 1
+    first = np.searchsorted(tid, np.arange(size), side="left")
+    last = np.searchsorted(tid, np.arange(size), side="right") - 1
+    alive = np.flatnonzero(last >= first)
+    fi, la = first[alive], last[alive]
+    second, before_last = np.minimum(fi + 1, la), np.maximum(la - 1, fi)
+    span_s = np.maximum(t_idx[second] - t_idx[fi], 1)[:, None]
+    span_e = np.maximum(t_idx[la] - t_idx[before_last], 1)[:, None]
+    v_start = (pos[second] - pos[fi]) / span_s  # mm per frame (0 for a one-frame tracklet)
+    v_end = (pos[la] - pos[before_last]) / span_e
+    by_start = np.argsort(t_idx[fi], kind="stable")
+    start_sorted = t_idx[fi][by_start]
+    pairs_a, pairs_b, gaps = [], [], []
+    for gap in range(1, max(1, round(max_gap * rate)) + 2):  # gap 1: consecutive frames
+        want = t_idx[la] + gap
+        lo, hi = np.searchsorted(start_sorted, want, "left"), np.searchsorted(start_sorted, want, "right")
+        count = hi - lo
+        a = np.repeat(np.arange(len(alive)), count)
+        b = by_start[np.concatenate([np.arange(x, y) for x, y in zip(lo, hi, strict=True)])] if count.sum() \
+            else np.zeros(0, dtype=np.int64)
+        pairs_a.append(a)
+        pairs_b.append(b)
+        gaps.append(np.full(len(a), gap))
+    a, b, gap = np.concatenate(pairs_a), np.concatenate(pairs_b), np.concatenate(gaps)
+    if not len(a):
+        return track_ids.copy()
+    tol = noise + accel * (gap / rate) ** 2 / 2.0
+    err = np.maximum(np.linalg.norm(pos[fi[b]] - (pos[la[a]] + v_end[a] * gap[:, None]), axis=1),
+                     np.linalg.norm(pos[la[a]] - (pos[fi[b]] - v_start[b] * gap[:, None]), axis=1))
+    near = err <= exclusion * tol
+    unique = (np.bincount(a[near], minlength=len(alive))[a] == 1) & \
+        (np.bincount(b[near], minlength=len(alive))[b] == 1)
+    ok = (err <= tol) & unique
+    graph = coo_matrix((np.ones(int(ok.sum())), (a[ok], b[ok])), shape=(len(alive), len(alive)))
+    _, comp = connected_components(graph, directed=False)
+    chain = np.full(size, -1, dtype=np.int64)
+    chain[alive] = comp
+    out = np.full_like(track_ids, -1)
+    out[present] = chain[track_ids[present]]
+    return out
+
+
 def tracklet_contradictions(track_ids: np.ndarray, assignment: np.ndarray, min_share: float = 0.5,
-                            min_frames: int = 3, conflict_ratio: float = 10.0) -> np.ndarray:
+                            min_frames: int = 3, conflict_ratio: float = 2.0) -> np.ndarray:
     """(T, n) bool: per-frame labels a tracklet's own history contradicts (to be declared occluded).
 
-    ``track_ids`` (T, C): tracklet of each input channel per frame (-1 absent); ``assignment`` (T, n):
-    channel per marker (-1 none). A tracklet is one physical point, so two things cannot both be true:
-    - *conflict*: it carries marker X in some frames while, in other frames of its life, X was given to a
-      different point. Its X labels are dropped unless they outnumber the frames it saw X elsewhere by
-      more than ``conflict_ratio``: a ghost that follows a marker is taken for it mostly while the marker
-      is hidden, and the marker's own tracklets break at every hidden frame, so two rivals can hold
-      similar counts and then neither is trusted; a marker's long tracklet keeps its labels when one
-      frame gave X to a ghost (10, chosen on the validation model's subjects, three draws);
+    ``track_ids`` (T, C): tracklet (or chain, :func:`link_tracklets`) of each input channel per frame
+    (-1 absent); ``assignment`` (T, n): channel per marker (-1 none). A tracklet is one physical point:
+    - *rivals*: two tracklets seen in the same frame cannot both be marker X, so when both carry X
+      labels (in any frames), the one with fewer loses them, and the stronger keeps its own only when
+      they outnumber the rival's by more than ``conflict_ratio``; else neither is trusted. A ghost that
+      follows a marker is taken for it mostly while the marker is hidden, and holds fewer labels than the
+      marker's own chain; a marker's long chain keeps its labels when a frame or two gave X to a ghost
+      (2, chosen on the validation model's subjects, three draws);
     - *rare label*: it carries X in fewer than ``min_share`` of its frames (when it lives at least
       ``min_frames``): a real marker is labelled in most frames it is seen, a ghost the labeller keeps
       declining (ambiguous with the marker itself) only in the frames where the marker is hidden.
@@ -176,23 +235,26 @@ def tracklet_contradictions(track_ids: np.ndarray, assignment: np.ndarray, min_s
     if not present.any():
         return drop
     size = int(track_ids.max()) + 1
-    cell_ids = track_ids[present]
-    lives = np.bincount(cell_ids, minlength=size)
-    rows = np.nonzero(present)[0]
+    lives = np.bincount(track_ids[present], minlength=size)
+    safe_ids = np.maximum(track_ids, 0)
     for mk in range(n):
         lab = assignment[:, mk]
-        on = lab >= 0
-        if not on.any():
+        on = np.flatnonzero(lab >= 0)
+        if not len(on):
             continue
         owner = np.full(t_count, -1, dtype=np.int64)  # tracklet given X in each frame
-        owner[on] = track_ids[np.flatnonzero(on), lab[on]]
-        elsewhere = (owner[rows] >= 0) & (owner[rows] != cell_ids)
-        seen_else = np.bincount(cell_ids, weights=elsewhere, minlength=size)
+        owner[on] = track_ids[on, lab[on]]
         claims = np.bincount(owner[owner >= 0], minlength=size)
-        conflicted = (seen_else > 0) & (claims <= conflict_ratio * seen_else)
-        bad = on & (owner >= 0)
-        bad[bad] = conflicted[owner[bad]]
-        kept = on & ~bad & (owner >= 0)
+        claimant = present & (claims[safe_ids] > 0)
+        lost = np.zeros(size, dtype=bool)
+        for t in np.flatnonzero(claimant.sum(axis=1) >= 2):
+            rivals = np.unique(track_ids[t, claimant[t]])
+            rivals = rivals[np.argsort(-claims[rivals], kind="stable")]
+            lost[rivals[1:]] = True  # every rival but the strongest
+            if claims[rivals[0]] <= conflict_ratio * claims[rivals[1]]:
+                lost[rivals[0]] = True
+        bad = (owner >= 0) & lost[np.maximum(owner, 0)]
+        kept = (owner >= 0) & ~bad
         count = np.bincount(owner[kept], minlength=size)
         rare = (lives >= min_frames) & (count < min_share * lives)
         bad |= kept & rare[np.maximum(owner, 0)]

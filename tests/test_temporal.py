@@ -9,6 +9,7 @@ from mocaplabel.temporal import (
     consolidate,
     interpolation_fills,
     interpolation_outliers,
+    link_tracklets,
     tracklet_contradictions,
     tracklets_from_channels,
     tracklets_from_clouds,
@@ -113,3 +114,36 @@ def test_interpolation_fills_the_one_free_point_near_the_marker_path_and_nothing
     twin[100:103, 0] = markers[100:103, 5] + [3.0, 0.0, 0.0]
     out = interpolation_fills(np.concatenate([points, twin], axis=1), a, rate, window=0.05)
     assert (out[100:103, 5] == -1).all()
+
+
+def test_rival_tracklets_with_similar_claims_are_both_distrusted() -> None:
+    # tracklets 0 and 1 are seen together; 0 carries marker 0 in three frames, 1 in two: neither is sure
+    ids = np.array([[0, 1]] * 5)
+    a = np.array([[0], [0], [1], [0], [1]])
+    assert tracklet_contradictions(ids, a, conflict_ratio=2.0)[:, 0].all()
+    # with ten frames against one, the stronger keeps its labels and the rival loses its one
+    ids = np.array([[0, 1]] * 11)
+    a = np.array([[0]] * 10 + [[1]])
+    drop = tracklet_contradictions(ids, a, conflict_ratio=2.0)[:, 0]
+    assert drop.tolist() == [False] * 10 + [True]
+
+
+def test_tracklets_broken_by_short_gaps_are_linked_back_into_one_chain() -> None:
+    markers, rate = _trajectories()
+    points = markers.copy()
+    points[100:102, 5] = np.nan  # LKNE hidden for two frames: its channel breaks in two tracklets
+    points[200:203, 9] = np.nan  # LANK for three
+    ids = tracklets_from_channels(np.isfinite(points).all(axis=2))
+    assert ids[99, 5] != ids[102, 5]
+    chains = link_tracklets(points, ids, rate, max_gap=0.02)
+    assert chains[99, 5] == chains[102, 5] and chains[199, 9] == chains[203, 9]
+    # one chain per marker, none joining two markers
+    for j in range(markers.shape[1]):
+        assert len(np.unique(chains[chains[:, j] >= 0, j])) == 1
+    assert len(np.unique(chains[chains >= 0])) == markers.shape[1]
+    # a second point where the broken one reappears makes the link ambiguous: not made
+    twin = np.full((len(markers), 1, 3), np.nan)
+    twin[102:120, 0] = markers[102:120, 5] + [4.0, 0.0, 0.0]
+    both = np.concatenate([points, twin], axis=1)
+    chains = link_tracklets(both, tracklets_from_channels(np.isfinite(both).all(axis=2)), rate)
+    assert chains[99, 5] != chains[102, 5] and chains[99, 5] != chains[102, 15]
