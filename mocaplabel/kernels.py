@@ -538,26 +538,18 @@ def occlusion_tables(order: np.ndarray, kinds: np.ndarray, idx: np.ndarray, lo: 
             g_b[:n_group].copy(), g_ptr[: n_group + 1].copy())
 
 
-@njit(cache=True, inline="always")
-def _pair_value(kd: int, vals: np.ndarray, cloud: np.ndarray, x: int, y: int) -> float:
-    if kd == 2:
-        return vals[0, x, y]
-    if kd == 4:
-        return vals[1, x, y]
-    if kd == 17:
-        return vals[2, x, y]
-    return feature_value(kd, cloud, x, y, x, x)
-
-
 @njit(cache=True)
 def pair_table(cloud: np.ndarray, p_kind: np.ndarray, p_swap: np.ndarray, p_lo: np.ndarray, p_hi: np.ndarray,
                g_a: np.ndarray, g_b: np.ndarray, g_ptr: np.ndarray, compat: np.ndarray, vals: np.ndarray,
-               dist: np.ndarray, pairs: np.ndarray) -> None:
-    """:func:`pair_compat` into ``compat`` (n_model, n_model, >= m, words), bit for bit, ~10x faster:
-    g2/g4/g7 values come from per-frame candidate-pair matrices ``vals`` (3, m, m) computed as
-    :func:`feature_value` does, and a pair with a distance classifier only visits the candidate pairs
-    inside its interval (a binary search in the sorted distances ``dist``/``pairs``, scratch of m^2)."""
+               ok: np.ndarray) -> None:
+    """:func:`pair_compat` into ``compat`` (n_model, n_model, >= m, words), bit for bit, ~10x faster: the
+    g2/g4/g7 values of every ordered candidate pair are computed once per frame as :func:`feature_value`
+    does (vals (6, m * m): |AB|, A_z - B_z, cos to the vertical, then the same for BA), and each
+    classifier's interval test runs over all pairs at once (a branch-free loop the compiler vectorises;
+    the intervals are wide: a distance one passes ~85 % of pairs, so testing first and packing bits once
+    per marker pair beats testing pair by pair). ``ok``: scratch of m * m bytes."""
     m = cloud.shape[0]
+    mm = m * m
     words = compat.shape[3]
     n_model = compat.shape[0]
     for w in range(words):
@@ -567,70 +559,61 @@ def pair_table(cloud: np.ndarray, p_kind: np.ndarray, p_swap: np.ndarray, p_lo: 
             for b in range(n_model):
                 for c in range(m):
                     compat[a, b, c, w] = word
-    n_d = 0
     for ca in range(m):
         for cb in range(m):
-            if ca == cb:
+            e = ca * m + cb
+            et = cb * m + ca
+            if ca == cb:  # NaN fails every test; the diagonal bit is set below (as pair_compat leaves it)
+                for q in range(6):
+                    vals[q, e] = np.nan
                 continue
             ux = cloud[cb, 0] - cloud[ca, 0]
             uy = cloud[cb, 1] - cloud[ca, 1]
             uz = cloud[cb, 2] - cloud[ca, 2]
             nrm = _norm3(ux, uy, uz)
-            vals[0, ca, cb] = nrm
-            vals[1, ca, cb] = -uz
             c = uz / nrm if nrm > 0 else np.nan
             if c == c:
                 c = min(1.0, max(-1.0, c))
-            vals[2, ca, cb] = c
-            if ca < cb and nrm == nrm:  # |AB| = |BA| exactly (the squares of negated differences)
-                dist[n_d] = nrm
-                pairs[n_d] = ca * m + cb
-                n_d += 1
-    srt = np.argsort(dist[:n_d])
-    sd = dist[:n_d][srt]
+            vals[0, e] = nrm
+            vals[1, e] = -uz
+            vals[2, e] = c
+            vals[3, et] = nrm
+            vals[4, et] = -uz
+            vals[5, et] = c
     for g in range(g_a.shape[0]):
         a = g_a[g]
         b = g_b[g]
+        for e in range(mm):
+            ok[e] = 1
+        for t in range(g_ptr[g], g_ptr[g + 1]):
+            kd = p_kind[t]
+            lo = p_lo[t]
+            hi = p_hi[t]
+            if kd == 2 or kd == 4 or kd == 17:
+                row = vals[(0 if kd == 2 else 1 if kd == 4 else 2) + (3 if p_swap[t] else 0)]
+                for e in range(mm):
+                    v = row[e]
+                    ok[e] &= np.uint8((v > lo) & (v < hi))
+            else:  # kind 7 outside a cosine plan: the generic value
+                for ca in range(m):
+                    for cb in range(m):
+                        if ca != cb:
+                            x = cb if p_swap[t] else ca
+                            y = ca if p_swap[t] else cb
+                            v = feature_value(kd, cloud, x, y, x, x)
+                            if not (v > lo and v < hi):
+                                ok[ca * m + cb] = 0
         for w in range(words):
             for c in range(m):
                 compat[a, b, c, w] = 0
                 compat[b, a, c, w] = 0
-        for c in range(m):  # the candidate itself: never narrowed (as pair_compat), never free anyway
-            compat[a, b, c, c >> 6] |= _bit(c)
-            compat[b, a, c, c >> 6] |= _bit(c)
-        t0 = g_ptr[g]
-        t1 = g_ptr[g + 1]
-        if p_kind[t0] == 2:
-            i0 = np.searchsorted(sd, p_lo[t0], side="right")  # first distance > lo
-            i1 = np.searchsorted(sd, p_hi[t0], side="left")  # first distance >= hi
-            for i in range(i0, i1):
-                p = pairs[srt[i]]
-                for flip in range(2):
-                    x = p // m if flip == 0 else p % m  # x: a's candidate, y: b's
-                    y = p % m if flip == 0 else p // m
-                    ok = True
-                    for t in range(t0 + 1, t1):
-                        v = _pair_value(p_kind[t], vals, cloud, y if p_swap[t] else x, x if p_swap[t] else y)
-                        if not (v > p_lo[t] and v < p_hi[t]):
-                            ok = False
-                            break
-                    if ok:
-                        compat[a, b, x, y >> 6] |= _bit(y)
-                        compat[b, a, y, x >> 6] |= _bit(x)
-            continue
-        for x in range(m):
-            for y in range(m):
-                if x == y:
-                    continue
-                ok = True
-                for t in range(t0, t1):
-                    v = _pair_value(p_kind[t], vals, cloud, y if p_swap[t] else x, x if p_swap[t] else y)
-                    if not (v > p_lo[t] and v < p_hi[t]):
-                        ok = False
-                        break
-                if ok:
-                    compat[a, b, x, y >> 6] |= _bit(y)
-                    compat[b, a, y, x >> 6] |= _bit(x)
+        for ca in range(m):
+            compat[a, b, ca, ca >> 6] |= _bit(ca)  # the candidate itself: never narrowed, never free
+            compat[b, a, ca, ca >> 6] |= _bit(ca)
+            for cb in range(m):
+                if ok[ca * m + cb]:
+                    compat[a, b, ca, cb >> 6] |= _bit(cb)
+                    compat[b, a, cb, ca >> 6] |= _bit(ca)
 
 
 @njit(cache=True, inline="always")
@@ -825,9 +808,9 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
 def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, kinds: np.ndarray,
                     idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_model: int, max_hidden: int,
                     max_solutions: int, max_nodes: int, solutions: np.ndarray, support: np.ndarray,
-                    tables: tuple, compat: np.ndarray, vals: np.ndarray, dist: np.ndarray, pairs: np.ndarray,
-                    dom: np.ndarray, newc: np.ndarray, blk: np.ndarray, sel: np.ndarray, assign: np.ndarray,
-                    used: np.ndarray, ptr: np.ndarray) -> tuple[int, int, int, int]:
+                    tables: tuple, compat: np.ndarray, vals: np.ndarray, ok: np.ndarray, dom: np.ndarray,
+                    newc: np.ndarray, blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray,
+                    ptr: np.ndarray) -> tuple[int, int, int, int]:
     """:func:`search_occluded` on one frame with the batch's tables and scratch arrays."""
     n = order.shape[0]
     m = cloud.shape[0]
@@ -836,7 +819,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     words = max(1, (m + 63) // 64)
     cp = compat[:, :, :m, :words]
     pair_table(cloud, tables[6], tables[7], tables[8], tables[9], tables[10], tables[11], tables[12], cp,
-               vals, dist, pairs)
+               vals, ok)
     nodes = 0
     for h in range(max(n - m, 0), min(max_hidden, n) + 1):
         if n_model <= 64:
@@ -853,12 +836,12 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
 
 @njit(cache=True)
 def _scratch(n: int, n_model: int, m_max: int, class_words: int) -> tuple:
-    """Work arrays for frames of up to ``m_max`` candidates, made once per batch: compat, vals, dist,
-    pairs, dom, newc, blk, sel, assign, used, ptr."""
+    """Work arrays for frames of up to ``m_max`` candidates, made once per batch: compat, vals, ok, dom,
+    newc, blk, sel, assign, used, ptr."""
     words = max(1, (m_max + 63) // 64)
     u64 = np.uint64
-    return (np.empty((n_model, n_model, m_max, words), dtype=u64), np.empty((3, m_max, m_max)),
-            np.empty(m_max * m_max), np.empty(m_max * m_max, dtype=np.int64),
+    return (np.empty((n_model, n_model, m_max, words), dtype=u64), np.empty((6, m_max * m_max)),
+            np.empty(m_max * m_max, dtype=np.uint8),
             np.empty((n + 1, n_model, words), dtype=u64), np.empty((n + 1, class_words), dtype=u64),
             np.empty(class_words, dtype=u64), np.empty(n + 1, dtype=np.int64),
             np.empty(n_model, dtype=np.int64), np.empty(words, dtype=u64), np.empty(n + 1, dtype=np.int64))
@@ -900,7 +883,7 @@ def search_occluded(
     s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), tables[4].shape[1])
     return _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden, max_solutions,
                            max_nodes, solutions, support, tables, s[0], s[1], s[2], s[3], s[4], s[5], s[6],
-                           s[7], s[8], s[9], s[10])
+                           s[7], s[8], s[9])
 
 
 @njit(cache=True)
@@ -940,7 +923,7 @@ def search_occluded_many(
         cloud = points[offsets[f] : offsets[f + 1]]
         a, b, c, d = _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden,
                                      max_solutions, max_nodes, sols[f], sup[f], tables, s[0], s[1], s[2],
-                                     s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10])
+                                     s[3], s[4], s[5], s[6], s[7], s[8], s[9])
         nsol[f] = a
         best[f] = b
         nodes[f] = c
