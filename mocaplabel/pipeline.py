@@ -170,12 +170,13 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
             lowest[key] = min(lowest.get(key, 1.0), float(labels.confidence[t, mk]))
         for t, mk in zip(*np.nonzero(by_tracklet), strict=True):
             confidence[t, mk] = lowest.get((int(ids[t, out[t, mk]]), int(mk)), 0.0)
-    for t, mk in zip(*np.nonzero(filled & ~by_tracklet), strict=True):
-        known = np.flatnonzero(out[:, mk] >= 0)  # the two labels the gap was interpolated between
-        known = known[~(filled & ~by_tracklet)[known, mk]]
-        i = np.searchsorted(known, t)
-        near = known[max(i - 1, 0) : i + 1]
-        confidence[t, mk] = float(confidence[near, mk].min()) if len(near) else 0.0
+    bridged = filled & ~by_tracklet
+    for mk in np.flatnonzero(bridged.any(axis=0)):
+        cells = np.flatnonzero(bridged[:, mk])
+        known = np.flatnonzero((out[:, mk] >= 0) & ~bridged[:, mk])  # what the gaps were bridged between
+        i = np.searchsorted(known, cells)
+        before, after = known[np.maximum(i - 1, 0)], known[np.minimum(i, len(known) - 1)]
+        confidence[cells, mk] = np.minimum(confidence[before, mk], confidence[after, mk])
     return TrialLabels(labels.markers, out, confidence, filled, tracklets, removed)
 
 
