@@ -701,6 +701,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
     others = np.uint64(0)  # markers not assigned: with und, the ones whose classifiers cannot complete
     for y in range(n_model):
         others |= _bit(y)
+    depth_of = sel[n + 1:]  # depth each assigned marker was decided at (read only while assigned)
     nsol = 0
     status = 0
     n_on = 0
@@ -755,6 +756,16 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
                                       assign[q_idx[j, 2]], assign[q_idx[j, 3]])
                     if not (v > q_lo[j] and v < q_hi[j]):
                         ok = False
+                        # x = c contradicts markers that stay assigned below the depth the last of
+                        # them was decided at: drop c from x's domain there (restored when that depth
+                        # changes its choice), so sibling subtrees never try it again
+                        dp = -1
+                        for s in range(4):
+                            y = q_idx[j, s]
+                            if y != x and depth_of[y] > dp:
+                                dp = depth_of[y]
+                        for k in range(dp + 1, d + 1):
+                            dom[k, x, w] &= ~b
                         break
                 if not ok:
                     break
@@ -763,6 +774,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
                 n_on += 1
                 nxt, feasible = _narrow_select(dom, d, und, used, prio, compat, x, c)
                 if n_on + feasible >= need:
+                    depth_of[x] = d
                     others &= ~xb
                     ptr[d] = c + 1
                     sel[d + 1] = nxt
@@ -843,7 +855,7 @@ def _scratch(n: int, n_model: int, m_max: int, class_words: int) -> tuple:
     return (np.empty((n_model, n_model, m_max, words), dtype=u64), np.empty((6, m_max * m_max)),
             np.empty(m_max * m_max, dtype=np.uint8),
             np.empty((n + 1, n_model, words), dtype=u64), np.empty((n + 1, class_words), dtype=u64),
-            np.empty(class_words, dtype=u64), np.empty(n + 1, dtype=np.int64),
+            np.empty(class_words, dtype=u64), np.empty(n + 1 + n_model, dtype=np.int64),
             np.empty(n_model, dtype=np.int64), np.empty(words, dtype=u64), np.empty(n + 1, dtype=np.int64))
 
 
