@@ -109,6 +109,37 @@ def capture(markers: np.ndarray, hide: np.ndarray, ghosts: np.ndarray, rng: np.r
     return out, new_truth
 
 
+def plot(reports: list[dict], path: Path, protocol: str = "iid") -> None:
+    """FA vs FO (log-log) of every run of ``protocol``, one point per report (draw), with the issue's
+    temporal bar (FA <= 0.05 %, FO <= 5 %) shaded: per frame, each consolidation step, the trackers."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(11.0, 5.0), dpi=110)
+    names = list(reports[0]["protocols"][protocol]["rows"])
+    floor = 1e-3  # % (an FA of 0 is drawn here)
+    for k, name in enumerate(names):
+        pts = [(max(100 * r["protocols"][protocol]["rows"][name]["fa"], floor),
+                100 * r["protocols"][protocol]["rows"][name]["fo"]) for r in reports]
+        xs, ys = zip(*pts, strict=True)
+        ax.plot(xs, ys, "o^sDvP*X"[k % 8], color=plt.cm.tab20(k % 20), alpha=0.9, label=name)
+    ax.fill_between([floor / 2, 0.05], 1.0, 5.0, color="green", alpha=0.12,
+                    label="bar: FA <= 0.05 %, FO <= 5 %")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(f"false assignments (%, {floor:g} = none)")
+    ax.set_ylabel("false occlusions (%)")
+    ax.set_title(f"held-out walkNorm, {protocol} 4 hidden + 2 ghosts, {len(reports)} draws", fontsize=9)
+    ax.grid(alpha=0.3, which="both")
+    ax.set_ylim(1.0, 60.0)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", type=Path, default=ROOT / "mocaplabel" / "data" / "gait-default.model")
@@ -126,7 +157,12 @@ def main() -> None:
                     help="also the grid conflict_ratio x min_share x window of consolidate_trial (tuning; "
                     "run it on benchmarks/validation_model.py's model and subjects, not the test ones)")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--plot", type=Path, help="FA vs FO PNG of the iid runs (of this run, or of --replot)")
+    ap.add_argument("--replot", type=Path, nargs="*", help="only draw --plot from reports (one JSON a draw)")
     args = ap.parse_args()
+    if args.replot:
+        plot([json.loads(p.read_text()) for p in args.replot], args.plot)
+        return
     variants = dict(VARIANTS)
     if args.sweep:
         for ratio in (1.0, 2.0, 10.0):
@@ -211,6 +247,8 @@ def main() -> None:
                   f"{r['f1']:.3f} |")
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))
+    if args.plot and "iid" in report["protocols"]:
+        plot([report], args.plot)
 
 
 if __name__ == "__main__":
