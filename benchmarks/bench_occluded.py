@@ -76,6 +76,8 @@ def main() -> None:
     ap.add_argument("--sweep", nargs="*", default=["0:0:0", "0.1:0:0", "0.1:0.08:0"],
                     help="triples for the occlusion sweep 1..5")
     ap.add_argument("--fresh", action="store_true")
+    ap.add_argument("--calibrate", action="store_true",
+                    help="re-measure a cached occlusion model's hit rates under occlusion (older builds)")
     ap.add_argument("--plot", type=Path, default=OUT / "fa_fo_occluded.png", help="FA vs FO PNG")
     ap.add_argument("--replot", type=Path, help="only draw --plot from an existing report JSON")
     ap.add_argument("--seed", type=int, default=0)
@@ -95,7 +97,7 @@ def main() -> None:
     from mocaplabel.markers import load_marker_model
     from mocaplabel.model import LabellingRules
     from mocaplabel.occluded import make_occlusion_model, solve_occluded_many
-    from mocaplabel.training import TrainConfig, train
+    from mocaplabel.training import TrainConfig, measure_occluded_hit_rates, train
 
     OUT.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -117,6 +119,15 @@ def main() -> None:
         model.meta["occlusion_mining"]["seconds"] = round(time.time() - t, 1)
         model_io.save(model, occ_path)
         print(f"occlusion model built in {time.time() - t:.0f} s")
+        args.calibrate = True
+    if args.calibrate:  # what train --occlusion-search does: hit rates of the occlusion search itself
+        model = model_io.load(occ_path)
+        model.hit_rates[0] = measure_occluded_hit_rates(model, frames, np.random.default_rng(args.seed),
+                                                        n_frames=300)
+        model.meta.setdefault("training", {})["hit_rates"] = (
+            "full solver: occlusion search on 300 training frames per occlusion count 1-5, 2 ghosts")
+        model_io.save(model, occ_path)
+        print("hit rates under occlusion:", np.round(model.hit_rates[0], 5).tolist())
     if args.fresh or not pairs_path.exists():
         model = model_io.load(full_path)
         make_occlusion_model(model, frames, groups, mining={"rounds": 0})

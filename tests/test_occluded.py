@@ -164,6 +164,9 @@ def test_train_cli_builds_an_occlusion_model(tmp_path: Path, held_out) -> None:
     mining = model.meta["occlusion_mining"]
     assert mining["pair_classifiers"] > 50 and mining["rounds"]
     assert model.verifier is not None and not model.rules.verify_markers  # fitted, off until asked for
+    # the full solver's hit rates are the occlusion search's own, measured with markers hidden and ghosts
+    assert "occlusion search" in model.meta["training"]["hit_rates"]
+    assert np.isfinite(model.hit_rates[0]).all() and (model.hit_rates[0] < 1).all()
     clouds = corrupt(held_out[:6], np.random.default_rng(4), n_occluded=2)
     labels, _ = model.label_batch(clouds.points, clouds.offsets)
     assert (labels >= 0).sum() > 0
@@ -311,3 +314,22 @@ def test_batched_typicality_and_decisions_are_the_per_frame_ones(occ_model, held
             want_a, want_s = decide_occluded(solver, sols[f, :k], sup[f, :k], int(status[f]), min_support,
                                              trust, clouds.frame(f), ratio)
             assert np.array_equal(a[f], want_a) and np.array_equal(s[f], want_s)
+
+
+def test_hit_rates_under_occlusion_count_what_the_search_gets_right(occ_model, held_out) -> None:
+    """measure_occluded_hit_rates is correct / assigned of the model's own occlusion labelling (Laplace-
+    smoothed), counted independently here on the same clouds; more hidden markers, lower rates."""
+    from mocaplabel.training import measure_occluded_hit_rates
+
+    rates = {}
+    for k in (1, 4):
+        rates[k] = measure_occluded_hit_rates(occ_model, held_out, np.random.default_rng(7), n_frames=60,
+                                              occlusions=(k,))
+        rng = np.random.default_rng(7)
+        pick = rng.choice(len(held_out), size=min(60, len(held_out)), replace=False)
+        clouds = corrupt(held_out[pick], rng, n_occluded=k, n_ghosts=2)
+        a, _ = occ_model.label_batch(clouds.points, clouds.offsets)
+        on = a >= 0
+        expect = ((on & (a == clouds.truth)).sum(axis=0) + 1.0) / (on.sum(axis=0) + 2.0)
+        assert np.allclose(rates[k], expect)
+    assert rates[4].mean() < rates[1].mean()
