@@ -11,11 +11,15 @@ with ``git archive <rev> mocaplabel | tar -x -C /tmp/before``), ``--save`` write
 assignment and its set of maximal labellings (also at ``--extra`` occlusion counts) and ``--compare``
 checks two such files frame by frame (the order the labellings are found in may differ):
 
-    git archive HEAD~3 mocaplabel | tar -x -C /tmp/before
+    mkdir -p /tmp/before && git archive 8c5b39e~1 mocaplabel | tar -x -C /tmp/before  # before the speed-up
     OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python benchmarks/bench_occluded_speed.py --tree /tmp/before \
         --tag before --save /tmp/occ_before.npz
     OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python benchmarks/bench_occluded_speed.py --tag after \
         --save /tmp/occ_after.npz --compare /tmp/occ_before.npz
+
+The model is ``artifacts/occluded/occlusion.model`` as ``bench_occluded.py`` builds it (its rules: ratio
+0.1); a frame with more maximal labellings than kept (TRUNCATED_SOLUTIONS) is reported apart, since which
+ones are kept depends on the order they are found in while the frame stays unlabelled either way.
 """
 
 from __future__ import annotations

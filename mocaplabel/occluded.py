@@ -114,7 +114,8 @@ def typicality_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, sol
     """:func:`typicality` of every maximal labelling of ``frames`` (rows frame by frame, nsol[f] each),
     the same float64 numbers: compiled passes doing numpy's operations in numpy's order, with the angles'
     arccos taken from numpy itself (``kernels.labelling_feature_values``, ``kernels.typicality_rows``),
-    ``chunk`` frames at a time. Per frame, ``typicality`` spends ~0.5 ms in numpy calls; this ~20 us."""
+    ``chunk`` frames at a time. Per frame with several labellings, ``typicality`` spends ~0.7-1 ms in numpy
+    calls; this ~40-70 us."""
     angle_cols = np.flatnonzero(np.isin(solver.kinds_, (1, 6, 7))).astype(np.int64)
     points = np.ascontiguousarray(points, dtype=np.float64)
     offsets = np.ascontiguousarray(offsets, dtype=np.int64)
