@@ -104,6 +104,7 @@ def feature_value(kind: int, cloud: np.ndarray, ia: int, ib: int, ic: int, id_: 
 # status bits of a search
 TRUNCATED_SOLUTIONS = 1
 TRUNCATED_NODES = 2
+_FEWER_HIDDEN = 4  # internal to the occlusion search: a speculative count was too high
 
 
 @njit(cache=True)
@@ -678,9 +679,11 @@ def _narrow_select(dom: np.ndarray, d: int, und: np.uint64, used: np.ndarray, pr
 def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np.ndarray, n_hidden: int,
                     max_solutions: int, max_nodes: int, compat: np.ndarray, dom: np.ndarray, newc: np.ndarray,
                     blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray, ptr: np.ndarray,
-                    solutions: np.ndarray, support: np.ndarray, nodes: int) -> tuple[int, int, int]:
+                    solutions: np.ndarray, support: np.ndarray, nodes: int,
+                    stop_if_fewer: bool) -> tuple[int, int, int]:
     """:func:`_search_hidden` with the most constrained undecided marker decided next (n_model <= 64).
-    ``solutions`` rows are still in the solver's order; scratch arrays are the caller's (no allocation)."""
+    ``solutions`` rows are still in the solver's order; scratch arrays are the caller's (no allocation).
+    ``stop_if_fewer``: give up (status _FEWER_HIDDEN) at the first labelling hiding fewer than n_hidden."""
     q_kind, q_idx, q_lo, q_hi, cont, prio = tables[0], tables[1], tables[2], tables[3], tables[4], tables[5]
     n = order.shape[0]
     n_model = compat.shape[0]
@@ -796,6 +799,9 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
             d -= 1
             continue
         if d == n - 1:
+            if stop_if_fewer and n - n_on < n_hidden:
+                status |= _FEWER_HIDDEN
+                break
             if nsol >= max_solutions:
                 status |= TRUNCATED_SOLUTIONS
                 break
@@ -822,8 +828,15 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
                     max_solutions: int, max_nodes: int, solutions: np.ndarray, support: np.ndarray,
                     tables: tuple, compat: np.ndarray, vals: np.ndarray, ok: np.ndarray, dom: np.ndarray,
                     newc: np.ndarray, blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray,
-                    ptr: np.ndarray) -> tuple[int, int, int, int]:
-    """:func:`search_occluded` on one frame with the batch's tables and scratch arrays."""
+                    ptr: np.ndarray, guess: int) -> tuple[int, int, int, int]:
+    """:func:`search_occluded` on one frame with the batch's tables and scratch arrays.
+
+    ``guess`` (-1: none), the previous frame's hidden count, is searched first: the search at a count
+    finds every labelling hiding at most that many, so if it ends with labellings that all hide exactly
+    ``guess``, no smaller count has any and they are the answer, the same as deepening would give; if it
+    ends with none, every count up to ``guess`` is empty and deepening resumes above it; at the first
+    labelling hiding fewer (or more labellings than kept), deepening restarts from the bottom as usual.
+    In a stream the count rarely changes between frames; the empty counts below it cost ~20 % of nodes."""
     n = order.shape[0]
     m = cloud.shape[0]
     if n == 0 or m == 0:  # nothing to label (and no candidate row for the domains to start from)
@@ -833,11 +846,26 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     pair_table(cloud, tables[6], tables[7], tables[8], tables[9], tables[10], tables[11], tables[12], cp,
                vals, ok)
     nodes = 0
-    for h in range(max(n - m, 0), min(max_hidden, n) + 1):
+    h0 = max(n - m, 0)
+    h1 = min(max_hidden, n)
+    if n_model <= 64 and h0 < guess <= h1:
+        nsol, nodes, status = _search_dynamic(cloud, order, tables, idx, guess, max_solutions, max_nodes, cp,
+                                              dom[:, :, :words], newc, blk, sel, assign, used[:words], ptr,
+                                              solutions, support, nodes, True)
+        if status & TRUNCATED_NODES:
+            return nsol, (n - guess) if nsol > 0 else -1, nodes, status
+        if status == 0 and nsol > 0:
+            return nsol, n - guess, nodes, 0
+        for k in range(nsol):  # discarded: rows back to "none"
+            solutions[k, :] = -1
+            support[k, :] = 0
+        if status == 0:  # nothing hides <= guess
+            h0 = guess + 1
+    for h in range(h0, h1 + 1):
         if n_model <= 64:
             nsol, nodes, status = _search_dynamic(cloud, order, tables, idx, h, max_solutions, max_nodes, cp,
                                                   dom[:, :, :words], newc, blk, sel, assign, used[:words],
-                                                  ptr, solutions, support, nodes)
+                                                  ptr, solutions, support, nodes, False)
         else:
             nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
                                                  max_solutions, max_nodes, cp, solutions, support, nodes)
@@ -895,7 +923,7 @@ def search_occluded(
     s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), tables[4].shape[1])
     return _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden, max_solutions,
                            max_nodes, solutions, support, tables, s[0], s[1], s[2], s[3], s[4], s[5], s[6],
-                           s[7], s[8], s[9])
+                           s[7], s[8], s[9], -1)
 
 
 @njit(cache=True)
@@ -931,11 +959,13 @@ def search_occluded_many(
     for f in range(n_frames):
         m_max = max(m_max, offsets[f + 1] - offsets[f])
     s = _scratch(n, n_model, m_max, tables[4].shape[1])
+    guess = -1
     for f in range(n_frames):
         cloud = points[offsets[f] : offsets[f + 1]]
         a, b, c, d = _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden,
                                      max_solutions, max_nodes, sols[f], sup[f], tables, s[0], s[1], s[2],
-                                     s[3], s[4], s[5], s[6], s[7], s[8], s[9])
+                                     s[3], s[4], s[5], s[6], s[7], s[8], s[9], guess)
+        guess = n - b if b >= 0 and d == 0 else -1
         nsol[f] = a
         best[f] = b
         nodes[f] = c

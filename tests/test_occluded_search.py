@@ -1,0 +1,57 @@
+"""The occlusion search's batch shortcuts give the single-frame search's answers on real held-out frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, data_path
+
+from mocaplabel import model_io
+from mocaplabel.corruption import corrupt
+from mocaplabel.dataset import labelled_frames
+from mocaplabel.io import read_trial
+from mocaplabel.markers import load_marker_model
+from mocaplabel.occluded import add_pair_classifiers, solve_occluded, solve_occluded_many
+
+
+def _frames(names: tuple[str, ...], step: int) -> tuple[np.ndarray, np.ndarray]:
+    mm = load_marker_model("helen-hayes-15")
+    frames, groups = labelled_frames([read_trial(data_path("gait-walknorm", n)) for n in names], mm, step)
+    keep = np.isfinite(frames).all(axis=(1, 2))
+    return frames[keep], groups[keep]
+
+
+@pytest.fixture(scope="module")
+def solver(small_model_path: Path):
+    """The small model's full solver (a fresh copy) with the pair classifiers the occlusion mode adds."""
+    model = model_io.load(small_model_path)
+    frames, groups = _frames(TRAIN_TRIALS, 8)
+    add_pair_classifiers(model.solvers[0], frames, groups)
+    return model.solvers[0]
+
+
+def test_batch_starting_from_the_previous_frames_count_matches_single_frames(solver) -> None:
+    """In a batch the search tries the previous frame's hidden count first; a mixed stream (counts going
+    up and down, so that guess is too high, too low and right) gets exactly the labellings, counts and
+    status of frames searched one by one, which deepen from the bottom."""
+    held_out = _frames(HELD_OUT_TRIALS, 25)[0]
+    rng = np.random.default_rng(21)
+    clouds = [corrupt(held_out[i: i + 1], rng, n_occluded=k, n_ghosts=g)
+              for i, (k, g) in enumerate([(3, 1), (1, 1), (1, 0), (4, 2), (2, 1), (4, 0), (0, 2), (3, 2),
+                                          (3, 2), (1, 2), (5, 1), (2, 0)])]
+    points = np.concatenate([c.points for c in clouds])
+    offsets = np.concatenate([[0], np.cumsum([len(c.points) for c in clouds])]).astype(np.int64)
+    sols, sup, nsol, best, _, status = solve_occluded_many(solver, points, offsets, 5, 64)
+    hidden = []
+    for f, c in enumerate(clouds):
+        one = solve_occluded(solver, c.frame(0), max_hidden=5, max_solutions=64)
+        assert best[f] == one.best and status[f] == one.status == 0
+        assert nsol[f] == len(one.solutions)
+        assert np.array_equal(sols[f, : nsol[f]], one.solutions)  # same count searched last: same order
+        assert np.array_equal(sup[f, : nsol[f]], one.support)
+        assert (sols[f, nsol[f]:] == -1).all()
+        hidden.append(len(solver.order_) - one.best)
+    steps = np.diff(hidden)
+    assert (steps > 0).any() and (steps < 0).any() and (steps == 0).any()
