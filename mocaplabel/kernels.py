@@ -835,8 +835,10 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     finds every labelling hiding at most that many, so if it ends with labellings that all hide exactly
     ``guess``, no smaller count has any and they are the answer, the same as deepening would give; if it
     ends with none, every count up to ``guess`` is empty and deepening resumes above it; at the first
-    labelling hiding fewer (or more labellings than kept), deepening restarts from the bottom as usual.
-    In a stream the count rarely changes between frames; the empty counts below it cost ~20 % of nodes."""
+    labelling hiding fewer (or more labellings than kept, or the node budget spent), deepening restarts
+    from the bottom as usual, with that try's nodes not charged to the budget: the first try never makes
+    a frame run out of budget that deepening alone would finish. In a stream the count rarely changes
+    between frames; the empty counts below it cost ~20 % of nodes."""
     n = order.shape[0]
     m = cloud.shape[0]
     if n == 0 or m == 0:  # nothing to label (and no candidate row for the domains to start from)
@@ -846,21 +848,23 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     pair_table(cloud, tables[6], tables[7], tables[8], tables[9], tables[10], tables[11], tables[12], cp,
                vals, ok)
     nodes = 0
+    spent = 0  # nodes of a discarded first try: reported, not charged to the budget
     h0 = max(n - m, 0)
     h1 = min(max_hidden, n)
     if n_model <= 64 and h0 < guess <= h1:
         nsol, nodes, status = _search_dynamic(cloud, order, tables, idx, guess, max_solutions, max_nodes, cp,
                                               dom[:, :, :words], newc, blk, sel, assign, used[:words], ptr,
                                               solutions, support, nodes, True)
-        if status & TRUNCATED_NODES:
-            return nsol, (n - guess) if nsol > 0 else -1, nodes, status
         if status == 0 and nsol > 0:
             return nsol, n - guess, nodes, 0
-        for k in range(nsol):  # discarded: rows back to "none"
-            solutions[k, :] = -1
-            support[k, :] = 0
-        if status == 0:  # nothing hides <= guess
+        if status == 0:  # nothing hides <= guess: what deepening would have spent up to here, at most
             h0 = guess + 1
+        else:  # fewer hidden, more labellings than kept or out of budget: deepen from the bottom afresh
+            for k in range(nsol):
+                solutions[k, :] = -1
+                support[k, :] = 0
+            spent = nodes
+            nodes = 0
     for h in range(h0, h1 + 1):
         if n_model <= 64:
             nsol, nodes, status = _search_dynamic(cloud, order, tables, idx, h, max_solutions, max_nodes, cp,
@@ -870,8 +874,8 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
             nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
                                                  max_solutions, max_nodes, cp, solutions, support, nodes)
         if nsol > 0 or status & TRUNCATED_NODES:
-            return nsol, (n - h) if nsol > 0 else -1, nodes, status
-    return 0, -1, nodes, 0
+            return nsol, (n - h) if nsol > 0 else -1, nodes + spent, status
+    return 0, -1, nodes + spent, 0
 
 
 @njit(cache=True)

@@ -55,3 +55,32 @@ def test_batch_starting_from_the_previous_frames_count_matches_single_frames(sol
         hidden.append(len(solver.order_) - one.best)
     steps = np.diff(hidden)
     assert (steps > 0).any() and (steps < 0).any() and (steps == 0).any()
+
+
+def test_more_than_64_candidates_use_multiword_bitsets_alike(solver) -> None:
+    """Clouds of 70+ candidates (two bitset words per domain): the pair table is the generic one bit
+    for bit, and batch and single-frame searches agree (also on a frame with more labellings than kept)."""
+    from mocaplabel.kernels import occlusion_tables, pair_compat, pair_table
+
+    held_out = _frames(HELD_OUT_TRIALS, 50)[0][:3]
+    rng = np.random.default_rng(5)
+    clouds = []
+    for i, f in enumerate(held_out):
+        ghosts = rng.uniform(f.min(axis=0) - 300, f.max(axis=0) + 300, size=(55 + i, 3))
+        c = np.concatenate([f[rng.permutation(15)[: 14 - i]], ghosts])
+        clouds.append(c[rng.permutation(len(c))])
+    kinds, idx, lo, hi, _ = solver._plan
+    t = occlusion_tables(solver.order_, kinds, idx, lo, hi, solver.n_model_)
+    for c in clouds:
+        m = len(c)
+        compat = np.empty((solver.n_model_, solver.n_model_, m, 2), dtype=np.uint64)
+        pair_table(c, *t[6:], compat, np.empty((6, m * m)), np.empty(m * m, dtype=np.uint8))
+        assert np.array_equal(compat, pair_compat(c, kinds, idx, lo, hi, solver.n_model_))
+    points = np.concatenate(clouds)
+    offsets = np.concatenate([[0], np.cumsum([len(c) for c in clouds])]).astype(np.int64)
+    sols, _, nsol, best, _, status = solve_occluded_many(solver, points, offsets, 3, 32, 10**7)
+    for f, c in enumerate(clouds):
+        one = solve_occluded(solver, c, max_hidden=3, max_solutions=32, max_nodes=10**7)
+        assert status[f] == one.status and best[f] == one.best > 0
+        assert np.array_equal(sols[f, : nsol[f]], one.solutions)
+    assert (status == 0).any()
