@@ -122,11 +122,10 @@ def main() -> None:
         args.calibrate = True
     if args.calibrate:  # what train --occlusion-search does: hit rates of the occlusion search itself
         model = model_io.load(occ_path)
-        model.hit_rates[0], model.occluded_rates = measure_occluded_hit_rates(
-            model, frames, np.random.default_rng(args.seed), n_frames=300)
+        model.hit_rates[0] = measure_occluded_hit_rates(model, frames, np.random.default_rng(args.seed),
+                                                        n_frames=300)
         model.meta.setdefault("training", {})["hit_rates"] = (
-            "full solver: occlusion search on 300 training frames per occlusion count 1-5, 2 ghosts; also "
-            "by the frame's unassigned count (occluded_hit_rates)")
+            "full solver: occlusion search on 300 training frames per occlusion count 1-5, 2 ghosts")
         model_io.save(model, occ_path)
         print("hit rates under occlusion:", np.round(model.hit_rates[0], 5).tolist())
     if args.fresh or not pairs_path.exists():

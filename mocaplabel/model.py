@@ -120,9 +120,6 @@ class LabellingModel:
     node_budget: int = 50_000
     # Gaussian model of the full solver's features for the verify_markers rule (None: not fitted)
     verifier: Verifier | None = None
-    # occlusion search: (n, n + 1) hit rate of marker i in a frame whose labelling leaves u markers
-    # unassigned (None: the per-marker hit_rates[0] serve every frame)
-    occluded_rates: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.rules is None:

@@ -27,10 +27,7 @@ Layout (``format: mocaplabel-model``, ``version: 1``)::
           "loadings": [[..] * rank, ..],   # classifiers x rank factor loadings of the correlation
           "uniqueness": [..],              # per classifier, > 0 (correlation = L L' + diag(uniqueness))
           "shrinkage": 0.3,                # weight of the identity, and of the between-subject
-          "between": 3.0},                 # variance, already folded into the two above
-        "occluded_hit_rates": [[..] * (n + 1), ..]  # optional: n x (n + 1), the occlusion search's
-                                           # hit rate of marker i when the frame's labelling leaves u
-                                           # markers unassigned (absent: hit_rates of solvers[0])
+          "between": 3.0}                  # variance, already folded into the two above
       }
     }
 
@@ -121,8 +118,6 @@ def to_payload(model: LabellingModel) -> dict:
         "meta": model.meta,
         "solvers": solvers,
         **({} if model.verifier is None else {"verifier": model.verifier.to_dict()}),
-        **({} if model.occluded_rates is None
-           else {"occluded_hit_rates": np.asarray(model.occluded_rates, dtype=float).tolist()}),
     }
 
 
@@ -209,23 +204,12 @@ def loads(data: bytes) -> LabellingModel:
             min_votes=int(payload.get("min_votes", 1)),
             meta=dict(payload.get("meta", {})),
             verifier=verifier,
-            occluded_rates=_occluded_rates_from(payload, marker_model.n),
         )
     except (KeyError, TypeError, ValueError, MarkerModelError) as exc:
         raise ModelFormatError(f"model payload is malformed: {exc}") from None
     if model.rules.verify_markers and model.verifier is None:
         raise ModelFormatError("model rules ask for verify_markers but the model has no verifier")
     return model
-
-
-def _occluded_rates_from(payload: dict, n: int) -> np.ndarray | None:
-    """The optional (n, n + 1) table of hit rates by unassigned count, every entry a rate."""
-    if "occluded_hit_rates" not in payload:
-        return None
-    rates = np.array(payload["occluded_hit_rates"], dtype=float)
-    if rates.shape != (n, n + 1) or not np.isfinite(rates).all() or rates.min() < 0 or rates.max() > 1:
-        raise ModelFormatError(f"model occluded_hit_rates must be {n} x {n + 1} rates in [0, 1]")
-    return rates
 
 
 def _verifier_from(payload: dict, n_classifiers: int) -> Verifier | None:

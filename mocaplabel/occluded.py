@@ -365,8 +365,7 @@ def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: 
     occlusion search (``proposals`` are not used). Its first pass, with nothing hidden, is the full
     solver's strict search, so complete frames get the full labelling; the full solver's own fast path
     is bypassed because its wide fallback tier would let a ghost stand in for a hidden marker.
-    Confidence is the occlusion search's measured hit rate of the marker (by the frame's unassigned
-    count when the model has ``occluded_rates``; older files: the full solver's per-marker rate)."""
+    Confidence is the full solver's measured per-marker hit rate (no occlusion-specific calibration)."""
     offsets = np.asarray(offsets, dtype=np.int64)
     assignment = occluded_labels(model.solvers[0], points, offsets, rules)
     verify_occluded(model, points, offsets, assignment, rules)
@@ -376,17 +375,9 @@ def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: 
 
 def _trusted_rates(model, assignment: np.ndarray, rules) -> np.ndarray:
     """In place: markers whose hit rate is below ``min_hit_rate``/``min_confidence`` are left unassigned
-    (the target hit rate of Tables 5.4/5.5 governs this mode too); returns the rates, per frame and
-    marker. With the model's ``occluded_rates`` a marker's rate is the one measured in frames whose
-    labelling left as many markers unassigned as this one does (one hidden marker: surer than five)."""
-    table = getattr(model, "occluded_rates", None)
-    if table is None:
-        rate = np.nan_to_num(np.asarray(model.hit_rates[0], dtype=float))
-        rate = np.broadcast_to(rate, assignment.shape)
-    else:
-        unassigned = (assignment < 0).sum(axis=-1)
-        rate = np.moveaxis(np.asarray(table)[:, unassigned], 0, -1)  # (..., n)
-    assignment[(rate < rules.min_hit_rate) | (rate < rules.min_confidence)] = -1
+    (the target hit rate of Tables 5.4/5.5 governs this mode too); returns the per-marker rates."""
+    rate = np.nan_to_num(np.asarray(model.hit_rates[0], dtype=float))
+    assignment[..., (rate < rules.min_hit_rate) | (rate < rules.min_confidence)] = -1
     return rate
 
 

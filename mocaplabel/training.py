@@ -76,37 +76,28 @@ def measure_hit_rates(
 
 def measure_occluded_hit_rates(model: LabellingModel, frames: np.ndarray, rng: np.random.Generator, *,
                                n_frames: int = 600, occlusions: Sequence[int] = (1, 2, 3, 4, 5),
-                               ghosts: int = 2, prior: float = 20.0) -> tuple[np.ndarray, np.ndarray]:
-    """The occlusion search's hit rates (correct / assigned, the model's own rules before any hit-rate
-    target) over ``n_frames`` corrupted clouds for each occlusion count: (per marker (n,), Laplace-
-    smoothed; per marker and unassigned count of the frame's labelling (n, n + 1), each cell shrunk to
-    the marker's rate with the weight of ``prior`` assignments).
+                               ghosts: int = 2) -> np.ndarray:
+    """Per model marker: correct / assigned of the occlusion search (the model's own rules, before any
+    hit-rate target) over ``n_frames`` corrupted clouds for each occlusion count, Laplace-smoothed.
 
     An occlusion model labels frames with hidden markers and ghosts, so the hit rate its confidence and
-    the thesis' target hit rate stand on must be measured there, not on complete frames; and a frame
-    that leaves one marker unassigned is far surer of the rest than one that leaves five, which the
-    labeller knows when it answers. Measured on the frames given (the training subjects', unless a
-    caller holds validation frames), so possibly optimistic for a new person; ``BENCHMARKS.md`` compares
-    it with the test subjects'."""
+    the thesis' target hit rate stand on must be measured there, not on complete frames. Measured on the
+    frames given (the training subjects', unless a caller holds validation frames), so it is optimistic
+    for a new person; ``BENCHMARKS.md`` compares it with the test subjects' rates."""
     import dataclasses
 
     rules = dataclasses.replace(model.rules or LabellingRules(), occlusion_search=True, min_hit_rate=0.0,
                                 min_confidence=0.0)
     n = frames.shape[1]
-    correct, assigned = np.zeros((n, n + 1)), np.zeros((n, n + 1))
+    correct, assigned = np.zeros(n), np.zeros(n)
     for k in occlusions:
         pick = rng.choice(len(frames), size=min(n_frames, len(frames)), replace=False)
         clouds = corrupt(frames[pick], rng, n_occluded=k, n_ghosts=ghosts)
         a, _ = model.label_batch(clouds.points, clouds.offsets, rules)
         on = a >= 0
-        unassigned = (~on).sum(axis=1)
-        for u in np.unique(unassigned):
-            rows = unassigned == u
-            assigned[:, u] += on[rows].sum(axis=0)
-            correct[:, u] += (on[rows] & (a[rows] == clouds.truth[rows])).sum(axis=0)
-    rates = (correct.sum(axis=1) + 1.0) / (assigned.sum(axis=1) + 2.0)
-    by_unassigned = (correct + prior * rates[:, None]) / (assigned + prior)
-    return rates, by_unassigned
+        assigned += on.sum(axis=0)
+        correct += (on & (a == clouds.truth)).sum(axis=0)
+    return (correct + 1.0) / (assigned + 2.0)
 
 
 def train(
@@ -168,10 +159,9 @@ def train(
         from .verify import fit_verifier
 
         model.verifier = fit_verifier(model.solvers[0], frames, groups)
-        model.hit_rates[0], model.occluded_rates = measure_occluded_hit_rates(
-            model, frames, rng, n_frames=config.hit_rate_frames)
+        model.hit_rates[0] = measure_occluded_hit_rates(model, frames, rng, n_frames=config.hit_rate_frames)
         model.meta["training"]["hit_rates"] = (
             f"full solver: occlusion search on {config.hit_rate_frames} training frames per occlusion count "
-            "1-5, 2 ghosts; also by the frame's unassigned count (occluded_hit_rates)")
+            "1-5, 2 ghosts")
     report(1.0, f"trained {n_solvers} solver(s)")
     return model

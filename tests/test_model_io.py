@@ -116,22 +116,3 @@ def test_checksummed_but_inconsistent_model_is_refused(small_model_path: Path, t
         solver[field] = value
     with pytest.raises(ModelFormatError, match=message):
         model_io.load(_resign(doc, tmp_path / "inconsistent.model"))
-
-
-@pytest.mark.parametrize("table", [None, "ragged", "shape", "range"])
-def test_occluded_hit_rates_round_trip_and_bad_tables_are_refused(small_model_path: Path, tmp_path: Path,
-                                                                   table: str | None) -> None:
-    model = model_io.load(small_model_path)
-    assert model.occluded_rates is None  # older files and plain models: the per-marker rates serve
-    rates = np.random.default_rng(2).uniform(0.9, 1.0, size=(15, 16))
-    model.occluded_rates = rates
-    model_io.save(model, tmp_path / "occ.model")
-    if table is None:
-        assert np.array_equal(model_io.load(tmp_path / "occ.model").occluded_rates, rates)
-        return
-    doc = json.loads((tmp_path / "occ.model").read_bytes())
-    bad = {"ragged": [[0.9] * 16] * 14 + [[0.9] * 3], "shape": rates[:, :15].tolist(),
-           "range": (rates + 0.2).tolist()}[table]
-    doc["payload"]["occluded_hit_rates"] = bad
-    with pytest.raises(ModelFormatError, match=r"occluded_hit_rates|malformed"):
-        model_io.load(_resign(doc, tmp_path / "bad.model"))

@@ -167,7 +167,6 @@ def test_train_cli_builds_an_occlusion_model(tmp_path: Path, held_out) -> None:
     # the full solver's hit rates are the occlusion search's own, measured with markers hidden and ghosts
     assert "occlusion search" in model.meta["training"]["hit_rates"]
     assert np.isfinite(model.hit_rates[0]).all() and (model.hit_rates[0] < 1).all()
-    assert model.occluded_rates.shape == (15, 16)  # and by the frame's unassigned count
     clouds = corrupt(held_out[:6], np.random.default_rng(4), n_occluded=2)
     labels, _ = model.label_batch(clouds.points, clouds.offsets)
     assert (labels >= 0).sum() > 0
@@ -324,9 +323,8 @@ def test_hit_rates_under_occlusion_count_what_the_search_gets_right(occ_model, h
 
     rates = {}
     for k in (1, 4):
-        rates[k], table = measure_occluded_hit_rates(occ_model, held_out, np.random.default_rng(7),
-                                                     n_frames=60, occlusions=(k,))
-        assert table.shape == (15, 16) and ((table > 0) & (table < 1)).all()
+        rates[k] = measure_occluded_hit_rates(occ_model, held_out, np.random.default_rng(7), n_frames=60,
+                                              occlusions=(k,))
         rng = np.random.default_rng(7)
         pick = rng.choice(len(held_out), size=min(60, len(held_out)), replace=False)
         clouds = corrupt(held_out[pick], rng, n_occluded=k, n_ghosts=2)
@@ -335,29 +333,3 @@ def test_hit_rates_under_occlusion_count_what_the_search_gets_right(occ_model, h
         expect = ((on & (a == clouds.truth)).sum(axis=0) + 1.0) / (on.sum(axis=0) + 2.0)
         assert np.allclose(rates[k], expect)
     assert rates[4].mean() < rates[1].mean()
-
-
-def test_confidence_and_target_follow_the_frames_unassigned_count(occ_model, held_out) -> None:
-    """With occluded_rates, a label's confidence is its marker's rate at the frame's unassigned count, and
-    the target hit rate drops the markers of frames that leave many unassigned, not whole markers."""
-    from mocaplabel.training import measure_occluded_hit_rates
-
-    model = dataclasses.replace(occ_model)
-    _, model.occluded_rates = measure_occluded_hit_rates(model, held_out, np.random.default_rng(3),
-                                                         n_frames=60)
-    clouds = corrupt(held_out[:40], np.random.default_rng(5), n_occluded=3, n_ghosts=2)
-    a, conf = model.label_batch(clouds.points, clouds.offsets)
-    for f in range(clouds.n_frames):
-        u = int((a[f] < 0).sum())
-        on = a[f] >= 0
-        assert np.allclose(conf[f, on], model.occluded_rates[on, u]) and (conf[f, ~on] == 0).all()
-    # a target between the rates of two frames' counts keeps the surer frames' labels only
-    target = float(np.median(conf[a >= 0]))
-    kept, _ = model.label_batch(clouds.points, clouds.offsets, dataclasses.replace(model.rules,
-                                                                                  min_hit_rate=target))
-    assert 0 < (kept >= 0).sum() < (a >= 0).sum()
-    assert np.isin(kept[kept >= 0], a[kept >= 0]).all() and (conf[kept >= 0] >= target).all()
-    from mocaplabel.occluded import label_occluded
-
-    one = label_occluded(model, clouds.frame(0), model.rules)  # the one-frame path agrees
-    assert np.array_equal(one.assignment, a[0]) and np.allclose(one.confidence, conf[0])
