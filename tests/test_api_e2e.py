@@ -122,6 +122,40 @@ def test_report_json(stack, labelled):
     assert len(rep["timeline"]["coverage"]) == rep["n_frames"]
 
 
+def test_temporal_upload_fills_the_gaps_a_per_frame_job_leaves(stack, gait_trial, tmp_path):
+    """`temporal=true` on upload: the worker consolidates over time. On a capture whose markers vanish for
+    a few frames now and then (the shipped model labels only complete frames), the per-frame job leaves
+    those frames unlabelled and the temporal one fills them from the markers' trajectories; the report
+    says how many labels were filled and withdrawn."""
+    from mocaplabel.io import read_trial, write_labelled_c3d
+
+    src = read_trial(gait_trial)
+    pts = src.points.copy()
+    rng = np.random.default_rng(3)
+    for t0 in range(5, len(pts) - 10, 12):  # every 12 frames one channel vanishes for 1-3 frames
+        pts[t0 : t0 + rng.integers(1, 4), rng.integers(pts.shape[1])] = np.nan
+    gaps = tmp_path / "gaps.c3d"
+    write_labelled_c3d(gaps, marker_names=[], labelled=np.zeros((len(pts), 0, 3)), extra=pts, rate=src.rate,
+                       source=None, vertical_axis=src.vertical_axis)
+    reports = {}
+    for flag in ("false", "true"):
+        with gaps.open("rb") as fh:
+            r = stack.client.post("/v1/trials", files={"file": ("gaps.c3d", fh)},
+                                  data={"motion": "gait", "temporal": flag})
+        assert r.status_code == 202, r.text
+        job = stack.wait(r.headers["Location"])
+        assert job["status"] == "succeeded", f"{job}\n{stack.log('worker')}"
+        reports[flag] = stack.client.get(job["links"]["report"]).json()
+    per, tmp = reports["false"], reports["true"]
+    assert "temporal" not in per and set(tmp["temporal"]["filled"]) == {m["marker"] for m in tmp["markers"]}
+    filled = sum(tmp["temporal"]["filled"].values())
+    assert filled > 0 and tmp["overall"]["coverage"] > per["overall"]["coverage"] + 0.05
+    assert sum(tmp["temporal"]["removed"].values()) <= 0.01 * filled
+    r = stack.client.post("/v1/trials", files={"file": ("gaps.c3d", gaps.read_bytes())},
+                          data={"motion": "gait", "temporal": "maybe"})
+    assert "'temporal'" in _problem(r, 422)["detail"]
+
+
 def test_report_page_in_chromium(stack, labelled, tmp_path):
     """The HTML report rendered by headless Chromium: a screenshot is kept under tests/artifacts/, and the
     DOM Chromium built must hold both plots (inline SVG with drawn paths) and the per-marker table."""

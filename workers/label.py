@@ -73,6 +73,14 @@ def trial_report(labels, rate: float = 0.0) -> dict:
         "confidence": np.round(confidence, 4).tolist(),
         "coverage": {m: float(c) for m, c in zip(markers, coverage, strict=True)},
         "mean_confidence": {m: float(c) for m, c in zip(markers, conf_mean, strict=True)},
+        # with temporal consolidation: labels it filled and per-frame labels it withdrew, per marker
+        **({"temporal": {
+            "filled": {m: int(x) for m, x in zip(markers, np.asarray(labels.temporal).sum(axis=0),
+                                                 strict=True)},
+            "removed": {m: int(x) for m, x in zip(markers, np.asarray(labels.removed).sum(axis=0),
+                                                  strict=True)},
+        }} if getattr(labels, "temporal", None) is not None and getattr(labels, "removed", None) is not None
+           else {}),
     }
 
 
@@ -94,7 +102,8 @@ def _label_trial(ctx: JobContext) -> dict:
     with tempfile.TemporaryDirectory(prefix="mocaplabel-job-") as tmp:
         src, dst = Path(tmp) / f"input{suffix}", Path(tmp) / "labelled.c3d"
         src.write_bytes(store.trials.input_bytes(trial_id))
-        labels = pipeline.label_file(src, dst, model, progress=lambda f, *m: ctx.progress(0.02 + 0.95 * f))
+        labels = pipeline.label_file(src, dst, model, progress=lambda f, *m: ctx.progress(0.02 + 0.95 * f),
+                                     temporal=bool(ctx.params.get("temporal", False)))
         labelled = dst.read_bytes()
     report = trial_report(labels, c3d_rate(labelled))
     result = {
@@ -103,6 +112,7 @@ def _label_trial(ctx: JobContext) -> dict:
         "model_version": mv.version,
         "n_frames": report["n_frames"],
         "coverage": float(np.mean(list(report["coverage"].values()))) if report["coverage"] else 0.0,
+        **({"temporal": report["temporal"]} if "temporal" in report else {}),
     }
     ctx.succeed(
         result,

@@ -194,6 +194,8 @@ class Backend:
         data = report_mod.build_report(
             labels["markers"], labels["assignment"], labels["confidence"], labels["rate"], **about
         )
+        if "temporal" in stored:  # labelled with temporal consolidation: what it filled and withdrew
+            data["temporal"] = stored["temporal"]
         base = self._base(request)
         data["links"] = {
             "trial": f"{base}/v1/trials/{trial_id}",
@@ -220,13 +222,16 @@ class Backend:
         return plots
 
     # -- writes -----------------------------------------------------------------------------------
-    def submit_trial(self, upload: StoredUpload, motion: str, version: str | None) -> dict:
-        """Store the upload as a trial, create its labelling job and queue it."""
+    def submit_trial(self, upload: StoredUpload, motion: str, version: str | None,
+                     temporal: bool = False) -> dict:
+        """Store the upload as a trial, create its labelling job (per frame, or with temporal
+        consolidation) and queue it."""
         resolved = self.resolve_version(motion, version)
         data = upload.path.read_bytes()
         trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
         now = store_db.utcnow()
-        params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind}
+        params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind,
+                  "temporal": bool(temporal)}
         # The worker picks the reader from the name's suffix: make it agree with the sniffed content.
         name = upload.original_name or f"upload.{upload.kind}"
         if not name.lower().endswith("." + upload.kind):

@@ -20,6 +20,7 @@ router = APIRouter(prefix="/v1/trials", tags=["trials"])
 TrialId = Annotated[str, Path(pattern=r"^[0-9a-f-]{36}$", description="trial id (UUID)")]
 _MOTION = re.compile(r"^[a-z][a-z0-9_.-]{0,63}$")
 
+_BOOLEANS = {"true": True, "1": True, "false": False, "0": False}
 _UPLOAD_BODY = {
     "required": True,
     "content": {
@@ -39,6 +40,14 @@ _UPLOAD_BODY = {
                         "type": "string",
                         "pattern": r"^(\d{1,9}|[a-z][a-z0-9_.-]{0,31})$",
                         "description": "version number or alias; default production",
+                    },
+                    "temporal": {
+                        "type": "string",
+                        "enum": ["true", "false", "1", "0"],
+                        "default": "false",
+                        "description": "consolidate over time after per-frame labelling (`mocaplabel label "
+                        "--temporal`): labels continuity contradicts are withdrawn, gaps filled from "
+                        "tracklets and each marker's path",
                     },
                 },
             }
@@ -76,6 +85,9 @@ async def upload_trial(
                 "'motion' must be 1-64 lower-case letters, digits, '_', '.' or '-', starting with a letter",
             )
         version = upload.fields.get("model_version") or None
+        temporal = upload.fields.get("temporal", "false").strip().lower()
+        if temporal not in _BOOLEANS:
+            raise ApiProblem(422, "upload-fields", "'temporal' must be true, false, 1 or 0")
         if upload.kind == "c3d" and c3d_processor(upload.path) == MIPS:
             raise ApiProblem(
                 415,
@@ -101,7 +113,7 @@ async def upload_trial(
                     f"the file declares {n_frames} frames; the limit is "
                     f"{settings.max_frames_per_trial}; split the trial",
                 )
-        job = await run_in_threadpool(backend.submit_trial, upload, motion, version)
+        job = await run_in_threadpool(backend.submit_trial, upload, motion, version, _BOOLEANS[temporal])
     finally:
         upload.path.unlink(missing_ok=True)
     out = backend.job_out(job, request)
