@@ -87,7 +87,7 @@ def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None =
 
 def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto",
                       gate: float | None = None, model: LabellingModel | None = None, *, veto: bool = True,
-                      interpolate: bool = True, min_share: float = 0.5, conflict_ratio: float = 2.0,
+                      interpolate: bool = True, min_share: float = 0.5, conflict_ratio: float = 5.0,
                       window: float = 0.05, link_gap: float = 0.02) -> TrialLabels:
     """Temporal consolidation (thesis §6.2) of per-frame ``labels``, in three steps, each measurable alone.
 

@@ -158,9 +158,10 @@ def link_tracklets(points: np.ndarray, track_ids: np.ndarray, rate: float, max_g
                    noise: float = 5.0, accel: float = 60_000.0, exclusion: float = 2.0) -> np.ndarray:
     """(T, C) chain ids: tracklets joined across gaps of up to ``max_gap`` s (a marker hidden for a frame
     or two breaks its channel) when each end lies where the other's constant-velocity extrapolation puts
-    it, within ``noise`` + ``accel`` dt^2 / 2 mm, and neither end has another candidate within
-    ``exclusion`` times that. The veto and the fills then see a marker's whole path, not 3-4 frame
-    pieces; a link is only ever made where it is unambiguous, so a chain stays one physical point."""
+    it, within ``noise`` + ``accel`` dt^2 / 2 mm, each is the other's first such continuation in time, and
+    neither has another candidate at that gap within ``exclusion`` times the tolerance. The veto and the
+    fills then see a marker's whole path, not 3-4 frame pieces; a link is only ever made where it is
+    unambiguous, so a chain stays one physical point."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -198,12 +199,22 @@ def link_tracklets(points: np.ndarray, track_ids: np.ndarray, rate: float, max_g
     if not len(a):
         return track_ids.copy()
     tol = noise + accel * (gap / rate) ** 2 / 2.0
-    err = np.maximum(np.linalg.norm(pos[fi[b]] - (pos[la[a]] + v_end[a] * gap[:, None]), axis=1),
-                     np.linalg.norm(pos[la[a]] - (pos[fi[b]] - v_start[b] * gap[:, None]), axis=1))
+    # each end predicted from the other's velocity; a one-frame tracklet has none, so the other side's
+    # velocity serves both ways (and two one-frame tracklets are compared as if standing still)
+    moving_a, moving_b = (la > fi)[a], (la > fi)[b]
+    v_a = np.where(moving_a[:, None], v_end[a], v_start[b])
+    v_b = np.where(moving_b[:, None], v_start[b], v_end[a])
+    err = np.maximum(np.linalg.norm(pos[fi[b]] - (pos[la[a]] + v_a * gap[:, None]), axis=1),
+                     np.linalg.norm(pos[la[a]] - (pos[fi[b]] - v_b * gap[:, None]), axis=1))
+    # each end takes its nearest-in-time continuation; it must fit, and be the only one at that gap
+    # within ``exclusion`` x tolerance (later pieces of the same path are not rivals of the first)
     near = err <= exclusion * tol
-    unique = (np.bincount(a[near], minlength=len(alive))[a] == 1) & \
-        (np.bincount(b[near], minlength=len(alive))[b] == 1)
-    ok = (err <= tol) & unique
+    ok = err <= tol
+    for own in (a, b):
+        first_gap = np.full(len(alive), np.iinfo(np.int64).max)
+        np.minimum.at(first_gap, own[near], gap[near])
+        at_first = near & (gap == first_gap[own])
+        ok &= at_first & (np.bincount(own[at_first], minlength=len(alive))[own] == 1)
     graph = coo_matrix((np.ones(int(ok.sum())), (a[ok], b[ok])), shape=(len(alive), len(alive)))
     _, comp = connected_components(graph, directed=False)
     chain = np.full(size, -1, dtype=np.int64)
@@ -214,7 +225,7 @@ def link_tracklets(points: np.ndarray, track_ids: np.ndarray, rate: float, max_g
 
 
 def tracklet_contradictions(track_ids: np.ndarray, assignment: np.ndarray, min_share: float = 0.5,
-                            min_frames: int = 3, conflict_ratio: float = 2.0) -> np.ndarray:
+                            min_frames: int = 3, conflict_ratio: float = 5.0) -> np.ndarray:
     """(T, n) bool: per-frame labels a tracklet's own history contradicts (to be declared occluded).
 
     ``track_ids`` (T, C): tracklet (or chain, :func:`link_tracklets`) of each input channel per frame
@@ -224,7 +235,7 @@ def tracklet_contradictions(track_ids: np.ndarray, assignment: np.ndarray, min_s
       they outnumber the rival's by more than ``conflict_ratio``; else neither is trusted. A ghost that
       follows a marker is taken for it mostly while the marker is hidden, and holds fewer labels than the
       marker's own chain; a marker's long chain keeps its labels when a frame or two gave X to a ghost
-      (2, chosen on the validation model's subjects, three draws);
+      (5: the lowest validation FA whose FO stays <= 3.5 % on both inputs; three draws);
     - *rare label*: it carries X in fewer than ``min_share`` of its frames (when it lives at least
       ``min_frames``): a real marker is labelled in most frames it is seen, a ghost the labeller keeps
       declining (ambiguous with the marker itself) only in the frames where the marker is hidden.

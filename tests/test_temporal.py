@@ -67,8 +67,10 @@ def test_a_tracklet_cannot_be_a_marker_that_is_elsewhere_meanwhile() -> None:
     # tracklet 0 is absent, and present unlabelled while marker 0 is on tracklet 0
     ids = np.array([[0, 1], [0, 1], [-1, 1], [0, 1], [0, 1]])
     a = np.array([[0], [0], [1], [0], [0]])
-    drop = tracklet_contradictions(ids, a)
+    drop = tracklet_contradictions(ids, a, conflict_ratio=2.0)
     assert drop[:, 0].tolist() == [False, False, True, False, False]
+    # four labels against one is not the default five-fold margin: neither claim is trusted then
+    assert tracklet_contradictions(ids, a)[:, 0].tolist() == [True, True, True, True, True]
     # a point labelled in fewer than min_share of its frames loses that label (here 1 of 5)
     ids = np.array([[0], [0], [0], [0], [0]])
     a = np.array([[-1], [-1], [0], [-1], [-1]])
