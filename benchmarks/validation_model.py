@@ -2,8 +2,11 @@
 
 ``bench_occluded.py`` trains its occlusion model on the first 12 sorted walkNorm subjects and tests on the
 last 6 (NP1014 NP1022 NP1023 NP1025 NP1026 NP1027). Settings of ``consolidate_trial`` are chosen instead
-on a second model, trained the same way on every subject but the shipped model's held-out six (NP1001
-NP1005 NP1006 NP1009 NP1010 NP1013) and evaluated on those six, so the test subjects never steer them:
+on a second model, trained the same way (full solver, pairs, occlusion mining; not its hit-rate
+calibration, which consolidation does not read) on every subject but the shipped model's held-out six
+(NP1001 NP1005 NP1006 NP1009 NP1010 NP1013) and labelling those six. The test subjects are among that
+model's training subjects, so they shape the validation labeller, but none of them is ever labelled
+while the settings are tuned:
 
     python benchmarks/validation_model.py artifacts/occluded/validation.model
     python benchmarks/bench_temporal.py --model artifacts/occluded/validation.model --sweep \\

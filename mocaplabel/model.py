@@ -149,7 +149,10 @@ class LabellingModel:
     def label_batch(self, points: np.ndarray, offsets: np.ndarray, rules: LabellingRules | None = None,
                     ) -> tuple[np.ndarray, np.ndarray]:
         """Label many canonical clouds (frame f = points[offsets[f]:offsets[f+1]]) with one batched
-        search per solver. Returns (assignment (F, n), confidence (F, n)); same answers as ``label``."""
+        search per solver. Returns (assignment (F, n), confidence (F, n)); same answers as ``label``,
+        except, in the occlusion search, for a frame near the node budget: a batch first tries the
+        previous frame's hidden count, so it spends a different number of nodes and may finish a frame
+        that plain deepening cuts short (or the reverse)."""
         if (rules or self.rules or LabellingRules()).occlusion_search:
             return combine_occluded(self, points, offsets, None, rules or self.rules)
         proposals = self.proposals_batch(points, offsets)

@@ -365,7 +365,9 @@ def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: 
     occlusion search (``proposals`` are not used). Its first pass, with nothing hidden, is the full
     solver's strict search, so complete frames get the full labelling; the full solver's own fast path
     is bypassed because its wide fallback tier would let a ghost stand in for a hidden marker.
-    Confidence is the full solver's measured per-marker hit rate (no occlusion-specific calibration)."""
+    Confidence is the full solver's per-marker hit rate: for models from ``train --occlusion-search``
+    the occlusion search's own, measured with 1-5 hidden markers and 2 ghosts and without the
+    verify_markers rule (so optimistic for a model that turns it on); older files: the clean-frame one."""
     offsets = np.asarray(offsets, dtype=np.int64)
     assignment = occluded_labels(model.solvers[0], points, offsets, rules)
     verify_occluded(model, points, offsets, assignment, rules)

@@ -94,7 +94,8 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
     Tracklets are first joined into chains across gaps of up to ``link_gap`` s where that is unambiguous
     (:func:`mocaplabel.temporal.link_tracklets`; 0: not joined), so a marker hidden now and then keeps
     one identity in time.
-    1. ``veto``: a per-frame label continuity contradicts is withdrawn (never replaced by another):
+    1. ``veto``: a per-frame label continuity contradicts is withdrawn (the veto never relabels; the
+       fills below may then give the cell another point, or the point another marker):
        another chain seen in the same frame also carries the marker (the weaker claim goes, and the
        stronger too unless it outnumbers the rival by more than ``conflict_ratio``), or its chain carries it
        in fewer than ``min_share`` of its frames
@@ -154,14 +155,13 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
         own[tracklet_contradictions(ids, own, min_share=min_share, conflict_ratio=conflict_ratio)] = -1
         if trial.rate > 0:
             own[interpolation_outliers(pts, own, trial.rate)] = -1
-    removed = (labels.assignment >= 0) & (own < 0)
     out = consolidate(list(ids), own, ghost_votes=True)
     if model is not None:
         unique_fills(trial, model, own, out)
     by_tracklet = (out >= 0) & (own < 0)
     if interpolate and trial.rate > 0 and window > 0:
         out = interpolation_fills(pts, out, trial.rate, window=window)
-    filled = (out >= 0) & (own < 0)
+    filled = (out >= 0) & (own < 0)  # labels consolidation gave (a withdrawn cell may be given again)
     confidence = np.where(own >= 0, labels.confidence, 0.0)
     if by_tracklet.any():
         lowest: dict[tuple[int, int], float] = {}  # (tracklet, marker) -> lowest own confidence
@@ -177,7 +177,12 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
         i = np.searchsorted(known, cells)
         before, after = known[np.maximum(i - 1, 0)], known[np.minimum(i, len(known) - 1)]
         confidence[cells, mk] = np.minimum(confidence[before, mk], confidence[after, mk])
-    return TrialLabels(labels.markers, out, confidence, filled, tracklets, removed)
+    # reported against the frame's own labels: filled = a label it did not have, removed = one it had and
+    # lost (withdrawn, or withdrawn and its marker given to another point); a cell withdrawn and given the
+    # same point back is neither
+    changed = out != labels.assignment
+    removed = (labels.assignment >= 0) & changed
+    return TrialLabels(labels.markers, out, confidence, filled & changed, tracklets, removed)
 
 
 def unique_fills(trial: Trial, model: LabellingModel, own: np.ndarray, out: np.ndarray,

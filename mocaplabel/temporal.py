@@ -156,12 +156,12 @@ def consolidate(track_ids: Sequence[np.ndarray], assignment: np.ndarray, ghost_v
 
 def link_tracklets(points: np.ndarray, track_ids: np.ndarray, rate: float, max_gap: float = 0.02,
                    noise: float = 5.0, accel: float = 60_000.0, exclusion: float = 2.0) -> np.ndarray:
-    """(T, C) chain ids: tracklets joined across gaps of up to ``max_gap`` s (a marker hidden for a frame
-    or two breaks its channel) when each end lies where the other's constant-velocity extrapolation puts
-    it, within ``noise`` + ``accel`` dt^2 / 2 mm, each is the other's first such continuation in time, and
-    neither has another candidate at that gap within ``exclusion`` times the tolerance. The veto and the
-    fills then see a marker's whole path, not 3-4 frame pieces; a link is only ever made where it is
-    unambiguous, so a chain stays one physical point."""
+    """(T, C) chain ids: tracklets joined across gaps of up to ``max_gap`` s, and always across one
+    missing frame at any rate (a marker hidden for a frame or two breaks its channel), when each end lies
+    where the other's constant-velocity extrapolation puts it, within ``noise`` + ``accel`` dt^2 / 2 mm,
+    each is the other's first such continuation in time, and neither has another candidate at that gap
+    within ``exclusion`` times the tolerance. The veto and the fills then see a marker's whole path, not
+    3-4 frame pieces; a link is only ever made where it is unambiguous, so a chain stays one point."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -318,11 +318,11 @@ def interpolation_outliers(points: np.ndarray, assignment: np.ndarray, rate: flo
 
 def interpolation_fills(points: np.ndarray, assignment: np.ndarray, rate: float, window: float = 0.1,
                         noise: float = 5.0, accel: float = 60_000.0, exclusion: float = 3.0) -> np.ndarray:
-    """(T, n) assignment with gaps between two labelled frames of a marker (at most ``window`` s apart)
-    filled by the one free point near the straight line between them: within the
-    :func:`interpolation_tolerance` of the span, and no other free point within ``exclusion`` times it.
-    Works across tracklet breaks (a channel split at each hidden frame). Two markers claiming one point in
-    a frame get neither."""
+    """(T, n) assignment with gaps between two labelled frames of a marker (at most ``window`` s apart,
+    and always a single missing frame at any rate) filled by the one free point near the straight line
+    between them: within the :func:`interpolation_tolerance` of the span, and no other free point within
+    ``exclusion`` times it. Works across tracklet breaks (a channel split at each hidden frame). Two
+    markers claiming one point in a frame get neither."""
     out = assignment.copy()
     n = assignment.shape[1]
     present = np.isfinite(points).all(axis=2)

@@ -98,7 +98,10 @@ def fit_verifier(solver, frames: np.ndarray, groups: np.ndarray, *, rank: int = 
     finite = np.isfinite(vals).all(axis=1)
     vals, groups = vals[finite], groups[finite]
     if len(vals) < max(20, 2 * rank):
-        raise ValueError("too few complete training frames to fit a verifier")
+        from .errors import TrainingDataError
+
+        raise TrainingDataError(f"{len(vals)} complete training frames are too few to fit the per-marker "
+                                f"verifier of an occlusion model (it needs {max(20, 2 * rank)})")
     mean = vals.mean(axis=0)
     std = np.maximum(vals.std(axis=0), 1e-9)
     z = (vals - mean) / std

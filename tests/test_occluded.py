@@ -167,6 +167,7 @@ def test_train_cli_builds_an_occlusion_model(tmp_path: Path, held_out) -> None:
     # the full solver's hit rates are the occlusion search's own, measured with markers hidden and ghosts
     assert "occlusion search" in model.meta["training"]["hit_rates"]
     assert np.isfinite(model.hit_rates[0]).all() and (model.hit_rates[0] < 1).all()
+    assert np.ptp(model.hit_rates[0]) > 0  # measured with markers hidden: they differ marker by marker
     clouds = corrupt(held_out[:6], np.random.default_rng(4), n_occluded=2)
     labels, _ = model.label_batch(clouds.points, clouds.offsets)
     assert (labels >= 0).sum() > 0
@@ -203,6 +204,13 @@ def test_eval_cli_measures_the_occlusion_search(occ_model, tmp_path: Path) -> No
     report = json.loads(out.read_text())
     assert report["rules"]["occlusion_search"] and report["rules"]["min_margin"] == 0.02
     assert report["total"]["assigned"] > 0 and report["rates"]["fa"] < 0.05
+    # a threshold the rules refuse in a model file is refused here too: one line, exit code 2
+    for bad in (("--min-margin", "-1"), ("--occlusion-ratio", "nan")):
+        res = subprocess.run([sys.executable, "-m", "mocaplabel.cli", "eval",
+                              str(data_path("gait-walknorm", HELD_OUT_TRIALS[0])), "--model", str(path),
+                              "--frames", "5", *bad], capture_output=True, text=True, timeout=600)
+        assert res.returncode == 2 and "Traceback" not in res.stderr
+        assert bad[0][2:].replace("-", "_") in res.stderr and len(res.stderr.strip().splitlines()) == 1
 
 
 def _reference_labellings(solver, cloud: np.ndarray, max_hidden: int) -> tuple[set, int]:

@@ -12,6 +12,7 @@ from mocaplabel import model_io
 from mocaplabel.corruption import corrupt
 from mocaplabel.dataset import labelled_frames
 from mocaplabel.io import read_trial
+from mocaplabel.kernels import TRUNCATED_SOLUTIONS
 from mocaplabel.markers import load_marker_model
 from mocaplabel.occluded import add_pair_classifiers, solve_occluded, solve_occluded_many
 
@@ -83,4 +84,4 @@ def test_more_than_64_candidates_use_multiword_bitsets_alike(solver) -> None:
         one = solve_occluded(solver, c, max_hidden=3, max_solutions=32, max_nodes=10**7)
         assert status[f] == one.status and best[f] == one.best > 0
         assert np.array_equal(sols[f, : nsol[f]], one.solutions)
-    assert (status == 0).any()
+    assert (status == 0).any() and (status & TRUNCATED_SOLUTIONS).any()  # both cases are exercised

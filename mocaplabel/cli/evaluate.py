@@ -45,11 +45,11 @@ def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghost
                  grid: bool, grid_occlusions: str,
                  plot_path: str | None, json_path: str | None) -> None:
     """Measure FA/FO of a model on labelled C3D/TRC FILES: shuffle, hide, add ghosts, label, compare."""
-    import dataclasses
-
     from .. import model_io
+    from ..errors import ModelFormatError
     from ..evaluation import evaluate, grid_tables, marker_table, plot_fa_fo
     from ..io import read_trial
+    from ..model import LabellingRules
     from .capturability import occlusion_counts
 
     rows = occlusion_counts(grid_occlusions)
@@ -65,7 +65,10 @@ def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghost
         if model.verifier is None:
             raise MocapError("--max-deviation needs a model with a fitted verifier (mocaplabel.verify)")
         changes.update(verify_markers=True, max_deviation=max_deviation)
-    rules = dataclasses.replace(model.rules, **changes)
+    try:  # the same checks as a model file's rules (a NaN threshold would silently do nothing)
+        rules = LabellingRules.from_dict({**model.rules.to_dict(), **changes})
+    except ModelFormatError as exc:
+        raise MocapError(str(exc).replace("labelling rule", "option")) from None
     trials = [read_trial(f) for f in files]
     for t in trials:
         model.marker_model.extract(t)  # fail early, naming the file, when a marker cannot be found
