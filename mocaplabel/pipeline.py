@@ -25,9 +25,9 @@ class TrialLabels:
     """assignment (T, n): input channel given to each model marker, -1 where unlabelled.
     confidence (T, n) in [0, 1]. markers: the model's marker names, in output order.
     temporal (T, n) bool: the label came from temporal consolidation, not from that frame's own labelling
-    (None: consolidation was not run); removed (T, n) bool: the frame's own label was withdrawn by
-    consolidation because continuity contradicts it (None: not run); tracklets: how tracklets were built
-    ("channels" or "nearest")."""
+    (None: consolidation was not run); removed (T, n) bool: the frame's own label was lost to
+    consolidation, withdrawn because continuity contradicts it (and maybe its marker given to another
+    point) (None: not run); tracklets: how tracklets were built ("channels" or "nearest")."""
 
     markers: tuple[str, ...]
     assignment: np.ndarray
