@@ -61,6 +61,22 @@ def plot(report: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def build_occlusion_model(trials: list, marker_model, seed: int = 0, *, full=None, rounds: int = 6,
+                          mining_frames: int = 600, max_per_kind: int = 1500, progress=None):
+    """This bench's recipe (also bench_verify.py's and validation_model.py's): ``TrainConfig.fast()``
+    full solver on ``trials`` (or ``full``, already trained on them), pair classifiers and occlusion
+    mining on every 8th frame. Returns the model (hit rates not yet measured under occlusion)."""
+    from mocaplabel.dataset import labelled_frames
+    from mocaplabel.occluded import make_occlusion_model
+    from mocaplabel.training import TrainConfig, train
+
+    model = full if full is not None else train(trials, marker_model, TrainConfig.fast(seed=seed))
+    frames, groups = labelled_frames(trials, marker_model, 8)  # TrainConfig.fast() step
+    model.solvers[0].max_per_kind = max_per_kind
+    return make_occlusion_model(model, frames, groups, progress=progress,
+                                mining={"rounds": rounds, "n_frames": mining_frames, "seed": seed})
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=1000, help="test clouds per evaluation cell")
@@ -97,7 +113,7 @@ def main() -> None:
     from mocaplabel.markers import load_marker_model
     from mocaplabel.model import LabellingRules
     from mocaplabel.occluded import make_occlusion_model, solve_occluded_many
-    from mocaplabel.training import TrainConfig, measure_occluded_hit_rates, train
+    from mocaplabel.training import TrainConfig, calibrate_occlusion_model, train
 
     OUT.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -109,23 +125,20 @@ def main() -> None:
         model_io.save(train(train_trials, mm, TrainConfig.fast(seed=args.seed)), full_path)
         print(f"full solver trained in {time.time() - t:.0f} s")
     frames, groups = labelled_frames(train_trials, mm, 8)  # TrainConfig.fast() step
-    mining = {"rounds": args.rounds, "n_frames": args.mining_frames, "seed": args.seed}
     if args.fresh or not occ_path.exists():
         t = time.time()
-        model = model_io.load(full_path)
-        model.solvers[0].max_per_kind = args.max_per_kind
-        make_occlusion_model(model, frames, groups, mining=mining,
-                             progress=lambda m: print(f"[{time.time() - t0:5.0f} s] {m}", flush=True))
+        model = build_occlusion_model(train_trials, mm, args.seed, full=model_io.load(full_path),
+                                      rounds=args.rounds, mining_frames=args.mining_frames,
+                                      max_per_kind=args.max_per_kind,
+                                      progress=lambda m: print(f"[{time.time() - t0:5.0f} s] {m}",
+                                                               flush=True))
         model.meta["occlusion_mining"]["seconds"] = round(time.time() - t, 1)
         model_io.save(model, occ_path)
         print(f"occlusion model built in {time.time() - t:.0f} s")
         args.calibrate = True
     if args.calibrate:  # what train --occlusion-search does: hit rates of the occlusion search itself
         model = model_io.load(occ_path)
-        model.hit_rates[0] = measure_occluded_hit_rates(model, frames, np.random.default_rng(args.seed),
-                                                        n_frames=300)
-        model.meta.setdefault("training", {})["hit_rates"] = (
-            "full solver: occlusion search on 300 training frames per occlusion count 1-5, 2 ghosts")
+        calibrate_occlusion_model(model, frames, np.random.default_rng(args.seed), n_frames=300)
         model_io.save(model, occ_path)
         print("hit rates under occlusion:", np.round(model.hit_rates[0], 5).tolist())
     if args.fresh or not pairs_path.exists():

@@ -131,13 +131,12 @@ def main() -> None:
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from bench_ensemble import load
+    from bench_occluded import build_occlusion_model
 
     from mocaplabel import model_io
     from mocaplabel.dataset import labelled_frames, subject_id
     from mocaplabel.evaluation import evaluate, make_clouds, score
     from mocaplabel.markers import load_marker_model
-    from mocaplabel.occluded import make_occlusion_model
-    from mocaplabel.training import TrainConfig, train
     from mocaplabel.verify import fit_verifier
 
     OUT.mkdir(parents=True, exist_ok=True)
@@ -155,11 +154,7 @@ def main() -> None:
     val_path = OUT / "val_occlusion.model"
     if args.fresh or not val_path.exists():
         t = time.time()
-        model = train(fit_trials, mm, TrainConfig.fast(seed=args.seed))
-        frames, groups = labelled_frames(fit_trials, mm, 8)
-        model.solvers[0].max_per_kind = 1500
-        make_occlusion_model(model, frames, groups, mining={"rounds": 6, "n_frames": 600, "seed": args.seed})
-        model_io.save(model, val_path)
+        model_io.save(build_occlusion_model(fit_trials, mm, args.seed), val_path)
         print(f"validation model built in {time.time() - t:.0f} s")
     val_model = model_io.load(val_path)
     val_model.verifier = fit_verifier(val_model.solvers[0], *labelled_frames(fit_trials, mm, 2),

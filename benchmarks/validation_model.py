@@ -26,6 +26,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
+from bench_occluded import build_occlusion_model  # noqa: E402
 from bench_temporal import DATA, HELD_OUT  # noqa: E402
 
 
@@ -36,20 +37,15 @@ def main() -> None:
     args = ap.parse_args()
 
     from mocaplabel import model_io
-    from mocaplabel.dataset import labelled_frames, subject_id
+    from mocaplabel.dataset import subject_id
     from mocaplabel.io import read_trial
     from mocaplabel.markers import load_marker_model
-    from mocaplabel.occluded import make_occlusion_model
-    from mocaplabel.training import TrainConfig, train
 
     t0 = time.time()
     trials = [read_trial(p) for p in sorted(DATA.glob("*.c3d"))]
     train_trials = [t for t in trials if subject_id(t) not in HELD_OUT]
     mm = load_marker_model("helen-hayes-15")
-    model = train(train_trials, mm, TrainConfig.fast(seed=args.seed))
-    frames, groups = labelled_frames(train_trials, mm, 8)  # as bench_occluded.py
-    model.solvers[0].max_per_kind = 1500
-    make_occlusion_model(model, frames, groups, mining={"rounds": 6, "n_frames": 600, "seed": args.seed})
+    model = build_occlusion_model(train_trials, mm, args.seed)  # bench_occluded.py's recipe
     args.out.parent.mkdir(parents=True, exist_ok=True)
     model_io.save(model, args.out)
     print(f"{args.out}: trained on {len({subject_id(t) for t in train_trials})} subjects in "

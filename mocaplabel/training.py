@@ -100,6 +100,15 @@ def measure_occluded_hit_rates(model: LabellingModel, frames: np.ndarray, rng: n
     return (correct + 1.0) / (assigned + 2.0)
 
 
+def calibrate_occlusion_model(model: LabellingModel, frames: np.ndarray, rng: np.random.Generator, *,
+                              n_frames: int) -> None:
+    """In place: the full solver's hit rates become the occlusion search's own
+    (:func:`measure_occluded_hit_rates`), and the model's meta says how they were measured."""
+    model.hit_rates[0] = measure_occluded_hit_rates(model, frames, rng, n_frames=n_frames)
+    model.meta.setdefault("training", {})["hit_rates"] = (
+        f"full solver: occlusion search on {n_frames} training frames per occlusion count 1-5, 2 ghosts")
+
+
 def train(
     trials: Sequence[Trial],
     marker_model: MarkerModel,
@@ -159,9 +168,6 @@ def train(
         from .verify import fit_verifier
 
         model.verifier = fit_verifier(model.solvers[0], frames, groups)
-        model.hit_rates[0] = measure_occluded_hit_rates(model, frames, rng, n_frames=config.hit_rate_frames)
-        model.meta["training"]["hit_rates"] = (
-            f"full solver: occlusion search on {config.hit_rate_frames} training frames per occlusion count "
-            "1-5, 2 ghosts")
+        calibrate_occlusion_model(model, frames, rng, n_frames=config.hit_rate_frames)
     report(1.0, f"trained {n_solvers} solver(s)")
     return model

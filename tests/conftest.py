@@ -35,6 +35,21 @@ TRAIN_TRIALS = (
 HELD_OUT_TRIALS = ("walkNorm_NP1022a05.c3d", "walkNorm_NP1026a11.c3d")
 
 
+def complete_frames(names: tuple[str, ...], step: int):
+    """(frames (F, 15, 3), groups (F,)) of walkNorm trials ``names``, every ``step``-th frame, only those with
+    all 15 Helen Hayes markers: what the occlusion tests corrupt and fit on."""
+    import numpy as np
+
+    from mocaplabel.dataset import labelled_frames
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+
+    mm = load_marker_model("helen-hayes-15")
+    frames, groups = labelled_frames([read_trial(data_path("gait-walknorm", n)) for n in names], mm, step)
+    keep = np.isfinite(frames).all(axis=(1, 2))
+    return frames[keep], groups[keep]
+
+
 @pytest.fixture(scope="session")
 def small_model_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real full-solver model trained (fast settings, ~20 s) on eight walkNorm subjects."""

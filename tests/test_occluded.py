@@ -7,32 +7,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, data_path
+from conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames, data_path
 
 from mocaplabel import model_io
 from mocaplabel.corruption import corrupt
-from mocaplabel.dataset import labelled_frames
-from mocaplabel.io import read_trial
 from mocaplabel.kernels import TRUNCATED_NODES
-from mocaplabel.markers import load_marker_model
 from mocaplabel.model import LabellingRules
 from mocaplabel.occluded import add_pair_classifiers, decide_occluded, solve_occluded
 
 LTOE = 13
 
 
-def _frames(names: tuple[str, ...], step: int) -> tuple[np.ndarray, np.ndarray]:
-    mm = load_marker_model("helen-hayes-15")
-    frames, groups = labelled_frames([read_trial(data_path("gait-walknorm", n)) for n in names], mm, step)
-    keep = np.isfinite(frames).all(axis=(1, 2))
-    return frames[keep], groups[keep]
-
-
 @pytest.fixture(scope="module")
 def occ_model(small_model_path: Path):
     """The small model (a fresh copy: the session one is shared) with pair classifiers, occlusion on."""
     model = model_io.load(small_model_path)
-    frames, groups = _frames(TRAIN_TRIALS, 8)
+    frames, groups = complete_frames(TRAIN_TRIALS, 8)
     assert add_pair_classifiers(model.solvers[0], frames, groups) > 50
     model.rules = LabellingRules(occlusion_search=True)
     model.meta["labelling_rules"] = model.rules.to_dict()
@@ -41,7 +31,7 @@ def occ_model(small_model_path: Path):
 
 @pytest.fixture(scope="module")
 def held_out() -> np.ndarray:
-    return _frames(HELD_OUT_TRIALS, 25)[0]
+    return complete_frames(HELD_OUT_TRIALS, 25)[0]
 
 
 def test_hidden_markers_are_found_hidden_and_the_rest_recovered(occ_model, held_out) -> None:

@@ -6,38 +6,28 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, data_path
+from conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames
 
 from mocaplabel import model_io
 from mocaplabel.corruption import corrupt
-from mocaplabel.dataset import labelled_frames
-from mocaplabel.io import read_trial
 from mocaplabel.kernels import TRUNCATED_SOLUTIONS
-from mocaplabel.markers import load_marker_model
 from mocaplabel.occluded import add_pair_classifiers, solve_occluded, solve_occluded_many
-
-
-def _frames(names: tuple[str, ...], step: int) -> tuple[np.ndarray, np.ndarray]:
-    mm = load_marker_model("helen-hayes-15")
-    frames, groups = labelled_frames([read_trial(data_path("gait-walknorm", n)) for n in names], mm, step)
-    keep = np.isfinite(frames).all(axis=(1, 2))
-    return frames[keep], groups[keep]
 
 
 @pytest.fixture(scope="module")
 def solver(small_model_path: Path):
     """The small model's full solver (a fresh copy) with the pair classifiers the occlusion mode adds."""
     model = model_io.load(small_model_path)
-    frames, groups = _frames(TRAIN_TRIALS, 8)
+    frames, groups = complete_frames(TRAIN_TRIALS, 8)
     add_pair_classifiers(model.solvers[0], frames, groups)
     return model.solvers[0]
 
 
-def test_batch_starting_from_the_previous_frames_count_matches_single_frames(solver) -> None:
+def test_batch_starting_from_the_previous_frames_count_matches_singlecomplete_frames(solver) -> None:
     """In a batch the search tries the previous frame's hidden count first; a mixed stream (counts going
     up and down, so that guess is too high, too low and right) gets exactly the labellings, counts and
     status of frames searched one by one, which deepen from the bottom."""
-    held_out = _frames(HELD_OUT_TRIALS, 25)[0]
+    held_out = complete_frames(HELD_OUT_TRIALS, 25)[0]
     rng = np.random.default_rng(21)
     clouds = [corrupt(held_out[i: i + 1], rng, n_occluded=k, n_ghosts=g)
               for i, (k, g) in enumerate([(3, 1), (1, 1), (1, 0), (4, 2), (2, 1), (4, 0), (0, 2), (3, 2),
@@ -63,7 +53,7 @@ def test_more_than_64_candidates_use_multiword_bitsets_alike(solver) -> None:
     for bit, and batch and single-frame searches agree (also on a frame with more labellings than kept)."""
     from mocaplabel.kernels import occlusion_tables, pair_compat, pair_table
 
-    held_out = _frames(HELD_OUT_TRIALS, 50)[0][:3]
+    held_out = complete_frames(HELD_OUT_TRIALS, 50)[0][:3]
     rng = np.random.default_rng(5)
     clouds = []
     for i, f in enumerate(held_out):

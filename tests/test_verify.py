@@ -9,14 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, data_path
+from conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames, data_path
 
 from mocaplabel import model_io
 from mocaplabel.corruption import corrupt
-from mocaplabel.dataset import labelled_frames
 from mocaplabel.errors import ModelFormatError
-from mocaplabel.io import read_trial
-from mocaplabel.markers import load_marker_model
 from mocaplabel.model import LabellingRules
 from mocaplabel.occluded import add_pair_classifiers
 from mocaplabel.verify import Verifier, fit_verifier, marker_deviations, verify_assignment
@@ -27,19 +24,12 @@ from mocaplabel.verify import Verifier, fit_verifier, marker_deviations, verify_
 THRESHOLD = -3.0
 
 
-def _frames(names: tuple[str, ...], step: int) -> tuple[np.ndarray, np.ndarray]:
-    mm = load_marker_model("helen-hayes-15")
-    frames, groups = labelled_frames([read_trial(data_path("gait-walknorm", n)) for n in names], mm, step)
-    keep = np.isfinite(frames).all(axis=(1, 2))
-    return frames[keep], groups[keep]
-
-
 @pytest.fixture(scope="module")
 def model(small_model_path: Path):
     """The small model (fresh copy) with pair classifiers, a verifier fitted on its training subjects and
     the occlusion search with verification on."""
     m = model_io.load(small_model_path)
-    frames, groups = _frames(TRAIN_TRIALS, 4)
+    frames, groups = complete_frames(TRAIN_TRIALS, 4)
     add_pair_classifiers(m.solvers[0], frames, groups)
     m.verifier = fit_verifier(m.solvers[0], frames, groups)
     m.rules = LabellingRules(occlusion_search=True, occlusion_ratio=0.1, verify_markers=True,
@@ -50,7 +40,7 @@ def model(small_model_path: Path):
 
 @pytest.fixture(scope="module")
 def held_out() -> np.ndarray:
-    return _frames(HELD_OUT_TRIALS, 10)[0]
+    return complete_frames(HELD_OUT_TRIALS, 10)[0]
 
 
 def test_correct_markers_of_unseen_people_fit(model, held_out) -> None:
