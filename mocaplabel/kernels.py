@@ -676,11 +676,75 @@ def _narrow_select(dom: np.ndarray, d: int, und: np.uint64, used: np.ndarray, pr
 
 
 @njit(cache=True)
+def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, used: np.ndarray, prio: np.ndarray,
+                     compat: np.ndarray, r: int, acs: np.ndarray) -> tuple[int, int]:
+    """Arc consistency on the two-marker tables once at most ``r`` (0 or 1) more undecided markers may be
+    hidden (n_model <= 64, one word of candidates): every undecided marker but r must then be assigned,
+    so a candidate c of y is dropped from dom[d1, y] when more than r other undecided markers have no free
+    candidate compatible with y = c. One pass over each unordered pair (y, z) does both directions: the
+    candidates c of y whose row compat[y, z, c] misses z's domain lack z, and z's candidates that no row
+    reaches lack y (compat is symmetric). ``acs`` (2, n_model): bitsets of candidates lacking one / two
+    markers. At 4 hidden + 2 ghosts this halves the search's nodes: with the budget spent, a partial
+    labelling whose undecided markers cannot be completed pairwise is otherwise found out only levels
+    deeper. Returns (the marker to decide next, as :func:`_narrow_select` picks it; markers whose
+    domain is now empty)."""
+    free = ~used[0]
+    rest = und
+    while rest:
+        y = _ctz(rest)
+        rest &= rest - _ONE
+        dom[d1, y, 0] &= free
+        acs[0, y] = 0
+        acs[1, y] = 0
+    rest = und
+    while rest:
+        y = _ctz(rest)
+        rest &= rest - _ONE
+        dy = dom[d1, y, 0]
+        others = rest
+        while others:
+            z = _ctz(others)
+            others &= others - _ONE
+            dz = dom[d1, z, 0]
+            ly = np.uint64(0)
+            sz = np.uint64(0)
+            cand = dy
+            while cand:
+                cb = cand & (~cand + _ONE)
+                row = compat[y, z, _ctz(cand), 0] & dz & ~cb
+                cand &= cand - _ONE
+                if row == 0:
+                    ly |= cb
+                sz |= row
+            lz = dz & ~sz
+            acs[1, y] |= acs[0, y] & ly
+            acs[0, y] |= ly
+            acs[1, z] |= acs[0, z] & lz
+            acs[0, z] |= lz
+    best = -1
+    best_cnt = 1 << 30
+    empty = 0
+    rest = und
+    while rest:
+        y = _ctz(rest)
+        rest &= rest - _ONE
+        dd = dom[d1, y, 0] & ~acs[r, y]
+        dom[d1, y, 0] = dd
+        k = _ctpop(dd)
+        if k == 0:
+            empty += 1
+        if k < best_cnt or (k == best_cnt and prio[y] < prio[best]):
+            best = y
+            best_cnt = k
+    return best, empty
+
+
+@njit(cache=True)
 def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np.ndarray, n_hidden: int,
                     max_solutions: int, max_nodes: int, compat: np.ndarray, dom: np.ndarray, newc: np.ndarray,
                     blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray, ptr: np.ndarray,
                     solutions: np.ndarray, support: np.ndarray, nodes: int,
-                    stop_if_fewer: bool) -> tuple[int, int, int]:
+                    stop_if_fewer: bool, acs: np.ndarray) -> tuple[int, int, int]:
     """:func:`_search_hidden` with the most constrained undecided marker decided next (n_model <= 64).
     ``solutions`` rows are still in the solver's order; scratch arrays are the caller's (no allocation).
     ``stop_if_fewer``: give up (status _FEWER_HIDDEN) at the first labelling hiding fewer than n_hidden."""
@@ -776,6 +840,11 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
                 used[w] |= b
                 n_on += 1
                 nxt, feasible = _narrow_select(dom, d, und, used, prio, compat, x, c)
+                spare = n_hidden - (d + 1 - n_on)  # how many more markers may still be hidden
+                if n_on + feasible >= need and spare <= 1 and words == 1 and und:
+                    nxt, empty = _pair_consistent(dom, d + 1, und, used, prio, compat, spare, acs)
+                    if empty > spare:
+                        feasible = -n
                 if n_on + feasible >= need:
                     depth_of[x] = d
                     others &= ~xb
@@ -791,6 +860,11 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
             nodes += 1
             ptr[d] = m + 1  # hidden: the last option at this depth
             nxt, feasible = _narrow_select(dom, d, und, used, prio, compat, x, -1)
+            spare = n_hidden - (d + 1 - n_on)
+            if n_on + feasible >= need and spare <= 1 and words == 1 and und:
+                nxt, empty = _pair_consistent(dom, d + 1, und, used, prio, compat, spare, acs)
+                if empty > spare:
+                    feasible = -n
             sel[d + 1] = nxt
             advanced = n_on + feasible >= need
         if not advanced:
@@ -828,7 +902,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
                     max_solutions: int, max_nodes: int, solutions: np.ndarray, support: np.ndarray,
                     tables: tuple, compat: np.ndarray, vals: np.ndarray, ok: np.ndarray, dom: np.ndarray,
                     newc: np.ndarray, blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray,
-                    ptr: np.ndarray, guess: int) -> tuple[int, int, int, int]:
+                    ptr: np.ndarray, guess: int, acs: np.ndarray) -> tuple[int, int, int, int]:
     """:func:`search_occluded` on one frame with the batch's tables and scratch arrays.
 
     ``guess`` (-1: none), the previous frame's hidden count, is searched first: the search at a count
@@ -854,7 +928,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     if n_model <= 64 and h0 < guess <= h1:
         nsol, nodes, status = _search_dynamic(cloud, order, tables, idx, guess, max_solutions, max_nodes, cp,
                                               dom[:, :, :words], newc, blk, sel, assign, used[:words], ptr,
-                                              solutions, support, nodes, True)
+                                              solutions, support, nodes, True, acs)
         if status == 0 and nsol > 0:
             return nsol, n - guess, nodes, 0
         if status == 0:  # nothing hides <= guess: what deepening would have spent up to here, at most
@@ -869,7 +943,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
         if n_model <= 64:
             nsol, nodes, status = _search_dynamic(cloud, order, tables, idx, h, max_solutions, max_nodes, cp,
                                                   dom[:, :, :words], newc, blk, sel, assign, used[:words],
-                                                  ptr, solutions, support, nodes, False)
+                                                  ptr, solutions, support, nodes, False, acs)
         else:
             nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
                                                  max_solutions, max_nodes, cp, solutions, support, nodes)
@@ -881,14 +955,15 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
 @njit(cache=True)
 def _scratch(n: int, n_model: int, m_max: int, class_words: int) -> tuple:
     """Work arrays for frames of up to ``m_max`` candidates, made once per batch: compat, vals, ok, dom,
-    newc, blk, sel, assign, used, ptr."""
+    newc, blk, sel, assign, used, ptr, acs."""
     words = max(1, (m_max + 63) // 64)
     u64 = np.uint64
     return (np.empty((n_model, n_model, m_max, words), dtype=u64), np.empty((6, m_max * m_max)),
             np.empty(m_max * m_max, dtype=np.uint8),
             np.empty((n + 1, n_model, words), dtype=u64), np.empty((n + 1, class_words), dtype=u64),
             np.empty(class_words, dtype=u64), np.empty(n + 1 + n_model, dtype=np.int64),
-            np.empty(n_model, dtype=np.int64), np.empty(words, dtype=u64), np.empty(n + 1, dtype=np.int64))
+            np.empty(n_model, dtype=np.int64), np.empty(words, dtype=u64), np.empty(n + 1, dtype=np.int64),
+            np.empty((2, n_model), dtype=u64))
 
 
 @njit(cache=True)
@@ -917,7 +992,9 @@ def search_occluded(
     candidates before "hidden"; each marker's candidates are narrowed by the two-marker classifiers to
     markers already assigned (:func:`pair_table`; those classifiers are then not evaluated again), and a
     branch is cut when the assigned markers plus what is still assignable (undecided markers with a free
-    candidate left, free candidates some undecided marker may take) cannot reach the count. ``support``
+    candidate left, free candidates some undecided marker may take) cannot reach the count; once at most
+    one more marker may be hidden, the undecided markers' domains are also made pairwise consistent with
+    each other (:func:`_pair_consistent`). ``support``
     (max_solutions, n): per marker, the weak classifiers evaluated that read it (0 when hidden): how
     firmly it is pinned down. Rows of ``solutions``/``support`` follow ``order``.
 
@@ -927,7 +1004,7 @@ def search_occluded(
     s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), tables[4].shape[1])
     return _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden, max_solutions,
                            max_nodes, solutions, support, tables, s[0], s[1], s[2], s[3], s[4], s[5], s[6],
-                           s[7], s[8], s[9], -1)
+                           s[7], s[8], s[9], -1, s[10])
 
 
 @njit(cache=True)
@@ -968,7 +1045,7 @@ def search_occluded_many(
         cloud = points[offsets[f] : offsets[f + 1]]
         a, b, c, d = _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden,
                                      max_solutions, max_nodes, sols[f], sup[f], tables, s[0], s[1], s[2],
-                                     s[3], s[4], s[5], s[6], s[7], s[8], s[9], guess)
+                                     s[3], s[4], s[5], s[6], s[7], s[8], s[9], guess, s[10])
         guess = n - b if b >= 0 and d == 0 else -1
         nsol[f] = a
         best[f] = b
