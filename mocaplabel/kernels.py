@@ -675,11 +675,34 @@ def _narrow_select(dom: np.ndarray, d: int, und: np.uint64, used: np.ndarray, pr
     return best, min(feasible, reach)
 
 
+@njit(cache=True, inline="always")
+def _narrow_only(dom: np.ndarray, d: int, und: np.uint64, used: np.ndarray, compat: np.ndarray, x: int,
+                 c: int) -> int:
+    """:func:`_narrow_select` without choosing the next marker (one word of candidates), for when
+    :func:`_pair_consistent` follows and chooses it; dom[d + 1] keeps free candidates only."""
+    free = ~used[0]
+    feasible = 0
+    union = np.uint64(0)
+    rest = und
+    while rest:
+        y = _ctz(rest)
+        rest &= rest - _ONE
+        dd = dom[d, y, 0] & free
+        if c >= 0:
+            dd &= compat[x, y, c, 0]
+        dom[d + 1, y, 0] = dd
+        union |= dd
+        if dd:
+            feasible += 1
+    return min(feasible, _ctpop(union))
+
+
 @njit(cache=True)
-def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, used: np.ndarray, prio: np.ndarray,
-                     compat: np.ndarray, r: int, acs: np.ndarray) -> tuple[int, int]:
+def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, prio: np.ndarray, compat: np.ndarray, r: int,
+                     acs: np.ndarray) -> tuple[int, int]:
     """Arc consistency on the two-marker tables once at most ``r`` (0 or 1) more undecided markers may be
-    hidden (n_model <= 64, one word of candidates): every undecided marker but r must then be assigned,
+    hidden (n_model <= 64, one word of candidates; dom[d1] holds free candidates only, as
+    :func:`_narrow_only` leaves it): every undecided marker but r must then be assigned,
     so a candidate c of y is dropped from dom[d1, y] when more than r other undecided markers have no free
     candidate compatible with y = c. One pass over each unordered pair (y, z) does both directions: the
     candidates c of y whose row compat[y, z, c] misses z's domain lack z, and z's candidates that no row
@@ -688,12 +711,10 @@ def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, used: np.ndarray,
     labelling whose undecided markers cannot be completed pairwise is otherwise found out only levels
     deeper. Returns (the marker to decide next, as :func:`_narrow_select` picks it; markers whose
     domain is now empty)."""
-    free = ~used[0]
     rest = und
     while rest:
         y = _ctz(rest)
         rest &= rest - _ONE
-        dom[d1, y, 0] &= free
         acs[0, y] = 0
         acs[1, y] = 0
     rest = und
@@ -839,12 +860,15 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
             if ok:
                 used[w] |= b
                 n_on += 1
-                nxt, feasible = _narrow_select(dom, d, und, used, prio, compat, x, c)
                 spare = n_hidden - (d + 1 - n_on)  # how many more markers may still be hidden
-                if n_on + feasible >= need and spare <= 1 and words == 1 and und:
-                    nxt, empty = _pair_consistent(dom, d + 1, und, used, prio, compat, spare, acs)
-                    if empty > spare:
-                        feasible = -n
+                if spare <= 1 and words == 1 and und:
+                    feasible = _narrow_only(dom, d, und, used, compat, x, c)
+                    if n_on + feasible >= need:
+                        nxt, empty = _pair_consistent(dom, d + 1, und, prio, compat, spare, acs)
+                        if empty > spare:
+                            feasible = -n
+                else:
+                    nxt, feasible = _narrow_select(dom, d, und, used, prio, compat, x, c)
                 if n_on + feasible >= need:
                     depth_of[x] = d
                     others &= ~xb
@@ -859,12 +883,15 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
         if not advanced and c == m and d + 1 - n_on <= n_hidden:
             nodes += 1
             ptr[d] = m + 1  # hidden: the last option at this depth
-            nxt, feasible = _narrow_select(dom, d, und, used, prio, compat, x, -1)
             spare = n_hidden - (d + 1 - n_on)
-            if n_on + feasible >= need and spare <= 1 and words == 1 and und:
-                nxt, empty = _pair_consistent(dom, d + 1, und, used, prio, compat, spare, acs)
-                if empty > spare:
-                    feasible = -n
+            if spare <= 1 and words == 1 and und:
+                feasible = _narrow_only(dom, d, und, used, compat, x, -1)
+                if n_on + feasible >= need:
+                    nxt, empty = _pair_consistent(dom, d + 1, und, prio, compat, spare, acs)
+                    if empty > spare:
+                        feasible = -n
+            else:
+                nxt, feasible = _narrow_select(dom, d, und, used, prio, compat, x, -1)
             sel[d + 1] = nxt
             advanced = n_on + feasible >= need
         if not advanced:
