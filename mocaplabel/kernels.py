@@ -540,6 +540,49 @@ def occlusion_tables(order: np.ndarray, kinds: np.ndarray, idx: np.ndarray, lo: 
 
 
 @njit(cache=True)
+def marker_tables(q_idx: np.ndarray, n_model: int) -> tuple:
+    """Per marker x, the searched classifiers that read it: (xlist (n_model, L), xmask (n_model, n_model,
+    xw), xvalid (n_model, xw)). xlist[x, k] is the k-th such classifier (ascending, as the bits of
+    ``cont[x]`` in :func:`occlusion_tables`), xmask[x, y] the bits k whose classifier also reads y != x,
+    xvalid[x] the bits k in use. The search asks "which of x's classifiers read no unassigned marker but
+    x" each time it enters a depth; over x's own ~200 classifiers that is a few words per marker instead of
+    every classifier's word (a sixth of the search's time before)."""
+    nq = q_idx.shape[0]
+    cnt = np.zeros(n_model, dtype=np.int64)
+    for j in range(nq):
+        seen = np.uint64(0)
+        for s in range(4):
+            y = q_idx[j, s]
+            if not seen & _bit(y):
+                seen |= _bit(y)
+                cnt[y] += 1
+    width = max(1, cnt.max()) if n_model else 1
+    xw = (width + 63) // 64
+    xlist = np.zeros((n_model, width), dtype=np.int64)
+    xmask = np.zeros((n_model, n_model, xw), dtype=np.uint64)
+    xvalid = np.zeros((n_model, xw), dtype=np.uint64)
+    fill = np.zeros(n_model, dtype=np.int64)
+    for j in range(nq):
+        seen = np.uint64(0)
+        for s in range(4):
+            seen |= _bit(q_idx[j, s])
+        rest = seen
+        while rest:
+            x = _ctz(rest)
+            rest &= rest - _ONE
+            k = fill[x]
+            fill[x] += 1
+            xlist[x, k] = j
+            xvalid[x, k >> 6] |= _bit(k)
+            others = seen & ~_bit(x)
+            while others:
+                y = _ctz(others)
+                others &= others - _ONE
+                xmask[x, y, k >> 6] |= _bit(k)
+    return xlist, xmask, xvalid
+
+
+@njit(cache=True)
 def pair_table(cloud: np.ndarray, p_kind: np.ndarray, p_swap: np.ndarray, p_lo: np.ndarray, p_hi: np.ndarray,
                g_a: np.ndarray, g_b: np.ndarray, g_ptr: np.ndarray, compat: np.ndarray, vals: np.ndarray,
                ok: np.ndarray) -> None:
@@ -761,7 +804,8 @@ def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, prio: np.ndarray,
 
 
 @njit(cache=True)
-def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np.ndarray, n_hidden: int,
+def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tuple, idx: np.ndarray,
+                    n_hidden: int,
                     max_solutions: int, max_nodes: int, compat: np.ndarray, dom: np.ndarray, newc: np.ndarray,
                     blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray, ptr: np.ndarray,
                     solutions: np.ndarray, support: np.ndarray, nodes: int,
@@ -769,12 +813,13 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
     """:func:`_search_hidden` with the most constrained undecided marker decided next (n_model <= 64).
     ``solutions`` rows are still in the solver's order; scratch arrays are the caller's (no allocation).
     ``stop_if_fewer``: give up (status _FEWER_HIDDEN) at the first labelling hiding fewer than n_hidden."""
-    q_kind, q_idx, q_lo, q_hi, cont, prio = tables[0], tables[1], tables[2], tables[3], tables[4], tables[5]
+    q_kind, q_idx, q_lo, q_hi, prio = tables[0], tables[1], tables[2], tables[3], tables[5]
+    xlist, xmask, xvalid = mt
+    xw = xvalid.shape[1]
     n = order.shape[0]
     n_model = compat.shape[0]
     m = cloud.shape[0]
     words = used.shape[0]
-    cw = cont.shape[1]
     need = n - n_hidden
     for k in range(n_model):
         assign[k] = -1
@@ -806,16 +851,16 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
         xb = _bit(x)
         if entering:  # classifiers x completes: read x, every other marker they read is assigned
             und &= ~xb
-            for t in range(cw):
+            for t in range(xw):
                 blk[t] = 0
             rest = others & ~xb
             while rest:
                 y = _ctz(rest)
                 rest &= rest - _ONE
-                for t in range(cw):
-                    blk[t] |= cont[y, t]
-            for t in range(cw):
-                newc[d, t] = cont[x, t] & ~blk[t]
+                for t in range(xw):
+                    blk[t] |= xmask[x, y, t]
+            for t in range(xw):
+                newc[d, t] = xvalid[x, t] & ~blk[t]
             entering = False
         if assign[x] >= 0:
             used[assign[x] >> 6] &= ~_bit(assign[x])
@@ -835,10 +880,10 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
             assign[x] = c
             nodes += 1
             ok = True
-            for t in range(cw):
+            for t in range(xw):
                 bits = newc[d, t]
                 while bits:
-                    j = (t << 6) + _ctz(bits)
+                    j = xlist[x, (t << 6) + _ctz(bits)]
                     bits &= bits - _ONE
                     v = feature_value(q_kind[j], cloud, assign[q_idx[j, 0]], assign[q_idx[j, 1]],
                                       assign[q_idx[j, 2]], assign[q_idx[j, 3]])
@@ -927,9 +972,10 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, idx: np
 def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, kinds: np.ndarray,
                     idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_model: int, max_hidden: int,
                     max_solutions: int, max_nodes: int, solutions: np.ndarray, support: np.ndarray,
-                    tables: tuple, compat: np.ndarray, vals: np.ndarray, ok: np.ndarray, dom: np.ndarray,
-                    newc: np.ndarray, blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray,
-                    ptr: np.ndarray, guess: int, acs: np.ndarray) -> tuple[int, int, int, int]:
+                    tables: tuple, mt: tuple, compat: np.ndarray, vals: np.ndarray, ok: np.ndarray,
+                    dom: np.ndarray, newc: np.ndarray, blk: np.ndarray, sel: np.ndarray, assign: np.ndarray,
+                    used: np.ndarray, ptr: np.ndarray, guess: int,
+                    acs: np.ndarray) -> tuple[int, int, int, int]:
     """:func:`search_occluded` on one frame with the batch's tables and scratch arrays.
 
     ``guess`` (-1: none), the previous frame's hidden count, is searched first: the search at a count
@@ -953,9 +999,9 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     h0 = max(n - m, 0)
     h1 = min(max_hidden, n)
     if n_model <= 64 and h0 < guess <= h1:
-        nsol, nodes, status = _search_dynamic(cloud, order, tables, idx, guess, max_solutions, max_nodes, cp,
-                                              dom[:, :, :words], newc, blk, sel, assign, used[:words], ptr,
-                                              solutions, support, nodes, True, acs)
+        nsol, nodes, status = _search_dynamic(cloud, order, tables, mt, idx, guess, max_solutions, max_nodes,
+                                              cp, dom[:, :, :words], newc, blk, sel, assign, used[:words],
+                                              ptr, solutions, support, nodes, True, acs)
         if status == 0 and nsol > 0:
             return nsol, n - guess, nodes, 0
         if status == 0:  # nothing hides <= guess: what deepening would have spent up to here, at most
@@ -968,9 +1014,9 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
             nodes = 0
     for h in range(h0, h1 + 1):
         if n_model <= 64:
-            nsol, nodes, status = _search_dynamic(cloud, order, tables, idx, h, max_solutions, max_nodes, cp,
-                                                  dom[:, :, :words], newc, blk, sel, assign, used[:words],
-                                                  ptr, solutions, support, nodes, False, acs)
+            nsol, nodes, status = _search_dynamic(cloud, order, tables, mt, idx, h, max_solutions, max_nodes,
+                                                  cp, dom[:, :, :words], newc, blk, sel, assign,
+                                                  used[:words], ptr, solutions, support, nodes, False, acs)
         else:
             nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
                                                  max_solutions, max_nodes, cp, solutions, support, nodes)
@@ -1028,10 +1074,11 @@ def search_occluded(
     Returns (n_solutions, assigned markers per solution (-1: none within max_hidden), nodes, status).
     """
     tables = occlusion_tables(order, kinds, idx, lo, hi, n_model)
+    mt = marker_tables(tables[1], n_model)
     s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), tables[4].shape[1])
     return _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden, max_solutions,
-                           max_nodes, solutions, support, tables, s[0], s[1], s[2], s[3], s[4], s[5], s[6],
-                           s[7], s[8], s[9], -1, s[10])
+                           max_nodes, solutions, support, tables, mt, s[0], s[1], s[2], s[3], s[4], s[5],
+                           s[6], s[7], s[8], s[9], -1, s[10])
 
 
 @njit(cache=True)
@@ -1063,6 +1110,7 @@ def search_occluded_many(
     nodes = np.zeros(n_frames, dtype=np.int64)
     status = np.zeros(n_frames, dtype=np.int64)
     tables = occlusion_tables(order, kinds, idx, lo, hi, n_model)
+    mt = marker_tables(tables[1], n_model)
     m_max = 1
     for f in range(n_frames):
         m_max = max(m_max, offsets[f + 1] - offsets[f])
@@ -1071,7 +1119,7 @@ def search_occluded_many(
     for f in range(n_frames):
         cloud = points[offsets[f] : offsets[f + 1]]
         a, b, c, d = _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden,
-                                     max_solutions, max_nodes, sols[f], sup[f], tables, s[0], s[1], s[2],
+                                     max_solutions, max_nodes, sols[f], sup[f], tables, mt, s[0], s[1], s[2],
                                      s[3], s[4], s[5], s[6], s[7], s[8], s[9], guess, s[10])
         guess = n - b if b >= 0 and d == 0 else -1
         nsol[f] = a
