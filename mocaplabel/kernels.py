@@ -647,17 +647,21 @@ def pair_table(cloud: np.ndarray, p_kind: np.ndarray, p_swap: np.ndarray, p_lo: 
                             v = feature_value(kd, cloud, x, y, x, x)
                             if not (v > lo and v < hi):
                                 ok[ca * m + cb] = 0
-        for w in range(words):
-            for c in range(m):
-                compat[a, b, c, w] = 0
-                compat[b, a, c, w] = 0
-        for ca in range(m):
-            compat[a, b, ca, ca >> 6] |= _bit(ca)  # the candidate itself: never narrowed, never free
-            compat[b, a, ca, ca >> 6] |= _bit(ca)
-            for cb in range(m):
-                if ok[ca * m + cb]:
-                    compat[a, b, ca, cb >> 6] |= _bit(cb)
-                    compat[b, a, cb, ca >> 6] |= _bit(ca)
+        for w in range(words):  # bits packed a word at a time, without branches
+            lo_c = w << 6
+            hi_c = min(m, lo_c + 64)
+            for ca in range(m):
+                row_ab = np.uint64(0)
+                row_ba = np.uint64(0)
+                for cb in range(lo_c, hi_c):
+                    sh = np.uint64(cb - lo_c)
+                    row_ab |= np.uint64(ok[ca * m + cb]) << sh  # (a = ca, b = cb) passes
+                    row_ba |= np.uint64(ok[cb * m + ca]) << sh  # (a = cb, b = ca) passes
+                if ca >> 6 == w:  # the candidate itself: never narrowed, never free
+                    row_ab |= _bit(ca)
+                    row_ba |= _bit(ca)
+                compat[a, b, ca, w] = row_ab
+                compat[b, a, ca, w] = row_ba
 
 
 @njit(cache=True, inline="always")
