@@ -745,60 +745,53 @@ def _narrow_only(dom: np.ndarray, d: int, und: np.uint64, used: np.ndarray, comp
 
 
 @njit(cache=True)
-def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, prio: np.ndarray, compat: np.ndarray, r: int,
+def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, prio: np.ndarray, compt: np.ndarray, r: int,
                      acs: np.ndarray) -> tuple[int, int]:
     """Arc consistency on the two-marker tables once at most ``r`` (0 or 1) more undecided markers may be
-    hidden (n_model <= 64, one word of candidates; dom[d1] holds free candidates only, as
-    :func:`_narrow_only` leaves it): every undecided marker but r must then be assigned,
-    so a candidate c of y is dropped from dom[d1, y] when more than r other undecided markers have no free
-    candidate compatible with y = c. One pass over each unordered pair (y, z) does both directions: the
-    candidates c of y whose row compat[y, z, c] misses z's domain lack z, and z's candidates that no row
-    reaches lack y (compat is symmetric). ``acs`` (2, n_model): bitsets of candidates lacking one / two
-    markers. At 4 hidden + 2 ghosts this halves the search's nodes: with the budget spent, a partial
-    labelling whose undecided markers cannot be completed pairwise is otherwise found out only levels
-    deeper. Returns (the marker to decide next, as :func:`_narrow_select` picks it; markers whose
+    hidden (one word of candidates; dom[d1] holds free candidates only, as :func:`_narrow_only` leaves
+    it): every undecided marker but r must then be assigned, so a candidate c of y is dropped from
+    dom[d1, y] when more than r other undecided markers have no candidate left that is compatible with
+    y = c. One pass, marker after marker, each seeing the domains already narrowed before it. ``compt``
+    (n_model, >= m, n_model): compt[y, c, z] = compat[y, z, c], so the test of one candidate against every
+    marker is one branch-free loop; ``acs`` (3, n_model) scratch: row 1 flags the markers tested against,
+    row 2 their domains. At 4 hidden + 2 ghosts this halves the search's nodes: with the budget spent, a
+    partial labelling whose undecided markers cannot be completed pairwise is otherwise found out only
+    levels deeper. Returns (the marker to decide next, as :func:`_narrow_select` picks it; markers whose
     domain is now empty)."""
+    n_model = compt.shape[2]
+    for i in range(n_model):
+        acs[1, i] = 0
+        acs[2, i] = _ALL
     rest = und
     while rest:
         y = _ctz(rest)
         rest &= rest - _ONE
-        acs[0, y] = 0
-        acs[1, y] = 0
-    rest = und
-    while rest:
-        y = _ctz(rest)
-        rest &= rest - _ONE
-        dy = dom[d1, y, 0]
-        others = rest
-        while others:
-            z = _ctz(others)
-            others &= others - _ONE
-            dz = dom[d1, z, 0]
-            ly = np.uint64(0)
-            sz = np.uint64(0)
-            cand = dy
-            while cand:
-                cb = cand & (~cand + _ONE)
-                row = compat[y, z, _ctz(cand), 0] & dz & ~cb
-                cand &= cand - _ONE
-                if row == 0:
-                    ly |= cb
-                sz |= row
-            lz = dz & ~sz
-            acs[1, y] |= acs[0, y] & ly
-            acs[0, y] |= ly
-            acs[1, z] |= acs[0, z] & lz
-            acs[0, z] |= lz
+        acs[1, y] = 1
+        acs[2, y] = dom[d1, y, 0]
     best = -1
     best_cnt = 1 << 30
     empty = 0
+    limit = np.uint64(r)
     rest = und
     while rest:
         y = _ctz(rest)
         rest &= rest - _ONE
-        dd = dom[d1, y, 0] & ~acs[r, y]
-        dom[d1, y, 0] = dd
-        k = _ctpop(dd)
+        dy = acs[2, y]
+        acs[1, y] = 0  # not tested against itself
+        cand = dy
+        while cand:
+            c = _ctz(cand)
+            cand &= cand - _ONE
+            keep = ~_bit(c)
+            lack = np.uint64(0)
+            for i in range(n_model):
+                lack += np.uint64((compt[y, c, i] & acs[2, i] & keep) == 0) & acs[1, i]
+            if lack > limit:
+                dy &= keep
+        acs[1, y] = 1
+        acs[2, y] = dy
+        dom[d1, y, 0] = dy
+        k = _ctpop(dy)
         if k == 0:
             empty += 1
         if k < best_cnt or (k == best_cnt and prio[y] < prio[best]):
@@ -808,12 +801,22 @@ def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, prio: np.ndarray,
 
 
 @njit(cache=True)
+def _transpose_table(compat: np.ndarray, compt: np.ndarray) -> None:
+    """compt[y, c, z] = compat[y, z, c, 0] (one word of candidates): :func:`_pair_consistent`'s layout."""
+    n_model = compat.shape[0]
+    for y in range(n_model):
+        for z in range(n_model):
+            for c in range(compat.shape[2]):
+                compt[y, c, z] = compat[y, z, c, 0]
+
+
+@njit(cache=True)
 def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tuple, idx: np.ndarray,
                     n_hidden: int,
                     max_solutions: int, max_nodes: int, compat: np.ndarray, dom: np.ndarray, newc: np.ndarray,
                     blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray, ptr: np.ndarray,
                     solutions: np.ndarray, support: np.ndarray, nodes: int,
-                    stop_if_fewer: bool, acs: np.ndarray) -> tuple[int, int, int]:
+                    stop_if_fewer: bool, acs: np.ndarray, compt: np.ndarray) -> tuple[int, int, int]:
     """:func:`_search_hidden` with the most constrained undecided marker decided next (n_model <= 64).
     ``solutions`` rows are still in the solver's order; scratch arrays are the caller's (no allocation).
     ``stop_if_fewer``: give up (status _FEWER_HIDDEN) at the first labelling hiding fewer than n_hidden."""
@@ -913,7 +916,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
                 if spare <= 1 and words == 1 and und:
                     feasible = _narrow_only(dom, d, und, used, compat, x, c)
                     if n_on + feasible >= need:
-                        nxt, empty = _pair_consistent(dom, d + 1, und, prio, compat, spare, acs)
+                        nxt, empty = _pair_consistent(dom, d + 1, und, prio, compt, spare, acs)
                         if empty > spare:
                             feasible = -n
                 else:
@@ -936,7 +939,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
             if spare <= 1 and words == 1 and und:
                 feasible = _narrow_only(dom, d, und, used, compat, x, -1)
                 if n_on + feasible >= need:
-                    nxt, empty = _pair_consistent(dom, d + 1, und, prio, compat, spare, acs)
+                    nxt, empty = _pair_consistent(dom, d + 1, und, prio, compt, spare, acs)
                     if empty > spare:
                         feasible = -n
             else:
@@ -978,8 +981,8 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
                     max_solutions: int, max_nodes: int, solutions: np.ndarray, support: np.ndarray,
                     tables: tuple, mt: tuple, compat: np.ndarray, vals: np.ndarray, ok: np.ndarray,
                     dom: np.ndarray, newc: np.ndarray, blk: np.ndarray, sel: np.ndarray, assign: np.ndarray,
-                    used: np.ndarray, ptr: np.ndarray, guess: int,
-                    acs: np.ndarray) -> tuple[int, int, int, int]:
+                    used: np.ndarray, ptr: np.ndarray, guess: int, acs: np.ndarray,
+                    compt_all: np.ndarray) -> tuple[int, int, int, int]:
     """:func:`search_occluded` on one frame with the batch's tables and scratch arrays.
 
     ``guess`` (-1: none), the previous frame's hidden count, is searched first: the search at a count
@@ -998,6 +1001,9 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     cp = compat[:, :, :m, :words]
     pair_table(cloud, tables[6], tables[7], tables[8], tables[9], tables[10], tables[11], tables[12], cp,
                vals, ok)
+    compt = compt_all  # rows c < m in use; unsliced, so the compiler sees a contiguous last axis
+    if words == 1:
+        _transpose_table(cp, compt)
     nodes = 0
     spent = 0  # nodes of a discarded first try: reported, not charged to the budget
     h0 = max(n - m, 0)
@@ -1005,7 +1011,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     if n_model <= 64 and h0 < guess <= h1:
         nsol, nodes, status = _search_dynamic(cloud, order, tables, mt, idx, guess, max_solutions, max_nodes,
                                               cp, dom[:, :, :words], newc, blk, sel, assign, used[:words],
-                                              ptr, solutions, support, nodes, True, acs)
+                                              ptr, solutions, support, nodes, True, acs, compt)
         if status == 0 and nsol > 0:
             return nsol, n - guess, nodes, 0
         if status == 0:  # nothing hides <= guess: what deepening would have spent up to here, at most
@@ -1020,7 +1026,8 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
         if n_model <= 64:
             nsol, nodes, status = _search_dynamic(cloud, order, tables, mt, idx, h, max_solutions, max_nodes,
                                                   cp, dom[:, :, :words], newc, blk, sel, assign,
-                                                  used[:words], ptr, solutions, support, nodes, False, acs)
+                                                  used[:words], ptr, solutions, support, nodes, False, acs,
+                                                  compt)
         else:
             nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
                                                  max_solutions, max_nodes, cp, solutions, support, nodes)
@@ -1032,7 +1039,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
 @njit(cache=True)
 def _scratch(n: int, n_model: int, m_max: int, class_words: int) -> tuple:
     """Work arrays for frames of up to ``m_max`` candidates, made once per batch: compat, vals, ok, dom,
-    newc, blk, sel, assign, used, ptr, acs."""
+    newc, blk, sel, assign, used, ptr, acs, compt."""
     words = max(1, (m_max + 63) // 64)
     u64 = np.uint64
     return (np.empty((n_model, n_model, m_max, words), dtype=u64), np.empty((6, m_max * m_max)),
@@ -1040,7 +1047,7 @@ def _scratch(n: int, n_model: int, m_max: int, class_words: int) -> tuple:
             np.empty((n + 1, n_model, words), dtype=u64), np.empty((n + 1, class_words), dtype=u64),
             np.empty(class_words, dtype=u64), np.empty(n + 1 + n_model, dtype=np.int64),
             np.empty(n_model, dtype=np.int64), np.empty(words, dtype=u64), np.empty(n + 1, dtype=np.int64),
-            np.empty((2, n_model), dtype=u64))
+            np.empty((3, n_model), dtype=u64), np.empty((n_model, m_max, n_model), dtype=u64))
 
 
 @njit(cache=True)
@@ -1082,7 +1089,7 @@ def search_occluded(
     s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), tables[4].shape[1])
     return _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden, max_solutions,
                            max_nodes, solutions, support, tables, mt, s[0], s[1], s[2], s[3], s[4], s[5],
-                           s[6], s[7], s[8], s[9], -1, s[10])
+                           s[6], s[7], s[8], s[9], -1, s[10], s[11])
 
 
 @njit(cache=True)
@@ -1124,7 +1131,8 @@ def search_occluded_many(
         cloud = points[offsets[f] : offsets[f + 1]]
         a, b, c, d = _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden,
                                      max_solutions, max_nodes, sols[f], sup[f], tables, mt, s[0], s[1], s[2],
-                                     s[3], s[4], s[5], s[6], s[7], s[8], s[9], guess, s[10])
+                                     s[3], s[4], s[5], s[6], s[7], s[8], s[9], guess, s[10],
+                                     s[11])
         guess = n - b if b >= 0 and d == 0 else -1
         nsol[f] = a
         best[f] = b
