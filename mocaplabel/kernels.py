@@ -338,6 +338,21 @@ def _leaf_support(assign: np.ndarray, order: np.ndarray, idx: np.ndarray, out: n
 
 
 @njit(cache=True)
+def _leaf_support_mask(unassigned: np.uint64, reads: np.ndarray, prio: np.ndarray, out: np.ndarray) -> None:
+    """:func:`_leaf_support` from bitsets (n_model <= 64): out[prio[x]] = classifiers reading no marker of
+    ``unassigned`` that read x (prio[x]: x's place in the solver's order)."""
+    for k in range(out.shape[0]):
+        out[k] = 0
+    for j in range(reads.shape[0]):
+        r = reads[j]
+        if r & unassigned:
+            continue
+        while r:
+            out[prio[_ctz(r)]] += 1
+            r &= r - _ONE
+
+
+@njit(cache=True)
 def _search_hidden(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, kinds: np.ndarray,
                    idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_model: int, n_hidden: int,
                    max_solutions: int, max_nodes: int, compat: np.ndarray, solutions: np.ndarray,
@@ -540,13 +555,14 @@ def occlusion_tables(order: np.ndarray, kinds: np.ndarray, idx: np.ndarray, lo: 
 
 
 @njit(cache=True)
-def marker_tables(q_idx: np.ndarray, n_model: int) -> tuple:
+def marker_tables(q_idx: np.ndarray, idx: np.ndarray, n_model: int) -> tuple:
     """Per marker x, the searched classifiers that read it: (xlist (n_model, L), xmask (n_model, n_model,
-    xw), xvalid (n_model, xw)). xlist[x, k] is the k-th such classifier (ascending, as the bits of
+    xw), xvalid (n_model, xw), reads (P,)). xlist[x, k] is the k-th such classifier (ascending, as the bits of
     ``cont[x]`` in :func:`occlusion_tables`), xmask[x, y] the bits k whose classifier also reads y != x,
     xvalid[x] the bits k in use. The search asks "which of x's classifiers read no unassigned marker but
     x" each time it enters a depth; over x's own ~200 classifiers that is a few words per marker instead of
-    every classifier's word (a sixth of the search's time before)."""
+    every classifier's word (a sixth of the search's time before). reads[j]: the markers classifier j of
+    the whole plan (``idx``) reads, for :func:`_leaf_support_mask`."""
     nq = q_idx.shape[0]
     cnt = np.zeros(n_model, dtype=np.int64)
     for j in range(nq):
@@ -579,7 +595,11 @@ def marker_tables(q_idx: np.ndarray, n_model: int) -> tuple:
                 y = _ctz(others)
                 others &= others - _ONE
                 xmask[x, y, k >> 6] |= _bit(k)
-    return xlist, xmask, xvalid
+    reads = np.zeros(idx.shape[0], dtype=np.uint64)
+    for j in range(idx.shape[0]):
+        for s in range(4):
+            reads[j] |= _bit(idx[j, s])
+    return xlist, xmask, xvalid, reads
 
 
 @njit(cache=True)
@@ -821,7 +841,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
     ``solutions`` rows are still in the solver's order; scratch arrays are the caller's (no allocation).
     ``stop_if_fewer``: give up (status _FEWER_HIDDEN) at the first labelling hiding fewer than n_hidden."""
     q_kind, q_idx, q_lo, q_hi, prio = tables[0], tables[1], tables[2], tables[3], tables[5]
-    xlist, xmask, xvalid = mt
+    xlist, xmask, xvalid, reads = mt
     xw = xvalid.shape[1]
     n = order.shape[0]
     n_model = compat.shape[0]
@@ -960,7 +980,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
                 break
             for k in range(n):
                 solutions[nsol, k] = assign[order[k]]
-            _leaf_support(assign, order, idx, support[nsol])
+            _leaf_support_mask(others, reads, prio, support[nsol])
             nsol += 1
             if nodes >= max_nodes:
                 status |= TRUNCATED_NODES
@@ -1085,7 +1105,7 @@ def search_occluded(
     Returns (n_solutions, assigned markers per solution (-1: none within max_hidden), nodes, status).
     """
     tables = occlusion_tables(order, kinds, idx, lo, hi, n_model)
-    mt = marker_tables(tables[1], n_model)
+    mt = marker_tables(tables[1], idx, n_model)
     s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), tables[4].shape[1])
     return _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden, max_solutions,
                            max_nodes, solutions, support, tables, mt, s[0], s[1], s[2], s[3], s[4], s[5],
@@ -1121,7 +1141,7 @@ def search_occluded_many(
     nodes = np.zeros(n_frames, dtype=np.int64)
     status = np.zeros(n_frames, dtype=np.int64)
     tables = occlusion_tables(order, kinds, idx, lo, hi, n_model)
-    mt = marker_tables(tables[1], n_model)
+    mt = marker_tables(tables[1], idx, n_model)
     m_max = 1
     for f in range(n_frames):
         m_max = max(m_max, offsets[f + 1] - offsets[f])
