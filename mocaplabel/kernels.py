@@ -611,7 +611,8 @@ def pair_table(cloud: np.ndarray, p_kind: np.ndarray, p_swap: np.ndarray, p_lo: 
     does (vals (6, m * m): |AB|, A_z - B_z, cos to the vertical, then the same for BA), and each
     classifier's interval test runs over all pairs at once (a branch-free loop the compiler vectorises;
     the intervals are wide: a distance one passes ~85 % of pairs, so testing first and packing bits once
-    per marker pair beats testing pair by pair). ``ok``: scratch of m * m bytes."""
+    per marker pair beats testing pair by pair; both orders of each pair are tested, so that both
+    directions pack from contiguous rows). ``ok``: uint64 scratch of at least 2 * m * m."""
     m = cloud.shape[0]
     mm = m * m
     words = compat.shape[3]
@@ -647,17 +648,22 @@ def pair_table(cloud: np.ndarray, p_kind: np.ndarray, p_swap: np.ndarray, p_lo: 
     for g in range(g_a.shape[0]):
         a = g_a[g]
         b = g_b[g]
-        for e in range(mm):
+        for e in range(2 * mm):
             ok[e] = 1
         for t in range(g_ptr[g], g_ptr[g + 1]):
             kd = p_kind[t]
             lo = p_lo[t]
             hi = p_hi[t]
             if kd == 2 or kd == 4 or kd == 17:
-                row = vals[(0 if kd == 2 else 1 if kd == 4 else 2) + (3 if p_swap[t] else 0)]
+                q = 0 if kd == 2 else 1 if kd == 4 else 2
+                row = vals[q + (3 if p_swap[t] else 0)]
+                rowt = vals[q + (0 if p_swap[t] else 3)]  # the same values with the pair's order swapped
                 for e in range(mm):
                     v = row[e]
-                    ok[e] &= np.uint8((v > lo) & (v < hi))
+                    ok[e] &= np.uint64((v > lo) & (v < hi))
+                for e in range(mm):
+                    v = rowt[e]
+                    ok[mm + e] &= np.uint64((v > lo) & (v < hi))
             else:  # kind 7 outside a cosine plan: the generic value
                 for ca in range(m):
                     for cb in range(m):
@@ -667,6 +673,7 @@ def pair_table(cloud: np.ndarray, p_kind: np.ndarray, p_swap: np.ndarray, p_lo: 
                             v = feature_value(kd, cloud, x, y, x, x)
                             if not (v > lo and v < hi):
                                 ok[ca * m + cb] = 0
+                                ok[mm + cb * m + ca] = 0
         for w in range(words):  # bits packed a word at a time, without branches
             lo_c = w << 6
             hi_c = min(m, lo_c + 64)
@@ -675,8 +682,8 @@ def pair_table(cloud: np.ndarray, p_kind: np.ndarray, p_swap: np.ndarray, p_lo: 
                 row_ba = np.uint64(0)
                 for cb in range(lo_c, hi_c):
                     sh = np.uint64(cb - lo_c)
-                    row_ab |= np.uint64(ok[ca * m + cb]) << sh  # (a = ca, b = cb) passes
-                    row_ba |= np.uint64(ok[cb * m + ca]) << sh  # (a = cb, b = ca) passes
+                    row_ab |= ok[ca * m + cb] << sh  # (a = ca, b = cb) passes
+                    row_ba |= ok[mm + ca * m + cb] << sh  # (a = cb, b = ca) passes
                 if ca >> 6 == w:  # the candidate itself: never narrowed, never free
                     row_ab |= _bit(ca)
                     row_ba |= _bit(ca)
@@ -1063,7 +1070,7 @@ def _scratch(n: int, n_model: int, m_max: int, class_words: int) -> tuple:
     words = max(1, (m_max + 63) // 64)
     u64 = np.uint64
     return (np.empty((n_model, n_model, m_max, words), dtype=u64), np.empty((6, m_max * m_max)),
-            np.empty(m_max * m_max, dtype=np.uint8),
+            np.empty(2 * m_max * m_max, dtype=u64),
             np.empty((n + 1, n_model, words), dtype=u64), np.empty((n + 1, class_words), dtype=u64),
             np.empty(class_words, dtype=u64), np.empty(n + 1 + n_model, dtype=np.int64),
             np.empty(n_model, dtype=np.int64), np.empty(words, dtype=u64), np.empty(n + 1, dtype=np.int64),

@@ -110,7 +110,7 @@ def typicality(solver: Solver, cloud: np.ndarray, solutions: np.ndarray) -> np.n
 
 
 def typicality_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, sols: np.ndarray,
-                    nsol: np.ndarray, frames: np.ndarray, chunk: int = 256) -> np.ndarray:
+                    nsol: np.ndarray, frames: np.ndarray, chunk: int = 32) -> np.ndarray:
     """:func:`typicality` of every maximal labelling of ``frames`` (rows frame by frame, nsol[f] each),
     the same float64 numbers: compiled passes doing numpy's operations in numpy's order, with the angles'
     arccos taken from numpy itself (``kernels.labelling_feature_values``, ``kernels.typicality_rows``),
