@@ -241,6 +241,7 @@ def strong_accepts(
 # ---------------------------------------------------------------- occlusion-tolerant search
 _ONE = np.uint64(1)
 _ALL = np.uint64(0xFFFFFFFFFFFFFFFF)
+_SENTINEL = _ONE << np.uint64(63)  # never a candidate where the pair-consistency pass runs (m < 64)
 
 
 @njit(cache=True, inline="always")
@@ -774,28 +775,27 @@ def _narrow_only(dom: np.ndarray, d: int, und: np.uint64, used: np.ndarray, comp
 
 @njit(cache=True)
 def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, prio: np.ndarray, compt: np.ndarray, r: int,
-                     acs: np.ndarray) -> tuple[int, int]:
+                     tested: np.ndarray) -> tuple[int, int]:
     """Arc consistency on the two-marker tables once at most ``r`` (0 or 1) more undecided markers may be
-    hidden (one word of candidates; dom[d1] holds free candidates only, as :func:`_narrow_only` leaves
+    hidden (fewer than 64 candidates; dom[d1] holds free candidates only, as :func:`_narrow_only` leaves
     it): every undecided marker but r must then be assigned, so a candidate c of y is dropped from
     dom[d1, y] when more than r other undecided markers have no candidate left that is compatible with
     y = c. One pass, marker after marker, each seeing the domains already narrowed before it. ``compt``
-    (n_model, >= m, n_model): compt[y, c, z] = compat[y, z, c], so the test of one candidate against every
-    marker is one branch-free loop; ``acs`` (3, n_model) scratch: row 1 flags the markers tested against,
-    row 2 their domains. At 4 hidden + 2 ghosts this halves the search's nodes: with the budget spent, a
-    partial labelling whose undecided markers cannot be completed pairwise is otherwise found out only
-    levels deeper. Returns (the marker to decide next, as :func:`_narrow_select` picks it; markers whose
-    domain is now empty)."""
+    (n_model, >= m, n_model): compt[y, c, z] = compat[y, z, c] plus bit 63, the sentinel, so that the test
+    of one candidate against every marker is one branch-free loop over ``tested`` (n_model,): an
+    undecided marker's domain, or the sentinel alone for a marker not tested against (assigned, hidden, y
+    itself), which then never lacks. At 4 hidden + 2 ghosts this halves the search's nodes: with the
+    budget spent, a partial labelling whose undecided markers cannot be completed pairwise is otherwise
+    found out only levels deeper. Returns (the marker to decide next, as :func:`_narrow_select` picks it;
+    markers whose domain is now empty)."""
     n_model = compt.shape[2]
     for i in range(n_model):
-        acs[1, i] = 0
-        acs[2, i] = _ALL
+        tested[i] = _SENTINEL
     rest = und
     while rest:
         y = _ctz(rest)
         rest &= rest - _ONE
-        acs[1, y] = 1
-        acs[2, y] = dom[d1, y, 0]
+        tested[y] = dom[d1, y, 0]
     best = -1
     best_cnt = 1 << 30
     empty = 0
@@ -804,8 +804,8 @@ def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, prio: np.ndarray,
     while rest:
         y = _ctz(rest)
         rest &= rest - _ONE
-        dy = acs[2, y]
-        acs[1, y] = 0  # not tested against itself
+        dy = tested[y]
+        tested[y] = _SENTINEL  # not tested against itself
         cand = dy
         while cand:
             c = _ctz(cand)
@@ -813,11 +813,10 @@ def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, prio: np.ndarray,
             keep = ~_bit(c)
             lack = np.uint64(0)
             for i in range(n_model):
-                lack += np.uint64((compt[y, c, i] & acs[2, i] & keep) == 0) & acs[1, i]
+                lack += np.uint64((compt[y, c, i] & tested[i] & keep) == 0)
             if lack > limit:
                 dy &= keep
-        acs[1, y] = 1
-        acs[2, y] = dy
+        tested[y] = dy
         dom[d1, y, 0] = dy
         k = _ctpop(dy)
         if k == 0:
@@ -830,12 +829,13 @@ def _pair_consistent(dom: np.ndarray, d1: int, und: np.uint64, prio: np.ndarray,
 
 @njit(cache=True)
 def _transpose_table(compat: np.ndarray, compt: np.ndarray) -> None:
-    """compt[y, c, z] = compat[y, z, c, 0] (one word of candidates): :func:`_pair_consistent`'s layout."""
+    """compt[y, c, z] = compat[y, z, c, 0] | the sentinel (fewer than 64 candidates): the layout of
+    :func:`_pair_consistent`."""
     n_model = compat.shape[0]
     for y in range(n_model):
         for z in range(n_model):
             for c in range(compat.shape[2]):
-                compt[y, c, z] = compat[y, z, c, 0]
+                compt[y, c, z] = compat[y, z, c, 0] | _SENTINEL
 
 
 @njit(cache=True)
@@ -941,7 +941,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
                 used[w] |= b
                 n_on += 1
                 spare = n_hidden - (d + 1 - n_on)  # how many more markers may still be hidden
-                if spare <= 1 and words == 1 and und:
+                if spare <= 1 and m < 64 and und:
                     feasible = _narrow_only(dom, d, und, used, compat, x, c)
                     if n_on + feasible >= need:
                         nxt, empty = _pair_consistent(dom, d + 1, und, prio, compt, spare, acs)
@@ -964,7 +964,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
             nodes += 1
             ptr[d] = m + 1  # hidden: the last option at this depth
             spare = n_hidden - (d + 1 - n_on)
-            if spare <= 1 and words == 1 and und:
+            if spare <= 1 and m < 64 and und:
                 feasible = _narrow_only(dom, d, und, used, compat, x, -1)
                 if n_on + feasible >= need:
                     nxt, empty = _pair_consistent(dom, d + 1, und, prio, compt, spare, acs)
@@ -1030,7 +1030,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     pair_table(cloud, tables[6], tables[7], tables[8], tables[9], tables[10], tables[11], tables[12], cp,
                vals, ok)
     compt = compt_all  # rows c < m in use; unsliced, so the compiler sees a contiguous last axis
-    if words == 1:
+    if m < 64:
         _transpose_table(cp, compt)
     nodes = 0
     spent = 0  # nodes of a discarded first try: reported, not charged to the budget
@@ -1075,7 +1075,7 @@ def _scratch(n: int, n_model: int, m_max: int, class_words: int) -> tuple:
             np.empty((n + 1, n_model, words), dtype=u64), np.empty((n + 1, class_words), dtype=u64),
             np.empty(class_words, dtype=u64), np.empty(n + 1 + n_model, dtype=np.int64),
             np.empty(n_model, dtype=np.int64), np.empty(words, dtype=u64), np.empty(n + 1, dtype=np.int64),
-            np.empty((3, n_model), dtype=u64), np.empty((n_model, m_max, n_model), dtype=u64))
+            np.empty(n_model, dtype=u64), np.empty((n_model, m_max, n_model), dtype=u64))
 
 
 @njit(cache=True)

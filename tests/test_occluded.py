@@ -248,9 +248,11 @@ def _reference_labellings(solver, cloud: np.ndarray, max_hidden: int) -> tuple[s
 
 
 def test_search_finds_exactly_the_maximal_labellings_of_the_definition(occ_model, held_out) -> None:
-    """The occlusion search (pair table, most-constrained-first order, bounds) against the plain
-    definition on real held-out frames with markers hidden and ghosts added: the same labellings, the
-    same count, and batch and single-frame calls agree."""
+    """The occlusion search (pair table, most-constrained-first order, bounds, pairwise consistency once
+    at most one more marker may be hidden) against the plain definition on real held-out frames with
+    markers hidden and ghosts added: the same labellings, the same count, each labelling's support by
+    its definition, and batch and single-frame calls agree."""
+    from mocaplabel.kernels import _leaf_support
     from mocaplabel.occluded import solve_occluded_many
 
     solver = occ_model.solvers[0]
@@ -269,6 +271,12 @@ def test_search_finds_exactly_the_maximal_labellings_of_the_definition(occ_model
             one = solve_occluded(solver, cloud, max_hidden=4, max_solutions=64)
             assert {tuple(s) for s in one.solutions} == want
             assert np.array_equal(one.support, sup[f, : nsol[f]])
+            for s, got_support in zip(sols[f, : nsol[f]], sup[f, : nsol[f]], strict=True):
+                assign = np.full(solver.n_model_, -1, dtype=np.int64)  # support by its definition
+                assign[solver.order_] = s
+                expect = np.zeros(n, dtype=np.int64)
+                _leaf_support(assign, solver.order_, solver._plan[1], expect)
+                assert np.array_equal(got_support, expect)
 
 
 def test_pair_table_matches_the_generic_one(occ_model, held_out) -> None:
