@@ -563,7 +563,7 @@ def marker_tables(q_idx: np.ndarray, idx: np.ndarray, n_model: int) -> tuple:
     ``cont[x]`` in :func:`occlusion_tables`), xmask[x, y] the bits k whose classifier also reads y != x,
     xvalid[x] the bits k in use. The search asks "which of x's classifiers read no unassigned marker but
     x" each time it enters a depth; over x's own ~200 classifiers that is a few words per marker instead of
-    every classifier's word (a sixth of the search's time before). reads[j]: the markers classifier j of
+    every classifier's word (5 % of the search's time at 4 + 2). reads[j]: the markers classifier j of
     the whole plan (``idx``) reads, for :func:`_leaf_support_mask`."""
     nq = q_idx.shape[0]
     cnt = np.zeros(n_model, dtype=np.int64)
@@ -844,7 +844,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
                     max_solutions: int, max_nodes: int, compat: np.ndarray, dom: np.ndarray, newc: np.ndarray,
                     blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray, ptr: np.ndarray,
                     solutions: np.ndarray, support: np.ndarray, nodes: int,
-                    stop_if_fewer: bool, acs: np.ndarray, compt: np.ndarray) -> tuple[int, int, int]:
+                    stop_if_fewer: bool, tested: np.ndarray, compt: np.ndarray) -> tuple[int, int, int]:
     """:func:`_search_hidden` with the most constrained undecided marker decided next (n_model <= 64).
     ``solutions`` rows are still in the solver's order; scratch arrays are the caller's (no allocation).
     ``stop_if_fewer``: give up (status _FEWER_HIDDEN) at the first labelling hiding fewer than n_hidden."""
@@ -944,7 +944,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
                 if spare <= 1 and m < 64 and und:
                     feasible = _narrow_only(dom, d, und, used, compat, x, c)
                     if n_on + feasible >= need:
-                        nxt, empty = _pair_consistent(dom, d + 1, und, prio, compt, spare, acs)
+                        nxt, empty = _pair_consistent(dom, d + 1, und, prio, compt, spare, tested)
                         if empty > spare:
                             feasible = -n
                 else:
@@ -967,7 +967,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
             if spare <= 1 and m < 64 and und:
                 feasible = _narrow_only(dom, d, und, used, compat, x, -1)
                 if n_on + feasible >= need:
-                    nxt, empty = _pair_consistent(dom, d + 1, und, prio, compt, spare, acs)
+                    nxt, empty = _pair_consistent(dom, d + 1, und, prio, compt, spare, tested)
                     if empty > spare:
                         feasible = -n
             else:
@@ -1009,7 +1009,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
                     max_solutions: int, max_nodes: int, solutions: np.ndarray, support: np.ndarray,
                     tables: tuple, mt: tuple, compat: np.ndarray, vals: np.ndarray, ok: np.ndarray,
                     dom: np.ndarray, newc: np.ndarray, blk: np.ndarray, sel: np.ndarray, assign: np.ndarray,
-                    used: np.ndarray, ptr: np.ndarray, guess: int, acs: np.ndarray,
+                    used: np.ndarray, ptr: np.ndarray, guess: int, tested: np.ndarray,
                     compt_all: np.ndarray) -> tuple[int, int, int, int]:
     """:func:`search_occluded` on one frame with the batch's tables and scratch arrays.
 
@@ -1039,7 +1039,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     if n_model <= 64 and h0 < guess <= h1:
         nsol, nodes, status = _search_dynamic(cloud, order, tables, mt, idx, guess, max_solutions, max_nodes,
                                               cp, dom[:, :, :words], newc, blk, sel, assign, used[:words],
-                                              ptr, solutions, support, nodes, True, acs, compt)
+                                              ptr, solutions, support, nodes, True, tested, compt)
         if status == 0 and nsol > 0:
             return nsol, n - guess, nodes, 0
         if status == 0:  # nothing hides <= guess: what deepening would have spent up to here, at most
@@ -1054,7 +1054,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
         if n_model <= 64:
             nsol, nodes, status = _search_dynamic(cloud, order, tables, mt, idx, h, max_solutions, max_nodes,
                                                   cp, dom[:, :, :words], newc, blk, sel, assign,
-                                                  used[:words], ptr, solutions, support, nodes, False, acs,
+                                                  used[:words], ptr, solutions, support, nodes, False, tested,
                                                   compt)
         else:
             nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
@@ -1067,7 +1067,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
 @njit(cache=True)
 def _scratch(n: int, n_model: int, m_max: int, class_words: int) -> tuple:
     """Work arrays for frames of up to ``m_max`` candidates, made once per batch: compat, vals, ok, dom,
-    newc, blk, sel, assign, used, ptr, acs, compt."""
+    newc, blk, sel, assign, used, ptr, tested, compt."""
     words = max(1, (m_max + 63) // 64)
     u64 = np.uint64
     return (np.empty((n_model, n_model, m_max, words), dtype=u64), np.empty((6, m_max * m_max)),
