@@ -480,25 +480,24 @@ def _is_pair_kind(kd: int) -> bool:
 @njit(cache=True)
 def occlusion_tables(order: np.ndarray, kinds: np.ndarray, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                      n_model: int) -> tuple:
-    """The plan split once per batch: (q_kind, q_idx, q_lo, q_hi, cont, prio, p_kind, p_swap, p_lo, p_hi,
-    g_a, g_b, g_ptr).
+    """The plan split once per batch: (q_kind, q_idx, q_lo, q_hi, prio, p_kind, p_swap, p_lo, p_hi, g_a,
+    g_b, g_ptr).
 
-    q_*: the classifiers the search evaluates (not g2/g4/g7), cont[y] a bitset over them: those reading
-    marker y; prio[y]: y's place in the solver's order (MRV ties). p_*/g_*: the two-marker classifiers
-    grouped by marker pair g_a[g] < g_b[g] (rows g_ptr[g]:g_ptr[g+1], a distance first when the pair has
-    one, the most selective kind); p_swap: the classifier reads (g_b, g_a). Two-marker kinds reading one
-    marker twice are neither checked nor tabled, as in :func:`pair_compat` and :func:`_search_hidden`."""
+    q_*: the classifiers the search evaluates (not g2/g4/g7; which of them each marker reads:
+    :func:`marker_tables`); prio[y]: y's place in the solver's order (MRV ties). p_*/g_*: the
+    two-marker classifiers grouped by marker pair g_a[g] < g_b[g] (rows g_ptr[g]:g_ptr[g+1], a distance
+    first when the pair has one, the most selective kind); p_swap: the classifier reads (g_b, g_a).
+    Two-marker kinds reading one marker twice are neither checked nor tabled, as in :func:`pair_compat`
+    and :func:`_search_hidden`."""
     n = order.shape[0]
     cnt = 0
     for j in range(kinds.shape[0]):
         if not _is_pair_kind(kinds[j]):
             cnt += 1
-    cw = max(1, (cnt + 63) // 64)
     q_kind = np.empty(cnt, dtype=np.int64)
     q_idx = np.empty((cnt, 4), dtype=np.int64)
     q_lo = np.empty(cnt)
     q_hi = np.empty(cnt)
-    cont = np.zeros((n_model, cw), dtype=np.uint64)
     t = 0
     for j in range(kinds.shape[0]):
         if _is_pair_kind(kinds[j]):
@@ -508,7 +507,6 @@ def occlusion_tables(order: np.ndarray, kinds: np.ndarray, idx: np.ndarray, lo: 
         q_hi[t] = hi[j]
         for s in range(4):
             q_idx[t, s] = idx[j, s]
-            cont[idx[j, s], t >> 6] |= _bit(t)
         t += 1
     prio = np.full(n_model, n_model + 1, dtype=np.int64)
     for k in range(n):
@@ -552,19 +550,19 @@ def occlusion_tables(order: np.ndarray, kinds: np.ndarray, idx: np.ndarray, lo: 
         p_lo[t] = lo[j]
         p_hi[t] = hi[j]
     g_ptr[n_group] = n_pair
-    return (q_kind, q_idx, q_lo, q_hi, cont, prio, p_kind, p_swap, p_lo, p_hi, g_a[:n_group].copy(),
+    return (q_kind, q_idx, q_lo, q_hi, prio, p_kind, p_swap, p_lo, p_hi, g_a[:n_group].copy(),
             g_b[:n_group].copy(), g_ptr[: n_group + 1].copy())
 
 
 @njit(cache=True)
 def marker_tables(q_idx: np.ndarray, idx: np.ndarray, n_model: int) -> tuple:
     """Per marker x, the searched classifiers that read it: (xlist (n_model, L), xmask (n_model, n_model,
-    xw), xvalid (n_model, xw), reads (P,)). xlist[x, k] is the k-th such classifier (ascending, as the bits of
-    ``cont[x]`` in :func:`occlusion_tables`), xmask[x, y] the bits k whose classifier also reads y != x,
-    xvalid[x] the bits k in use. The search asks "which of x's classifiers read no unassigned marker but
-    x" each time it enters a depth; over x's own ~200 classifiers that is a few words per marker instead of
-    every classifier's word (5 % of the search's time at 4 + 2). reads[j]: the markers classifier j of
-    the whole plan (``idx``) reads, for :func:`_leaf_support_mask`."""
+    xw), xvalid (n_model, xw), reads (P,)). xlist[x, k] is the k-th such classifier (ascending),
+    xmask[x, y] the bits k whose classifier also reads y != x, xvalid[x] the bits k in use. The search
+    asks "which of x's classifiers read no unassigned marker but x" each time it enters a depth; over x's
+    own ~200 classifiers that is a few words per marker instead of every classifier's word (5 % of the
+    search's time at 4 + 2). reads[j]: the markers classifier j of the whole plan (``idx``) reads, for
+    :func:`_leaf_support_mask`."""
     nq = q_idx.shape[0]
     cnt = np.zeros(n_model, dtype=np.int64)
     for j in range(nq):
@@ -848,7 +846,7 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
     """:func:`_search_hidden` with the most constrained undecided marker decided next (n_model <= 64).
     ``solutions`` rows are still in the solver's order; scratch arrays are the caller's (no allocation).
     ``stop_if_fewer``: give up (status _FEWER_HIDDEN) at the first labelling hiding fewer than n_hidden."""
-    q_kind, q_idx, q_lo, q_hi, prio = tables[0], tables[1], tables[2], tables[3], tables[5]
+    q_kind, q_idx, q_lo, q_hi, prio = tables[0], tables[1], tables[2], tables[3], tables[4]
     xlist, xmask, xvalid, reads = mt
     xw = xvalid.shape[1]
     n = order.shape[0]
@@ -1027,7 +1025,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
         return 0, -1, 0, 0
     words = max(1, (m + 63) // 64)
     cp = compat[:, :, :m, :words]
-    pair_table(cloud, tables[6], tables[7], tables[8], tables[9], tables[10], tables[11], tables[12], cp,
+    pair_table(cloud, tables[5], tables[6], tables[7], tables[8], tables[9], tables[10], tables[11], cp,
                vals, ok)
     compt = compt_all  # rows c < m in use; unsliced, so the compiler sees a contiguous last axis
     if m < 64:
@@ -1114,7 +1112,7 @@ def search_occluded(
     """
     tables = occlusion_tables(order, kinds, idx, lo, hi, n_model)
     mt = marker_tables(tables[1], idx, n_model)
-    s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), tables[4].shape[1])
+    s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), mt[2].shape[1])
     return _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden, max_solutions,
                            max_nodes, solutions, support, tables, mt, s[0], s[1], s[2], s[3], s[4], s[5],
                            s[6], s[7], s[8], s[9], -1, s[10], s[11])
@@ -1153,7 +1151,7 @@ def search_occluded_many(
     m_max = 1
     for f in range(n_frames):
         m_max = max(m_max, offsets[f + 1] - offsets[f])
-    s = _scratch(n, n_model, m_max, tables[4].shape[1])
+    s = _scratch(n, n_model, m_max, mt[2].shape[1])
     guess = -1
     for f in range(n_frames):
         cloud = points[offsets[f] : offsets[f + 1]]

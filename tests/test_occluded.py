@@ -292,7 +292,7 @@ def test_pair_table_matches_the_generic_one(occ_model, held_out) -> None:
         cloud = clouds.frame(f)
         m = len(cloud)
         compat = np.empty((solver.n_model_, solver.n_model_, m, 1), dtype=np.uint64)
-        pair_table(cloud, *t[6:], compat, np.empty((6, m * m)), np.empty(2 * m * m, dtype=np.uint64))
+        pair_table(cloud, *t[5:], compat, np.empty((6, m * m)), np.empty(2 * m * m, dtype=np.uint64))
         assert np.array_equal(compat, pair_compat(cloud, kinds, idx, lo, hi, solver.n_model_))
 
 

@@ -65,7 +65,7 @@ def test_more_than_64_candidates_use_multiword_bitsets_alike(solver) -> None:
     for c in clouds:
         m = len(c)
         compat = np.empty((solver.n_model_, solver.n_model_, m, 2), dtype=np.uint64)
-        pair_table(c, *t[6:], compat, np.empty((6, m * m)), np.empty(2 * m * m, dtype=np.uint64))
+        pair_table(c, *t[5:], compat, np.empty((6, m * m)), np.empty(2 * m * m, dtype=np.uint64))
         assert np.array_equal(compat, pair_compat(c, kinds, idx, lo, hi, solver.n_model_))
     points = np.concatenate(clouds)
     offsets = np.concatenate([[0], np.cumsum([len(c) for c in clouds])]).astype(np.int64)
