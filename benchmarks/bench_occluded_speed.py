@@ -85,6 +85,9 @@ def main() -> None:
     ap.add_argument("--save", type=Path, help="write assignments and maximal labellings (npz)")
     ap.add_argument("--compare", type=Path, help="a --save file to compare this run's answers with")
     ap.add_argument("--json", type=Path, help="report path (default artifacts/occluded/speed_<tag>.json)")
+    ap.add_argument("--single", type=int, default=0,
+                    help="also time LabellingModel.label one frame a call on the first N clouds (a gRPC "
+                         "client's path), --runs times")
     args = ap.parse_args()
     if args.tree:
         sys.path.insert(0, str(args.tree.resolve()))
@@ -121,6 +124,14 @@ def main() -> None:
                      "load_1min_end": os.getloadavg()[0]})
         print(f"  label_batch: {cl.n_frames / dt:7.0f} frames/s  (load {load0:.2f} -> "
               f"{runs[-1]['load_1min_end']:.2f})", flush=True)
+    single = []
+    for _ in range(args.runs if args.single else 0):
+        n1 = min(args.single, cl.n_frames)
+        t = time.perf_counter()
+        for f in range(n1):
+            model.label(cl.frame(f))
+        single.append(n1 / (time.perf_counter() - t))
+        print(f"  label, one frame a call: {single[-1]:7.0f} frames/s", flush=True)
     search_s = []
     for _ in range(args.runs):
         t = time.perf_counter()
@@ -139,6 +150,8 @@ def main() -> None:
         "truncated_nodes": int(((status & 2) > 0).sum()),
         "truncated_labellings": int(((status & 1) > 0).sum()),
         "labellings_median": float(np.median(nsol)),
+        "single_frame_per_second_runs": single,
+        "single_frame_per_second_median": float(np.median(single)) if single else None,
     }
     print(f"{args.tag}: label_batch median {report['frames_per_second_median']:.0f} frames/s, search alone "
           f"{report['search_only_frames_per_second_median']:.0f} frames/s; nodes median "
