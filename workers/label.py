@@ -65,7 +65,7 @@ def trial_report(labels, rate: float = 0.0) -> dict:
     coverage = seen.mean(axis=0) if n_frames else np.zeros(len(markers))
     counts = seen.sum(axis=0)
     conf_mean = np.where(seen, confidence, 0.0).sum(axis=0) / np.maximum(counts, 1)
-    return {
+    report = {
         "markers": markers,
         "rate": float(getattr(labels, "rate", 0.0) or rate),
         "n_frames": n_frames,
@@ -73,15 +73,14 @@ def trial_report(labels, rate: float = 0.0) -> dict:
         "confidence": np.round(confidence, 4).tolist(),
         "coverage": {m: float(c) for m, c in zip(markers, coverage, strict=True)},
         "mean_confidence": {m: float(c) for m, c in zip(markers, conf_mean, strict=True)},
-        # with temporal consolidation: labels it filled and per-frame labels it withdrew, per marker
-        **({"temporal": {
-            "filled": {m: int(x) for m, x in zip(markers, np.asarray(labels.temporal).sum(axis=0),
-                                                 strict=True)},
-            "removed": {m: int(x) for m, x in zip(markers, np.asarray(labels.removed).sum(axis=0),
-                                                  strict=True)},
-        }} if getattr(labels, "temporal", None) is not None and getattr(labels, "removed", None) is not None
-           else {}),
     }
+    filled, removed = getattr(labels, "temporal", None), getattr(labels, "removed", None)
+    if filled is not None and removed is not None:  # temporal consolidation: what it filled and withdrew
+        report["temporal"] = {
+            "filled": dict(zip(markers, np.asarray(filled).sum(axis=0).astype(int).tolist(), strict=True)),
+            "removed": dict(zip(markers, np.asarray(removed).sum(axis=0).astype(int).tolist(), strict=True)),
+        }
+    return report
 
 
 def _label_trial(ctx: JobContext) -> dict:
