@@ -31,6 +31,7 @@ from .markers import MarkerModel
 from .occluded import combine_occluded, label_occluded
 from .pool import FeaturePool, evaluate_pool
 from .solver import Solver
+from .subject import SubjectPrior
 from .trial import FrameLabels, as_cloud
 from .verify import Verifier
 
@@ -59,6 +60,11 @@ class LabellingRules:
     exceeds ``max_deviation`` (a normal-deviate scale, shifted down by the between-subject tolerance:
     -4.5 chosen on validation subjects) is left unassigned: a ghost standing in
     for a hidden marker passes each subject-tolerant interval but rarely their correlated combination.
+    adapt_subject: trial level only (``pipeline.label_trial``, :func:`mocaplabel.subject.label_subject`;
+    a single-frame ``label`` ignores it): the trial's own labelled frames estimate the person, and each
+    marker deviating from that person by more than ``subject_max_deviation`` (the same scale; 3.0 chosen
+    on validation subjects) is left unassigned instead; below ``adapt_min_frames`` labelled frames the
+    per-frame answer stands.
     """
 
     min_hit_rate: float = 0.0
@@ -75,6 +81,9 @@ class LabellingRules:
     occlusion_ratio: float = 0.0
     verify_markers: bool = False
     max_deviation: float = -4.5
+    adapt_subject: bool = False
+    subject_max_deviation: float = 3.0
+    adapt_min_frames: int = 20
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -93,9 +102,9 @@ class LabellingRules:
                 ok = isinstance(value, bool)
             elif kind is int:
                 ok = isinstance(value, int) and not isinstance(value, bool) and value >= minimum.get(name, 0)
-            else:  # max_deviation is a normal deviate: a negative threshold is meaningful
+            else:  # the deviations are normal deviates: a negative threshold is meaningful
                 ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) \
-                    and (value >= 0 or name == "max_deviation")
+                    and (value >= 0 or name in ("max_deviation", "subject_max_deviation"))
             if not ok:
                 raise ModelFormatError(f"labelling rule {name}={value!r} is not a valid {kind.__name__}")
         return cls(**kw)
@@ -120,6 +129,8 @@ class LabellingModel:
     node_budget: int = 50_000
     # Gaussian model of the full solver's features for the verify_markers rule (None: not fitted)
     verifier: Verifier | None = None
+    # within-subject model of the same features for the adapt_subject rule (None: not fitted)
+    subject_prior: SubjectPrior | None = None
 
     def __post_init__(self) -> None:
         if self.rules is None:

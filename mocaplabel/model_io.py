@@ -27,11 +27,19 @@ Layout (``format: mocaplabel-model``, ``version: 1``)::
           "loadings": [[..] * rank, ..],   # classifiers x rank factor loadings of the correlation
           "uniqueness": [..],              # per classifier, > 0 (correlation = L L' + diag(uniqueness))
           "shrinkage": 0.3,                # weight of the identity, and of the between-subject
-          "between": 3.0}                  # variance, already folded into the two above
+          "between": 3.0},                 # variance, already folded into the two above
+        "subject_prior": {                 # optional (absent: not fitted); see mocaplabel.subject
+          "mean": [..],                    # per classifier of solvers[0], over all training frames
+          "std": [..],                     # pooled within-subject standard deviation, > 0
+          "loadings": [[..] * rank, ..],   # factor loadings of the within-subject correlation
+          "uniqueness": [..],              # per classifier, > 0 (shrinkage folded in)
+          "between": [..],                 # variance of the subjects' means, in within-subject units
+          "shrinkage": 0.3}
       }
     }
 
-A model whose rules ask for ``verify_markers`` must carry a verifier for its full solver's classifiers.
+A model whose rules ask for ``verify_markers`` must carry a verifier for its full solver's classifiers,
+one whose rules ask for ``adapt_subject`` a subject prior.
 
 Canonical JSON = ``json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False)``;
 floats round-trip exactly. A file whose checksum does not match is refused, never half-loaded.
@@ -50,6 +58,7 @@ from .errors import MarkerModelError, ModelFormatError
 from .markers import MarkerModel, with_builtin_aliases
 from .model import LabellingModel
 from .solver import Solver
+from .subject import SubjectPrior
 from .verify import Verifier
 
 FORMAT = "mocaplabel-model"
@@ -118,6 +127,7 @@ def to_payload(model: LabellingModel) -> dict:
         "meta": model.meta,
         "solvers": solvers,
         **({} if model.verifier is None else {"verifier": model.verifier.to_dict()}),
+        **({} if model.subject_prior is None else {"subject_prior": model.subject_prior.to_dict()}),
     }
 
 
@@ -194,6 +204,7 @@ def loads(data: bytes) -> LabellingModel:
         if not pairs:
             raise ModelFormatError("model has no solver")
         verifier = _verifier_from(payload, len(pairs[0][0].kinds_))
+        prior = _prior_from(payload, len(pairs[0][0].kinds_))
         model = LabellingModel(
             marker_model=marker_model,
             solvers=[p[0] for p in pairs],
@@ -204,26 +215,40 @@ def loads(data: bytes) -> LabellingModel:
             min_votes=int(payload.get("min_votes", 1)),
             meta=dict(payload.get("meta", {})),
             verifier=verifier,
+            subject_prior=prior,
         )
     except (KeyError, TypeError, ValueError, MarkerModelError) as exc:
         raise ModelFormatError(f"model payload is malformed: {exc}") from None
     if model.rules.verify_markers and model.verifier is None:
         raise ModelFormatError("model rules ask for verify_markers but the model has no verifier")
+    if model.rules.adapt_subject and model.subject_prior is None:
+        raise ModelFormatError("model rules ask for adapt_subject but the model has no subject prior")
     return model
 
 
 def _verifier_from(payload: dict, n_classifiers: int) -> Verifier | None:
     """The optional verifier, checked against the full solver it was fitted for."""
-    if "verifier" not in payload:
+    return _fitted_block(payload, "verifier", Verifier, n_classifiers)
+
+
+def _prior_from(payload: dict, n_classifiers: int) -> SubjectPrior | None:
+    """The optional subject prior, checked against the full solver it was fitted for."""
+    return _fitted_block(payload, "subject_prior", SubjectPrior, n_classifiers)
+
+
+def _fitted_block(payload: dict, key: str, cls, n_classifiers: int):
+    """An optional block of per-classifier statistics (``cls.from_dict``), None when absent."""
+    if key not in payload:
         return None
+    what = key.replace("_", " ")
     try:
-        verifier = Verifier.from_dict(payload["verifier"])
+        block = cls.from_dict(payload[key])
     except (KeyError, TypeError, ValueError) as exc:
-        raise ModelFormatError(f"model verifier is malformed: {exc}") from None
-    if len(verifier.mean) != n_classifiers:
-        raise ModelFormatError(f"model verifier covers {len(verifier.mean)} classifiers, the full solver has "
+        raise ModelFormatError(f"model {what} is malformed: {exc}") from None
+    if len(block.mean) != n_classifiers:
+        raise ModelFormatError(f"model {what} covers {len(block.mean)} classifiers, the full solver has "
                                f"{n_classifiers}")
-    return verifier
+    return block
 
 
 def save(model: LabellingModel, path: str | Path) -> None:

@@ -52,6 +52,8 @@ class TrialLabels:
                 for j in range(len(self.markers))
             ],
         }
+        if self.subject is not None:
+            out["subject_adaptation"] = self.subject
         if self.temporal is not None:
             out["temporal"] = {"tracklets": self.tracklets,
                                "filled": [int(x) for x in self.temporal.sum(axis=0)]}
@@ -61,9 +63,12 @@ class TrialLabels:
 
 
 def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None = None, *,
-                temporal: bool = False, tracklets: str = "auto", gate: float | None = None) -> TrialLabels:
+                temporal: bool = False, tracklets: str = "auto", gate: float | None = None,
+                adapt_subject: bool | None = None) -> TrialLabels:
     """Label every frame of ``trial`` independently (its channels are the anonymous candidates); with
-    ``temporal``, then fill gaps from tracklet votes (:func:`consolidate_trial`)."""
+    ``adapt_subject`` (None: the model's rules say), verify them against the trial's own person
+    (:mod:`mocaplabel.subject`); with ``temporal``, then fill gaps from tracklet votes
+    (:func:`consolidate_trial`)."""
     n = model.marker_model.n
     t_count = trial.n_frames
     assignment = np.full((t_count, n), -1, dtype=np.int64)
@@ -72,6 +77,10 @@ def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None =
     step = max(1, t_count // 50)
     vertical = model.marker_model.vertical_axis_for(trial)
     points = orient_up(trial.points, vertical, int(trial.meta.get("vertical_sign", 1)))
+    adapt = model.rules.adapt_subject if adapt_subject is None else adapt_subject
+    if adapt:
+        labels = _label_adapted(trial, model, points, seen, vertical, progress)
+        return consolidate_trial(trial, labels, tracklets, gate, model) if temporal else labels
     for t in range(t_count):
         channels = np.flatnonzero(seen[t])
         if 0 < len(channels) <= MAX_CANDIDATES:  # a frame with more points than that is not a body
@@ -83,6 +92,27 @@ def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None =
             progress((t + 1) / t_count, f"frame {t + 1}/{t_count}")
     labels = TrialLabels(model.marker_model.markers, assignment, confidence)
     return consolidate_trial(trial, labels, tracklets, gate, model) if temporal else labels
+
+
+def _label_adapted(trial: Trial, model: LabellingModel, points: np.ndarray, seen: np.ndarray, vertical: int,
+                   progress: Progress | None) -> TrialLabels:
+    """label_trial with subject adaptation: every frame's canonical cloud in one batch."""
+    from .geometry import to_canonical
+    from .subject import label_subject
+
+    chans = [np.flatnonzero(row) if 0 < row.sum() <= MAX_CANDIDATES else np.zeros(0, dtype=np.int64)
+             for row in seen]
+    offsets = np.zeros(trial.n_frames + 1, dtype=np.int64)
+    offsets[1:] = np.cumsum([len(c) for c in chans])
+    clouds = [to_canonical(points[t, c], vertical) for t, c in enumerate(chans)]
+    cloud = np.concatenate(clouds) if offsets[-1] else np.zeros((0, 3))
+    a, conf, profile = label_subject(model, cloud, offsets, model.rules, progress)
+    assignment = np.full_like(a, -1)
+    for t, c in enumerate(chans):
+        ok = a[t] >= 0
+        assignment[t, ok] = c[a[t, ok]]
+    summary = profile.summary() if profile is not None else {"frames": 0, "features": 0, "profiled": 0.0}
+    return TrialLabels(model.marker_model.markers, assignment, conf, subject=summary)
 
 
 def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto",
@@ -182,7 +212,7 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
     # same point back is neither
     changed = out != labels.assignment
     removed = (labels.assignment >= 0) & changed
-    return TrialLabels(labels.markers, out, confidence, filled & changed, tracklets, removed)
+    return TrialLabels(labels.markers, out, confidence, filled & changed, tracklets, removed, labels.subject)
 
 
 def unique_fills(trial: Trial, model: LabellingModel, own: np.ndarray, out: np.ndarray,
@@ -249,13 +279,15 @@ def labelled_points(trial: Trial, labels: TrialLabels) -> tuple[np.ndarray, np.n
 def label_file(
     in_path: str | Path, out_path: str | Path, model: LabellingModel, progress: Progress | None = None, *,
     temporal: bool = False, tracklets: str = "auto", gate: float | None = None,
+    adapt_subject: bool | None = None,
 ) -> TrialLabels:
-    """Read a C3D/TRC (parsed in a child process), label it (optionally with temporal consolidation, see
-    :func:`consolidate_trial`), write the labelled C3D atomically."""
+    """Read a C3D/TRC (parsed in a child process), label it (optionally adapted to the subject and with
+    temporal consolidation, see :func:`label_trial`), write the labelled C3D atomically."""
     from .io import read_trial, write_labelled_c3d
 
     trial = read_trial(in_path)
-    labels = label_trial(trial, model, progress, temporal=temporal, tracklets=tracklets, gate=gate)
+    labels = label_trial(trial, model, progress, temporal=temporal, tracklets=tracklets, gate=gate,
+                         adapt_subject=adapt_subject)
     labelled, extra = labelled_points(trial, labels)
     write_labelled_c3d(
         out_path, marker_names=model.marker_model.markers, labelled=labelled, extra=extra,
@@ -282,13 +314,14 @@ def reconstructed_trial(
 def label_2d_file(
     frames2d_path: str | Path, calibration_path: str | Path, out_path: str | Path, model: LabellingModel,
     vertical_axis: int = 2, progress: Progress | None = None, *, temporal: bool = False,
-    tracklets: str = "auto", gate: float | None = None,
+    tracklets: str = "auto", gate: float | None = None, adapt_subject: bool | None = None,
 ) -> TrialLabels:
     """2D frames + calibration -> labelled C3D in one call: reconstruct, label, write."""
     from .io import write_labelled_c3d
 
     trial = reconstructed_trial(frames2d_path, calibration_path, vertical_axis)
-    labels = label_trial(trial, model, progress, temporal=temporal, tracklets=tracklets, gate=gate)
+    labels = label_trial(trial, model, progress, temporal=temporal, tracklets=tracklets, gate=gate,
+                         adapt_subject=adapt_subject)
     labelled, extra = labelled_points(trial, labels)
     write_labelled_c3d(out_path, marker_names=model.marker_model.markers, labelled=labelled, extra=extra,
                        rate=trial.rate, source=None, vertical_axis=vertical_axis)

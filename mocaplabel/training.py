@@ -168,6 +168,13 @@ def train(
         from .verify import fit_verifier
 
         model.verifier = fit_verifier(model.solvers[0], frames, groups)
+        from .errors import TrainingDataError
+        from .subject import fit_subject_prior
+
+        try:  # needs two subjects or more; without it the adapt_subject rule is refused, nothing else
+            model.subject_prior = fit_subject_prior(model.solvers[0], frames, groups)
+        except TrainingDataError as exc:
+            model.meta["subject_prior"] = f"not fitted: {exc}"
         calibrate_occlusion_model(model, frames, rng, n_frames=config.hit_rate_frames)
     report(1.0, f"trained {n_solvers} solver(s)")
     return model

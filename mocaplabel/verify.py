@@ -33,7 +33,8 @@ import numpy as np
 
 from .pool import FeaturePool, evaluate_pool
 
-__all__ = ["Verifier", "fit_verifier", "marker_deviations", "verify_assignment", "verify_occluded"]
+__all__ = ["Verifier", "factor_model", "fit_verifier", "marker_deviations", "verify_assignment",
+           "verify_occluded"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,18 +106,24 @@ def fit_verifier(solver, frames: np.ndarray, groups: np.ndarray, *, rank: int = 
     mean = vals.mean(axis=0)
     std = np.maximum(vals.std(axis=0), 1e-9)
     z = (vals - mean) / std
+    loadings, unique = factor_model(z, rank)
+    subject_means = np.array([z[groups == g].mean(axis=0) for g in np.unique(groups)])
+    spread = subject_means.var(axis=0) if len(subject_means) > 1 else np.zeros(len(mean))
+    return Verifier(mean, std, loadings * np.sqrt(1.0 - shrinkage),
+                    (1.0 - shrinkage) * unique + shrinkage + between * spread, float(shrinkage),
+                    float(between))
+
+
+def factor_model(z: np.ndarray, rank: int) -> tuple[np.ndarray, np.ndarray]:
+    """(loadings (P, r), uniqueness (P,)) of the correlation of standardised samples ``z`` (N, P): its
+    top ``rank`` principal components, the rest as independent noise (at least 0.02 each)."""
     corr = np.nan_to_num(np.atleast_2d(np.corrcoef(z, rowvar=False)))
     np.fill_diagonal(corr, 1.0)
     rank = int(min(rank, len(corr)))
     ev, vec = np.linalg.eigh(corr)
     ev, vec = ev[::-1][:rank], vec[:, ::-1][:, :rank]
     loadings = vec * np.sqrt(np.maximum(ev, 0.0))
-    unique = np.maximum(1.0 - (loadings**2).sum(axis=1), 0.02)
-    subject_means = np.array([z[groups == g].mean(axis=0) for g in np.unique(groups)])
-    spread = subject_means.var(axis=0) if len(subject_means) > 1 else np.zeros(len(mean))
-    return Verifier(mean, std, loadings * np.sqrt(1.0 - shrinkage),
-                    (1.0 - shrinkage) * unique + shrinkage + between * spread, float(shrinkage),
-                    float(between))
+    return loadings, np.maximum(1.0 - (loadings**2).sum(axis=1), 0.02)
 
 
 def _reads(solver) -> np.ndarray:
