@@ -1,8 +1,10 @@
 """Labelling tasks (``label`` queue): a whole trial file, or 2D centroids of a few frames.
 
 ``label_trial`` job params: ``trial_id`` (a row of ``trials``), optional ``model_version`` (a number or an
-alias; default ``production`` of the trial's motion). The labelled C3D and the report are written to the
-trial in the same transaction that marks the job succeeded, so a redelivered job labels the trial once.
+alias; default ``production`` of the trial's motion), ``temporal`` (consolidate over time) and
+``adapt_subject`` (verify against the trial's own person; None or absent: the model's rules decide).
+The labelled C3D and the report are written to the trial in the same transaction that marks the job
+succeeded, so a redelivered job labels the trial once.
 """
 
 from __future__ import annotations
@@ -80,6 +82,9 @@ def trial_report(labels, rate: float = 0.0) -> dict:
             "filled": dict(zip(markers, np.asarray(filled).sum(axis=0).astype(int).tolist(), strict=True)),
             "removed": dict(zip(markers, np.asarray(removed).sum(axis=0).astype(int).tolist(), strict=True)),
         }
+    subject = getattr(labels, "subject", None)
+    if subject is not None:  # subject adaptation: frames profiled (0: too few, not applied), features
+        report["subject_adaptation"] = dict(subject)
     return report
 
 
@@ -102,7 +107,8 @@ def _label_trial(ctx: JobContext) -> dict:
         src, dst = Path(tmp) / f"input{suffix}", Path(tmp) / "labelled.c3d"
         src.write_bytes(store.trials.input_bytes(trial_id))
         labels = pipeline.label_file(src, dst, model, progress=lambda f, *m: ctx.progress(0.02 + 0.95 * f),
-                                     temporal=bool(ctx.params.get("temporal", False)))
+                                     temporal=bool(ctx.params.get("temporal", False)),
+                                     adapt_subject=ctx.params.get("adapt_subject"))
         labelled = dst.read_bytes()
     report = trial_report(labels, c3d_rate(labelled))
     result = {
@@ -111,7 +117,7 @@ def _label_trial(ctx: JobContext) -> dict:
         "model_version": mv.version,
         "n_frames": report["n_frames"],
         "coverage": float(np.mean(list(report["coverage"].values()))) if report["coverage"] else 0.0,
-        **({"temporal": report["temporal"]} if "temporal" in report else {}),
+        **{key: report[key] for key in ("temporal", "subject_adaptation") if key in report},
     }
     ctx.succeed(
         result,

@@ -194,8 +194,10 @@ class Backend:
         data = report_mod.build_report(
             labels["markers"], labels["assignment"], labels["confidence"], labels["rate"], **about
         )
-        if "temporal" in stored:  # labelled with temporal consolidation: what it filled and withdrew
-            data["temporal"] = stored["temporal"]
+        # temporal consolidation: what it filled and withdrew; subject adaptation: the person's profile
+        for key in ("temporal", "subject_adaptation"):
+            if key in stored:
+                data[key] = stored[key]
         base = self._base(request)
         data["links"] = {
             "trial": f"{base}/v1/trials/{trial_id}",
@@ -223,15 +225,18 @@ class Backend:
 
     # -- writes -----------------------------------------------------------------------------------
     def submit_trial(self, upload: StoredUpload, motion: str, version: str | None,
-                     temporal: bool = False) -> dict:
+                     temporal: bool = False, adapt_subject: bool | None = None) -> dict:
         """Store the upload as a trial, create its labelling job (per frame, or with temporal
-        consolidation) and queue it."""
+        consolidation; adapted to the subject or not, None: as the model's rules say) and queue it.
+        Subject adaptation asked of a model version that cannot do it → 409, nothing stored."""
         resolved = self.resolve_version(motion, version)
+        if adapt_subject:
+            self._require_subject_prior(motion, resolved)
         data = upload.path.read_bytes()
         trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
         now = store_db.utcnow()
         params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind,
-                  "temporal": bool(temporal)}
+                  "temporal": bool(temporal), "adapt_subject": adapt_subject}
         # The worker picks the reader from the name's suffix: make it agree with the sniffed content.
         name = upload.original_name or f"upload.{upload.kind}"
         if not name.lower().endswith("." + upload.kind):
@@ -268,6 +273,27 @@ class Backend:
             )
         self._enqueue("label_trial", job_id)
         return self.job(job_id)
+
+    def _require_subject_prior(self, motion: str, number: int) -> None:
+        """409 unless version ``number`` of ``motion`` can adapt to the subject (occlusion search and a
+        fitted subject prior), so no job is queued that can only fail. The model is the cached one."""
+        hit = self.cached_model(motion, str(number))
+        _number, model = hit if hit is not None else self.model(motion, str(number))
+        if not model.rules.occlusion_search:
+            reason = "it is not an occlusion-search model"
+        elif model.subject_prior is None:
+            reason = "it has no fitted subject prior"
+        else:
+            return
+        raise ApiProblem(
+            409,
+            "subject-adaptation-unavailable",
+            f"model version {number} of {motion!r} cannot adapt to the subject: {reason} (train one with "
+            "`mocaplabel train --occlusion-search` from 2 or more subjects); upload without "
+            "adapt_subject, or name a model_version that has one",
+            title="Model cannot adapt to the subject",
+            model_version=str(number),
+        )
 
     def submit_model_job(self, kind: str, motion: str, params: dict) -> dict:
         with self.engine.connect() as conn:

@@ -49,6 +49,14 @@ _UPLOAD_BODY = {
                         "--temporal`): labels continuity contradicts are withdrawn, gaps filled from "
                         "tracklets and each marker's path",
                     },
+                    "adapt_subject": {
+                        "type": "string",
+                        "enum": ["true", "false", "1", "0"],
+                        "description": "verify every frame's labels against the trial's own person, "
+                        "estimated from its labelled frames (`mocaplabel label --adapt-subject`); needs an "
+                        "occlusion-search model version with a fitted subject prior (409 otherwise). "
+                        "Absent: the model version's own rules decide",
+                    },
                 },
             }
         }
@@ -60,13 +68,27 @@ def _responses(*codes: int) -> dict:
     return {c: PROBLEM_RESPONSES[c] for c in codes}
 
 
+def _boolean_field(fields: dict[str, str], name: str) -> bool | None:
+    """A true/false/1/0 multipart field; None when absent, 422 when it is anything else."""
+    raw = fields.get(name)
+    if raw is None:
+        return None
+    value = _BOOLEANS.get(raw.strip().lower())
+    if value is None:
+        raise ApiProblem(422, "upload-fields", f"'{name}' must be true, false, 1 or 0")
+    return value
+
+
 @router.post(
     "",
     status_code=202,
     response_model=JobOut,
     summary="Upload a trial to be labelled",
     description="Streams the file to storage (size cap enforced while it arrives, 413), checks the C3D or "
-    "TRC magic (415) and queues a labelling job. Poll the `Location` (`/v1/jobs/{id}`).",
+    "TRC magic (415) and queues a labelling job. Poll the `Location` (`/v1/jobs/{id}`). Options: "
+    "`temporal` (consolidate over time) and `adapt_subject` (verify the labels against the trial's own "
+    "person; refused with 409 `subject-adaptation-unavailable` when the model version has no subject "
+    "prior or no occlusion search).",
     openapi_extra={"requestBody": _UPLOAD_BODY},
     responses=_responses(401, 404, 409, 413, 415, 422),
 )
@@ -85,9 +107,8 @@ async def upload_trial(
                 "'motion' must be 1-64 lower-case letters, digits, '_', '.' or '-', starting with a letter",
             )
         version = upload.fields.get("model_version") or None
-        temporal = upload.fields.get("temporal", "false").strip().lower()
-        if temporal not in _BOOLEANS:
-            raise ApiProblem(422, "upload-fields", "'temporal' must be true, false, 1 or 0")
+        temporal = bool(_boolean_field(upload.fields, "temporal"))
+        adapt_subject = _boolean_field(upload.fields, "adapt_subject")  # None: the model's rules decide
         if upload.kind == "c3d" and c3d_processor(upload.path) == MIPS:
             raise ApiProblem(
                 415,
@@ -113,7 +134,9 @@ async def upload_trial(
                     f"the file declares {n_frames} frames; the limit is "
                     f"{settings.max_frames_per_trial}; split the trial",
                 )
-        job = await run_in_threadpool(backend.submit_trial, upload, motion, version, _BOOLEANS[temporal])
+        job = await run_in_threadpool(
+            backend.submit_trial, upload, motion, version, temporal, adapt_subject
+        )
     finally:
         upload.path.unlink(missing_ok=True)
     out = backend.job_out(job, request)
