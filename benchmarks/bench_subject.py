@@ -45,47 +45,40 @@ CROSS = (-7.0, -6.0, -5.5, -5.0, -4.5, -4.0, -3.0, -2.0)
 FA_TARGET = 0.00025
 
 
-def trial_passes(model, trials, mm, k: int, g: int, seed: int, min_frames: int = 20,
-                 profile_frames: int | None = None):
-    """Per trial: (clouds, raw assignment, cross-subject deviations, adapted deviations), the pieces
-    ``label_subject`` thresholds (so every threshold is measured from one labelling)."""
+def trial_passes(model, trials, mm, k: int, g: int, seed: int, profile_frames: int | None = None):
+    """Per trial: (clouds, ``SubjectPasses``), what ``label_subject`` thresholds, so every threshold is
+    measured from one labelling. ``profile_frames``: the profile from that many random frames only."""
     from mocaplabel.dataset import labelled_frames
     from mocaplabel.evaluation import make_clouds
-    from mocaplabel.occluded import occluded_labels
-    from mocaplabel.subject import adapted_deviations, fit_profile
-    from mocaplabel.verify import marker_deviations
+    from mocaplabel.subject import subject_passes
 
-    solver, rules = model.solvers[0], model.rules
     out = []
     for i, trial in enumerate(trials):
         frames, _ = labelled_frames([trial], mm, 1)
         cl = make_clouds(frames, occlusions=k, ghosts=g, n_frames=None, seed=seed * 1000 + i)
-        raw = occluded_labels(solver, cl.points, cl.offsets, rules)
-        cross = np.array([marker_deviations(model.verifier, solver, cl.frame(f), raw[f])
-                          for f in range(cl.n_frames)])
-        first = raw.copy()
-        first[np.nan_to_num(cross, nan=-np.inf) > rules.max_deviation] = -1
-        if profile_frames is not None:  # the profile from a random subset of the trial's frames
-            rng = np.random.default_rng([seed, i, profile_frames])
-            drop = rng.permutation(cl.n_frames)[profile_frames:]
-            first[drop] = -1
-        profile = fit_profile(model.subject_prior, solver, cl.points, cl.offsets, first, min_frames)
-        adapted = adapted_deviations(model.subject_prior, profile, solver, cl.points, cl.offsets, raw)
-        out.append((cl, raw, cross, adapted))
+        allowed = None
+        if profile_frames is not None:
+            allowed = np.zeros(cl.n_frames, dtype=bool)
+            pick = np.random.default_rng([seed, i, profile_frames]).permutation(cl.n_frames)[:profile_frames]
+            allowed[pick] = True
+        out.append((cl, subject_passes(model, cl.points, cl.offsets, model.rules, profile_from=allowed)))
     return out
 
 
-def curve(parts, which: int, thresholds) -> list[dict]:
+def curve(parts, which: str, thresholds, max_deviation: float = -4.5, min_share: float = 0.5) -> list[dict]:
+    """FA/FO per threshold: ``which`` "cross" (the per-frame cross-subject verifier) or "adapted"
+    (subject adaptation; ``max_deviation`` for the markers with less than ``min_share`` profiled)."""
     from mocaplabel.evaluation import score
 
-    a = np.concatenate([p[1] for p in parts])
-    dev = np.nan_to_num(np.concatenate([p[which] for p in parts]), nan=-np.inf)
     truth = np.concatenate([p[0].truth for p in parts])
     rows = []
     for thr in (None, *thresholds):
-        v = a.copy()
-        if thr is not None:
-            v[dev > thr] = -1
+        if thr is None:
+            v = np.concatenate([p[1].raw for p in parts])
+        elif which == "cross":
+            v = np.concatenate([np.where(p[1].cross > thr, -1, p[1].raw) for p in parts])
+        else:
+            v = np.concatenate([p[1].assignment(max_deviation, thr, min_share) for p in parts])
         r = score(v, truth)
         rows.append({"threshold": thr, **r["rates"], "wrong": r["total"]["wrong"],
                      "assigned": r["total"]["assigned"]})
@@ -171,7 +164,8 @@ def main() -> None:
     val = equip(model_io.load(ROOT / "artifacts" / "verify" / "val_occlusion.model"), fit_trials)
     parts = trial_passes(val, val_trials, mm, 4, 2, args.seed)
     report["validation"] = {"frames": sum(p[0].n_frames for p in parts), "trials": len(parts),
-                            "cross": curve(parts, 2, CROSS), "adapted": curve(parts, 3, ADAPTED)}
+                            "cross": curve(parts, "cross", CROSS),
+                            "adapted": curve(parts, "adapted", ADAPTED)}
     show(f"validation {val_s}: cross-subject verifier, 4 + 2", report["validation"]["cross"])
     show(f"validation {val_s}: adapted to the subject, 4 + 2", report["validation"]["adapted"])
     ok = [r for r in report["validation"]["adapted"][1:] if r["fa"] <= FA_TARGET]
@@ -192,8 +186,8 @@ def main() -> None:
     t = time.perf_counter()
     parts = trial_passes(occ, test_trials, mm, 4, 2, args.seed)
     n_test = sum(p[0].n_frames for p in parts)
-    report["test"] = {"frames": n_test, "trials": len(parts), "cross": curve(parts, 2, CROSS),
-                      "adapted": curve(parts, 3, ADAPTED)}
+    report["test"] = {"frames": n_test, "trials": len(parts), "cross": curve(parts, "cross", CROSS),
+                      "adapted": curve(parts, "adapted", ADAPTED)}
     show(f"test {test_s}: cross-subject verifier, 4 + 2", report["test"]["cross"])
     show(f"test {test_s}: adapted to the subject, 4 + 2", report["test"]["adapted"])
 
@@ -207,7 +201,7 @@ def main() -> None:
     print(f"label_subject agrees; {report['label_subject_frames_per_s']} frames/s")
 
     # frame order carries nothing: the profile of a shuffled trial is the same
-    cl, raw = parts[0][0], parts[0][1]
+    cl, raw = parts[0][0], parts[0][1].raw
     perm = np.random.default_rng(7).permutation(cl.n_frames)
     pts = np.concatenate([cl.frame(f) for f in perm])
     offs = np.concatenate([[0], np.cumsum([cl.offsets[f + 1] - cl.offsets[f] for f in perm])])
@@ -222,7 +216,8 @@ def main() -> None:
         for g in (2, 0):
             for k in (1, 2, 3, 4, 5):
                 parts = trial_passes(occ, test_trials, mm, k, g, args.seed)
-                cross, adapted = curve(parts, 2, (occ.rules.max_deviation,)), curve(parts, 3, (chosen,))
+                cross = curve(parts, "cross", (occ.rules.max_deviation,))
+                adapted = curve(parts, "adapted", (chosen,))
                 cell = {"occlusions": k, "ghosts": g, "off": cross[0], "cross": cross[1],
                         "adapted": adapted[1]}
                 sweep.append(cell)
@@ -235,7 +230,7 @@ def main() -> None:
         few = []
         for n in (20, 50, 100, 200):
             parts = trial_passes(occ, test_trials, mm, 4, 2, args.seed, profile_frames=n)
-            row = at(curve(parts, 3, (chosen,)), chosen)
+            row = at(curve(parts, "adapted", (chosen,)), chosen)
             few.append({"profile_frames": n, **row})
             print(f"profile from {n} frames per trial: FA {row['fa']:.3%} FO {row['fo']:.1%}", flush=True)
         report["profile_frames"] = few

@@ -107,6 +107,35 @@ def evaluate(model: LabellingModel, frames: np.ndarray | Sequence, *, occlusions
     return out
 
 
+def evaluate_subject(model: LabellingModel, trials: Sequence, *, occlusions: int = 4, ghosts: int = 2,
+                     near_fraction: float = 0.5, seed: int = 0, step: int = 1,
+                     rules: LabellingRules | None = None, progress: Progress | None = None) -> dict:
+    """The protocol per trial, for subject adaptation (:func:`mocaplabel.subject.label_subject`): every
+    (``step``-th) frame of each labelled trial is corrupted once (seed ``seed * 1000 + trial index``) and
+    the trial's clouds are labelled together, as a clinic's upload is. Rates pooled over the trials; the
+    report adds each trial's profile summary."""
+    from .dataset import labelled_frames
+    from .subject import label_subject
+
+    report = progress or (lambda _f, _m: None)
+    rules = dataclasses.replace(rules or model.rules or LabellingRules(), adapt_subject=True)
+    got, truth, profiles = [], [], []
+    for i, trial in enumerate(trials):
+        frames, _ = labelled_frames([trial], model.marker_model, step)
+        cl = make_clouds(frames, occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
+                         seed=seed * 1000 + i)
+        a, _, profile = label_subject(model, cl.points, cl.offsets, rules)
+        got.append(a)
+        truth.append(cl.truth)
+        profiles.append(None if profile is None else profile.summary())
+        report((i + 1) / len(trials), f"trial {i + 1}/{len(trials)}")
+    a = np.concatenate(got) if got else np.zeros((0, model.marker_model.n), dtype=np.int64)
+    t = np.concatenate(truth) if truth else a.copy()
+    return {"markers": list(model.markers), "frames": len(t), "trials": len(got),
+            "occlusions": occlusions, "ghosts": ghosts, "near_fraction": near_fraction, "seed": seed,
+            "rules": rules.to_dict(), "solvers": len(model.solvers), "profiles": profiles, **score(a, t)}
+
+
 def _pct(x: float, digits: int = 2) -> str:
     return f"{100 * x:.{digits}f}%"
 

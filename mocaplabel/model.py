@@ -61,10 +61,12 @@ class LabellingRules:
     -4.5 chosen on validation subjects) is left unassigned: a ghost standing in
     for a hidden marker passes each subject-tolerant interval but rarely their correlated combination.
     adapt_subject: trial level only (``pipeline.label_trial``, :func:`mocaplabel.subject.label_subject`;
-    a single-frame ``label`` ignores it): the trial's own labelled frames estimate the person, and each
-    marker deviating from that person by more than ``subject_max_deviation`` (the same scale; 3.0 chosen
-    on validation subjects) is left unassigned instead; below ``adapt_min_frames`` labelled frames the
-    per-frame answer stands.
+    a single-frame ``label`` ignores it): the trial's own labelled frames (at least ``adapt_min_frames``)
+    estimate the person, each feature from the frames that evaluate it (at least
+    ``adapt_feature_frames``); a marker with at least ``adapt_min_share`` of its evaluated features so
+    profiled is left unassigned when it deviates from that person by more than ``subject_max_deviation``
+    (the same scale), any other when the cross-subject verifier says so (``max_deviation``). 2.0, 10
+    and 0.5 were chosen on validation subjects (``benchmarks/bench_subject.py``).
     """
 
     min_hit_rate: float = 0.0
@@ -82,8 +84,10 @@ class LabellingRules:
     verify_markers: bool = False
     max_deviation: float = -4.5
     adapt_subject: bool = False
-    subject_max_deviation: float = 3.0
+    subject_max_deviation: float = 2.0
     adapt_min_frames: int = 20
+    adapt_feature_frames: int = 10
+    adapt_min_share: float = 0.5
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -104,7 +108,8 @@ class LabellingRules:
                 ok = isinstance(value, int) and not isinstance(value, bool) and value >= minimum.get(name, 0)
             else:  # the deviations are normal deviates: a negative threshold is meaningful
                 ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) \
-                    and (value >= 0 or name in ("max_deviation", "subject_max_deviation"))
+                    and (value >= 0 or name in ("max_deviation", "subject_max_deviation")) \
+                    and (value <= 1 or name != "adapt_min_share")
             if not ok:
                 raise ModelFormatError(f"labelling rule {name}={value!r} is not a valid {kind.__name__}")
         return cls(**kw)

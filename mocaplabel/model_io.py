@@ -33,7 +33,6 @@ Layout (``format: mocaplabel-model``, ``version: 1``)::
           "std": [..],                     # pooled within-subject standard deviation, > 0
           "loadings": [[..] * rank, ..],   # factor loadings of the within-subject correlation
           "uniqueness": [..],              # per classifier, > 0 (shrinkage folded in)
-          "between": [..],                 # variance of the subjects' means, in within-subject units
           "shrinkage": 0.3}
       }
     }

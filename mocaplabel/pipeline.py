@@ -27,7 +27,8 @@ class TrialLabels:
     temporal (T, n) bool: the label came from temporal consolidation, not from that frame's own labelling
     (None: consolidation was not run); removed (T, n) bool: the frame's own label was lost to
     consolidation, withdrawn because continuity contradicts it (and maybe its marker given to another
-    point) (None: not run); tracklets: how tracklets were built ("channels" or "nearest")."""
+    point) (None: not run); tracklets: how tracklets were built ("channels" or "nearest"). subject: the
+    subject adaptation's profile summary (None: not run; ``frames`` 0: too few frames, not applied)."""
 
     markers: tuple[str, ...]
     assignment: np.ndarray
@@ -35,6 +36,7 @@ class TrialLabels:
     temporal: np.ndarray | None = None
     tracklets: str | None = None
     removed: np.ndarray | None = None
+    subject: dict | None = None
 
     @property
     def coverage(self) -> np.ndarray:

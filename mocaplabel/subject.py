@@ -5,7 +5,7 @@ uncertainty is widened by the spread between training subjects, so a ghost 30-60
 marker really is still fits (on held-out walkNorm at 4 hidden + 2 ghosts, most of its remaining false
 assignments). A clinic labels whole trials, though, and within one trial the person does not change:
 the median of each weak-classifier feature over the trial's confidently labelled frames is that
-person's value, and around it only pose and skin motion vary, an order of magnitude less.
+person's value, and around it only pose and skin motion vary, much less than people differ.
 
 So a model carries a :class:`SubjectPrior`, the *within-subject* Gaussian factor model of its full
 solver's features (each training subject's mean removed before the correlation is taken), and a trial is
@@ -13,9 +13,11 @@ labelled in two passes (:func:`label_subject`):
 
 1. every frame on its own (occlusion search, then the cross-subject verifier when the model has one);
 2. :func:`fit_profile` takes each feature's median over the frames of pass 1 that evaluate it (a
-   :class:`SubjectProfile`; features evaluated in fewer than ``min_frames`` frames keep the training
-   mean with the between-subject spread added back), and every marker of pass 1's *unverified*
-   labelling whose deviation from the profile exceeds ``subject_max_deviation`` is left unassigned.
+   :class:`SubjectProfile`; a feature evaluated in fewer than ``adapt_feature_frames`` frames is not
+   profiled), and every marker of pass 1's *unverified* labelling is checked again: against the
+   profiled person (over its profiled features, threshold ``subject_max_deviation``) when at least
+   ``adapt_min_share`` of its evaluated features are profiled, against any new person (the
+   cross-subject verifier) otherwise, so a short trial is never judged on a few noisy medians.
 
 No frame order is used: the profile is a median over a set of frames, so shuffling the frames changes
 nothing, and a frame is still labelled by its own geometry only. It needs many frames of one person;
@@ -33,8 +35,8 @@ import numpy as np
 from .pool import FeaturePool, evaluate_pool
 from .verify import Verifier, factor_model, marker_deviations
 
-__all__ = ["SubjectPrior", "SubjectProfile", "adapted_deviations", "fit_profile", "fit_subject_prior",
-           "label_subject"]
+__all__ = ["SubjectPasses", "SubjectPrior", "SubjectProfile", "adapted_deviations", "fit_profile",
+           "fit_subject_prior", "label_subject", "subject_passes"]
 
 # frames searched at a time by label_subject (progress granularity)
 _CHUNK = 200
@@ -46,33 +48,29 @@ _COLUMNS = 256
 class SubjectPrior:
     """Within-subject factor model of a solver's P features: ``std`` (P,) the pooled within-subject
     standard deviation (raw units), correlation = loadings @ loadings.T + diag(uniqueness) after each
-    subject's mean is removed (``shrinkage`` folded in); ``mean`` (P,) over all training frames and
-    ``between`` (P,) the variance of the per-subject means in within-subject units, both used only for
-    features a trial cannot profile."""
+    subject's mean is removed (``shrinkage`` folded in); ``mean`` (P,) over all training frames, what a
+    profile holds for a feature the trial could not profile (such features are not used)."""
 
     mean: np.ndarray
     std: np.ndarray
     loadings: np.ndarray
     uniqueness: np.ndarray
-    between: np.ndarray
     shrinkage: float
 
     def __post_init__(self) -> None:
         p = len(self.mean)
-        shapes = (self.std.shape, self.uniqueness.shape, self.between.shape)
-        if shapes != ((p,), (p,), (p,)) or self.loadings.ndim != 2 or self.loadings.shape[0] != p:
+        shapes = (self.std.shape, self.uniqueness.shape)
+        if shapes != ((p,), (p,)) or self.loadings.ndim != 2 or self.loadings.shape[0] != p:
             raise ValueError("subject prior arrays of inconsistent shapes")
-        finite = all(np.isfinite(a).all() for a in (self.mean, self.std, self.loadings, self.uniqueness,
-                                                    self.between))
+        finite = all(np.isfinite(a).all() for a in (self.mean, self.std, self.loadings, self.uniqueness))
         if not finite or not (self.std > 0).all() or not (self.uniqueness > 0).all() \
-                or not (self.between >= 0).all() or not 0.0 <= self.shrinkage < 1.0:
+                or not 0.0 <= self.shrinkage < 1.0:
             raise ValueError("subject prior statistics are not finite and positive")
 
     def to_dict(self) -> dict:
         return {"mean": [float(x) for x in self.mean], "std": [float(x) for x in self.std],
                 "loadings": [[float(x) for x in row] for row in self.loadings],
-                "uniqueness": [float(x) for x in self.uniqueness],
-                "between": [float(x) for x in self.between], "shrinkage": float(self.shrinkage)}
+                "uniqueness": [float(x) for x in self.uniqueness], "shrinkage": float(self.shrinkage)}
 
     @classmethod
     def from_dict(cls, d: dict) -> SubjectPrior:
@@ -81,8 +79,7 @@ class SubjectPrior:
         if loadings.ndim == 1 and loadings.size == 0:
             loadings = loadings.reshape(0, 0)
         return cls(np.array(d["mean"], dtype=float), np.array(d["std"], dtype=float), loadings,
-                   np.array(d["uniqueness"], dtype=float), np.array(d["between"], dtype=float),
-                   float(d["shrinkage"]))
+                   np.array(d["uniqueness"], dtype=float), float(d["shrinkage"]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,7 +101,7 @@ def fit_subject_prior(solver, frames: np.ndarray, groups: np.ndarray, *, rank: i
                       shrinkage: float = 0.3) -> SubjectPrior:
     """Fit on labelled canonical training frames (F, n_model, 3) and their subject ids (F,); frames
     missing a marker are skipped. Rank and shrinkage as the cross-subject verifier's (chosen there on
-    the validation split); two subjects at least, since the between-subject spread is part of it."""
+    the validation split); two subjects at least, so the within-subject spread is not one person's."""
     from .errors import TrainingDataError
 
     complete = np.isfinite(frames[:, solver.markers_]).all(axis=(1, 2))
@@ -121,13 +118,12 @@ def fit_subject_prior(solver, frames: np.ndarray, groups: np.ndarray, *, rank: i
     resid = vals - means[np.searchsorted(subjects, groups)]
     std = np.maximum(resid.std(axis=0), 1e-9)
     loadings, unique = factor_model(resid / std, rank)
-    between = means.var(axis=0) / std**2
     return SubjectPrior(vals.mean(axis=0), std, loadings * np.sqrt(1.0 - shrinkage),
-                        (1.0 - shrinkage) * unique + shrinkage, between, float(shrinkage))
+                        (1.0 - shrinkage) * unique + shrinkage, float(shrinkage))
 
 
 def fit_profile(prior: SubjectPrior, solver, points: np.ndarray, offsets: np.ndarray,
-                assignment: np.ndarray, min_frames: int = 20) -> SubjectProfile:
+                assignment: np.ndarray, min_frames: int = 10) -> SubjectProfile:
     """The trial's person from its labelled frames: per feature, the median over the frames whose
     labelling (``assignment`` (F, n_model) candidate per marker, -1 none) evaluates it. A median, so a
     few wrong labels among hundreds do not move it, and the order of the frames does not matter."""
@@ -150,35 +146,70 @@ def fit_profile(prior: SubjectPrior, solver, points: np.ndarray, offsets: np.nda
 
 
 def profile_verifier(prior: SubjectPrior, profile: SubjectProfile) -> Verifier:
-    """The verifier of this person: centred on the profile, within-subject spread; a feature the trial
-    could not profile gets the between-subject spread back (it may sit anywhere a new person's does)."""
-    unique = prior.uniqueness + np.where(profile.profiled, 0.0, 3.0 * prior.between)
-    return Verifier(profile.mean, prior.std, prior.loadings, unique, prior.shrinkage, 0.0)
+    """The verifier of this person: centred on the profile, within-subject spread (only its profiled
+    features are meant to be used with it: :func:`adapted_deviations`)."""
+    return Verifier(profile.mean, prior.std, prior.loadings, prior.uniqueness, prior.shrinkage, 0.0)
 
 
 def adapted_deviations(prior: SubjectPrior, profile: SubjectProfile, solver, points: np.ndarray,
-                       offsets: np.ndarray, assignment: np.ndarray) -> np.ndarray:
-    """(F, n_model) each assigned marker's deviation from the profiled person (NaN where unassigned or
-    unread), on the verifier's normal-deviate scale."""
+                       offsets: np.ndarray, assignment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(deviation (F, n_model), profiled share (F, n_model)): each assigned marker's deviation from the
+    profiled person over the profiled features only (NaN where unassigned or unread), on the verifier's
+    normal-deviate scale, and the share of the evaluated features reading the marker that were profiled
+    (0 where unassigned). A marker whose share is low is judged on little (features the trial could not
+    pin down are left out), so :func:`label_subject` checks it against the cross-subject verifier."""
     from .verify import _reads
 
     verifier, reads = profile_verifier(prior, profile), _reads(solver)
-    return np.array([marker_deviations(verifier, solver, points[offsets[f]:offsets[f + 1]], assignment[f],
-                                       reads) for f in range(len(offsets) - 1)]).reshape(assignment.shape)
+    pool = FeaturePool(solver.kinds_, solver.idx_)
+    dev = np.full(assignment.shape, np.nan)
+    share = np.zeros(assignment.shape)
+    for f in range(len(offsets) - 1):
+        pts, a = points[offsets[f]:offsets[f + 1]], assignment[f]
+        on = a >= 0
+        labelled = np.full((1, solver.n_model_, 3), np.nan)
+        labelled[0, on] = pts[a[on]]
+        seen = np.isfinite(evaluate_pool(pool, labelled)[0])
+        total = reads[:, seen].sum(axis=1)
+        share[f] = np.where(on & (total > 0), reads[:, seen & profile.profiled].sum(axis=1)
+                            / np.maximum(total, 1), 0.0)
+        dev[f] = marker_deviations(verifier, solver, pts, a, reads, profile.profiled)
+    return dev, share
 
 
-def label_subject(model, points: np.ndarray, offsets: np.ndarray, rules=None,
-                  progress: Callable[[float, str], None] | None = None,
-                  ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None]:
-    """Label canonical clouds of *one* person (a trial) with subject adaptation: (assignment (F, n),
-    confidence (F, n), profile). Needs an occlusion model with a subject prior. With fewer than
-    ``rules.adapt_min_frames`` labelled frames there is no person to estimate: the frames get the
-    per-frame answer (cross-subject verification as the rules say) and the profile is None."""
-    import dataclasses
+@dataclass(frozen=True, eq=False)
+class SubjectPasses:
+    """What subject adaptation decides from, for one trial: ``raw`` (F, n) the occlusion search's
+    labelling; ``cross`` (F, n) its markers' cross-subject deviations (-inf where unassigned or the model
+    has no verifier); ``profile`` (None: too few frames); ``adapted`` and ``share`` (F, n) from
+    :func:`adapted_deviations` (None without a profile). :meth:`assignment` applies the thresholds, so
+    one set of passes measures every threshold."""
 
+    raw: np.ndarray
+    cross: np.ndarray
+    profile: SubjectProfile | None
+    adapted: np.ndarray | None
+    share: np.ndarray | None
+
+    def assignment(self, max_deviation: float, subject_max_deviation: float,
+                   min_share: float = 1.0) -> np.ndarray:
+        """Markers with at least ``min_share`` of their evaluated features profiled against the person,
+        the rest (and every marker without a profile) against any new person."""
+        cross = self.cross > max_deviation
+        if self.profile is None:
+            return np.where(cross, -1, self.raw)
+        drop = np.where(self.share >= min_share, self.adapted > subject_max_deviation, cross)
+        return np.where(drop, -1, self.raw)
+
+
+def subject_passes(model, points: np.ndarray, offsets: np.ndarray, rules=None,
+                   progress: Callable[[float, str], None] | None = None,
+                   profile_from: np.ndarray | None = None) -> SubjectPasses:
+    """Both passes over canonical clouds of one person. ``profile_from`` (F,) bool: the frames the
+    profile may use (default all; e.g. to measure how many frames a profile needs)."""
     from .errors import ModelFormatError
-    from .occluded import _trusted_rates, occluded_labels
-    from .verify import verify_occluded
+    from .occluded import occluded_labels
+    from .verify import _reads
 
     rules = rules or model.rules
     if not rules.occlusion_search or model.subject_prior is None:
@@ -186,29 +217,50 @@ def label_subject(model, points: np.ndarray, offsets: np.ndarray, rules=None,
                                "prior (mocaplabel train --occlusion-search, from 2 or more subjects)")
     offsets = np.asarray(offsets, dtype=np.int64)
     n_frames = len(offsets) - 1
-    raw = np.full((n_frames, model.solvers[0].n_model_), -1, dtype=np.int64)
+    solver = model.solvers[0]
+    raw = np.full((n_frames, solver.n_model_), -1, dtype=np.int64)
     step = max(_CHUNK, n_frames // 20)
     for start in range(0, n_frames, step):  # in chunks, for progress
         stop = min(start + step, n_frames)
         chunk = offsets[start:stop + 1]
-        raw[start:stop] = occluded_labels(model.solvers[0], points[chunk[0]:chunk[-1]], chunk - chunk[0],
-                                          rules)
+        raw[start:stop] = occluded_labels(solver, points[chunk[0]:chunk[-1]], chunk - chunk[0], rules)
         if progress:
-            progress(0.8 * stop / n_frames, f"frame {stop}/{n_frames}")
-    first = raw.copy()
+            progress(0.6 * stop / n_frames, f"frame {stop}/{n_frames}")
+    cross = np.full(raw.shape, -np.inf)  # pass 1's check: per frame, against any new person
     if model.verifier is not None:
-        verify_occluded(model, points, offsets, first, dataclasses.replace(rules, verify_markers=True))
-    profile = None
-    if int((first >= 0).any(axis=1).sum()) >= rules.adapt_min_frames:
-        profile = fit_profile(model.subject_prior, model.solvers[0], points, offsets, first,
-                              rules.adapt_min_frames)
-        dev = adapted_deviations(model.subject_prior, profile, model.solvers[0], points, offsets, raw)
-        raw[np.nan_to_num(dev, nan=-np.inf) > rules.subject_max_deviation] = -1
-        if progress:
-            progress(1.0, f"adapted to the subject ({profile.frames} frames)")
-        assignment = raw
-    else:
-        assignment = raw
-        verify_occluded(model, points, offsets, assignment, rules)
+        reads = _reads(solver)
+        for f in range(n_frames):
+            cross[f] = marker_deviations(model.verifier, solver, points[offsets[f]:offsets[f + 1]], raw[f],
+                                         reads)
+        cross = np.nan_to_num(cross, nan=-np.inf)
+    first = np.where(cross > rules.max_deviation, -1, raw)
+    if profile_from is not None:
+        first[~np.asarray(profile_from, dtype=bool)] = -1
+    if int((first >= 0).any(axis=1).sum()) < rules.adapt_min_frames:
+        return SubjectPasses(raw, cross, None, None, None)
+    profile = fit_profile(model.subject_prior, solver, points, offsets, first, rules.adapt_feature_frames)
+    if progress:
+        progress(0.8, f"profiled the subject from {profile.frames} frames")
+    dev, share = adapted_deviations(model.subject_prior, profile, solver, points, offsets, raw)
+    return SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share)
+
+
+def label_subject(model, points: np.ndarray, offsets: np.ndarray, rules=None,
+                  progress: Callable[[float, str], None] | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None]:
+    """Label canonical clouds of *one* person (a trial) with subject adaptation: (assignment (F, n),
+    confidence (F, n), profile). Needs an occlusion model with a subject prior. A marker whose evaluated
+    features were all profiled is checked against the person (``subject_max_deviation``), any other
+    against any new person (the cross-subject verifier at ``max_deviation``, when the model has one,
+    whatever ``verify_markers`` says: adaptation was asked for, the stricter check is the closer
+    answer). With fewer than ``rules.adapt_min_frames`` labelled frames there is no person to
+    estimate: every marker gets the cross-subject check and the profile is None."""
+    from .occluded import _trusted_rates
+
+    rules = rules or model.rules
+    passes = subject_passes(model, points, offsets, rules, progress)
+    assignment = passes.assignment(rules.max_deviation, rules.subject_max_deviation, rules.adapt_min_share)
+    if progress:
+        progress(1.0, "adapted to the subject" if passes.profile else "too few frames to adapt")
     rate = _trusted_rates(model, assignment, rules)
-    return assignment, np.where(assignment >= 0, rate, 0.0), profile
+    return assignment, np.where(assignment >= 0, rate, 0.0), passes.profile

@@ -141,9 +141,10 @@ def _wilson_hilferty(d2: float, k: int) -> float:
 
 
 def marker_deviations(verifier: Verifier, solver, pts: np.ndarray, assignment: np.ndarray,
-                      reads: np.ndarray | None = None) -> np.ndarray:
+                      reads: np.ndarray | None = None, features: np.ndarray | None = None) -> np.ndarray:
     """(n_model,) deviation of each assigned marker of ``assignment`` (candidate per model marker, -1
-    none) in cloud ``pts``; NaN where unassigned or where no evaluated feature reads the marker."""
+    none) in cloud ``pts``; NaN where unassigned or where no evaluated feature reads the marker.
+    ``features`` (P,) bool: use only these features (default all)."""
     n_model = len(assignment)
     out = np.full(n_model, np.nan)
     on = assignment >= 0
@@ -155,7 +156,7 @@ def marker_deviations(verifier: Verifier, solver, pts: np.ndarray, assignment: n
     labelled = np.full((1, n_model, 3), np.nan)
     labelled[0, on] = pts[assignment[on]]
     v = evaluate_pool(FeaturePool(solver.kinds_, solver.idx_), labelled)[0].astype(np.float64)
-    ev = np.flatnonzero(np.isfinite(v))
+    ev = np.flatnonzero(np.isfinite(v) if features is None else np.isfinite(v) & features)
     z = (v[ev] - verifier.mean[ev]) / verifier.std[ev]
     w, psi = verifier.loadings[ev], verifier.uniqueness[ev]
     wp = w / psi[:, None]

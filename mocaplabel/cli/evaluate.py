@@ -32,6 +32,9 @@ from . import main
 @click.option("--max-deviation", type=float,
               help="Occlusion search: turn on the per-marker verification at this deviation threshold "
               "(the model needs a fitted verifier; see mocaplabel.verify).")
+@click.option("--adapt-subject", is_flag=True,
+              help="Occlusion search: measure subject adaptation (mocaplabel.subject) per trial: every frame "
+              "of each trial corrupted once and labelled together (--frames is not used).")
 @click.option("--grid", is_flag=True, help="Add the target x occlusions 1..5 grid (Tables 5.4, 5.5).")
 @click.option("--grid-occlusions", default="1..5", show_default=True,
               help="Occlusion counts of the grid rows: a range or a list (0 shows what the targets cost a "
@@ -42,12 +45,12 @@ def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghost
                  near_fraction: float, n_frames: int, step: int, seed: int, min_hit_rate: float | None,
                  min_confidence: float | None, full_check: bool | None, occlusion_search: bool | None,
                  occlusion_ratio: float | None, min_margin: float | None, max_deviation: float | None,
-                 grid: bool, grid_occlusions: str,
+                 adapt_subject: bool, grid: bool, grid_occlusions: str,
                  plot_path: str | None, json_path: str | None) -> None:
     """Measure FA/FO of a model on labelled C3D/TRC FILES: shuffle, hide, add ghosts, label, compare."""
     from .. import model_io
     from ..errors import ModelFormatError
-    from ..evaluation import evaluate, grid_tables, marker_table, plot_fa_fo
+    from ..evaluation import evaluate, evaluate_subject, grid_tables, marker_table, plot_fa_fo
     from ..io import read_trial
     from ..model import LabellingRules
     from .capturability import occlusion_counts
@@ -69,12 +72,23 @@ def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghost
         rules = LabellingRules.from_dict({**model.rules.to_dict(), **changes})
     except ModelFormatError as exc:
         raise MocapError(str(exc).replace("labelling rule", "option")) from None
+    if adapt_subject:
+        if grid or plot_path:
+            raise MocapError("--adapt-subject measures whole trials; --grid/--plot sample frames across "
+                             "trials: run them separately")
+        if not rules.occlusion_search or model.subject_prior is None:
+            raise MocapError("--adapt-subject needs an occlusion-search model with a subject prior "
+                             "(mocaplabel train --occlusion-search, from 2 or more subjects)")
     trials = [read_trial(f) for f in files]
     for t in trials:
         model.marker_model.extract(t)  # fail early, naming the file, when a marker cannot be found
-    report = evaluate(model, trials, occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
-                      n_frames=n_frames or None, seed=seed, step=step, rules=rules,
-                      grid=grid or bool(plot_path), grid_occlusions=rows)
+    if adapt_subject:
+        report = evaluate_subject(model, trials, occlusions=occlusions, ghosts=ghosts,
+                                  near_fraction=near_fraction, seed=seed, step=step, rules=rules)
+    else:
+        report = evaluate(model, trials, occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
+                          n_frames=n_frames or None, seed=seed, step=step, rules=rules,
+                          grid=grid or bool(plot_path), grid_occlusions=rows)
     r = report["rates"]
     click.echo(f"{report['frames']} clouds, {occlusions} occlusions + {ghosts} ghosts per frame, "
                f"rules {report['rules']}")

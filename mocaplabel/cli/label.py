@@ -25,6 +25,9 @@ from . import main
               help="INPUT_FILE holds 2D blob frames (.json/.npz); triangulate with this calibration first.")
 @click.option("--vertical-axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
               help="With --calibration: the world axis that points up.")
+@click.option("--adapt-subject/--no-adapt-subject", default=None,
+              help="Verify every frame's labels against the trial's own person, estimated from its "
+              "labelled frames (an occlusion model with a subject prior; default: the model's rules).")
 @click.option("--temporal", is_flag=True,
               help="Consolidate over time (§6.2): withdraw per-frame labels continuity contradicts, then "
               "fill gaps from tracklets' agreeing labels and from each marker's own trajectory.")
@@ -35,7 +38,8 @@ from . import main
               help="With --temporal: tracklet gate in mm (default: 20 mm at 300 Hz, scaled by the rate).")
 def label(input_file: str, model_path: str | None, motion: str | None, version_ref: str,
           store_url: str | None, output: str, json_path: str | None, calibration: str | None,
-          vertical_axis: str, temporal: bool, tracklets: str, gate: float | None) -> None:
+          vertical_axis: str, adapt_subject: bool | None, temporal: bool, tracklets: str,
+          gate: float | None) -> None:
     """Label INPUT_FILE (C3D or TRC, or 2D frames with --calibration): its points are anonymous candidates."""
     from .. import model_io
     from ..pipeline import label_2d_file, label_file
@@ -53,12 +57,15 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
         from .models import load_from_store
 
         _version, model = load_from_store(motion, version_ref, store_url)
+    if adapt_subject and (not model.rules.occlusion_search or model.subject_prior is None):
+        raise MocapError("--adapt-subject needs an occlusion-search model with a subject prior "
+                         "(mocaplabel train --occlusion-search, from 2 or more subjects)")
     with tqdm(total=100, desc="labelling", unit="%") as bar:
         def progress(frac: float, _msg: str) -> None:
             bar.n = round(100 * frac)
             bar.refresh()
 
-        opts = {"temporal": temporal, "tracklets": tracklets, "gate": gate}
+        opts = {"temporal": temporal, "tracklets": tracklets, "gate": gate, "adapt_subject": adapt_subject}
         if calibration:
             up = "xyz".index(vertical_axis)
             labels = label_2d_file(input_file, calibration, output, model, up, progress, **opts)
@@ -80,5 +87,9 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
     if labels.temporal is not None:
         extra = f" ({int(labels.temporal.sum())} labels filled from {labels.tracklets} tracklets"
         extra += f", {int(labels.removed.sum())} withdrawn)" if labels.removed is not None else ")"
+    if labels.subject is not None:
+        frames = labels.subject["frames"]
+        extra += (f"; adapted to the subject from {frames} frames" if frames
+                  else "; too few labelled frames to adapt to the subject")
     click.echo(f"wrote {output}: {labels.assignment.shape[0]} frames, mean marker coverage {cov.mean():.1%}"
                + extra)
