@@ -35,8 +35,8 @@ import numpy as np
 from .pool import FeaturePool, evaluate_pool
 from .verify import Verifier, factor_model, marker_deviations
 
-__all__ = ["SubjectPasses", "SubjectPrior", "SubjectProfile", "adapted_deviations", "fit_profile",
-           "fit_subject_prior", "label_subject", "subject_passes"]
+__all__ = ["StreamAdapter", "SubjectPasses", "SubjectPrior", "SubjectProfile", "adapted_deviations",
+           "fit_profile", "fit_subject_prior", "label_subject", "subject_passes"]
 
 # frames searched at a time by label_subject (progress granularity)
 _CHUNK = 200
@@ -137,12 +137,18 @@ def fit_profile(prior: SubjectPrior, solver, points: np.ndarray, offsets: np.nda
     for start in range(0, len(mean), _COLUMNS):
         cols = slice(start, start + _COLUMNS)
         vals = evaluate_pool(FeaturePool(solver.kinds_[cols], solver.idx_[cols]), labelled)
-        count = np.isfinite(vals).sum(axis=0)
-        ok = count >= max(int(min_frames), 1)
-        if ok.any():
-            mean[start:start + len(ok)][ok] = np.nanmedian(vals[:, ok], axis=0)
-        profiled[start:start + len(ok)] = ok
+        mean[cols], profiled[cols] = _medians(vals, prior.mean[cols], min_frames)
     return SubjectProfile(mean, profiled, int((assignment >= 0).any(axis=1).sum()))
+
+
+def _medians(vals: np.ndarray, fallback: np.ndarray, min_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per column of ``vals`` (F, P, NaN = not evaluated): the median where at least ``min_frames``
+    values exist, else ``fallback``; and which columns those are."""
+    ok = np.isfinite(vals).sum(axis=0) >= max(int(min_frames), 1)
+    out = np.array(fallback, dtype=np.float64, copy=True)
+    if ok.any():
+        out[ok] = np.nanmedian(vals[:, ok], axis=0)
+    return out, ok
 
 
 def profile_verifier(prior: SubjectPrior, profile: SubjectProfile) -> Verifier:
@@ -264,3 +270,71 @@ def label_subject(model, points: np.ndarray, offsets: np.ndarray, rules=None,
         progress(1.0, "adapted to the subject" if passes.profile else "too few frames to adapt")
     rate = _trusted_rates(model, assignment, rules)
     return assignment, np.where(assignment >= 0, rate, 0.0), passes.profile
+
+
+class StreamAdapter:
+    """Subject adaptation one frame at a time, for a stream of one person (gRPC ``StreamLabels``).
+
+    Each frame is labelled on its own; once ``rules.adapt_min_frames`` frames have been labelled, it is
+    also checked against the person profiled from the stream's *earlier* frames (never later ones: an
+    answer once sent stays valid). The profile is refitted from pass 1's labels of the last ``window``
+    frames whenever the labelled frames have doubled, at most ``refit_every`` apart (a refit of a full
+    window takes tens of ms, so not every frame). Not thread-safe: one adapter per stream, in order."""
+
+    def __init__(self, model, rules=None, *, refit_every: int = 500, window: int = 2000) -> None:
+        from .errors import ModelFormatError
+
+        self.model = model
+        self.rules = rules or model.rules
+        self.refit_every = int(refit_every)
+        self.window = int(window)
+        if not self.rules.occlusion_search or model.subject_prior is None:
+            raise ModelFormatError("subject adaptation needs an occlusion-search model with a fitted subject "
+                                   "prior (mocaplabel train --occlusion-search, from 2 or more subjects)")
+        solver = model.solvers[0]
+        self._pool = FeaturePool(solver.kinds_, solver.idx_)
+        self._values = np.full((self.window, len(solver.kinds_)), np.nan, dtype=np.float32)
+        self._kept = 0  # frames whose pass-1 labelling went into the window
+        self._next_refit = self.rules.adapt_min_frames
+        self.profile_: SubjectProfile | None = None
+
+    def label(self, cloud: np.ndarray, vertical_axis: int = 2) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(assignment (n,), confidence (n,), adapted): one frame in the client's axes (as ``label``);
+        ``adapted`` says whether it was checked against the profiled person."""
+        from .geometry import to_canonical
+        from .occluded import _trusted_rates, occluded_labels
+        from .trial import as_cloud
+
+        model, rules, solver = self.model, self.rules, self.model.solvers[0]
+        pts = to_canonical(as_cloud(cloud), vertical_axis)
+        offsets = np.array([0, len(pts)], dtype=np.int64)
+        raw = occluded_labels(solver, pts, offsets, rules)
+        cross = np.full(raw.shape, -np.inf)
+        if model.verifier is not None:
+            cross[0] = np.nan_to_num(marker_deviations(model.verifier, solver, pts, raw[0]), nan=-np.inf)
+        first = np.where(cross > rules.max_deviation, -1, raw)
+        profile = self.profile_
+        if profile is None:
+            assignment = first[0]
+        else:
+            dev, share = adapted_deviations(model.subject_prior, profile, solver, pts, offsets, raw)
+            passes = SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share)
+            assignment = passes.assignment(rules.max_deviation, rules.subject_max_deviation,
+                                           rules.adapt_min_share)[0]
+        self._remember(pts, first[0])
+        rate = _trusted_rates(model, assignment, rules)
+        return assignment, np.where(assignment >= 0, rate, 0.0), profile is not None
+
+    def _remember(self, pts: np.ndarray, first: np.ndarray) -> None:
+        on = first >= 0
+        if on.any():
+            labelled = np.full((1, self.model.solvers[0].n_model_, 3), np.nan)
+            labelled[0, on] = pts[first[on]]
+            self._values[self._kept % self.window] = evaluate_pool(self._pool, labelled)[0]
+            self._kept += 1
+        if self._kept >= max(self._next_refit, 1):
+            n = min(self._kept, self.window)
+            mean, ok = _medians(self._values[:n], self.model.subject_prior.mean,
+                                self.rules.adapt_feature_frames)
+            self.profile_ = SubjectProfile(mean, ok, n)
+            self._next_refit = self._kept + min(self._kept, self.refit_every)

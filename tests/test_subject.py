@@ -95,7 +95,7 @@ def test_adapting_to_the_trial_cuts_false_assignments(model, unseen) -> None:
                                     dataclasses.replace(model.rules, verify_markers=True))
     adapted, cross = score(a, cl.truth)["rates"], score(per_frame, cl.truth)["rates"]
     assert adapted["fa"] <= cross["fa"] / 4  # measured 0.13 % vs 1.75 %
-    assert adapted["fo"] <= cross["fo"] + 0.02  # measured 56.0 % vs 57.8 % (no occlusion mining here)
+    assert adapted["fo"] <= cross["fo"] + 0.02  # measured 56.1 % vs 57.8 % (no occlusion mining here)
 
 
 def test_frame_order_carries_nothing(model, unseen) -> None:
@@ -227,3 +227,34 @@ def test_cli_label_adapt_subject(model, tmp_path: Path) -> None:
     res = subprocess.run([*cmd, "--adapt-subject"], capture_output=True, text=True, timeout=300)
     assert res.returncode == 2 and "subject prior" in res.stderr
     assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_a_stream_adapts_after_its_first_frames_and_never_looks_ahead(model) -> None:
+    """StreamAdapter (what gRPC StreamLabels with adapt_subject runs): the first frames get the per-frame
+    answer, later ones are checked against the person profiled from earlier frames only; over the stream
+    it makes fewer mistakes than per frame, and a frame's answer does not depend on frames after it."""
+    from mocaplabel.subject import StreamAdapter
+
+    trial, truth = _anonymous_trial(occluded=4, ghosts=2)
+    clouds = [trial.points[t][np.isfinite(trial.points[t]).all(axis=1)] for t in range(trial.n_frames)]
+    adapter = StreamAdapter(model)
+    got, adapted = [], []
+    for cloud in clouds:
+        a, conf, flag = adapter.label(cloud, trial.vertical_axis)
+        assert ((conf > 0) == (a >= 0)).all()
+        got.append(a)
+        adapted.append(flag)
+    adapted = np.array(adapted)
+    first = int(np.argmax(adapted))
+    assert 20 <= first <= 40 and adapted[first:].all()  # 20 labelled frames, then every frame
+    per_frame = StreamAdapter(model, dataclasses.replace(model.rules, adapt_min_frames=10**9))
+    plain = np.array([per_frame.label(c, trial.vertical_axis)[0] for c in clouds])
+    np.testing.assert_array_equal(np.array(got)[:first], plain[:first])
+    streamed, alone = score(np.array(got), truth)["rates"], score(plain, truth)["rates"]
+    assert streamed["fa"] <= alone["fa"] / 2 and streamed["fo"] <= alone["fo"] + 0.03
+    # causal: replaying the first 150 frames alone gives the same answers for them
+    replay = StreamAdapter(model)
+    np.testing.assert_array_equal([replay.label(c, trial.vertical_axis)[0] for c in clouds[:150]],
+                                  np.array(got)[:150])
+    with pytest.raises(ModelFormatError, match="subject prior"):
+        StreamAdapter(dataclasses.replace(model, subject_prior=None))

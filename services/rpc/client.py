@@ -34,6 +34,7 @@ class Result:
     motion: str
     version: str
     markers: tuple[str, ...]
+    adapted: bool = False  # streams with adapt_subject: checked against the person profiled so far
 
     def names(self) -> list[str | None]:
         """Marker name of each candidate (None for ghosts)."""
@@ -46,8 +47,9 @@ def cloud_pb(cloud: np.ndarray, vertical_axis: int = 2):
     )
 
 
-def _result(labels, frame_index: int, model) -> Result:
+def _result(labels, frame_index: int, model, adapted: bool = False) -> Result:
     return Result(
+        adapted=adapted,
         frame_index=frame_index,
         candidate_marker=np.array(labels.candidate_marker, dtype=np.int64),
         marker_candidate=np.array(labels.marker_candidate, dtype=np.int64),
@@ -103,21 +105,24 @@ class Labeller:
         version: str = "",
         vertical_axis: int = 2,
         timeout: float | None = None,
+        adapt_subject: bool = False,
     ) -> Iterator[Result]:
-        """Label frames over one stream; results come back in the order the clouds were given."""
+        """Label frames over one stream; results come back in the order the clouds were given. With
+        ``adapt_subject`` the stream carries one person and later frames are checked against them."""
 
         def requests():
             for i, cloud in enumerate(clouds):
                 req = pb2.StreamLabelsRequest(frame_index=i, cloud=cloud_pb(cloud, vertical_axis))
                 if i == 0:
                     req.motion, req.model_version = motion, version
+                    req.adapt_subject = adapt_subject
                 yield req
 
         model = None
         for resp in self.stub.StreamLabels(requests(), timeout=timeout):
             if model is None:
                 model = resp.model
-            yield _result(resp.labels, resp.frame_index, model)
+            yield _result(resp.labels, resp.frame_index, model, resp.adapted)
 
     def list_models(self, motion: str = "") -> list:
         return list(self.stub.ListModels(pb2.ListModelsRequest(motion=motion)).models)

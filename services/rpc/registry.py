@@ -74,6 +74,11 @@ class Registry:
         self._task: asyncio.Task | None = None
         self.swaps = 0
 
+    @property
+    def source(self) -> ModelSource:
+        """Where models come from (a stream that adapts to its subject loads its own copy)."""
+        return self._source
+
     # -- lifecycle -----------------------------------------------------------------------------------
 
     async def start(self) -> None:

@@ -14,6 +14,7 @@ import json
 import logging
 import signal
 from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import grpc
 import numpy as np
@@ -125,6 +126,7 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
         self._engine = engine
         self._settings = settings
         self._infos: dict[tuple[int, bool], object] = {}
+        self._adapt_models: dict[int, object] = {}  # served key -> this process's copy, for adapting streams
 
     def _info(self, served: Served):
         production = self._registry.is_production(served)
@@ -171,11 +173,30 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
 
     # -- stream -----------------------------------------------------------------------------------------
 
+    async def _adapter(self, served: Served):
+        """A StreamAdapter for one stream, on this process's own copy of the model (the adapter keeps the
+        stream's profile, so its frames cannot be spread over the engine's workers)."""
+        from mocaplabel.subject import StreamAdapter
+
+        model = self._adapt_models.get(served.key)
+        if model is None:
+            model = await asyncio.to_thread(self._registry.source.load, served.motion, served.version)
+            while len(self._adapt_models) >= 4:
+                self._adapt_models.pop(next(iter(self._adapt_models)))
+            self._adapt_models[served.key] = model
+        try:
+            return StreamAdapter(model)
+        except ModelFormatError as exc:
+            raise ModelFormatError(f"{served.motion} version {served.version} cannot adapt to the subject: "
+                                   f"{exc}") from None
+
     async def StreamLabels(self, request_iterator, context) -> AsyncIterator:
         # A reader task keeps up to stream_depth frames in the engine while this generator writes the
         # answers back in arrival order; a bounded queue is the back-pressure on a client that outpaces us.
+        # With adapt_subject, the stream's frames go in order through its own adapter on one thread.
         queue: asyncio.Queue = asyncio.Queue(maxsize=self._settings.stream_depth)
         held: list[Served] = []
+        adapting: list = []  # (adapter, its one-thread pool) when the stream adapts to its subject
 
         async def read() -> None:
             served = None
@@ -184,6 +205,9 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
                     if served is None:
                         served = await self._registry.acquire(req.motion, req.model_version)
                         held.append(served)
+                        if req.adapt_subject:
+                            adapting.append((await self._adapter(served),
+                                             ThreadPoolExecutor(1, thread_name_prefix="adapt")))
                     elif (req.motion and req.motion != served.motion) or (
                         req.model_version and req.model_version != served.version
                     ):
@@ -196,7 +220,11 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
                         cloud, axis = _cloud(req.cloud)
                     except InvalidFrameError as exc:
                         raise InvalidFrameError(f"frame {req.frame_index}: {exc}") from None
-                    fut = self._engine.submit(served.key, cloud, axis)
+                    if adapting:
+                        adapter, pool = adapting[0]
+                        fut = asyncio.get_running_loop().run_in_executor(pool, adapter.label, cloud, axis)
+                    else:
+                        fut = self._engine.submit(served.key, cloud, axis)
                     await queue.put((req.frame_index, cloud.shape[0], fut))
                 await queue.put(None)
             except Exception as exc:
@@ -212,9 +240,10 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
                 if isinstance(item, Exception):
                     raise item
                 frame_index, m, fut = item
-                assignment, confidence = await fut
+                assignment, confidence, *adapted = await fut
                 resp = pb2.StreamLabelsResponse(
-                    frame_index=frame_index, labels=_labels(assignment, confidence, m)
+                    frame_index=frame_index, labels=_labels(assignment, confidence, m),
+                    adapted=bool(adapted and adapted[0]),
                 )
                 if first:
                     resp.model.CopyFrom(self._info(held[0]))
@@ -227,6 +256,8 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
         finally:
             reader.cancel()
             await asyncio.gather(reader, return_exceptions=True)
+            for _adapter, pool in adapting:
+                pool.shutdown(wait=False, cancel_futures=True)
             for served in held:
                 self._registry.release(served)
 
