@@ -13,7 +13,8 @@ Split as ``bench_occluded.py`` / ``bench_verify.py``: sorted subject ids, the fi
    FA is at most half the bar (0.025 %): half, because FA moved from validation to test by 1.4x for the
    cross-subject threshold;
 2. test: ``artifacts/occluded/occlusion.model`` with a verifier and subject prior fitted on its 12
-   training subjects (written to ``artifacts/subject/occlusion_adapted.model``), every threshold once at
+   training subjects (written to ``artifacts/subject/occlusion_adapted.model``, with verify_markers on
+   for single frames), every threshold once at
    4 + 2 (the FA-vs-FO curve, next to the cross-subject verifier's on the same clouds), then the sweep
    k = 1..5 with 2 and with 0 ghosts at the chosen one, the profile from fewer frames, and frame-order
    invariance.
@@ -117,6 +118,7 @@ def plot(report: dict, path: Path) -> None:
     ax.axvline(0.05, color="grey", lw=0.8)
     ax.axhline(25, color="grey", lw=0.8)
     ax.set_xscale("symlog", linthresh=0.01)
+    ax.set_xlim(left=0)
     ax.set_xlabel("false assignments (%)")
     ax.set_ylabel("false occlusions (%)")
     ax.set_title("held-out walkNorm trials, 4 hidden + 2 ghosts per frame; grey: the issue's bar", fontsize=8)
@@ -177,7 +179,9 @@ def main() -> None:
 
     # 2. test
     occ = equip(model_io.load(ROOT / "artifacts" / "occluded" / "occlusion.model"), train_trials)
-    rules = dataclasses.replace(occ.rules, adapt_subject=True, subject_max_deviation=chosen)
+    # single frames (gRPC) get the cross-subject verification, trials the adaptation
+    rules = dataclasses.replace(occ.rules, adapt_subject=True, subject_max_deviation=chosen,
+                                verify_markers=True)
     occ.rules = rules
     occ.meta["labelling_rules"] = rules.to_dict()
     occ.meta["subject_prior"] = {"subjects": train_s, "frames_step": 2,
@@ -247,6 +251,24 @@ def main() -> None:
             short.append({"trial_frames": n, **r})
             print(f"trials cut to their first {n} frames: FA {r['fa']:.3%} FO {r['fo']:.1%}", flush=True)
         report["short_trials"] = short
+        # a real-time stream (gRPC StreamLabels with adapt_subject): frames in time order, each checked
+        # against the person profiled from the earlier ones only
+        from mocaplabel.subject import StreamAdapter
+
+        got, truth, first, t = [], [], [], time.perf_counter()
+        for i, trial in enumerate(test_trials):
+            frames, _ = labelled_frames([trial], mm, 1)
+            cl = make_clouds(frames, occlusions=4, ghosts=2, n_frames=None, seed=args.seed * 1000 + i)
+            adapter = StreamAdapter(occ, rules)
+            out = [adapter.label(cl.frame(f)) for f in range(cl.n_frames)]
+            got.append(np.array([o[0] for o in out]))
+            truth.append(cl.truth)
+            first.append(int(np.argmax([o[2] for o in out])))
+        r = score(np.concatenate(got), np.concatenate(truth))["rates"]
+        report["stream"] = {**r, "frames_per_s": round(n_test / (time.perf_counter() - t)),
+                            "first_adapted_frame": first}
+        print(f"stream (causal profile): FA {r['fa']:.3%} FO {r['fo']:.1%}; first adapted frame {first}; "
+              f"{report['stream']['frames_per_s']} frames/s", flush=True)
     report["seconds"] = round(time.time() - t0)
     (OUT / "bench_subject.json").write_text(json.dumps(report, indent=1))
     print(f"done in {report['seconds']} s; {OUT / 'bench_subject.json'}, {args.plot}")

@@ -1410,3 +1410,96 @@ def decide_occluded_many(sols: np.ndarray, sup: np.ndarray, nsol: np.ndarray, st
                 assignment[f, order[p]] = c
                 support[f, order[p]] = least
     return assignment, support
+
+
+@njit(cache=True)
+def labelling_values(cloud: np.ndarray, assignment: np.ndarray, kinds: np.ndarray, idx: np.ndarray,
+                     n_points: np.ndarray, out: np.ndarray) -> None:
+    """out (P,): each weak classifier's feature on one labelling (``assignment`` (n_model,) candidate
+    per model marker, -1 none) of a canonical cloud, NaN where a marker it reads is unassigned; the
+    same g_k as ``pool.evaluate_pool`` (angles in radians), one labelling at a time."""
+    for j in range(kinds.shape[0]):
+        k = kinds[j]
+        c0 = c1 = c2 = c3 = 0
+        ok = True
+        for s in range(n_points[k]):
+            a = assignment[idx[j, s]]
+            if a < 0:
+                ok = False
+                break
+            if s == 0:
+                c0 = a
+            elif s == 1:
+                c1 = a
+            elif s == 2:
+                c2 = a
+            else:
+                c3 = a
+        out[j] = feature_value(k, cloud, c0, c1, c2, c3) if ok else np.nan
+
+
+@njit(cache=True)
+def factor_deviations(values: np.ndarray, use: np.ndarray, mean: np.ndarray, std: np.ndarray,
+                      loadings: np.ndarray, uniqueness: np.ndarray, reads: np.ndarray, on: np.ndarray,
+                      out: np.ndarray) -> None:
+    """``verify.marker_deviations`` for one labelling: out (n_model,) for every marker with ``on``, the
+    Mahalanobis distance of the features reading it (finite and ``use``) from their Gaussian factor
+    model conditioned on the other evaluated features, as a Wilson-Hilferty normal deviate (NaN: no
+    feature reads it). Accumulates the rank-r sums per marker instead of slicing matrices."""
+    p, r = loadings.shape
+    ev = np.empty(p, dtype=np.int64)
+    n_ev = 0
+    for j in range(p):
+        if use[j] and values[j] == values[j]:
+            ev[n_ev] = j
+            n_ev += 1
+    z = np.empty(n_ev)
+    gram = np.zeros((r, r))
+    proj = np.zeros(r)
+    for t in range(n_ev):
+        j = ev[t]
+        z[t] = (values[j] - mean[j]) / std[j]
+        for a in range(r):
+            wpa = loadings[j, a] / uniqueness[j]
+            proj[a] += wpa * z[t]
+            for b in range(r):
+                gram[a, b] += loadings[j, b] * wpa
+    part = np.empty((r, r))
+    rhs = np.empty(r)
+    for m in range(reads.shape[0]):
+        out[m] = np.nan
+        if not on[m]:
+            continue
+        k = 0
+        part[:, :] = 0.0
+        rhs[:] = 0.0
+        for t in range(n_ev):
+            j = ev[t]
+            if not reads[m, j]:
+                continue
+            k += 1
+            for a in range(r):
+                wpa = loadings[j, a] / uniqueness[j]
+                rhs[a] += wpa * z[t]
+                for b in range(r):
+                    part[a, b] += loadings[j, b] * wpa
+        if k == 0:
+            continue
+        s_inv = np.eye(r) + gram - part  # the factors' posterior precision given the other features
+        x = np.linalg.solve(s_inv, proj - rhs)
+        u = np.zeros(r)
+        d2 = 0.0
+        for t in range(n_ev):
+            j = ev[t]
+            if not reads[m, j]:
+                continue
+            mu = 0.0
+            for a in range(r):
+                mu += loadings[j, a] * x[a]
+            e = z[t] - mu
+            d2 += e * e / uniqueness[j]
+            for a in range(r):
+                u[a] += loadings[j, a] / uniqueness[j] * e
+        d2 -= np.dot(u, np.linalg.solve(s_inv + part, u))  # Woodbury
+        aa = 2.0 / (9.0 * k)
+        out[m] = ((max(d2, 0.0) / k) ** (1.0 / 3.0) - (1.0 - aa)) / np.sqrt(aa)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .pool import FeaturePool, evaluate_pool
-from .verify import Verifier, factor_model, marker_deviations
+from .verify import Verifier, factor_model, labelling_row, marker_deviations
 
 __all__ = ["StreamAdapter", "SubjectPasses", "SubjectPrior", "SubjectProfile", "adapted_deviations",
            "fit_profile", "fit_subject_prior", "label_subject", "subject_passes"]
@@ -164,22 +164,19 @@ def adapted_deviations(prior: SubjectPrior, profile: SubjectProfile, solver, poi
     normal-deviate scale, and the share of the evaluated features reading the marker that were profiled
     (0 where unassigned). A marker whose share is low is judged on little (features the trial could not
     pin down are left out), so :func:`label_subject` checks it against the cross-subject verifier."""
-    from .verify import _reads
+    from .verify import _reads, labelling_row
 
     verifier, reads = profile_verifier(prior, profile), _reads(solver)
-    pool = FeaturePool(solver.kinds_, solver.idx_)
     dev = np.full(assignment.shape, np.nan)
     share = np.zeros(assignment.shape)
     for f in range(len(offsets) - 1):
         pts, a = points[offsets[f]:offsets[f + 1]], assignment[f]
-        on = a >= 0
-        labelled = np.full((1, solver.n_model_, 3), np.nan)
-        labelled[0, on] = pts[a[on]]
-        seen = np.isfinite(evaluate_pool(pool, labelled)[0])
+        values = labelling_row(solver, pts, a)
+        seen = np.isfinite(values)
         total = reads[:, seen].sum(axis=1)
-        share[f] = np.where(on & (total > 0), reads[:, seen & profile.profiled].sum(axis=1)
+        share[f] = np.where((a >= 0) & (total > 0), reads[:, seen & profile.profiled].sum(axis=1)
                             / np.maximum(total, 1), 0.0)
-        dev[f] = marker_deviations(verifier, solver, pts, a, reads, profile.profiled)
+        dev[f] = marker_deviations(verifier, solver, pts, a, reads, profile.profiled, values)
     return dev, share
 
 
@@ -198,7 +195,7 @@ class SubjectPasses:
     share: np.ndarray | None
 
     def assignment(self, max_deviation: float, subject_max_deviation: float,
-                   min_share: float = 1.0) -> np.ndarray:
+                   min_share: float = 0.5) -> np.ndarray:
         """Markers with at least ``min_share`` of their evaluated features profiled against the person,
         the rest (and every marker without a profile) against any new person."""
         cross = self.cross > max_deviation
@@ -255,12 +252,13 @@ def label_subject(model, points: np.ndarray, offsets: np.ndarray, rules=None,
                   progress: Callable[[float, str], None] | None = None,
                   ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None]:
     """Label canonical clouds of *one* person (a trial) with subject adaptation: (assignment (F, n),
-    confidence (F, n), profile). Needs an occlusion model with a subject prior. A marker whose evaluated
-    features were all profiled is checked against the person (``subject_max_deviation``), any other
-    against any new person (the cross-subject verifier at ``max_deviation``, when the model has one,
-    whatever ``verify_markers`` says: adaptation was asked for, the stricter check is the closer
-    answer). With fewer than ``rules.adapt_min_frames`` labelled frames there is no person to
-    estimate: every marker gets the cross-subject check and the profile is None."""
+    confidence (F, n), profile). Needs an occlusion model with a subject prior. A marker with at least
+    ``adapt_min_share`` of its evaluated features profiled is checked against the person
+    (``subject_max_deviation``), any other against any new person (the cross-subject verifier at
+    ``max_deviation``, when the model has one, whatever ``verify_markers`` says: adaptation was asked
+    for, the stricter check is the closer answer). With fewer than ``rules.adapt_min_frames``
+    labelled frames there is no person to estimate: every marker gets the cross-subject check and the
+    profile is None."""
     from .occluded import _trusted_rates
 
     rules = rules or model.rules
@@ -292,7 +290,6 @@ class StreamAdapter:
             raise ModelFormatError("subject adaptation needs an occlusion-search model with a fitted subject "
                                    "prior (mocaplabel train --occlusion-search, from 2 or more subjects)")
         solver = model.solvers[0]
-        self._pool = FeaturePool(solver.kinds_, solver.idx_)
         self._values = np.full((self.window, len(solver.kinds_)), np.nan, dtype=np.float32)
         self._kept = 0  # frames whose pass-1 labelling went into the window
         self._next_refit = self.rules.adapt_min_frames
@@ -328,9 +325,7 @@ class StreamAdapter:
     def _remember(self, pts: np.ndarray, first: np.ndarray) -> None:
         on = first >= 0
         if on.any():
-            labelled = np.full((1, self.model.solvers[0].n_model_, 3), np.nan)
-            labelled[0, on] = pts[first[on]]
-            self._values[self._kept % self.window] = evaluate_pool(self._pool, labelled)[0]
+            self._values[self._kept % self.window] = labelling_row(self.model.solvers[0], pts, first)
             self._kept += 1
         if self._kept >= max(self._next_refit, 1):
             n = min(self._kept, self.window)

@@ -33,8 +33,8 @@ import numpy as np
 
 from .pool import FeaturePool, evaluate_pool
 
-__all__ = ["Verifier", "factor_model", "fit_verifier", "marker_deviations", "verify_assignment",
-           "verify_occluded"]
+__all__ = ["Verifier", "factor_model", "fit_verifier", "labelling_row", "marker_deviations",
+           "verify_assignment", "verify_occluded"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,42 +140,40 @@ def _wilson_hilferty(d2: float, k: int) -> float:
     return float(((max(d2, 0.0) / k) ** (1.0 / 3.0) - (1.0 - a)) / np.sqrt(a))
 
 
+def labelling_row(solver, pts: np.ndarray, assignment: np.ndarray) -> np.ndarray:
+    """(P,) the solver's features on one labelling of cloud ``pts`` (NaN where a marker is unassigned)."""
+    from .geometry import N_POINTS
+    from .kernels import labelling_values
+
+    values = np.empty(len(solver.kinds_))
+    cloud = np.ascontiguousarray(pts, dtype=np.float64)
+    labelling_values(cloud, np.ascontiguousarray(assignment, dtype=np.int64), solver.kinds_, solver.idx_,
+                     N_POINTS, values)
+    return values
+
+
 def marker_deviations(verifier: Verifier, solver, pts: np.ndarray, assignment: np.ndarray,
-                      reads: np.ndarray | None = None, features: np.ndarray | None = None) -> np.ndarray:
+                      reads: np.ndarray | None = None, features: np.ndarray | None = None,
+                      values: np.ndarray | None = None) -> np.ndarray:
     """(n_model,) deviation of each assigned marker of ``assignment`` (candidate per model marker, -1
     none) in cloud ``pts``; NaN where unassigned or where no evaluated feature reads the marker.
-    ``features`` (P,) bool: use only these features (default all)."""
+    ``features`` (P,) bool: use only these features (default all); ``values``: the labelling's
+    :func:`labelling_row`, when the caller has it. Compiled (``kernels.factor_deviations``);
+    ``tests/test_verify.py`` holds the plain numpy definition it is checked against."""
+    from .kernels import factor_deviations
+
     n_model = len(assignment)
     out = np.full(n_model, np.nan)
-    on = assignment >= 0
+    on = np.asarray(assignment) >= 0
     if on.sum() < 3:
         return out
     if len(verifier.mean) != len(solver.kinds_):
         raise ValueError("verifier was fitted for other classifiers than the solver's")
     reads = _reads(solver) if reads is None else reads
-    labelled = np.full((1, n_model, 3), np.nan)
-    labelled[0, on] = pts[assignment[on]]
-    v = evaluate_pool(FeaturePool(solver.kinds_, solver.idx_), labelled)[0].astype(np.float64)
-    ev = np.flatnonzero(np.isfinite(v) if features is None else np.isfinite(v) & features)
-    z = (v[ev] - verifier.mean[ev]) / verifier.std[ev]
-    w, psi = verifier.loadings[ev], verifier.uniqueness[ev]
-    wp = w / psi[:, None]
-    gram, proj = w.T @ wp, wp.T @ z  # W' Psi^-1 W and W' Psi^-1 z over every evaluated feature
-    eye = np.eye(verifier.rank)
-    for m in np.flatnonzero(on):
-        f = reads[m, ev]
-        k = int(f.sum())
-        if not k:
-            continue
-        wf, wpf, zf, pf = w[f], wp[f], z[f], psi[f]
-        # factors' posterior given the features not reading m, and the features of m it predicts
-        s_inv = eye + gram - wf.T @ wpf
-        mu = wf @ np.linalg.solve(s_inv, proj - wpf.T @ zf)
-        e = zf - mu
-        # e' (Psi_f + W_f S W_f')^-1 e by Woodbury
-        u = wpf.T @ e
-        d2 = float(e @ (e / pf) - u @ np.linalg.solve(s_inv + wf.T @ wpf, u))
-        out[m] = _wilson_hilferty(d2, k)
+    values = labelling_row(solver, pts, assignment) if values is None else values
+    use = np.ones(len(values), dtype=np.bool_) if features is None else np.asarray(features, dtype=np.bool_)
+    factor_deviations(values, use, verifier.mean, verifier.std, np.ascontiguousarray(verifier.loadings),
+                      verifier.uniqueness, reads, on, out)
     return out
 
 

@@ -159,3 +159,64 @@ def test_eval_cli_measures_the_verification(model, tmp_path: Path) -> None:
     report = json.loads(out.read_text())
     assert report["rules"]["verify_markers"] and report["rules"]["max_deviation"] == -3.0
     assert report["total"]["assigned"] > 0
+
+
+def _reference_deviations(verifier: Verifier, solver, pts: np.ndarray, assignment: np.ndarray,
+                          features: np.ndarray | None = None) -> np.ndarray:
+    """The plain numpy definition of ``marker_deviations`` (the compiled kernel is checked against it):
+    features from ``evaluate_pool``, the factors' posterior by matrix slicing, Woodbury for the rest."""
+    from mocaplabel.pool import FeaturePool, evaluate_pool
+    from mocaplabel.verify import _reads
+
+    n_model = len(assignment)
+    out = np.full(n_model, np.nan)
+    on = assignment >= 0
+    if on.sum() < 3:
+        return out
+    reads = _reads(solver)
+    labelled = np.full((1, n_model, 3), np.nan)
+    labelled[0, on] = pts[assignment[on]]
+    v = evaluate_pool(FeaturePool(solver.kinds_, solver.idx_), labelled)[0].astype(np.float64)
+    ok = np.isfinite(v) if features is None else np.isfinite(v) & features
+    ev = np.flatnonzero(ok)
+    z = (v[ev] - verifier.mean[ev]) / verifier.std[ev]
+    w, psi = verifier.loadings[ev], verifier.uniqueness[ev]
+    wp = w / psi[:, None]
+    gram, proj = w.T @ wp, wp.T @ z
+    eye = np.eye(verifier.rank)
+    for m in np.flatnonzero(on):
+        f = reads[m, ev]
+        k = int(f.sum())
+        if not k:
+            continue
+        wf, wpf, zf, pf = w[f], wp[f], z[f], psi[f]
+        s_inv = eye + gram - wf.T @ wpf
+        e = zf - wf @ np.linalg.solve(s_inv, proj - wpf.T @ zf)
+        u = wpf.T @ e
+        d2 = float(e @ (e / pf) - u @ np.linalg.solve(s_inv + wf.T @ wpf, u))
+        a = 2.0 / (9.0 * k)
+        out[m] = ((max(d2, 0.0) / k) ** (1.0 / 3.0) - (1.0 - a)) / np.sqrt(a)
+    return out
+
+
+def test_compiled_deviations_match_the_numpy_definition(model, held_out) -> None:
+    """kernels.factor_deviations against the numpy definition, on held-out clouds with 4 hidden + 2
+    ghosts and their true labelling, with a ghost given to a hidden marker, and on a feature subset
+    (what subject adaptation uses). The numpy path evaluates features in float32, so 1e-4 apart."""
+    s = model.solvers[0]
+    clouds = corrupt(held_out, np.random.default_rng(5), n_occluded=4, n_ghosts=2)
+    subset = np.random.default_rng(6).random(len(s.kinds_)) < 0.7
+    checked = 0
+    for f in range(clouds.n_frames):
+        pts, truth = clouds.frame(f), clouds.truth[f]
+        ghost = np.setdiff1d(np.arange(len(pts)), truth[truth >= 0])[0]
+        wrong = truth.copy()
+        wrong[np.flatnonzero(truth < 0)[0]] = ghost
+        for a in (truth, wrong):
+            for feats in (None, subset):
+                got = marker_deviations(model.verifier, s, pts, a, features=feats)
+                ref = _reference_deviations(model.verifier, s, pts, a, feats)
+                np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+                np.testing.assert_allclose(got[~np.isnan(got)], ref[~np.isnan(ref)], atol=1e-4, rtol=0)
+                checked += int((~np.isnan(got)).sum())
+    assert checked > 20 * clouds.n_frames
