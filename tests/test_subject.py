@@ -258,3 +258,22 @@ def test_a_stream_adapts_after_its_first_frames_and_never_looks_ahead(model) -> 
                                   np.array(got)[:150])
     with pytest.raises(ModelFormatError, match="subject prior"):
         StreamAdapter(dataclasses.replace(model, subject_prior=None))
+
+
+def test_cli_eval_adapt_subject(model, tmp_path: Path) -> None:
+    """`mocaplabel eval --adapt-subject`: the per-trial protocol, with each trial's profile in the JSON;
+    combined with --grid it is refused with exit code 2 and one line."""
+    path, out = tmp_path / "m.model", tmp_path / "eval.json"
+    model_io.save(model, path)
+    trial = str(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    cmd = [sys.executable, "-m", "mocaplabel.cli", "eval", trial, "--model", str(path), "--adapt-subject"]
+    res = subprocess.run([*cmd, "--occlusions", "2", "--ghosts", "1", "--json", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    report = json.loads(out.read_text())
+    assert report["trials"] == 1 and report["frames"] == read_trial(trial).n_frames
+    assert report["profiles"][0]["frames"] > 0 and report["rules"]["adapt_subject"] is True
+    assert report["rates"]["fa"] <= 0.002 and report["rates"]["recall"] >= 0.8
+    res = subprocess.run([*cmd, "--grid"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and "--adapt-subject measures whole trials" in res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
