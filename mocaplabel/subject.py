@@ -276,10 +276,11 @@ class StreamAdapter:
     Each frame is labelled on its own; once ``rules.adapt_min_frames`` frames have been labelled, it is
     also checked against the person profiled from the stream's *earlier* frames (never later ones: an
     answer once sent stays valid). The profile is refitted from pass 1's labels of the last ``window``
-    frames whenever the labelled frames have doubled, at most ``refit_every`` apart (a refit of a full
-    window takes tens of ms, so not every frame). Not thread-safe: one adapter per stream, in order."""
+    labelled frames whenever they have doubled, at most ``refit_every`` apart: a refit of 500 frames
+    takes ≈ 18 ms (a stall of a few frames at 250 Hz), and 200 frames already give the full gain in
+    ``bench_subject.py``. Not thread-safe: one adapter per stream, frames in order."""
 
-    def __init__(self, model, rules=None, *, refit_every: int = 500, window: int = 2000) -> None:
+    def __init__(self, model, rules=None, *, refit_every: int = 250, window: int = 500) -> None:
         from .errors import ModelFormatError
 
         self.model = model
