@@ -65,8 +65,9 @@ class LabellingRules:
     estimate the person, each feature from the frames that evaluate it (at least
     ``adapt_feature_frames``); a marker with at least ``adapt_min_share`` of its evaluated features so
     profiled is left unassigned when it deviates from that person by more than ``subject_max_deviation``
-    (the same scale), any other when the cross-subject verifier says so (``max_deviation``). 2.0, 10
-    and 0.5 were chosen on validation subjects (``benchmarks/bench_subject.py``).
+    (the same scale), any other when the cross-subject verifier says so (``max_deviation``); where the
+    search found several maximal labellings and only some fit the person, the markers those agree on
+    are taken. 4.0, 10 and 0.5 were chosen on validation subjects (``benchmarks/bench_subject.py``).
     """
 
     min_hit_rate: float = 0.0
@@ -84,7 +85,7 @@ class LabellingRules:
     verify_markers: bool = False
     max_deviation: float = -4.5
     adapt_subject: bool = False
-    subject_max_deviation: float = 2.0
+    subject_max_deviation: float = 4.0
     adapt_min_frames: int = 20
     adapt_feature_frames: int = 10
     adapt_min_share: float = 0.5

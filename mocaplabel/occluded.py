@@ -166,14 +166,17 @@ def decide_occluded(solver: Solver, solutions: np.ndarray, support: np.ndarray, 
 
 def label_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, *, max_hidden: int = 5,
                         max_solutions: int = 16, max_nodes: int = 200_000, min_support: int = 0,
-                        trust_truncated: bool = False, ratio: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                        trust_truncated: bool = False, ratio: float = 0.0,
+                        searched: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(assignment (F, n_model), support (F, n_model)) for a batch of canonical clouds: what
     :func:`decide_occluded` gives frame by frame, decided in one compiled pass (scores from
-    :func:`typicality_many` for the frames the ratio rule needs them for)."""
+    :func:`typicality_many` for the frames the ratio rule needs them for). ``searched``: the
+    :func:`solve_occluded_many` result of these clouds, when the caller already has it."""
     points = np.ascontiguousarray(points, dtype=np.float64)
     offsets = np.ascontiguousarray(offsets, dtype=np.int64)
-    sols, sup, nsol, _, _, status = solve_occluded_many(solver, points, offsets, max_hidden, max_solutions,
-                                                        max_nodes)
+    if searched is None:
+        searched = solve_occluded_many(solver, points, offsets, max_hidden, max_solutions, max_nodes)
+    sols, sup, nsol, _, _, status = searched
     score_ptr = np.full(len(nsol), -1, dtype=np.int64)
     scores = np.zeros(0)
     if ratio > 0:
@@ -349,14 +352,32 @@ def margin_filter(solver: Solver, pts: np.ndarray, assignment: np.ndarray, min_m
 def occluded_labels(solver: Solver, points: np.ndarray, offsets: np.ndarray, rules) -> np.ndarray:
     """(F, n_model) assignment of a batch under a :class:`~mocaplabel.model.LabellingRules`' occlusion
     settings: search, safe rule, support and margin thresholds."""
-    assignment, _ = label_occluded_many(solver, points, offsets, max_hidden=rules.max_hidden,
-                                        max_solutions=rules.occlusion_labellings,
-                                        max_nodes=rules.occlusion_nodes, min_support=rules.min_support,
-                                        ratio=rules.occlusion_ratio)
+    return occluded_labellings(solver, points, offsets, rules)[0]
+
+
+def occluded_labellings(solver: Solver, points: np.ndarray, offsets: np.ndarray, rules,
+                        ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(:func:`occluded_labels`, alternatives): alternatives[f] (k, n_model) the frame's maximal
+    labellings in model order when the search found several and finished (else an empty (0, n_model)),
+    the choices a later check (subject adaptation) may decide between."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    searched = solve_occluded_many(solver, points, offsets, rules.max_hidden, rules.occlusion_labellings,
+                                   rules.occlusion_nodes)
+    assignment, _ = label_occluded_many(solver, points, offsets, min_support=rules.min_support,
+                                        ratio=rules.occlusion_ratio, searched=searched)
     if rules.min_margin > 0:
         for f in range(len(offsets) - 1):
             margin_filter(solver, points[offsets[f]:offsets[f + 1]], assignment[f], rules.min_margin)
-    return assignment
+    sols, _sup, nsol, _, _, status = searched
+    n = solver.n_model_
+    alternatives = []
+    for f in range(len(offsets) - 1):
+        k = int(nsol[f]) if status[f] == 0 and nsol[f] > 1 else 0
+        alt = np.full((k, n), -1, dtype=np.int64)
+        alt[:, solver.order_] = sols[f, :k]
+        alternatives.append(alt)
+    return assignment, alternatives
 
 
 def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: np.ndarray | None,

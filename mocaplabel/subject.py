@@ -17,7 +17,10 @@ labelled in two passes (:func:`label_subject`):
    profiled), and every marker of pass 1's *unverified* labelling is checked again: against the
    profiled person (over its profiled features, threshold ``subject_max_deviation``) when at least
    ``adapt_min_share`` of its evaluated features are profiled, against any new person (the
-   cross-subject verifier) otherwise, so a short trial is never judged on a few noisy medians.
+   cross-subject verifier) otherwise, so a short trial is never judged on a few noisy medians. Where
+   the search found several maximal labellings (the safe rule would leave their disagreements
+   occluded) and only some of them fit the person in every marker, the markers those agree on are
+   taken: on held-out subjects that halves the false occlusions.
 
 No frame order is used: the profile is a median over a set of frames, so shuffling the frames changes
 nothing, and a frame is still labelled by its own geometry only. It needs many frames of one person;
@@ -185,33 +188,82 @@ class SubjectPasses:
     """What subject adaptation decides from, for one trial: ``raw`` (F, n) the occlusion search's
     labelling; ``cross`` (F, n) its markers' cross-subject deviations (-inf where unassigned or the model
     has no verifier); ``profile`` (None: too few frames); ``adapted`` and ``share`` (F, n) from
-    :func:`adapted_deviations` (None without a profile). :meth:`assignment` applies the thresholds, so
-    one set of passes measures every threshold."""
+    :func:`adapted_deviations` (None without a profile). ``alt_*``: the same for every maximal labelling
+    of the frames whose search found several (``alt_frame`` (K,) the frame of each). :meth:`assignment`
+    applies the thresholds, so one set of passes measures every threshold."""
 
     raw: np.ndarray
     cross: np.ndarray
     profile: SubjectProfile | None
     adapted: np.ndarray | None
     share: np.ndarray | None
+    alt_frame: np.ndarray | None = None
+    alt_raw: np.ndarray | None = None
+    alt_cross: np.ndarray | None = None
+    alt_adapted: np.ndarray | None = None
+    alt_share: np.ndarray | None = None
 
     def assignment(self, max_deviation: float, subject_max_deviation: float,
                    min_share: float = 0.5) -> np.ndarray:
         """Markers with at least ``min_share`` of their evaluated features profiled against the person,
-        the rest (and every marker without a profile) against any new person."""
+        the rest (and every marker without a profile) against any new person. Where the search found
+        several maximal labellings and only some fit the person in every marker, the markers those
+        agree on are taken instead: the person decides what the frame's geometry alone could not."""
         cross = self.cross > max_deviation
         if self.profile is None:
             return np.where(cross, -1, self.raw)
         drop = np.where(self.share >= min_share, self.adapted > subject_max_deviation, cross)
-        return np.where(drop, -1, self.raw)
+        out = np.where(drop, -1, self.raw)
+        if self.alt_frame is None or not len(self.alt_frame):
+            return out
+        alt_drop = np.where(self.alt_share >= min_share, self.alt_adapted > subject_max_deviation,
+                            self.alt_cross > max_deviation) & (self.alt_raw >= 0)
+        fits = ~alt_drop.any(axis=1)
+        starts = np.flatnonzero(np.r_[True, self.alt_frame[1:] != self.alt_frame[:-1]])
+        for lo, hi in zip(starts, np.r_[starts[1:], len(self.alt_frame)], strict=True):
+            good = fits[lo:hi]
+            if 0 < good.sum() < hi - lo:
+                g = self.alt_raw[lo:hi][good]
+                agree = (g == g[0]).all(axis=0) & (g[0] >= 0)
+                out[self.alt_frame[lo]] = np.where(agree, g[0], -1)
+        return out
+
+
+def _alternatives(model, profile: SubjectProfile, points: np.ndarray, offsets: np.ndarray,
+                  alternatives: list[np.ndarray], reads: np.ndarray) -> dict:
+    """The ``alt_*`` fields of :class:`SubjectPasses` for the frames with several maximal labellings.
+    A labelling's cross-subject deviations are computed only when some marker of it is not fully
+    profiled (only those are ever judged by them, whatever ``adapt_min_share``); else -inf."""
+    frames = [f for f, alt in enumerate(alternatives) if len(alt)]
+    solver = model.solvers[0]
+    n = solver.n_model_
+    if not frames:
+        return {"alt_frame": np.zeros(0, dtype=np.int64), "alt_raw": np.zeros((0, n), dtype=np.int64),
+                "alt_cross": np.zeros((0, n)), "alt_adapted": np.zeros((0, n)), "alt_share": np.zeros((0, n))}
+    alt_frame = np.concatenate([np.full(len(alternatives[f]), f) for f in frames])
+    alt_raw = np.concatenate([alternatives[f] for f in frames])
+    # each alternative as its own "frame" of the cloud it labels
+    spans = [(offsets[f], offsets[f + 1]) for f in alt_frame]
+    pts = np.concatenate([points[a:b] for a, b in spans])
+    offs = np.concatenate([[0], np.cumsum([b - a for a, b in spans])])
+    dev, share = adapted_deviations(model.subject_prior, profile, solver, pts, offs, alt_raw)
+    cross = np.full(alt_raw.shape, -np.inf)
+    if model.verifier is not None:
+        for k in np.flatnonzero(((share < 1.0) & (alt_raw >= 0)).any(axis=1)):
+            cross[k] = marker_deviations(model.verifier, solver, pts[offs[k]:offs[k + 1]], alt_raw[k], reads)
+    return {"alt_frame": alt_frame, "alt_raw": alt_raw, "alt_cross": np.nan_to_num(cross, nan=-np.inf),
+            "alt_adapted": np.nan_to_num(dev, nan=-np.inf), "alt_share": share}
 
 
 def subject_passes(model, points: np.ndarray, offsets: np.ndarray, rules=None,
                    progress: Callable[[float, str], None] | None = None,
                    profile_from: np.ndarray | None = None) -> SubjectPasses:
     """Both passes over canonical clouds of one person. ``profile_from`` (F,) bool: the frames the
-    profile may use (default all; e.g. to measure how many frames a profile needs)."""
+    profile may use (default all; e.g. to measure how many frames a profile needs). With
+    ``rules.min_margin`` the alternatives are not used (the margin filter acts on the decided labelling
+    only)."""
     from .errors import ModelFormatError
-    from .occluded import occluded_labels
+    from .occluded import occluded_labellings
     from .verify import _reads
 
     rules = rules or model.rules
@@ -221,17 +273,20 @@ def subject_passes(model, points: np.ndarray, offsets: np.ndarray, rules=None,
     offsets = np.asarray(offsets, dtype=np.int64)
     n_frames = len(offsets) - 1
     solver = model.solvers[0]
+    reads = _reads(solver)
     raw = np.full((n_frames, solver.n_model_), -1, dtype=np.int64)
+    alternatives: list[np.ndarray] = []
     step = max(_CHUNK, n_frames // 20)
     for start in range(0, n_frames, step):  # in chunks, for progress
         stop = min(start + step, n_frames)
         chunk = offsets[start:stop + 1]
-        raw[start:stop] = occluded_labels(solver, points[chunk[0]:chunk[-1]], chunk - chunk[0], rules)
+        raw[start:stop], alts = occluded_labellings(solver, points[chunk[0]:chunk[-1]], chunk - chunk[0],
+                                                    rules)
+        alternatives += alts
         if progress:
             progress(0.6 * stop / n_frames, f"frame {stop}/{n_frames}")
     cross = np.full(raw.shape, -np.inf)  # pass 1's check: per frame, against any new person
     if model.verifier is not None:
-        reads = _reads(solver)
         for f in range(n_frames):
             cross[f] = marker_deviations(model.verifier, solver, points[offsets[f]:offsets[f + 1]], raw[f],
                                          reads)
@@ -245,7 +300,8 @@ def subject_passes(model, points: np.ndarray, offsets: np.ndarray, rules=None,
     if progress:
         progress(0.8, f"profiled the subject from {profile.frames} frames")
     dev, share = adapted_deviations(model.subject_prior, profile, solver, points, offsets, raw)
-    return SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share)
+    alts = {} if rules.min_margin > 0 else _alternatives(model, profile, points, offsets, alternatives, reads)
+    return SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share, **alts)
 
 
 def label_subject(model, points: np.ndarray, offsets: np.ndarray, rules=None,
@@ -282,6 +338,7 @@ class StreamAdapter:
 
     def __init__(self, model, rules=None, *, refit_every: int = 250, window: int = 500) -> None:
         from .errors import ModelFormatError
+        from .verify import _reads
 
         self.model = model
         self.rules = rules or model.rules
@@ -291,6 +348,7 @@ class StreamAdapter:
             raise ModelFormatError("subject adaptation needs an occlusion-search model with a fitted subject "
                                    "prior (mocaplabel train --occlusion-search, from 2 or more subjects)")
         solver = model.solvers[0]
+        self._reads = _reads(solver)
         self._values = np.full((self.window, len(solver.kinds_)), np.nan, dtype=np.float32)
         self._kept = 0  # frames whose pass-1 labelling went into the window
         self._next_refit = self.rules.adapt_min_frames
@@ -300,23 +358,26 @@ class StreamAdapter:
         """(assignment (n,), confidence (n,), adapted): one frame in the client's axes (as ``label``);
         ``adapted`` says whether it was checked against the profiled person."""
         from .geometry import to_canonical
-        from .occluded import _trusted_rates, occluded_labels
+        from .occluded import _trusted_rates, occluded_labellings
         from .trial import as_cloud
 
         model, rules, solver = self.model, self.rules, self.model.solvers[0]
         pts = to_canonical(as_cloud(cloud), vertical_axis)
         offsets = np.array([0, len(pts)], dtype=np.int64)
-        raw = occluded_labels(solver, pts, offsets, rules)
+        raw, alternatives = occluded_labellings(solver, pts, offsets, rules)
         cross = np.full(raw.shape, -np.inf)
         if model.verifier is not None:
-            cross[0] = np.nan_to_num(marker_deviations(model.verifier, solver, pts, raw[0]), nan=-np.inf)
+            cross[0] = np.nan_to_num(marker_deviations(model.verifier, solver, pts, raw[0], self._reads),
+                                     nan=-np.inf)
         first = np.where(cross > rules.max_deviation, -1, raw)
         profile = self.profile_
         if profile is None:
             assignment = first[0]
         else:
             dev, share = adapted_deviations(model.subject_prior, profile, solver, pts, offsets, raw)
-            passes = SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share)
+            alts = {} if rules.min_margin > 0 else _alternatives(model, profile, pts, offsets, alternatives,
+                                                                 self._reads)
+            passes = SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share, **alts)
             assignment = passes.assignment(rules.max_deviation, rules.subject_max_deviation,
                                            rules.adapt_min_share)[0]
         self._remember(pts, first[0])

@@ -26,7 +26,7 @@ from mocaplabel.verify import fit_verifier, marker_deviations
 # The small test model (8 subjects, fast settings, pairs, no occlusion mining) sits higher on the
 # cross-subject scale than the benchmark's mined one (test_verify.py: -3 there vs -4.5); the adapted
 # threshold is the benchmark's, chosen on validation subjects (benchmarks/bench_subject.py).
-CROSS, ADAPTED = -3.0, 2.0
+CROSS, ADAPTED = -3.0, 4.0
 
 
 @pytest.fixture(scope="module")
@@ -76,15 +76,15 @@ def test_a_marker_30_mm_off_fits_a_new_person_but_not_this_one(model, unseen) ->
             assert covered.all()
             adapted += int(dev[0, j] > ADAPTED)
             n += 1
-    assert cross / n <= 0.6  # measured 0.40
-    assert adapted / n >= 0.9  # measured 0.97
+    assert cross / n <= 0.6  # measured 0.39
+    assert adapted / n >= 0.9  # measured 0.93
     kept, _ = adapted_deviations(model.subject_prior, profile, s, complete.reshape(-1, 3), offsets, truth)
-    assert (np.nan_to_num(kept, nan=np.inf) <= ADAPTED).mean() >= 0.95  # measured 0.963
+    assert (np.nan_to_num(kept, nan=np.inf) <= ADAPTED).mean() >= 0.95  # measured 0.975
 
 
 def test_adapting_to_the_trial_cuts_false_assignments(model, unseen) -> None:
     """The whole held-out trial at 4 hidden + 2 ghosts per frame, labelled together: far fewer wrong
-    labels than per frame with the cross-subject verifier, for about the same false occlusions."""
+    labels than per frame with the cross-subject verifier, and fewer false occlusions."""
     cl = make_clouds(unseen, occlusions=4, ghosts=2, seed=0)
     a, conf, profile = label_subject(model, cl.points, cl.offsets)
     # the small model labels something in 75 % of these frames (no occlusion mining)
@@ -94,8 +94,10 @@ def test_adapting_to_the_trial_cuts_false_assignments(model, unseen) -> None:
     per_frame, _ = combine_occluded(model, cl.points, cl.offsets, None,
                                     dataclasses.replace(model.rules, verify_markers=True))
     adapted, cross = score(a, cl.truth)["rates"], score(per_frame, cl.truth)["rates"]
-    assert adapted["fa"] <= cross["fa"] / 4  # measured 0.13 % vs 1.75 %
-    assert adapted["fo"] <= cross["fo"] + 0.02  # measured 56.1 % vs 57.8 % (no occlusion mining here)
+    assert adapted["fa"] <= cross["fa"] / 4  # measured 0.03 % vs 1.75 %
+    # where several labellings fit the frame, the person picks (no occlusion mining in this model, so
+    # many frames have several): measured FO 35.4 % vs 57.8 %
+    assert adapted["fo"] <= cross["fo"] - 0.1
 
 
 def test_frame_order_carries_nothing(model, unseen) -> None:
