@@ -66,9 +66,12 @@ def trial_passes(model, trials, mm, k: int, g: int, seed: int, profile_frames: i
     return out
 
 
-def curve(parts, which: str, thresholds, max_deviation: float = -4.5, min_share: float = 0.5) -> list[dict]:
-    """FA/FO per threshold: ``which`` "cross" (the per-frame cross-subject verifier) or "adapted"
-    (subject adaptation; ``max_deviation`` for the markers with less than ``min_share`` profiled)."""
+def curve(parts, which: str, thresholds, max_deviation: float = -4.5, min_share: float = 0.5,
+          model=None) -> list[dict]:
+    """FA/FO per threshold: ``which`` "cross" (per frame with the cross-subject verifier, through the
+    rules path ``label_batch`` with ``verify_markers``, so with its choice between labellings; needs
+    ``model``) or "adapted" (subject adaptation; ``max_deviation`` for the markers with less than
+    ``min_share`` profiled)."""
     from mocaplabel.evaluation import score
 
     truth = np.concatenate([p[0].truth for p in parts])
@@ -77,7 +80,8 @@ def curve(parts, which: str, thresholds, max_deviation: float = -4.5, min_share:
         if thr is None:
             v = np.concatenate([p[1].raw for p in parts])
         elif which == "cross":
-            v = np.concatenate([np.where(p[1].cross > thr, -1, p[1].raw) for p in parts])
+            rules = dataclasses.replace(model.rules, verify_markers=True, max_deviation=thr)
+            v = np.concatenate([model.label_batch(p[0].points, p[0].offsets, rules)[0] for p in parts])
         else:
             v = np.concatenate([p[1].assignment(max_deviation, thr, min_share) for p in parts])
         r = score(v, truth)
@@ -166,7 +170,7 @@ def main() -> None:
     val = equip(model_io.load(ROOT / "artifacts" / "verify" / "val_occlusion.model"), fit_trials)
     parts = trial_passes(val, val_trials, mm, 4, 2, args.seed)
     report["validation"] = {"frames": sum(p[0].n_frames for p in parts), "trials": len(parts),
-                            "cross": curve(parts, "cross", CROSS),
+                            "cross": curve(parts, "cross", CROSS, model=val),
                             "adapted": curve(parts, "adapted", ADAPTED)}
     show(f"validation {val_s}: cross-subject verifier, 4 + 2", report["validation"]["cross"])
     show(f"validation {val_s}: adapted to the subject, 4 + 2", report["validation"]["adapted"])
@@ -190,7 +194,8 @@ def main() -> None:
     t = time.perf_counter()
     parts = trial_passes(occ, test_trials, mm, 4, 2, args.seed)
     n_test = sum(p[0].n_frames for p in parts)
-    report["test"] = {"frames": n_test, "trials": len(parts), "cross": curve(parts, "cross", CROSS),
+    report["test"] = {"frames": n_test, "trials": len(parts),
+                      "cross": curve(parts, "cross", CROSS, model=occ),
                       "adapted": curve(parts, "adapted", ADAPTED)}
     show(f"test {test_s}: cross-subject verifier, 4 + 2", report["test"]["cross"])
     show(f"test {test_s}: adapted to the subject, 4 + 2", report["test"]["adapted"])
@@ -220,7 +225,7 @@ def main() -> None:
         for g in (2, 0):
             for k in (1, 2, 3, 4, 5):
                 parts = trial_passes(occ, test_trials, mm, k, g, args.seed)
-                cross = curve(parts, "cross", (occ.rules.max_deviation,))
+                cross = curve(parts, "cross", (occ.rules.max_deviation,), model=occ)
                 adapted = curve(parts, "adapted", (chosen,))
                 cell = {"occlusions": k, "ghosts": g, "off": cross[0], "cross": cross[1],
                         "adapted": adapted[1]}

@@ -50,20 +50,20 @@ def deviations(model, clouds, assignment: np.ndarray) -> np.ndarray:
                      for f in range(clouds.n_frames)])
 
 
-def curve(assignment: np.ndarray, dev: np.ndarray, truth: np.ndarray, thresholds) -> list[dict]:
-    """FA/FO/missed/F1 per threshold, the rule applied to one labelling (it is one-shot, so the
-    same as labelling again with each ``max_deviation``)."""
+def curve(model, clouds, base, thresholds) -> list[dict]:
+    """FA/FO/missed/F1 per threshold through the rules path (``label_batch`` with ``verify_markers`` at
+    each ``max_deviation``): the rule drops markers and, where the search found several maximal
+    labellings of which only some pass, takes the markers those agree on, so it is not one threshold
+    applied to one labelling."""
     from mocaplabel.evaluation import score
 
-    rows = [{"max_deviation": None, **score(assignment, truth)["rates"]}]
-    for thr in thresholds:
-        a = assignment.copy()
-        a[np.nan_to_num(dev, nan=-np.inf) > thr] = -1
-        r = score(a, truth)
+    rows = []
+    for thr in (None, *thresholds):
+        rules = base if thr is None else dataclasses.replace(base, verify_markers=True, max_deviation=thr)
+        a, _ = model.label_batch(clouds.points, clouds.offsets, rules)
+        r = score(a, clouds.truth)
         rows.append({"max_deviation": thr, **r["rates"], "wrong": r["total"]["wrong"],
                      "assigned": r["total"]["assigned"]})
-    rows[0].update(wrong=score(assignment, truth)["total"]["wrong"],
-                   assigned=score(assignment, truth)["total"]["assigned"])
     return rows
 
 
@@ -162,8 +162,7 @@ def main() -> None:
     val_frames, _ = labelled_frames(val_trials, mm, 1)
     cl = make_clouds(val_frames, occlusions=4, ghosts=2, n_frames=args.val_frames, seed=args.seed)
     base = val_model.rules
-    a, _ = val_model.label_batch(cl.points, cl.offsets, base)
-    rows = curve(a, deviations(val_model, cl, a), cl.truth, THRESHOLDS)
+    rows = curve(val_model, cl, base, THRESHOLDS)
     show(f"validation: {val_s}, {cl.n_frames} clouds, 4 + 2 (model of {fit_s})", rows)
     ok = [r for r in rows[1:] if r["fo"] <= args.fo_bar]
     if not ok:
@@ -191,9 +190,9 @@ def main() -> None:
     cl = make_clouds(test_frames, occlusions=4, ghosts=2, n_frames=args.frames, seed=args.seed)
     a, _ = occ.label_batch(cl.points, cl.offsets, base)
     t = time.perf_counter()
-    dev = deviations(occ, cl, a)
+    deviations(occ, cl, a)
     ms = 1000 * (time.perf_counter() - t) / cl.n_frames
-    rows = curve(a, dev, cl.truth, THRESHOLDS)
+    rows = curve(occ, cl, base, THRESHOLDS)
     show(f"test: {test_s}, {cl.n_frames} clouds, 4 + 2", rows)
     reference = {}
     for name, rules in (("ratio 0.1 + min_margin 0.05", dataclasses.replace(base, min_margin=0.05)),):
@@ -203,7 +202,7 @@ def main() -> None:
                       "verify_ms_per_frame": round(ms, 2)}
     print(f"reference {reference}\nverification {ms:.2f} ms/frame")
 
-    # the rules path (label_batch inside evaluate) gives the same answer as the threshold applied here
+    # evaluate (what `mocaplabel eval` runs) gives the same answer as label_batch with the rule
     r = evaluate(occ, test_frames, occlusions=4, ghosts=2, n_frames=args.frames, seed=args.seed,
                  rules=verified)
     row = next(x for x in rows[1:] if x["max_deviation"] == chosen)

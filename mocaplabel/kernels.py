@@ -1450,7 +1450,7 @@ def factor_deviations(values: np.ndarray, use: np.ndarray, mean: np.ndarray, std
     ev = np.empty(p, dtype=np.int64)
     n_ev = 0
     for j in range(p):
-        if use[j] and values[j] == values[j]:
+        if use[j] and abs(values[j]) < np.inf:  # finite only (NaN: not evaluated)
             ev[n_ev] = j
             n_ev += 1
     z = np.empty(n_ev)

@@ -222,6 +222,8 @@ def loads(data: bytes) -> LabellingModel:
         raise ModelFormatError("model rules ask for verify_markers but the model has no verifier")
     if model.rules.adapt_subject and model.subject_prior is None:
         raise ModelFormatError("model rules ask for adapt_subject but the model has no subject prior")
+    if model.rules.adapt_subject and not model.rules.occlusion_search:
+        raise ModelFormatError("model rules ask for adapt_subject without occlusion_search, which it needs")
     return model
 
 

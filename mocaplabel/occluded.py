@@ -390,10 +390,19 @@ def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: 
     the occlusion search's own, measured with 1-5 hidden markers and 2 ghosts and without the
     verify_markers rule (so optimistic for a model that turns it on); older files: the clean-frame one."""
     offsets = np.asarray(offsets, dtype=np.int64)
-    assignment = occluded_labels(model.solvers[0], points, offsets, rules)
-    verify_occluded(model, points, offsets, assignment, rules)
+    assignment, alternatives = _verifiable_labels(model, points, offsets, rules)
+    verify_occluded(model, points, offsets, assignment, rules, alternatives)
     rate = _trusted_rates(model, assignment, rules)
     return assignment, np.where(assignment >= 0, rate, 0.0)
+
+
+def _verifiable_labels(model, points: np.ndarray, offsets: np.ndarray, rules,
+                       ) -> tuple[np.ndarray, list[np.ndarray] | None]:
+    """The occlusion search's labels, and with ``verify_markers`` (and no margin or support floor, which
+    act on the decided labelling only) the alternatives the check may decide between."""
+    if rules.verify_markers and rules.min_margin <= 0 and rules.min_support <= 0:
+        return occluded_labellings(model.solvers[0], points, offsets, rules)
+    return occluded_labels(model.solvers[0], points, offsets, rules), None
 
 
 def _trusted_rates(model, assignment: np.ndarray, rules) -> np.ndarray:
@@ -409,8 +418,8 @@ def label_occluded(model, pts: np.ndarray, rules):
     from .trial import FrameLabels
 
     offsets = np.array([0, len(pts)], dtype=np.int64)
-    a = occluded_labels(model.solvers[0], pts, offsets, rules)
-    verify_occluded(model, pts, offsets, a, rules)
+    a, alternatives = _verifiable_labels(model, pts, offsets, rules)
+    verify_occluded(model, pts, offsets, a, rules, alternatives)
     a = a[0]
     rate = _trusted_rates(model, a, rules)
     return FrameLabels(a, np.where(a >= 0, rate, 0.0))

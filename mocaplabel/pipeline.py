@@ -113,7 +113,8 @@ def _label_adapted(trial: Trial, model: LabellingModel, points: np.ndarray, seen
     for t, c in enumerate(chans):
         ok = a[t] >= 0
         assignment[t, ok] = c[a[t, ok]]
-    summary = profile.summary() if profile is not None else {"frames": 0, "features": 0, "profiled": 0.0}
+    summary = profile.summary() if profile is not None else \
+        {"frames": 0, "features": len(model.solvers[0].kinds_), "profiled": 0.0}
     return TrialLabels(model.marker_model.markers, assignment, conf, subject=summary)
 
 

@@ -20,12 +20,13 @@ labelled in two passes (:func:`label_subject`):
    cross-subject verifier) otherwise, so a short trial is never judged on a few noisy medians. Where
    the search found several maximal labellings (the safe rule would leave their disagreements
    occluded) and only some of them fit the person in every marker, the markers those agree on are
-   taken: on held-out subjects that halves the false occlusions.
+   taken: on held-out subjects that more than halves the false occlusions.
 
-No frame order is used: the profile is a median over a set of frames, so shuffling the frames changes
-nothing, and a frame is still labelled by its own geometry only. It needs many frames of one person;
-it is a trial-level rule (``LabellingRules.adapt_subject``), not something ``label`` of a single frame
-can do.
+No frame order is used: the profile is a median over a set of frames, so shuffling the frames gives the
+same profile and, but for a frame at the search's node budget (a batch tries the previous frame's hidden
+count first), the same labels; a frame is still labelled by its own geometry only. It needs many frames
+of one person; it is a trial-level rule (``LabellingRules.adapt_subject``), not something ``label`` of
+a single frame can do (a gRPC stream gets it causally: :class:`StreamAdapter`).
 """
 
 from __future__ import annotations
@@ -210,14 +211,19 @@ class SubjectPasses:
         several maximal labellings and only some fit the person in every marker, the markers those
         agree on are taken instead: the person decides what the frame's geometry alone could not."""
         cross = self.cross > max_deviation
-        if self.profile is None:
-            return np.where(cross, -1, self.raw)
-        drop = np.where(self.share >= min_share, self.adapted > subject_max_deviation, cross)
+        if self.profile is None:  # every marker against any new person (``verify.verify_occluded``)
+            drop = cross
+        else:
+            drop = np.where(self._judged(self.share, min_share), self.adapted > subject_max_deviation, cross)
         out = np.where(drop, -1, self.raw)
         if self.alt_frame is None or not len(self.alt_frame):
             return out
-        alt_drop = np.where(self.alt_share >= min_share, self.alt_adapted > subject_max_deviation,
-                            self.alt_cross > max_deviation) & (self.alt_raw >= 0)
+        if self.profile is None:
+            alt_drop = self.alt_cross > max_deviation
+        else:
+            alt_drop = np.where(self._judged(self.alt_share, min_share),
+                                self.alt_adapted > subject_max_deviation, self.alt_cross > max_deviation)
+        alt_drop &= self.alt_raw >= 0
         fits = ~alt_drop.any(axis=1)
         starts = np.flatnonzero(np.r_[True, self.alt_frame[1:] != self.alt_frame[:-1]])
         for lo, hi in zip(starts, np.r_[starts[1:], len(self.alt_frame)], strict=True):
@@ -228,12 +234,24 @@ class SubjectPasses:
                 out[self.alt_frame[lo]] = np.where(agree, g[0], -1)
         return out
 
+    @staticmethod
+    def _judged(share: np.ndarray, min_share: float) -> np.ndarray:
+        """Markers judged against the person: enough of their features profiled, and at least one."""
+        return (share >= min_share) & (share > 0)
 
-def _alternatives(model, profile: SubjectProfile, points: np.ndarray, offsets: np.ndarray,
+
+def _uses_alternatives(rules) -> bool:
+    """The choice between maximal labellings stands in for the safe rule's agreement; the margin and
+    support floors act on the decided labelling only, so with either of them on it is not made."""
+    return rules.min_margin <= 0 and rules.min_support <= 0
+
+
+def _alternatives(model, profile: SubjectProfile | None, points: np.ndarray, offsets: np.ndarray,
                   alternatives: list[np.ndarray], reads: np.ndarray) -> dict:
     """The ``alt_*`` fields of :class:`SubjectPasses` for the frames with several maximal labellings.
     A labelling's cross-subject deviations are computed only when some marker of it is not fully
-    profiled (only those are ever judged by them, whatever ``adapt_min_share``); else -inf."""
+    profiled (only those are ever judged by them, whatever ``adapt_min_share``), or without a profile;
+    else -inf."""
     frames = [f for f, alt in enumerate(alternatives) if len(alt)]
     solver = model.solvers[0]
     n = solver.n_model_
@@ -246,7 +264,10 @@ def _alternatives(model, profile: SubjectProfile, points: np.ndarray, offsets: n
     spans = [(offsets[f], offsets[f + 1]) for f in alt_frame]
     pts = np.concatenate([points[a:b] for a, b in spans])
     offs = np.concatenate([[0], np.cumsum([b - a for a, b in spans])])
-    dev, share = adapted_deviations(model.subject_prior, profile, solver, pts, offs, alt_raw)
+    if profile is None:
+        dev, share = np.full(alt_raw.shape, -np.inf), np.zeros(alt_raw.shape)
+    else:
+        dev, share = adapted_deviations(model.subject_prior, profile, solver, pts, offs, alt_raw)
     cross = np.full(alt_raw.shape, -np.inf)
     if model.verifier is not None:
         for k in np.flatnonzero(((share < 1.0) & (alt_raw >= 0)).any(axis=1)):
@@ -260,8 +281,8 @@ def subject_passes(model, points: np.ndarray, offsets: np.ndarray, rules=None,
                    profile_from: np.ndarray | None = None) -> SubjectPasses:
     """Both passes over canonical clouds of one person. ``profile_from`` (F,) bool: the frames the
     profile may use (default all; e.g. to measure how many frames a profile needs). With
-    ``rules.min_margin`` the alternatives are not used (the margin filter acts on the decided labelling
-    only)."""
+    ``rules.min_margin`` or ``rules.min_support`` the alternatives are not used (those floors act on the
+    decided labelling only)."""
     from .errors import ModelFormatError
     from .occluded import occluded_labellings
     from .verify import _reads
@@ -295,12 +316,15 @@ def subject_passes(model, points: np.ndarray, offsets: np.ndarray, rules=None,
     if profile_from is not None:
         first[~np.asarray(profile_from, dtype=bool)] = -1
     if int((first >= 0).any(axis=1).sum()) < rules.adapt_min_frames:
-        return SubjectPasses(raw, cross, None, None, None)
+        alts = _alternatives(model, None, points, offsets, alternatives, reads) \
+            if _uses_alternatives(rules) else {}
+        return SubjectPasses(raw, cross, None, None, None, **alts)
     profile = fit_profile(model.subject_prior, solver, points, offsets, first, rules.adapt_feature_frames)
     if progress:
         progress(0.8, f"profiled the subject from {profile.frames} frames")
     dev, share = adapted_deviations(model.subject_prior, profile, solver, points, offsets, raw)
-    alts = {} if rules.min_margin > 0 else _alternatives(model, profile, points, offsets, alternatives, reads)
+    alts = _alternatives(model, profile, points, offsets, alternatives, reads) if _uses_alternatives(rules) \
+        else {}
     return SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share, **alts)
 
 
@@ -344,6 +368,8 @@ class StreamAdapter:
         self.rules = rules or model.rules
         self.refit_every = int(refit_every)
         self.window = int(window)
+        if self.refit_every < 1 or self.window < 1:
+            raise ValueError(f"refit_every and window must be >= 1, not {refit_every!r}, {window!r}")
         if not self.rules.occlusion_search or model.subject_prior is None:
             raise ModelFormatError("subject adaptation needs an occlusion-search model with a fitted subject "
                                    "prior (mocaplabel train --occlusion-search, from 2 or more subjects)")
@@ -371,15 +397,15 @@ class StreamAdapter:
                                      nan=-np.inf)
         first = np.where(cross > rules.max_deviation, -1, raw)
         profile = self.profile_
+        alts = _alternatives(model, profile, pts, offsets, alternatives, self._reads) \
+            if _uses_alternatives(rules) else {}
         if profile is None:
-            assignment = first[0]
+            passes = SubjectPasses(raw, cross, None, None, None, **alts)
         else:
             dev, share = adapted_deviations(model.subject_prior, profile, solver, pts, offsets, raw)
-            alts = {} if rules.min_margin > 0 else _alternatives(model, profile, pts, offsets, alternatives,
-                                                                 self._reads)
             passes = SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share, **alts)
-            assignment = passes.assignment(rules.max_deviation, rules.subject_max_deviation,
-                                           rules.adapt_min_share)[0]
+        assignment = passes.assignment(rules.max_deviation, rules.subject_max_deviation,
+                                       rules.adapt_min_share)[0]
         self._remember(pts, first[0])
         rate = _trusted_rates(model, assignment, rules)
         return assignment, np.where(assignment >= 0, rate, 0.0), profile is not None

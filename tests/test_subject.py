@@ -279,3 +279,71 @@ def test_cli_eval_adapt_subject(model, tmp_path: Path) -> None:
     res = subprocess.run([*cmd, "--grid"], capture_output=True, text=True, timeout=300)
     assert res.returncode == 2 and "--adapt-subject measures whole trials" in res.stderr
     assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_passes_choose_between_labellings_only_on_what_fits() -> None:
+    """SubjectPasses.assignment on small arrays: a frame's decided labelling is checked marker by
+    marker; where only some of its maximal labellings fit the person, the markers those agree on are
+    taken; a marker with no profiled feature is never judged against the person (share 0)."""
+    from mocaplabel.subject import SubjectPasses, SubjectProfile
+
+    raw = np.array([[0, 1, 2, -1], [3, 4, 5, 6]])
+    cross = np.full(raw.shape, -9.0)
+    adapted = np.array([[0.0, 9.0, 0.0, -np.inf], [0.0, 0.0, 0.0, -np.inf]])
+    share = np.array([[1.0, 1.0, 1.0, 0.0], [1.0, 1.0, 1.0, 0.0]])
+    cross[1, 3] = 5.0  # unprofiled marker of frame 1: the cross-subject check drops it
+    alt = {"alt_frame": np.array([0, 0, 0]),
+           "alt_raw": np.array([[0, 1, 2, -1], [0, 3, 2, 1], [0, 3, 2, -1]]),
+           "alt_cross": np.full((3, 4), -9.0), "alt_share": np.ones((3, 4)),
+           "alt_adapted": np.array([[0.0, 9.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])}
+    profile = SubjectProfile(np.zeros(1), np.ones(1, dtype=bool), 2)
+    plain = SubjectPasses(raw, cross, profile, adapted, share).assignment(-4.5, 4.0, 0.5)
+    np.testing.assert_array_equal(plain, [[0, -1, 2, -1], [3, 4, 5, -1]])
+    chosen = SubjectPasses(raw, cross, profile, adapted, share, **alt).assignment(-4.5, 4.0, 0.5)
+    # labellings 2 and 3 fit, and agree on markers 0-2; they disagree on marker 3
+    np.testing.assert_array_equal(chosen, [[0, 3, 2, -1], [3, 4, 5, -1]])
+    everyone = SubjectPasses(raw, cross, profile, adapted, share).assignment(-4.5, 4.0, 0.0)
+    assert everyone[1, 3] == -1  # share 0 is not "enough profiled" even at adapt_min_share 0
+    assert len(np.unique(chosen[0][chosen[0] >= 0])) == (chosen[0] >= 0).sum()
+
+
+def test_stream_window_and_refits(model) -> None:
+    """A small window wraps: profiles are refitted as labelled frames double (20, 40, then every 30) and
+    each is the median of the last ``window`` pass-1 rows. Nonsense sizes are refused."""
+    from mocaplabel.subject import StreamAdapter
+
+    trial, _ = _anonymous_trial()
+    clouds = [trial.points[t][np.isfinite(trial.points[t]).all(axis=1)] for t in range(trial.n_frames)]
+    adapter = StreamAdapter(model, window=50, refit_every=30)
+    refits, last = [], None
+    for cloud in clouds[:200]:
+        adapter.label(cloud, trial.vertical_axis)
+        if adapter.profile_ is not last:
+            last = adapter.profile_
+            refits.append(adapter._kept)
+            rows = adapter._values[: min(adapter._kept, 50)]
+            expect = np.where(np.isfinite(rows).sum(axis=0) >= 10,
+                              np.nanmedian(np.where(np.isfinite(rows), rows, np.nan), axis=0), last.mean)
+            np.testing.assert_allclose(last.mean, expect, rtol=1e-6)
+    assert refits[:4] == [20, 40, 70, 100]
+    for bad in ({"window": 0}, {"refit_every": 0}):
+        with pytest.raises(ValueError, match=">= 1"):
+            StreamAdapter(model, **bad)
+
+
+def test_rules_and_labellings_are_checked(model, tmp_path: Path) -> None:
+    """adapt_subject without the occlusion search is refused when a model file loads; a labelling of the
+    wrong shape, or pointing past its cloud, is refused before the compiled kernel sees it."""
+    from mocaplabel.verify import labelling_row
+
+    bad = dataclasses.replace(model, rules=dataclasses.replace(model.rules, occlusion_search=False,
+                                                               adapt_subject=True))
+    bad.meta = {**model.meta, "labelling_rules": bad.rules.to_dict()}
+    path = tmp_path / "bad.model"
+    model_io.save(bad, path)
+    with pytest.raises(ModelFormatError, match="without occlusion_search"):
+        model_io.load(path)
+    pts = np.zeros((12, 3))
+    for a in (np.arange(5), np.r_[np.arange(14), 12]):
+        with pytest.raises(ValueError, match="labelling of 15 markers"):
+            labelling_row(model.solvers[0], pts, a)

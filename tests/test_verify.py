@@ -84,13 +84,22 @@ def test_a_ghost_near_a_hidden_markers_place_is_rejected(model, held_out) -> Non
 
 
 def test_verification_cuts_false_assignments_of_the_occlusion_search(model, held_out) -> None:
-    """Held-out frames, 3 hidden + 2 ghosts, through label_batch: the rule leaves fewer wrong markers
-    and never assigns a marker the search alone did not."""
+    """Held-out frames, 3 hidden + 2 ghosts, through label_batch: the rule leaves fewer wrong markers.
+    It drops markers, and where the search found several maximal labellings of which only some pass
+    the check, it takes the markers those agree on: a marker it labels differently from the search's
+    own decision (the safe rule, or the most typical labelling) gets a candidate one of the frame's
+    maximal labellings gives it."""
+    from mocaplabel.occluded import occluded_labellings
+
     clouds = corrupt(held_out, np.random.default_rng(8), n_occluded=3, n_ghosts=2)
     off = dataclasses.replace(model.rules, verify_markers=False)
     a_off, _ = model.label_batch(clouds.points, clouds.offsets, off)
     a_on, conf = model.label_batch(clouds.points, clouds.offsets)
-    assert ((a_on == a_off) | (a_on == -1)).all()
+    _, alternatives = occluded_labellings(model.solvers[0], clouds.points, clouds.offsets, model.rules)
+    added = (a_on >= 0) & (a_on != a_off)
+    assert added.any()  # the choice between labellings happens on these frames
+    for f, j in zip(*np.nonzero(added), strict=True):
+        assert (alternatives[f][:, j] == a_on[f, j]).any()
 
     def wrong(a: np.ndarray) -> int:
         return int(((a >= 0) & (a != clouds.truth)).sum())

@@ -178,9 +178,19 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
         stream's profile, so its frames cannot be spread over the engine's workers)."""
         from mocaplabel.subject import StreamAdapter
 
+        from .engine import _load_warm
+        from .registry import NoSuchMotion, NoSuchVersion
+        from .sources import UnknownMotionError, UnknownVersionError
+
         model = self._adapt_models.get(served.key)
         if model is None:
-            model = await asyncio.to_thread(self._registry.source.load, served.motion, served.version)
+            try:  # warmed, so the first frames do not wait for compiled kernels
+                model = await asyncio.to_thread(_load_warm, self._registry.source, served.motion,
+                                                served.version)
+            except UnknownVersionError as exc:
+                raise NoSuchVersion(str(exc)) from None
+            except UnknownMotionError:
+                raise NoSuchMotion(f"unknown motion {served.motion!r}") from None
             while len(self._adapt_models) >= 4:
                 self._adapt_models.pop(next(iter(self._adapt_models)))
             self._adapt_models[served.key] = model
