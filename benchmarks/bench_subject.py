@@ -49,14 +49,12 @@ FA_TARGET = 0.00025
 def trial_passes(model, trials, mm, k: int, g: int, seed: int, profile_frames: int | None = None):
     """Per trial: (clouds, ``SubjectPasses``), what ``label_subject`` thresholds, so every threshold is
     measured from one labelling. ``profile_frames``: the profile from that many random frames only."""
-    from mocaplabel.dataset import labelled_frames
-    from mocaplabel.evaluation import make_clouds
+    from mocaplabel.evaluation import trial_clouds
     from mocaplabel.subject import subject_passes
 
     out = []
     for i, trial in enumerate(trials):
-        frames, _ = labelled_frames([trial], mm, 1)
-        cl = make_clouds(frames, occlusions=k, ghosts=g, n_frames=None, seed=seed * 1000 + i)
+        cl = trial_clouds(trial, mm, i, occlusions=k, ghosts=g, seed=seed)
         allowed = None
         if profile_frames is not None:
             allowed = np.zeros(cl.n_frames, dtype=bool)
@@ -145,7 +143,7 @@ def main() -> None:
 
     from mocaplabel import model_io
     from mocaplabel.dataset import labelled_frames, subject_id
-    from mocaplabel.evaluation import make_clouds, score
+    from mocaplabel.evaluation import score, trial_clouds
     from mocaplabel.markers import load_marker_model
     from mocaplabel.subject import fit_profile, fit_subject_prior, label_subject
     from mocaplabel.verify import fit_verifier
@@ -248,8 +246,7 @@ def main() -> None:
         for n in (20, 50, 100):
             rows = []
             for i, trial in enumerate(test_trials):
-                frames, _ = labelled_frames([trial], mm, 1)
-                cl = make_clouds(frames[:n], occlusions=4, ghosts=2, n_frames=None, seed=args.seed * 1000 + i)
+                cl = trial_clouds(trial, mm, i, occlusions=4, ghosts=2, seed=args.seed, first=n)
                 a, _, _ = label_subject(occ, cl.points, cl.offsets, rules)
                 rows.append((a, cl.truth))
             r = score(np.concatenate([x[0] for x in rows]), np.concatenate([x[1] for x in rows]))["rates"]
@@ -262,8 +259,7 @@ def main() -> None:
 
         got, truth, first, t = [], [], [], time.perf_counter()
         for i, trial in enumerate(test_trials):
-            frames, _ = labelled_frames([trial], mm, 1)
-            cl = make_clouds(frames, occlusions=4, ghosts=2, n_frames=None, seed=args.seed * 1000 + i)
+            cl = trial_clouds(trial, mm, i, occlusions=4, ghosts=2, seed=args.seed)
             adapter = StreamAdapter(occ, rules)
             out = [adapter.label(cl.frame(f)) for f in range(cl.n_frames)]
             got.append(np.array([o[0] for o in out]))

@@ -107,6 +107,17 @@ def evaluate(model: LabellingModel, frames: np.ndarray | Sequence, *, occlusions
     return out
 
 
+def trial_clouds(trial, marker_model, index: int, *, occlusions: int, ghosts: int, near_fraction: float = 0.5,
+                 seed: int = 0, step: int = 1, first: int | None = None) -> Clouds:
+    """One labelled trial as a clinic's upload for the per-trial protocol: every (``step``-th; the
+    ``first`` ones only, when given) frame corrupted once, seed ``seed * 1000 + index``."""
+    from .dataset import labelled_frames
+
+    frames, _ = labelled_frames([trial], marker_model, step)
+    return make_clouds(frames[:first], occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
+                       seed=seed * 1000 + index)
+
+
 def evaluate_subject(model: LabellingModel, trials: Sequence, *, occlusions: int = 4, ghosts: int = 2,
                      near_fraction: float = 0.5, seed: int = 0, step: int = 1,
                      rules: LabellingRules | None = None, progress: Progress | None = None) -> dict:
@@ -114,16 +125,14 @@ def evaluate_subject(model: LabellingModel, trials: Sequence, *, occlusions: int
     (``step``-th) frame of each labelled trial is corrupted once (seed ``seed * 1000 + trial index``) and
     the trial's clouds are labelled together, as a clinic's upload is. Rates pooled over the trials; the
     report adds each trial's profile summary."""
-    from .dataset import labelled_frames
     from .subject import label_subject
 
     report = progress or (lambda _f, _m: None)
     rules = dataclasses.replace(rules or model.rules or LabellingRules(), adapt_subject=True)
     got, truth, profiles = [], [], []
     for i, trial in enumerate(trials):
-        frames, _ = labelled_frames([trial], model.marker_model, step)
-        cl = make_clouds(frames, occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
-                         seed=seed * 1000 + i)
+        cl = trial_clouds(trial, model.marker_model, i, occlusions=occlusions, ghosts=ghosts,
+                          near_fraction=near_fraction, seed=seed, step=step)
         a, _, profile = label_subject(model, cl.points, cl.offsets, rules)
         got.append(a)
         truth.append(cl.truth)

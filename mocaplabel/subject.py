@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .pool import FeaturePool, evaluate_pool
-from .verify import Verifier, factor_model, labelling_row, marker_deviations
+from .verify import Verifier, agreement, cross_deviations, factor_model, labelling_row, marker_deviations
 
 __all__ = ["StreamAdapter", "SubjectPasses", "SubjectPrior", "SubjectProfile", "adapted_deviations",
            "fit_profile", "fit_subject_prior", "label_subject", "subject_passes"]
@@ -227,11 +227,9 @@ class SubjectPasses:
         fits = ~alt_drop.any(axis=1)
         starts = np.flatnonzero(np.r_[True, self.alt_frame[1:] != self.alt_frame[:-1]])
         for lo, hi in zip(starts, np.r_[starts[1:], len(self.alt_frame)], strict=True):
-            good = fits[lo:hi]
-            if 0 < good.sum() < hi - lo:
-                g = self.alt_raw[lo:hi][good]
-                agree = (g == g[0]).all(axis=0) & (g[0] >= 0)
-                out[self.alt_frame[lo]] = np.where(agree, g[0], -1)
+            chosen = agreement(self.alt_raw[lo:hi], fits[lo:hi])
+            if chosen is not None:
+                out[self.alt_frame[lo]] = chosen
         return out
 
     @staticmethod
@@ -268,12 +266,51 @@ def _alternatives(model, profile: SubjectProfile | None, points: np.ndarray, off
         dev, share = np.full(alt_raw.shape, -np.inf), np.zeros(alt_raw.shape)
     else:
         dev, share = adapted_deviations(model.subject_prior, profile, solver, pts, offs, alt_raw)
-    cross = np.full(alt_raw.shape, -np.inf)
-    if model.verifier is not None:
-        for k in np.flatnonzero(((share < 1.0) & (alt_raw >= 0)).any(axis=1)):
-            cross[k] = marker_deviations(model.verifier, solver, pts[offs[k]:offs[k + 1]], alt_raw[k], reads)
-    return {"alt_frame": alt_frame, "alt_raw": alt_raw, "alt_cross": np.nan_to_num(cross, nan=-np.inf),
+    cross = cross_deviations(model, pts, offs, alt_raw, reads,
+                             np.flatnonzero(((share < 1.0) & (alt_raw >= 0)).any(axis=1)))
+    return {"alt_frame": alt_frame, "alt_raw": alt_raw, "alt_cross": cross,
             "alt_adapted": np.nan_to_num(dev, nan=-np.inf), "alt_share": share}
+
+
+def _require_adaptable(model, rules) -> None:
+    from .errors import ModelFormatError
+
+    if not rules.occlusion_search or model.subject_prior is None:
+        raise ModelFormatError("subject adaptation needs an occlusion-search model with a fitted subject "
+                               "prior (mocaplabel train --occlusion-search, from 2 or more subjects)")
+
+
+def _first_pass(model, points: np.ndarray, offsets: np.ndarray, rules, reads: np.ndarray,
+                progress: Callable[[float, str], None] | None = None):
+    """(raw (F, n), alternatives, cross (F, n)): every frame labelled on its own (in chunks, for
+    progress), its maximal labellings, and its markers' cross-subject deviations."""
+    from .occluded import occluded_labellings
+
+    n_frames = len(offsets) - 1
+    raw = np.full((n_frames, model.solvers[0].n_model_), -1, dtype=np.int64)
+    alternatives: list[np.ndarray] = []
+    step = max(_CHUNK, n_frames // 20)
+    for start in range(0, n_frames, step):
+        stop = min(start + step, n_frames)
+        chunk = offsets[start:stop + 1]
+        raw[start:stop], alts = occluded_labellings(model.solvers[0], points[chunk[0]:chunk[-1]],
+                                                    chunk - chunk[0], rules)
+        alternatives += alts
+        if progress:
+            progress(0.6 * stop / n_frames, f"frame {stop}/{n_frames}")
+    return raw, alternatives, cross_deviations(model, points, offsets, raw, reads)
+
+
+def _passes(model, profile: SubjectProfile | None, points: np.ndarray, offsets: np.ndarray, rules,
+            reads: np.ndarray, raw: np.ndarray, alternatives: list[np.ndarray],
+            cross: np.ndarray) -> SubjectPasses:
+    """Pass 2's deviations (against ``profile``; none without one) for the first pass's labellings."""
+    alts = _alternatives(model, profile, points, offsets, alternatives, reads) \
+        if _uses_alternatives(rules) else {}
+    if profile is None:
+        return SubjectPasses(raw, cross, None, None, None, **alts)
+    dev, share = adapted_deviations(model.subject_prior, profile, model.solvers[0], points, offsets, raw)
+    return SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share, **alts)
 
 
 def subject_passes(model, points: np.ndarray, offsets: np.ndarray, rules=None,
@@ -283,49 +320,23 @@ def subject_passes(model, points: np.ndarray, offsets: np.ndarray, rules=None,
     profile may use (default all; e.g. to measure how many frames a profile needs). With
     ``rules.min_margin`` or ``rules.min_support`` the alternatives are not used (those floors act on the
     decided labelling only)."""
-    from .errors import ModelFormatError
-    from .occluded import occluded_labellings
     from .verify import _reads
 
     rules = rules or model.rules
-    if not rules.occlusion_search or model.subject_prior is None:
-        raise ModelFormatError("subject adaptation needs an occlusion-search model with a fitted subject "
-                               "prior (mocaplabel train --occlusion-search, from 2 or more subjects)")
+    _require_adaptable(model, rules)
     offsets = np.asarray(offsets, dtype=np.int64)
-    n_frames = len(offsets) - 1
-    solver = model.solvers[0]
-    reads = _reads(solver)
-    raw = np.full((n_frames, solver.n_model_), -1, dtype=np.int64)
-    alternatives: list[np.ndarray] = []
-    step = max(_CHUNK, n_frames // 20)
-    for start in range(0, n_frames, step):  # in chunks, for progress
-        stop = min(start + step, n_frames)
-        chunk = offsets[start:stop + 1]
-        raw[start:stop], alts = occluded_labellings(solver, points[chunk[0]:chunk[-1]], chunk - chunk[0],
-                                                    rules)
-        alternatives += alts
-        if progress:
-            progress(0.6 * stop / n_frames, f"frame {stop}/{n_frames}")
-    cross = np.full(raw.shape, -np.inf)  # pass 1's check: per frame, against any new person
-    if model.verifier is not None:
-        for f in range(n_frames):
-            cross[f] = marker_deviations(model.verifier, solver, points[offsets[f]:offsets[f + 1]], raw[f],
-                                         reads)
-        cross = np.nan_to_num(cross, nan=-np.inf)
+    reads = _reads(model.solvers[0])
+    raw, alternatives, cross = _first_pass(model, points, offsets, rules, reads, progress)
     first = np.where(cross > rules.max_deviation, -1, raw)
     if profile_from is not None:
         first[~np.asarray(profile_from, dtype=bool)] = -1
-    if int((first >= 0).any(axis=1).sum()) < rules.adapt_min_frames:
-        alts = _alternatives(model, None, points, offsets, alternatives, reads) \
-            if _uses_alternatives(rules) else {}
-        return SubjectPasses(raw, cross, None, None, None, **alts)
-    profile = fit_profile(model.subject_prior, solver, points, offsets, first, rules.adapt_feature_frames)
-    if progress:
-        progress(0.8, f"profiled the subject from {profile.frames} frames")
-    dev, share = adapted_deviations(model.subject_prior, profile, solver, points, offsets, raw)
-    alts = _alternatives(model, profile, points, offsets, alternatives, reads) if _uses_alternatives(rules) \
-        else {}
-    return SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share, **alts)
+    profile = None
+    if int((first >= 0).any(axis=1).sum()) >= rules.adapt_min_frames:
+        profile = fit_profile(model.subject_prior, model.solvers[0], points, offsets, first,
+                              rules.adapt_feature_frames)
+        if progress:
+            progress(0.8, f"profiled the subject from {profile.frames} frames")
+    return _passes(model, profile, points, offsets, rules, reads, raw, alternatives, cross)
 
 
 def label_subject(model, points: np.ndarray, offsets: np.ndarray, rules=None,
@@ -361,7 +372,6 @@ class StreamAdapter:
     ``bench_subject.py``. Not thread-safe: one adapter per stream, frames in order."""
 
     def __init__(self, model, rules=None, *, refit_every: int = 250, window: int = 500) -> None:
-        from .errors import ModelFormatError
         from .verify import _reads
 
         self.model = model
@@ -370,9 +380,7 @@ class StreamAdapter:
         self.window = int(window)
         if self.refit_every < 1 or self.window < 1:
             raise ValueError(f"refit_every and window must be >= 1, not {refit_every!r}, {window!r}")
-        if not self.rules.occlusion_search or model.subject_prior is None:
-            raise ModelFormatError("subject adaptation needs an occlusion-search model with a fitted subject "
-                                   "prior (mocaplabel train --occlusion-search, from 2 or more subjects)")
+        _require_adaptable(model, self.rules)
         solver = model.solvers[0]
         self._reads = _reads(solver)
         self._values = np.full((self.window, len(solver.kinds_)), np.nan, dtype=np.float32)
@@ -384,30 +392,19 @@ class StreamAdapter:
         """(assignment (n,), confidence (n,), adapted): one frame in the client's axes (as ``label``);
         ``adapted`` says whether it was checked against the profiled person."""
         from .geometry import to_canonical
-        from .occluded import _trusted_rates, occluded_labellings
+        from .occluded import _trusted_rates
         from .trial import as_cloud
 
-        model, rules, solver = self.model, self.rules, self.model.solvers[0]
+        rules = self.rules
         pts = to_canonical(as_cloud(cloud), vertical_axis)
         offsets = np.array([0, len(pts)], dtype=np.int64)
-        raw, alternatives = occluded_labellings(solver, pts, offsets, rules)
-        cross = np.full(raw.shape, -np.inf)
-        if model.verifier is not None:
-            cross[0] = np.nan_to_num(marker_deviations(model.verifier, solver, pts, raw[0], self._reads),
-                                     nan=-np.inf)
-        first = np.where(cross > rules.max_deviation, -1, raw)
+        raw, alternatives, cross = _first_pass(self.model, pts, offsets, rules, self._reads)
         profile = self.profile_
-        alts = _alternatives(model, profile, pts, offsets, alternatives, self._reads) \
-            if _uses_alternatives(rules) else {}
-        if profile is None:
-            passes = SubjectPasses(raw, cross, None, None, None, **alts)
-        else:
-            dev, share = adapted_deviations(model.subject_prior, profile, solver, pts, offsets, raw)
-            passes = SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share, **alts)
+        passes = _passes(self.model, profile, pts, offsets, rules, self._reads, raw, alternatives, cross)
         assignment = passes.assignment(rules.max_deviation, rules.subject_max_deviation,
                                        rules.adapt_min_share)[0]
-        self._remember(pts, first[0])
-        rate = _trusted_rates(model, assignment, rules)
+        self._remember(pts, np.where(cross[0] > rules.max_deviation, -1, raw[0]))
+        rate = _trusted_rates(self.model, assignment, rules)
         return assignment, np.where(assignment >= 0, rate, 0.0), profile is not None
 
     def _remember(self, pts: np.ndarray, first: np.ndarray) -> None:

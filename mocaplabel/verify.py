@@ -33,8 +33,8 @@ import numpy as np
 
 from .pool import FeaturePool, evaluate_pool
 
-__all__ = ["Verifier", "factor_model", "fit_verifier", "labelling_row", "marker_deviations",
-           "verify_assignment", "verify_occluded"]
+__all__ = ["Verifier", "agreement", "cross_deviations", "factor_model", "fit_verifier", "labelling_row",
+           "marker_deviations", "verify_assignment", "verify_occluded"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,6 +202,32 @@ def verify_assignment(verifier: Verifier, solver, pts: np.ndarray, assignment: n
     return assignment
 
 
+def cross_deviations(model, points: np.ndarray, offsets: np.ndarray, assignment: np.ndarray,
+                     reads: np.ndarray | None = None, rows: np.ndarray | None = None) -> np.ndarray:
+    """(F, n_model) the model verifier's deviation of every assigned marker of labellings ``assignment``
+    (F, n_model) of the clouds (frame f = points[offsets[f]:offsets[f+1]]), -inf where unassigned,
+    unread, not in ``rows`` (default all) or when the model has no verifier."""
+    out = np.full(assignment.shape, -np.inf)
+    if model.verifier is None:
+        return out
+    solver = model.solvers[0]
+    reads = _reads(solver) if reads is None else reads
+    for f in range(len(offsets) - 1) if rows is None else rows:
+        out[f] = marker_deviations(model.verifier, solver, points[offsets[f]:offsets[f + 1]], assignment[f],
+                                   reads)
+    return np.nan_to_num(out, nan=-np.inf)
+
+
+def agreement(labellings: np.ndarray, fits: np.ndarray) -> np.ndarray | None:
+    """The choice between a frame's maximal labellings (k, n_model): when only some ``fits`` (k,), what
+    those agree on (-1 where they differ); None when all or none fit (the decided labelling stands).
+    A subset of one labelling, so never one candidate for two markers."""
+    if not 0 < fits.sum() < len(fits):
+        return None
+    good = labellings[fits]
+    return np.where((good == good[0]).all(axis=0) & (good[0] >= 0), good[0], -1)
+
+
 def verify_occluded(model, points: np.ndarray, offsets: np.ndarray, assignment: np.ndarray, rules,
                     alternatives: list[np.ndarray] | None = None) -> None:
     """The ``verify_markers`` rule of a :class:`~mocaplabel.model.LabellingRules` on an occlusion-search
@@ -220,11 +246,9 @@ def verify_occluded(model, points: np.ndarray, offsets: np.ndarray, assignment: 
         pts = points[offsets[f]:offsets[f + 1]]
         verify_assignment(model.verifier, solver, pts, assignment[f], rules.max_deviation, reads=reads)
         alts = alternatives[f] if alternatives is not None else ()
-        if not len(alts):
-            continue
-        fits = np.array([not (np.nan_to_num(marker_deviations(model.verifier, solver, pts, a, reads),
-                                            nan=-np.inf) > rules.max_deviation).any() for a in alts])
-        if 0 < fits.sum() < len(alts):
-            good = alts[fits]
-            agree = (good == good[0]).all(axis=0) & (good[0] >= 0)
-            assignment[f] = np.where(agree, good[0], -1)
+        if len(alts):
+            dev = cross_deviations(model, np.tile(pts, (len(alts), 1)),
+                                   np.arange(len(alts) + 1) * len(pts), alts, reads)
+            chosen = agreement(alts, ~((dev > rules.max_deviation) & (alts >= 0)).any(axis=1))
+            if chosen is not None:
+                assignment[f] = chosen
