@@ -7,6 +7,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
 WORKDIR /app
 COPY pyproject.toml README.md* ./
 COPY mocaplabel ./mocaplabel
+COPY apps ./apps
 COPY models_store ./models_store
 COPY workers ./workers
 COPY services ./services

@@ -3,7 +3,7 @@
     python benchmarks/bench_api.py                 # PostgreSQL + Redis of this machine
     python benchmarks/bench_api.py --embedded      # `mocaplabel serve` defaults: SQLite + SQLAlchemy broker
 
-It starts the stack of ``services.api.testing.ApiStack`` (uvicorn on a free port and one Celery worker
+It starts the stack of ``tests.support.api_stack.ApiStack`` (uvicorn on a free port and one Celery worker
 process, concurrency 1, on a fresh database and queues), then measures:
 
 - trial round trip: the bundled 300-frame walkNorm trial (``services/api/samples/gait-sample.c3d``,
@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from services.api.demo import DEFAULT_SAMPLE  # noqa: E402
-from services.api.testing import ApiStack  # noqa: E402
+from tests.support.api_stack import ApiStack  # noqa: E402
 
 # The subject the bundled sample comes from, held out of the project's training split.
 FRAMES_FROM = ROOT.parent / "shared" / "data" / "gait-walknorm" / "walkNorm_NP1022a05.c3d"

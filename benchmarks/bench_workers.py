@@ -21,7 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from workers.testing import ServiceStack, WorkerProcess  # noqa: E402
+from tests.support.worker_process import ServiceStack, WorkerProcess  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "gait-walknorm"
 TRAIN = ["walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d", "walkNorm_NP1003a09.c3d"]

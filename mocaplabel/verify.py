@@ -163,7 +163,7 @@ def marker_deviations(verifier: Verifier, solver, pts: np.ndarray, assignment: n
     none) in cloud ``pts``; NaN where unassigned or where no evaluated feature reads the marker.
     ``features`` (P,) bool: use only these features (default all); ``values``: the labelling's
     :func:`labelling_row`, when the caller has it. Compiled (``kernels.factor_deviations``);
-    ``tests/test_verify.py`` holds the plain numpy definition it is checked against."""
+    ``tests/core/test_verify.py`` holds the plain numpy definition it is checked against."""
     from .kernels import factor_deviations
 
     n_model = len(assignment)

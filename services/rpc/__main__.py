@@ -2,7 +2,7 @@
 
 import sys
 
-from mocaplabel.cli import main
+from apps.cli import main
 
 if __name__ == "__main__":
     main(args=["rpc", *sys.argv[1:]], prog_name="mocaplabel")

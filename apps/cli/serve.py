@@ -1,0 +1,180 @@
+"""``mocaplabel serve``: the REST API, a labelling worker and (when built) the gRPC server, in one command.
+
+With no configuration everything is embedded: the store is SQLite and the job queue is Celery over
+kombu's SQLAlchemy transport on SQLite, both under ``MOCAPLABEL_HOME`` (default
+``~/.local/share/mocaplabel``); the shipped gait model is installed into a fresh store on first start.
+Set ``MOCAPLABEL_DATABASE_URL`` (PostgreSQL) and ``MOCAPLABEL_BROKER_URL`` (Redis) for production, or use
+docker-compose.yml, which runs each part as its own container.
+
+``--demo`` then labels the bundled sample trial over HTTP, exactly as a client would, and prints the
+summary and the report's URL; the server keeps running so the report can be opened.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import click
+
+from . import main
+
+_CLI = "from apps.cli import main; main()"
+
+
+def _child(argv: list[str], name: str) -> subprocess.Popen:
+    shown = ["mocaplabel", *argv[2:]] if argv[:2] == ["-c", _CLI] else argv[1:]
+    click.echo(f"mocaplabel: starting {name}: {' '.join(shown)}", err=True)
+    return subprocess.Popen([sys.executable, *argv])
+
+
+def worker_argv(settings, concurrency: int) -> list[str]:
+    """The embedded setup's one Celery worker: both queues, and the retraining beat inside it (``-B``;
+    the schedule file lives in the store's home folder)."""
+    return [
+        "-m",
+        "celery",
+        "-A",
+        "workers.app:app",
+        "worker",
+        "-Q",
+        f"{settings.label_queue},{settings.train_queue}",
+        "--concurrency",
+        str(concurrency),
+        "-B",
+        "--schedule",
+        str(settings.home / "celerybeat-schedule"),
+        "-n",
+        f"mocaplabel-serve-{os.getpid()}@%h",
+        "-l",
+        "INFO",
+    ]
+
+
+def rpc_available() -> bool:
+    """True when this build has the gRPC server (services/rpc)."""
+    try:
+        import services.rpc.server  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _stop(children: list[subprocess.Popen]) -> None:
+    for proc in children:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + 15
+    for proc in children:
+        try:
+            proc.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@main.command("serve")
+@click.option("--host", default="127.0.0.1", show_default=True, help="address of the REST API")
+@click.option("--port", type=int, default=8000, show_default=True, help="port of the REST API")
+@click.option(
+    "--workers",
+    "n_workers",
+    type=int,
+    default=1,
+    show_default=True,
+    help="worker processes for labelling and training jobs (0: start none, use external ones)",
+)
+@click.option(
+    "--rpc-port",
+    type=int,
+    default=50051,
+    show_default=True,
+    help="port of the gRPC server (0: do not start it)",
+)
+@click.option(
+    "--demo", is_flag=True, help="label the bundled sample trial over HTTP and print the report URL"
+)
+@click.option(
+    "--exit-after-demo", is_flag=True, help="stop the server once the demo has run (exit 1 if it failed)"
+)
+@click.option(
+    "--sample",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="trial the demo uploads [default: the bundled gait sample]",
+)
+def serve(
+    host: str,
+    port: int,
+    n_workers: int,
+    rpc_port: int,
+    demo: bool,
+    exit_after_demo: bool,
+    sample: Path | None,
+) -> None:
+    """Serve the REST API (and a worker, and gRPC) until Ctrl-C."""
+    import uvicorn
+
+    from models_store.store import open_store
+    from services.api import create_app
+    from services.api.config import get_settings
+
+    store = open_store()  # migrate + install the shipped gait model before anything else uses the store
+    click.echo(f"mocaplabel: store {store.url}", err=True)
+    click.echo(f"mocaplabel: broker {_redact(store.settings.broker_url)}", err=True)
+    children: list[subprocess.Popen] = []
+    if n_workers > 0:
+        store.settings.home.mkdir(parents=True, exist_ok=True)
+        children.append(_child(worker_argv(store.settings, n_workers), "worker"))
+    if rpc_port and rpc_available():
+        # Hook for services/rpc: the gRPC server runs as its own process on the same store.
+        children.append(_child(["-c", _CLI, "rpc", "--host", host, "--port", str(rpc_port)], "gRPC server"))
+    app = create_app(get_settings())
+    config = uvicorn.Config(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=10)
+    server = uvicorn.Server(config)
+    outcome: dict[str, object] = {}
+    if demo:
+        base = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}"
+        threading.Thread(
+            target=_demo_thread, args=(server, base, sample, store, exit_after_demo, outcome), daemon=True
+        ).start()
+    try:
+        server.run()
+    finally:
+        _stop(children)
+    if demo and exit_after_demo and not outcome.get("ok"):
+        raise click.ClickException(f"the demo did not complete: {outcome.get('error', 'server stopped')}")
+
+
+def _redact(url: str) -> str:
+    import sqlalchemy as sa
+
+    with contextlib.suppress(Exception):
+        return sa.make_url(url.removeprefix("sqla+")).render_as_string(hide_password=True)
+    return url.split("@")[-1]
+
+
+def _demo_thread(server, base: str, sample: Path | None, store, exit_after: bool, outcome: dict) -> None:
+    from services.api.demo import run_demo
+
+    while not server.started:
+        if server.should_exit:
+            return
+        time.sleep(0.05)
+    try:
+        _record, key = store.api_keys.create("demo")
+        run_demo(base, key, sample, echo=click.echo)
+        outcome["ok"] = True
+        if not exit_after:
+            click.echo("mocaplabel: the server keeps running; press Ctrl-C to stop it.")
+    except Exception as exc:  # a failed demo must not take the server down: say why and keep serving
+        outcome["error"] = str(exc)
+        click.echo(f"mocaplabel: demo failed: {exc}", err=True)
+    if exit_after:
+        server.should_exit = True

@@ -1,0 +1,125 @@
+"""Subject adaptation over REST: the ``adapt_subject`` upload field, end to end (real HTTP, PostgreSQL,
+Redis and a Celery worker, as in test_api_e2e.py).
+
+The store's production gait model is the shipped one (no occlusion search, no subject prior). Two more
+versions are registered: the shipped model upgraded for the occlusion search with a subject prior fitted
+on three training subjects (version 2), and the same without the prior (version 3).
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import httpx
+import pytest
+import sqlalchemy as sa
+
+from tests.api.test_api_e2e import _problem
+from tests.conftest import TRAIN_TRIALS, data_path
+from tests.support.api_stack import ApiStack, unlabelled_capture
+
+pytestmark = pytest.mark.services
+
+PRIOR_TRIALS = TRAIN_TRIALS[:3]  # three subjects: the prior is within-subject, it needs two or more
+UNAVAILABLE = "urn:mocaplabel:problem:subject-adaptation-unavailable"
+
+
+def _adapting_models() -> tuple[bytes, bytes]:
+    """(occlusion model with a subject prior, the same model without it), from the shipped gait model."""
+    from mocaplabel import model_io
+    from mocaplabel.dataset import labelled_frames
+    from mocaplabel.io import read_trial
+    from mocaplabel.model import LabellingRules
+    from mocaplabel.occluded import add_pair_classifiers
+    from mocaplabel.subject import fit_subject_prior
+    from models_store.default import default_model_files
+
+    files = default_model_files("gait")
+    if files is None:
+        pytest.skip("mocaplabel/data/gait-default.model (the core's shipped gait model) is not built")
+    model = model_io.load(files[0])
+    trials = [read_trial(data_path("gait-walknorm", name)) for name in PRIOR_TRIALS]
+    frames, groups = labelled_frames(trials, model.marker_model, 2)
+    assert add_pair_classifiers(model.solvers[0], frames[::4], groups[::4]) > 50
+    model.rules = LabellingRules(occlusion_search=True, occlusion_ratio=0.1)
+    model.meta["labelling_rules"] = model.rules.to_dict()
+    model.subject_prior = fit_subject_prior(model.solvers[0], frames, groups)
+    with_prior = model_io.dumps(model)
+    model.subject_prior = None
+    return with_prior, model_io.dumps(model)
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    if shutil.which("redis-cli") is None:
+        pytest.skip("redis not installed")
+    with_prior, without_prior = _adapting_models()
+    s = ApiStack(tmp_path_factory.mktemp("api-subject"))
+    try:
+        for blob in (with_prior, without_prior):
+            s.store.models.register("gait", blob, marker_model="helen-hayes-15")
+        yield s
+    finally:
+        s.close()
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """An unlabelled capture of a subject the prior never saw (431 frames at 150 Hz)."""
+    src = data_path("gait-walknorm", "walkNorm_NP1022a05.c3d")
+    return unlabelled_capture(src, tmp_path_factory.mktemp("trial") / "NP1022a05.c3d")
+
+
+def _post(stack, capture, **fields: str) -> httpx.Response:
+    with capture.open("rb") as fh:
+        return stack.client.post("/v1/trials", files={"file": (capture.name, fh)},
+                                 data={"motion": "gait", **fields})
+
+
+def _rows(stack) -> tuple[int, int]:
+    """(trials, jobs) stored."""
+    from models_store.schema import jobs, trials
+
+    with stack.store.engine.connect() as conn:
+        return tuple(conn.execute(sa.select(sa.func.count()).select_from(t)).scalar() for t in (trials, jobs))
+
+
+def test_adapt_subject_must_be_a_boolean(stack, capture):
+    before = _rows(stack)
+    body = _problem(_post(stack, capture, adapt_subject="maybe"), 422)
+    assert body["type"] == "urn:mocaplabel:problem:upload-fields" and "'adapt_subject'" in body["detail"]
+    assert _rows(stack) == before
+
+
+@pytest.mark.parametrize(("version", "reason"), [("", "not an occlusion-search model"),
+                                                 ("3", "no fitted subject prior")])
+def test_a_model_that_cannot_adapt_is_refused_before_anything_is_stored(stack, capture, version, reason):
+    """The production model (no occlusion search) and version 3 (no prior) cannot adapt: 409, and no trial
+    or job is created that could only fail."""
+    before = _rows(stack)
+    fields = {"adapt_subject": "1", **({"model_version": version} if version else {})}
+    body = _problem(_post(stack, capture, **fields), 409)
+    assert body["type"] == UNAVAILABLE and reason in body["detail"], body
+    assert body["model_version"] == (version or "1")
+    assert _rows(stack) == before
+
+
+def test_adapted_upload_reports_the_subject_profile(stack, capture):
+    """adapt_subject=true on version 2: the worker labels the trial adapted to its person and the job
+    result and the report say from how many frames; adapt_subject=false on a model that cannot adapt is
+    an ordinary per-frame job."""
+    r = _post(stack, capture, adapt_subject="true", model_version="2")
+    assert r.status_code == 202, r.text
+    plain = _post(stack, capture, adapt_subject="false")
+    assert plain.status_code == 202, plain.text
+    job = stack.wait(r.headers["Location"])
+    assert job["status"] == "succeeded", f"{job}\n{stack.log('worker')}"
+    subject = job["result"]["subject_adaptation"]
+    assert subject["frames"] > 100 and subject["features"] > 0 and 0 < subject["profiled"] <= 1, subject
+    report = stack.client.get(job["links"]["report"]).json()
+    assert report["subject_adaptation"] == subject and report["model_version"] == 2
+    assert report["overall"]["coverage"] > 0.5, report["overall"]
+    job = stack.wait(plain.headers["Location"])
+    assert job["status"] == "succeeded", f"{job}\n{stack.log('worker')}"
+    assert "subject_adaptation" not in job["result"]
+    assert "subject_adaptation" not in stack.client.get(job["links"]["report"]).json()

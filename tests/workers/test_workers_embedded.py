@@ -1,0 +1,89 @@
+"""The embedded setup: SQLite store, Celery over kombu's SQLAlchemy transport on SQLite — no Redis."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from models_store import open_store
+from tests.conftest import data_path
+from tests.support.worker_process import WorkerProcess, settings_from_env
+
+
+def test_embedded_broker_runs_jobs_without_redis(tmp_path):
+    env = {
+        "MOCAPLABEL_HOME": str(tmp_path / "home"),
+        "MOCAPLABEL_LABEL_QUEUE": "label",
+        "MOCAPLABEL_TRAIN_QUEUE": "train",
+        "MOCAPLABEL_INSTALL_DEFAULT_MODEL": "false",
+    }
+    settings = settings_from_env(env)
+    assert settings.broker_url.startswith("sqla+sqlite:///") and settings.database_url.startswith(
+        "sqlite:///"
+    )
+    from workers.app import create_app
+    from workers.submit import submit_job
+
+    store = open_store(settings=settings, install_default=False)
+    app = create_app(settings)
+    with WorkerProcess(env, "label,train", log_dir=tmp_path) as worker:
+        job = submit_job(store, "retrain", {"motion": "gait"}, motion="gait", app=app)
+        deadline = time.monotonic() + 90
+        while store.jobs.get(job.id).status not in ("succeeded", "failed") and time.monotonic() < deadline:
+            time.sleep(0.3)
+        done = store.jobs.get(job.id)
+        assert done.status == "succeeded", worker.log_tail()
+        assert "skipped" in done.result
+    app.close()
+
+
+def test_embedded_broker_job_survives_a_sigkilled_worker(tmp_path):
+    """kombu's SQLAlchemy transport forgets a message its dead worker had taken; the sweep in the beat
+    notices the job's heartbeat stopped and sends it again, so nothing is lost without Redis either."""
+    pytest.importorskip("mocaplabel.pipeline", reason="mocaplabel.pipeline (core) has not landed")
+    from mocaplabel import model_io, training
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+    from workers.submit import submit_label_trial
+
+    trials = [
+        read_trial(data_path("gait-walknorm", f))
+        for f in ("walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d")
+    ]
+    model = training.train(trials, load_marker_model("helen-hayes-15"), training.TrainConfig.fast())
+    env = {
+        "MOCAPLABEL_HOME": str(tmp_path / "home"),
+        "MOCAPLABEL_INSTALL_DEFAULT_MODEL": "false",
+        "MOCAPLABEL_JOB_HEARTBEAT_INTERVAL": "1",
+        "MOCAPLABEL_JOB_STALE_AFTER": "6",
+        "MOCAPLABEL_RECOVER_INTERVAL": "2",
+        "MOCAPLABEL_RETRAIN_MOTIONS": "[]",
+    }
+    settings = settings_from_env(env)
+    from workers.app import create_app
+
+    store = open_store(settings=settings, install_default=False)
+    store.models.register("gait", model_io.dumps(model), marker_model="helen-hayes-15", alias="production")
+    app = create_app(settings)
+    src = data_path("gait-walknorm", "walkNorm_NP1005a05.c3d")
+    trial = store.trials.create("gait", src.name, src.read_bytes())
+    worker = WorkerProcess(env, "label,train", log_dir=tmp_path, beat=True).start()
+    try:
+        job = submit_label_trial(store, trial.id, app=app)
+        deadline = time.monotonic() + 120
+        while not (store.jobs.get(job.id).status == "running" and store.jobs.get(job.id).progress >= 0.1):
+            assert store.jobs.get(job.id).status in ("queued", "running") and time.monotonic() < deadline
+            time.sleep(0.05)
+        worker.kill()
+        assert store.jobs.get(job.id).finished is None
+        worker.start()
+        deadline = time.monotonic() + 180
+        while store.jobs.get(job.id).status not in ("succeeded", "failed") and time.monotonic() < deadline:
+            time.sleep(0.3)
+        done = store.jobs.get(job.id)
+        assert done.status == "succeeded", (done.status, done.error, worker.log_tail())
+        assert done.attempts == 2 and store.trials.get(trial.id).status == "labelled"
+    finally:
+        worker.stop()
+        app.close()
