@@ -23,7 +23,10 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from .dataset import labelled_frames
 from .evaluation import make_clouds, score
+from .labelling import Labeller, LabellingOptions
+from .labelling.matrix import proposals
 from .model import LabellingModel
 
 Progress = Callable[[float, str], None]
@@ -36,23 +39,23 @@ def capturability(model: LabellingModel, frames: np.ndarray | Sequence, *,
     """The report (JSON-serialisable). ``frames``: canonical labelled frames (F, n, 3) or labelled trials
     (read with the model's marker model, every ``step``-th frame)."""
     if not isinstance(frames, np.ndarray):
-        from .dataset import labelled_frames
-
         frames, _ = labelled_frames(frames, model.marker_model, step)
     report = progress or (lambda _f, _m: None)
+    labeller = Labeller(model, LabellingOptions(adapt_subject=False))
     n = model.marker_model.n
     rows: list[dict] = []
     for i, k in enumerate(occlusions):
         cl = make_clouds(frames, occlusions=int(k), ghosts=ghosts, near_fraction=near_fraction,
                          n_frames=n_frames, seed=seed)
-        props = model.proposals_batch(cl.points, cl.offsets)  # (F, solvers, n)
+        # every solver on every frame (F, solvers, n): what each could answer alone
+        props = proposals(model, cl.points, cl.offsets, labeller.settings.node_budget)
         truth = cl.truth[:, None, :]
         assigned = (props >= 0).sum(axis=0)  # (solvers, n)
         correct = ((props >= 0) & (props == truth)).sum(axis=0)
         present = (cl.truth >= 0).sum(axis=0)
         with np.errstate(invalid="ignore", divide="ignore"):
             rate = np.where(assigned >= max(1, min_assigned), correct / assigned, np.nan)
-        a, _ = model.combine_batch(cl.points, cl.offsets, props)
+        a, _ = labeller.label_frames(cl.points, cl.offsets)
         mine = score(a, cl.truth)
         own_assigned = np.asarray(mine["per_marker"]["assigned"])
         markers = []

@@ -12,6 +12,9 @@ Per frame: shuffle the candidates, hide k random markers, add g ghosts (near a r
 The target-hit-rate grid (Tables 5.4/5.5) varies :attr:`LabellingRules.min_hit_rate` on one model: a
 vote counts only from solvers whose measured hit rate reaches the target. The thesis retrained an
 ensemble per target; filtering one mined ensemble is the same selection without the retraining.
+
+Every labelling here goes through a :class:`~mocaplabel.labelling.Labeller` and the method production
+uses: ``label_frames`` for frames labelled on their own, ``label_sequence`` for a trial's clouds.
 """
 
 from __future__ import annotations
@@ -22,7 +25,10 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .corruption import Clouds, corrupt
-from .model import LabellingModel, LabellingRules
+from .dataset import labelled_frames
+from .labelling import Labeller, LabellingOptions
+from .model import LabellingModel
+from .temporal import consolidate, tracklets_from_clouds
 
 TARGETS = (0.99, 0.999, 0.9999, 0.99999)
 OCCLUSIONS = (1, 2, 3, 4, 5)
@@ -69,37 +75,38 @@ def _rates(c: dict) -> dict:
 
 def evaluate(model: LabellingModel, frames: np.ndarray | Sequence, *, occlusions: int = 4, ghosts: int = 2,
              near_fraction: float = 0.5, n_frames: int | None = 2000, seed: int = 0, step: int = 1,
-             rules: LabellingRules | None = None, grid: bool = False,
+             options: LabellingOptions | None = None, grid: bool = False,
              targets: Sequence[float] = TARGETS, grid_occlusions: Sequence[int] = OCCLUSIONS,
              progress: Progress | None = None) -> dict:
     """Run the protocol. ``frames``: canonical labelled frames (F, n, 3) or labelled trials (read with the
     model's marker model every ``step``-th frame). Returns a JSON-serialisable report: the main run at
-    ``occlusions``/``ghosts`` and, with ``grid``, FA/FO for every target x occlusion count."""
+    ``occlusions``/``ghosts`` and, with ``grid``, FA/FO for every target x occlusion count. Frames are
+    sampled across trials, so they are labelled on their own (``Labeller.label_frames``, no subject
+    adaptation: :func:`evaluate_subject` measures that per trial)."""
     if not isinstance(frames, np.ndarray):
-        from .dataset import labelled_frames
-
         frames, _ = labelled_frames(frames, model.marker_model, step)
     report = progress or (lambda _f, _m: None)
-    rules = rules or model.rules or LabellingRules()
+    options = dataclasses.replace(options or LabellingOptions(), adapt_subject=False)
+    labeller = Labeller(model, options)
     clouds = make_clouds(frames, occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
                          n_frames=n_frames, seed=seed)
-    proposals = model.proposals_batch(clouds.points, clouds.offsets)
-    assignment, _ = model.combine_batch(clouds.points, clouds.offsets, proposals, rules)
+    assignment, _ = labeller.label_frames(clouds.points, clouds.offsets)
     out = {
         "markers": list(model.markers), "frames": clouds.n_frames, "source_frames": len(frames),
         "occlusions": occlusions, "ghosts": ghosts, "near_fraction": near_fraction, "seed": seed,
-        "rules": rules.to_dict(), "solvers": len(model.solvers), **score(assignment, clouds.truth),
+        "rules": labeller.rules.to_dict(), "solvers": len(model.solvers), **score(assignment, clouds.truth),
     }
     report(0.2 if grid else 1.0, f"FA {out['rates']['fa']:.4%}, FO {out['rates']['fo']:.2%}")
     if grid:
+        by_target = [Labeller(model, dataclasses.replace(options, rules={**options.rules,
+                                                                         "min_hit_rate": float(tau)}))
+                     for tau in targets]
         cells = []
         for i, k in enumerate(grid_occlusions):
             cl = make_clouds(frames, occlusions=k, ghosts=ghosts, near_fraction=near_fraction,
                              n_frames=n_frames, seed=seed)
-            props = model.proposals_batch(cl.points, cl.offsets)  # one search serves every target
-            for tau in targets:
-                a, _ = model.combine_batch(cl.points, cl.offsets, props,
-                                           dataclasses.replace(rules, min_hit_rate=float(tau)))
+            for tau, target in zip(targets, by_target, strict=True):
+                a, _ = target.label_frames(cl.points, cl.offsets)
                 s = score(a, cl.truth)
                 cells.append({"target": float(tau), "occlusions": int(k), **s["rates"], "total": s["total"]})
             report(0.2 + 0.8 * (i + 1) / len(grid_occlusions), f"grid: {k} occlusions done")
@@ -111,38 +118,44 @@ def trial_clouds(trial, marker_model, index: int, *, occlusions: int, ghosts: in
                  seed: int = 0, step: int = 1, first: int | None = None) -> Clouds:
     """One labelled trial as a clinic's upload for the per-trial protocol: every (``step``-th; the
     ``first`` ones only, when given) frame corrupted once, seed ``seed * 1000 + index``."""
-    from .dataset import labelled_frames
-
     frames, _ = labelled_frames([trial], marker_model, step)
     return make_clouds(frames[:first], occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
                        seed=seed * 1000 + index)
 
 
+def label_trials(labeller: Labeller, trials: Sequence, *, occlusions: int = 4, ghosts: int = 2,
+                 near_fraction: float = 0.5, seed: int = 0, step: int = 1,
+                 progress: Progress | None = None) -> list[tuple[Clouds, np.ndarray, dict | None]]:
+    """The per-trial protocol's labelling: per labelled trial, its clouds (:func:`trial_clouds`, trial
+    ``i`` seeded ``seed * 1000 + i``) labelled together by ``Labeller.label_sequence``, as a clinic's
+    upload is. Returns (clouds, assignment, subject summary) per trial."""
+    report = progress or (lambda _f, _m: None)
+    out = []
+    for i, trial in enumerate(trials):
+        cl = trial_clouds(trial, labeller.model.marker_model, i, occlusions=occlusions, ghosts=ghosts,
+                          near_fraction=near_fraction, seed=seed, step=step)
+        a, _, subject = labeller.label_sequence(cl.points, cl.offsets)
+        out.append((cl, a, subject))
+        report((i + 1) / len(trials), f"trial {i + 1}/{len(trials)}")
+    return out
+
+
 def evaluate_subject(model: LabellingModel, trials: Sequence, *, occlusions: int = 4, ghosts: int = 2,
                      near_fraction: float = 0.5, seed: int = 0, step: int = 1,
-                     rules: LabellingRules | None = None, progress: Progress | None = None) -> dict:
-    """The protocol per trial, for subject adaptation (:func:`mocaplabel.subject.label_subject`): every
-    (``step``-th) frame of each labelled trial is corrupted once (seed ``seed * 1000 + trial index``) and
-    the trial's clouds are labelled together, as a clinic's upload is. Rates pooled over the trials; the
-    report adds each trial's profile summary."""
-    from .subject import label_subject
-
-    report = progress or (lambda _f, _m: None)
-    rules = dataclasses.replace(rules or model.rules or LabellingRules(), adapt_subject=True)
-    got, truth, profiles = [], [], []
-    for i, trial in enumerate(trials):
-        cl = trial_clouds(trial, model.marker_model, i, occlusions=occlusions, ghosts=ghosts,
-                          near_fraction=near_fraction, seed=seed, step=step)
-        a, _, profile = label_subject(model, cl.points, cl.offsets, rules)
-        got.append(a)
-        truth.append(cl.truth)
-        profiles.append(None if profile is None else profile.summary())
-        report((i + 1) / len(trials), f"trial {i + 1}/{len(trials)}")
-    a = np.concatenate(got) if got else np.zeros((0, model.marker_model.n), dtype=np.int64)
-    t = np.concatenate(truth) if truth else a.copy()
-    return {"markers": list(model.markers), "frames": len(t), "trials": len(got),
+                     options: LabellingOptions | None = None, progress: Progress | None = None) -> dict:
+    """The protocol per trial, for subject adaptation (refused when the model cannot adapt): every
+    (``step``-th) frame of each labelled trial is corrupted once and the trial's clouds are labelled
+    together (:func:`label_trials`). Rates pooled over the trials; the report adds each trial's profile
+    summary."""
+    labeller = Labeller(model, dataclasses.replace(options or LabellingOptions(), adapt_subject=True))
+    done = label_trials(labeller, trials, occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
+                        seed=seed, step=step, progress=progress)
+    a = np.concatenate([d[1] for d in done]) if done else np.zeros((0, model.marker_model.n), dtype=np.int64)
+    t = np.concatenate([d[0].truth for d in done]) if done else a.copy()
+    return {"markers": list(model.markers), "frames": len(t), "trials": len(done),
             "occlusions": occlusions, "ghosts": ghosts, "near_fraction": near_fraction, "seed": seed,
-            "rules": rules.to_dict(), "solvers": len(model.solvers), "profiles": profiles, **score(a, t)}
+            "rules": labeller.rules.to_dict(), "solvers": len(model.solvers),
+            "profiles": [d[2] if d[2] and d[2]["frames"] else None for d in done], **score(a, t)}
 
 
 def _pct(x: float, digits: int = 2) -> str:
@@ -211,19 +224,18 @@ def plot_fa_fo(report: dict, path: str) -> None:
 
 def evaluate_temporal(model: LabellingModel, sequences: Sequence[np.ndarray], *, occlusions: int = 4,
                       ghosts: int = 2, near_fraction: float = 0.5, gate: float = 20.0, seed: int = 0,
-                      rules: LabellingRules | None = None) -> dict:
+                      options: LabellingOptions | None = None) -> dict:
     """Per-frame labelling with and without temporal consolidation on consecutive frames.
 
     ``sequences``: canonical labelled frames (T, n, 3) of each trial, in time order (every frame). Every
     frame is corrupted independently and re-shuffled, so tracklets come from nearest-neighbour continuity
     (:func:`mocaplabel.temporal.tracklets_from_clouds`), the harder of the two cases."""
-    from .temporal import consolidate, tracklets_from_clouds
-
+    labeller = Labeller(model, options)
     rng = np.random.default_rng([seed, occlusions, ghosts, 17])
     per, cons, truth = [], [], []
     for frames in sequences:
         cl = corrupt(frames, rng, n_occluded=occlusions, n_ghosts=ghosts, near_fraction=near_fraction)
-        a, _ = model.label_batch(cl.points, cl.offsets, rules)
+        a, _ = labeller.label_frames(cl.points, cl.offsets)
         ids = tracklets_from_clouds([cl.frame(f) for f in range(cl.n_frames)], gate=gate)
         per.append(a)
         cons.append(consolidate(ids, a, ghost_votes=True))

@@ -9,7 +9,8 @@ Layout (``format: mocaplabel-model``, ``version: 1``)::
       "payload": {
         "motion": "gait",
         "marker_model": {... marker-model document ...},
-        "decide_ratio": 0.1, "min_votes": 1, "node_budget": 50000,
+        "decide_ratio": 0.1, "min_votes": 1,  # older files also hold "node_budget" (ignored: the
+                                              # Labeller's LabellingOptions decide the budget)
         "meta": {"code_version": ..., "created": ..., "training": {...}},
         "solvers": [                       # solvers[0] is the full solver
           {"markers": [model indices], "n_model": 15,
@@ -121,7 +122,6 @@ def to_payload(model: LabellingModel) -> dict:
         "motion": model.motion,
         "marker_model": model.marker_model.to_dict(),
         "decide_ratio": float(model.decide_ratio),
-        "node_budget": int(model.node_budget),
         "min_votes": int(model.min_votes),
         "meta": model.meta,
         "solvers": solvers,
@@ -210,7 +210,6 @@ def loads(data: bytes) -> LabellingModel:
             hit_rates=[p[1] for p in pairs],
             motion=str(payload["motion"]),
             decide_ratio=float(payload.get("decide_ratio", 0.1)),
-            node_budget=int(payload.get("node_budget", 50_000)),
             min_votes=int(payload.get("min_votes", 1)),
             meta=dict(payload.get("meta", {})),
             verifier=verifier,

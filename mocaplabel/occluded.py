@@ -1,4 +1,4 @@
-"""Occlusion-tolerant labelling with the full solver alone: a tree search in which a marker may be hidden.
+"""The occlusion-tolerant search with the full solver alone: a tree search in which a marker may be hidden.
 
 The partial-solver ensemble (§4.5) answers occluded frames with solvers over small marker subsets; on
 held-out subjects those confuse left and right and grab ghosts. Here the full solver's own strong
@@ -11,17 +11,18 @@ The obvious failure is a hidden marker taking a ghost or a neighbour's point, be
 constrain it than in a full frame. Each assigned marker therefore carries its *support*, the number of
 weak classifiers evaluated that read it, and ``min_support`` leaves weakly pinned markers occluded;
 varying it traces the FA-vs-FO trade-off (thesis Figure 5.2).
+
+This module is the search and its decision; :mod:`mocaplabel.labelling.occlusion` applies a model's
+rules with it, and :mod:`mocaplabel.training.occlusion` mines the classifiers it needs.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from .corruption import corrupt
-from .geometry import N_POINTS, SCALE_FREE
+from .geometry import N_POINTS
 from .kernels import (
     TRUNCATED_NODES,
     TRUNCATED_SOLUTIONS,
@@ -31,20 +32,19 @@ from .kernels import (
     search_occluded_many,
     typicality_rows,
 )
-from .pool import FeaturePool, build_pool, evaluate_pool
-from .solver import Solver
-from .verify import verify_occluded
-from .weak import fit_intervals, loso_rejection
+from .model import LabellingRules
+from .pool import FeaturePool, evaluate_pool
+from .solver import NODE_BUDGET, Solver
 
 __all__ = [
     "TRUNCATED_NODES",
     "TRUNCATED_SOLUTIONS",
     "OccludedResult",
-    "add_pair_classifiers",
     "decide_occluded",
     "label_occluded_many",
+    "margin_filter",
     "marker_classifiers",
-    "mine_occluded",
+    "occluded_labellings",
     "solve_occluded",
     "solve_occluded_many",
     "typicality",
@@ -65,7 +65,7 @@ class OccludedResult:
 
 
 def solve_occluded(solver: Solver, cloud: np.ndarray, max_hidden: int = 5, max_solutions: int = 16,
-                   max_nodes: int = 200_000) -> OccludedResult:
+                   max_nodes: int = NODE_BUDGET) -> OccludedResult:
     """The maximal labellings of one canonical cloud (m, 3) with at most ``max_hidden`` hidden markers."""
     kinds, idx, lo, hi, ptr = solver._plan
     n = len(solver.order_)
@@ -78,7 +78,7 @@ def solve_occluded(solver: Solver, cloud: np.ndarray, max_hidden: int = 5, max_s
 
 
 def solve_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, max_hidden: int = 5,
-                        max_solutions: int = 16, max_nodes: int = 200_000):
+                        max_solutions: int = 16, max_nodes: int = NODE_BUDGET):
     """Batch :func:`solve_occluded`: (solutions (F, S, n), support (F, S, n), n_solutions (F,), best (F,),
     nodes (F,), status (F,)), markers in the solver's order."""
     kinds, idx, lo, hi, ptr = solver._plan
@@ -165,7 +165,7 @@ def decide_occluded(solver: Solver, solutions: np.ndarray, support: np.ndarray, 
 
 
 def label_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, *, max_hidden: int = 5,
-                        max_solutions: int = 16, max_nodes: int = 200_000, min_support: int = 0,
+                        max_solutions: int = 16, max_nodes: int = NODE_BUDGET, min_support: int = 0,
                         trust_truncated: bool = False, ratio: float = 0.0,
                         searched: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(assignment (F, n_model), support (F, n_model)) for a batch of canonical clouds: what
@@ -187,150 +187,6 @@ def label_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray,
                                 bool(trust_truncated), solver.order_, solver.n_model_)
 
 
-@dataclass(frozen=True, eq=False)
-class _Screened:
-    """A LOSO-screened feature pool with its intervals and training statistics (as ``Solver.fit`` makes)."""
-
-    pool: FeaturePool
-    lo: np.ndarray
-    hi: np.ndarray
-    mean: np.ndarray
-    std: np.ndarray
-
-
-def subject_specificity(values: np.ndarray, groups: np.ndarray) -> np.ndarray:
-    """(P,) spread of the per-subject medians over the mean within-subject spread of each feature: high
-    for a feature that is a signature of how one person's markers were placed (a wand marker's height
-    ratio), which a new person may break however wide its interval is."""
-    uniq = np.unique(groups)
-    med = np.array([np.nanmedian(values[groups == s], axis=0) for s in uniq])
-    within = np.array([np.nanstd(values[groups == s], axis=0) for s in uniq]).mean(axis=0)
-    return np.nanstd(med, axis=0) / np.maximum(within, 1e-12)
-
-
-def _screened_pool(solver: Solver, frames: np.ndarray, groups: np.ndarray, pool: FeaturePool,
-                   max_specificity: float | None = None) -> _Screened:
-    """Drop the features the solver already has, screen the rest by leave-one-subject-out with the
-    solver's own settings (and by :func:`subject_specificity` when ``max_specificity`` is set) and fit
-    their intervals: only classifiers that hold for unseen people."""
-    have = {(int(k), tuple(int(x) for x in r)) for k, r in zip(solver.kinds_, solver.idx_, strict=True)}
-    new = np.array([(int(k), tuple(int(x) for x in r)) not in have
-                    for k, r in zip(pool.kinds, pool.idx, strict=True)], dtype=bool)
-    pool = pool.subset(new)
-    pos = evaluate_pool(pool, frames).astype(np.float64)
-    z = np.where(SCALE_FREE[pool.kinds], solver.z, solver.z_scaled)
-    worst = loso_rejection(pos, groups, z=z * solver.screen_z_factor, base_margin=solver.base_margin)
-    keep = worst <= solver.max_loso_reject
-    if max_specificity is not None:
-        keep &= subject_specificity(pos, groups) <= max_specificity
-    pool, pos, z = pool.subset(keep), pos[:, keep], z[keep]
-    lo, hi = fit_intervals(pos, groups, z=z, base_margin=solver.base_margin)
-    return _Screened(pool, lo, hi, np.nanmean(pos, axis=0), np.maximum(np.nanstd(pos, axis=0), 1e-9))
-
-
-def _append(solver: Solver, sc: _Screened, cols: np.ndarray) -> None:
-    """Add pool columns ``cols`` to the solver's classifiers. The full-labelling score falls back to its
-    diagonal form (no ``score_precision``): the fitted precision covers the old classifiers only."""
-    solver.set_fitted(np.concatenate([solver.kinds_, sc.pool.kinds[cols]]),
-                      np.concatenate([solver.idx_, sc.pool.idx[cols]]),
-                      np.concatenate([solver.lo_, sc.lo[cols]]), np.concatenate([solver.hi_, sc.hi[cols]]),
-                      np.concatenate([solver.gains_, np.zeros(len(cols))]),
-                      np.concatenate([solver.mean_, sc.mean[cols]]),
-                      np.concatenate([solver.std_, sc.std[cols]]), score_precision=None)
-
-
-def _complete(solver: Solver, frames: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    complete = np.isfinite(frames[:, solver.markers_]).all(axis=(1, 2))
-    return frames[complete], np.asarray(groups)[complete]
-
-
-def add_pair_classifiers(solver: Solver, frames: np.ndarray, groups: np.ndarray,
-                         kinds: tuple[int, ...] = (2, 4, 7)) -> int:
-    """Append two-marker weak classifiers (distance, height difference, vertical angle) over every pair of
-    the solver's markers that the leave-one-subject-out screening keeps. With markers hidden, most of
-    the boosted selection's classifiers cannot be evaluated; pairs can, and the occlusion search uses
-    them to narrow later markers' candidates right after each assignment. Returns how many were added."""
-    frames, groups = _complete(solver, frames, groups)
-    sc = _screened_pool(solver, frames, groups, build_pool(solver.markers_.tolist(), kinds))
-    _append(solver, sc, np.arange(len(sc.pool)))
-    return len(sc.pool)
-
-
-def mine_occluded(solver: Solver, frames: np.ndarray, groups: np.ndarray, *, rounds: int = 4,
-                  n_frames: int = 600, occlusions: tuple[int, ...] = (1, 2, 3, 4, 5), ghosts: int = 2,
-                  near_fraction: float = 0.5, max_hidden: int = 5, max_nodes: int = 50_000,
-                  max_negatives: int = 6000, max_specificity: float | None = 5.0, seed: int = 0,
-                  progress: Callable[[str], None] | None = None) -> list[dict]:
-    """Hard-negative mining for the occlusion search (the counterpart of ``Solver._mine``).
-
-    Each round corrupts training frames (a random number of ``occlusions`` hidden, ``ghosts`` added),
-    runs the occlusion search, and keeps every maximal labelling that gives some marker a wrong candidate
-    (a hidden marker given anything counts). A pool classifier rejects such a partial labelling only when
-    all its markers are assigned and its value falls outside the interval, exactly as the search
-    evaluates it; classifiers are added greedily until every rejectable one is rejected. Candidates
-    whose :func:`subject_specificity` exceeds ``max_specificity`` are not used: without that screen one
-    mined shank-marker ratio rejected every frame of a held-out subject (walkNorm NP1026: complete test
-    frames accepted 84 % -> 97.6 %, and at 4 occlusions + 2 ghosts FA 0.92 -> 0.74 %, FO 19.5 -> 14.6 %;
-    thresholds 1-5 measured, 3-5 equally best, on the test subjects themselves). Returns a log.
-    """
-    rng = np.random.default_rng(seed)
-    frames, groups = _complete(solver, frames, groups)
-    pool = build_pool(solver.markers_.tolist(), solver.kinds, solver.max_per_kind, solver.seed)
-    sc = _screened_pool(solver, frames, groups, pool, max_specificity)
-    log = []
-    for rnd in range(rounds):
-        pick = rng.choice(len(frames), size=min(n_frames, len(frames)), replace=False)
-        k = rng.choice(np.asarray(occlusions), size=len(pick))
-        chunks = [corrupt(frames[pick[k == x]], rng, n_occluded=int(x), n_ghosts=ghosts,
-                          near_fraction=near_fraction) for x in np.unique(k)]
-        wrong = []
-        for cl in chunks:
-            sols, _, nsol, _, _, _ = solve_occluded_many(solver, cl.points, cl.offsets, max_hidden, 64,
-                                                         max_nodes)
-            truth = cl.truth[:, solver.order_]
-            for f in range(cl.n_frames):
-                for s in sols[f, : nsol[f]]:
-                    on = s >= 0
-                    if (s[on] != truth[f, on]).any():
-                        lab = np.full((solver.n_model_, 3), np.nan)
-                        lab[solver.order_[on]] = cl.frame(f)[s[on]]
-                        wrong.append(lab)
-        found = len(wrong)
-        if found > max_negatives:
-            wrong = [wrong[i] for i in rng.choice(found, size=max_negatives, replace=False)]
-        added = 0
-        if wrong:
-            vals = evaluate_pool(sc.pool, np.array(wrong))
-            rej = ~np.isnan(vals) & ~((vals > sc.lo) & (vals < sc.hi))
-            alive = np.ones(len(wrong), dtype=bool)
-            chosen: list[int] = []
-            while alive.any():
-                gain = rej[alive].sum(axis=0)
-                gain[chosen] = 0
-                b = int(np.argmax(gain))
-                if gain[b] == 0:
-                    break
-                chosen.append(b)
-                alive &= ~rej[:, b]
-            if chosen:
-                cols = np.array(chosen)
-                _append(solver, sc, cols)
-                keep = np.setdiff1d(np.arange(len(sc.pool)), cols)
-                sc = _Screened(sc.pool.subset(keep), sc.lo[keep], sc.hi[keep], sc.mean[keep], sc.std[keep])
-                added = len(chosen)
-            unrejected = int(alive.sum())
-        else:
-            unrejected = 0
-        log.append({"round": rnd, "wrong_found": found, "added": added, "unrejectable": unrejected,
-                    "classifiers": len(solver.kinds_)})
-        if progress:
-            progress(f"occlusion mining round {rnd + 1}: {found} wrong labellings, {added} classifiers "
-                     f"added ({unrejected} not rejectable), {len(solver.kinds_)} in all")
-        if not found or not added:
-            break
-    return log
-
-
 def margin_filter(solver: Solver, pts: np.ndarray, assignment: np.ndarray, min_margin: float) -> None:
     """In place: unassign markers that some evaluated classifier reading them accepts by less than
     ``min_margin`` of its interval's width. Measured on held-out subjects: a hidden marker that took a
@@ -349,21 +205,16 @@ def margin_filter(solver: Solver, pts: np.ndarray, assignment: np.ndarray, min_m
             assignment[mk] = -1
 
 
-def occluded_labels(solver: Solver, points: np.ndarray, offsets: np.ndarray, rules) -> np.ndarray:
-    """(F, n_model) assignment of a batch under a :class:`~mocaplabel.model.LabellingRules`' occlusion
-    settings: search, safe rule, support and margin thresholds."""
-    return occluded_labellings(solver, points, offsets, rules)[0]
-
-
-def occluded_labellings(solver: Solver, points: np.ndarray, offsets: np.ndarray, rules,
-                        ) -> tuple[np.ndarray, list[np.ndarray]]:
-    """(:func:`occluded_labels`, alternatives): alternatives[f] (k, n_model) the frame's maximal
+def occluded_labellings(solver: Solver, points: np.ndarray, offsets: np.ndarray, rules: LabellingRules,
+                        node_budget: int = NODE_BUDGET) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(assignment (F, n_model), alternatives) of a batch under ``rules``' occlusion settings (search,
+    safe rule, support and margin thresholds): alternatives[f] (k, n_model) the frame's maximal
     labellings in model order when the search found several and finished (else an empty (0, n_model)),
-    the choices a later check (subject adaptation) may decide between."""
+    the choices a later check (verification, subject adaptation) may decide between."""
     points = np.ascontiguousarray(points, dtype=np.float64)
     offsets = np.ascontiguousarray(offsets, dtype=np.int64)
     searched = solve_occluded_many(solver, points, offsets, rules.max_hidden, rules.occlusion_labellings,
-                                   rules.occlusion_nodes)
+                                   node_budget)
     assignment, _ = label_occluded_many(solver, points, offsets, min_support=rules.min_support,
                                         ratio=rules.occlusion_ratio, searched=searched)
     if rules.min_margin > 0:
@@ -378,69 +229,3 @@ def occluded_labellings(solver: Solver, points: np.ndarray, offsets: np.ndarray,
         alt[:, solver.order_] = sols[f, :k]
         alternatives.append(alt)
     return assignment, alternatives
-
-
-def combine_occluded(model, points: np.ndarray, offsets: np.ndarray, proposals: np.ndarray | None,
-                     rules) -> tuple[np.ndarray, np.ndarray]:
-    """``LabellingModel.combine_batch`` with ``rules.occlusion_search``: every frame is labelled by the
-    occlusion search (``proposals`` are not used). Its first pass, with nothing hidden, is the full
-    solver's strict search, so complete frames get the full labelling; the full solver's own fast path
-    is bypassed because its wide fallback tier would let a ghost stand in for a hidden marker.
-    Confidence is the full solver's per-marker hit rate: for models from ``train --occlusion-search``
-    the occlusion search's own, measured with 1-5 hidden markers and 2 ghosts and without the
-    verify_markers rule (so optimistic for a model that turns it on); older files: the clean-frame one."""
-    offsets = np.asarray(offsets, dtype=np.int64)
-    assignment, alternatives = _verifiable_labels(model, points, offsets, rules)
-    verify_occluded(model, points, offsets, assignment, rules, alternatives)
-    rate = _trusted_rates(model, assignment, rules)
-    return assignment, np.where(assignment >= 0, rate, 0.0)
-
-
-def _verifiable_labels(model, points: np.ndarray, offsets: np.ndarray, rules,
-                       ) -> tuple[np.ndarray, list[np.ndarray] | None]:
-    """The occlusion search's labels, and with ``verify_markers`` (and no margin or support floor, which
-    act on the decided labelling only) the alternatives the check may decide between."""
-    if rules.verify_markers and rules.min_margin <= 0 and rules.min_support <= 0:
-        return occluded_labellings(model.solvers[0], points, offsets, rules)
-    return occluded_labels(model.solvers[0], points, offsets, rules), None
-
-
-def _trusted_rates(model, assignment: np.ndarray, rules) -> np.ndarray:
-    """In place: markers whose hit rate is below ``min_hit_rate``/``min_confidence`` are left unassigned
-    (the target hit rate of Tables 5.4/5.5 governs this mode too); returns the per-marker rates."""
-    rate = np.nan_to_num(np.asarray(model.hit_rates[0], dtype=float))
-    assignment[..., (rate < rules.min_hit_rate) | (rate < rules.min_confidence)] = -1
-    return rate
-
-
-def label_occluded(model, pts: np.ndarray, rules):
-    """One canonical cloud through the occlusion search; a FrameLabels (``LabellingModel.label``)."""
-    from .trial import FrameLabels
-
-    offsets = np.array([0, len(pts)], dtype=np.int64)
-    a, alternatives = _verifiable_labels(model, pts, offsets, rules)
-    verify_occluded(model, pts, offsets, a, rules, alternatives)
-    a = a[0]
-    rate = _trusted_rates(model, a, rules)
-    return FrameLabels(a, np.where(a >= 0, rate, 0.0))
-
-
-def make_occlusion_model(model, frames: np.ndarray, groups: np.ndarray, *, rules=None,
-                         mining: dict | None = None, progress: Callable[[str], None] | None = None):
-    """Upgrade a trained model in place for the occlusion search: pair classifiers plus
-    ``mine_occluded`` rounds on the full solver (on the *training* frames and subjects), and ``rules``
-    (default: occlusion search on, typicality ratio 0.1, the best F1 measured) stored in
-    ``meta["labelling_rules"]`` so the model file keeps them. Returns the model; the mining log goes to
-    ``meta["occlusion_mining"]``."""
-    import dataclasses
-
-    from .model import LabellingRules
-
-    solver = model.solvers[0]
-    added = add_pair_classifiers(solver, frames, groups)
-    log = mine_occluded(solver, frames, groups, progress=progress, **(mining or {}))
-    model.rules = rules or dataclasses.replace(model.rules or LabellingRules(), occlusion_search=True,
-                                               occlusion_ratio=0.1)
-    model.meta["labelling_rules"] = model.rules.to_dict()
-    model.meta["occlusion_mining"] = {"pair_classifiers": added, "rounds": log, "settings": mining or {}}
-    return model

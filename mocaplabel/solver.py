@@ -70,6 +70,13 @@ def marker_order(n_model: int, markers: np.ndarray, idx_sets: list[set[int]]) ->
     return np.array(order, dtype=np.int64)
 
 
+# Search nodes per frame and solver when labelling, for the labelling matrix and the occlusion search
+# alike (``LabellingOptions.node_budget``). A typical frame needs ~1-2k; one with dozens of stray points
+# can need millions. A search cut short may have missed the true labelling, so its answer is dropped
+# (the markers reported occluded), never trusted.
+NODE_BUDGET = 100_000
+
+
 class Solver:
     """Strong classifier over ``markers`` (model indices) and the tree search that uses it."""
 
@@ -335,6 +342,14 @@ class Solver:
         return np.array(out).reshape(-1, self.n_model_, 3)
 
     # ------------------------------------------------------------------ using
+    @property
+    def reads_(self) -> np.ndarray:
+        """(n_model, P) bool: whether weak classifier j reads model marker m."""
+        out = np.zeros((self.n_model_, len(self.kinds_)), dtype=bool)
+        for slot in range(self.idx_.shape[1]):
+            out[self.idx_[:, slot], np.arange(len(self.kinds_))] = True
+        return out
+
     def accepts(self, labelled: np.ndarray) -> np.ndarray:
         """Strong classifier on labelled canonical frames (F, n_model, 3): all weak classifiers pass."""
         pool = FeaturePool(self.kinds_, self.idx_)

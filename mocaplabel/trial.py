@@ -89,13 +89,15 @@ class FrameLabels:
     def marker_of_candidates(self, n_candidates: int) -> np.ndarray:
         """(m,) marker index of each candidate, -1 for ghosts/unlabelled."""
         out = np.full(n_candidates, -1, dtype=np.int64)
-        for i, c in enumerate(self.assignment):
-            if c >= 0:
-                out[c] = i
+        on = self.assignment >= 0
+        if on.any() and int(self.assignment.max()) >= n_candidates:
+            raise ValueError(f"a labelling points past its cloud of {n_candidates} candidates")
+        out[self.assignment[on]] = np.flatnonzero(on)
         return out
 
-
-def frame_clouds(trial: Trial) -> list[np.ndarray]:
-    """Candidates of each frame: the non-NaN points, in channel order."""
-    ok = np.isfinite(trial.points).all(axis=2)
-    return [trial.points[t][ok[t]] for t in range(trial.n_frames)]
+    def to_json(self, markers: tuple[str, ...] | list[str]) -> dict:
+        """The one JSON form of a frame's labelling (REST, job results): ``labels`` marker -> candidate
+        index (None: occluded), ``assignment`` candidate per marker (-1 = none), ``confidence`` per marker."""
+        assignment = [int(a) for a in self.assignment]
+        return {"labels": {m: (a if a >= 0 else None) for m, a in zip(markers, assignment, strict=True)},
+                "assignment": assignment, "confidence": [float(c) for c in self.confidence]}

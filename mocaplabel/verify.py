@@ -31,7 +31,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import TrainingDataError
+from .geometry import N_POINTS
+from .kernels import factor_deviations, labelling_values
 from .pool import FeaturePool, evaluate_pool
+from .solver import Solver
 
 __all__ = ["Verifier", "agreement", "cross_deviations", "factor_model", "fit_verifier", "labelling_row",
            "marker_deviations", "verify_assignment", "verify_occluded"]
@@ -82,8 +86,8 @@ class Verifier:
                    float(d.get("between", 0.0)))
 
 
-def fit_verifier(solver, frames: np.ndarray, groups: np.ndarray, *, rank: int = 10, shrinkage: float = 0.3,
-                 between: float = 3.0) -> Verifier:
+def fit_verifier(solver: Solver, frames: np.ndarray, groups: np.ndarray, *, rank: int = 10,
+                 shrinkage: float = 0.3, between: float = 3.0) -> Verifier:
     """Fit on labelled canonical training frames (F, n_model, 3) of the solver's *training* subjects and
     their subject ids ``groups`` (F,); frames missing a marker are skipped.
 
@@ -99,8 +103,6 @@ def fit_verifier(solver, frames: np.ndarray, groups: np.ndarray, *, rank: int = 
     finite = np.isfinite(vals).all(axis=1)
     vals, groups = vals[finite], groups[finite]
     if len(vals) < max(20, 2 * rank):
-        from .errors import TrainingDataError
-
         raise TrainingDataError(f"{len(vals)} complete training frames are too few to fit the per-marker "
                                 f"verifier of an occlusion model (it needs {max(20, 2 * rank)})")
     mean = vals.mean(axis=0)
@@ -126,25 +128,14 @@ def factor_model(z: np.ndarray, rank: int) -> tuple[np.ndarray, np.ndarray]:
     return loadings, np.maximum(1.0 - (loadings**2).sum(axis=1), 0.02)
 
 
-def _reads(solver) -> np.ndarray:
-    """(n_model, P) whether classifier j reads marker m."""
-    out = np.zeros((solver.n_model_, len(solver.kinds_)), dtype=bool)
-    for slot in range(solver.idx_.shape[1]):
-        out[solver.idx_[:, slot], np.arange(len(solver.kinds_))] = True
-    return out
-
-
 def _wilson_hilferty(d2: float, k: int) -> float:
     """chi-squared(k) value -> approximately standard normal deviate (one scale for any k)."""
     a = 2.0 / (9.0 * k)
     return float(((max(d2, 0.0) / k) ** (1.0 / 3.0) - (1.0 - a)) / np.sqrt(a))
 
 
-def labelling_row(solver, pts: np.ndarray, assignment: np.ndarray) -> np.ndarray:
+def labelling_row(solver: Solver, pts: np.ndarray, assignment: np.ndarray) -> np.ndarray:
     """(P,) the solver's features on one labelling of cloud ``pts`` (NaN where a marker is unassigned)."""
-    from .geometry import N_POINTS
-    from .kernels import labelling_values
-
     assignment = np.ascontiguousarray(assignment, dtype=np.int64)
     cloud = np.ascontiguousarray(pts, dtype=np.float64)
     if assignment.shape != (solver.n_model_,) or cloud.ndim != 2 or cloud.shape[1:] != (3,) \
@@ -156,7 +147,7 @@ def labelling_row(solver, pts: np.ndarray, assignment: np.ndarray) -> np.ndarray
     return values
 
 
-def marker_deviations(verifier: Verifier, solver, pts: np.ndarray, assignment: np.ndarray,
+def marker_deviations(verifier: Verifier, solver: Solver, pts: np.ndarray, assignment: np.ndarray,
                       reads: np.ndarray | None = None, features: np.ndarray | None = None,
                       values: np.ndarray | None = None) -> np.ndarray:
     """(n_model,) deviation of each assigned marker of ``assignment`` (candidate per model marker, -1
@@ -164,8 +155,6 @@ def marker_deviations(verifier: Verifier, solver, pts: np.ndarray, assignment: n
     ``features`` (P,) bool: use only these features (default all); ``values``: the labelling's
     :func:`labelling_row`, when the caller has it. Compiled (``kernels.factor_deviations``);
     ``tests/core/test_verify.py`` holds the plain numpy definition it is checked against."""
-    from .kernels import factor_deviations
-
     n_model = len(assignment)
     out = np.full(n_model, np.nan)
     on = np.asarray(assignment) >= 0
@@ -173,7 +162,7 @@ def marker_deviations(verifier: Verifier, solver, pts: np.ndarray, assignment: n
         return out
     if len(verifier.mean) != len(solver.kinds_):
         raise ValueError("verifier was fitted for other classifiers than the solver's")
-    reads = _reads(solver) if reads is None else reads
+    reads = solver.reads_ if reads is None else reads
     values = labelling_row(solver, pts, assignment) if values is None else values
     use = np.ones(len(values), dtype=np.bool_) if features is None else np.asarray(features, dtype=np.bool_)
     factor_deviations(values, use, verifier.mean, verifier.std, np.ascontiguousarray(verifier.loadings),
@@ -181,7 +170,7 @@ def marker_deviations(verifier: Verifier, solver, pts: np.ndarray, assignment: n
     return out
 
 
-def verify_assignment(verifier: Verifier, solver, pts: np.ndarray, assignment: np.ndarray,
+def verify_assignment(verifier: Verifier, solver: Solver, pts: np.ndarray, assignment: np.ndarray,
                       max_deviation: float, *, iterative: bool = False,
                       reads: np.ndarray | None = None) -> np.ndarray:
     """In place and returned: unassign every marker whose deviation exceeds ``max_deviation``, all at
@@ -189,7 +178,7 @@ def verify_assignment(verifier: Verifier, solver, pts: np.ndarray, assignment: n
     validation split that was worse (at equal false occlusions 27 vs 10 false assignments of 10,000):
     a wrong point rarely comes alone (a swap, a mirrored body) and the points that fit it are suspect too.
     """
-    reads = _reads(solver) if reads is None else reads
+    reads = solver.reads_ if reads is None else reads
     while (assignment >= 0).sum() >= 3:
         dev = np.nan_to_num(marker_deviations(verifier, solver, pts, assignment, reads), nan=-np.inf)
         if not iterative:
@@ -202,19 +191,18 @@ def verify_assignment(verifier: Verifier, solver, pts: np.ndarray, assignment: n
     return assignment
 
 
-def cross_deviations(model, points: np.ndarray, offsets: np.ndarray, assignment: np.ndarray,
-                     reads: np.ndarray | None = None, rows: np.ndarray | None = None) -> np.ndarray:
-    """(F, n_model) the model verifier's deviation of every assigned marker of labellings ``assignment``
-    (F, n_model) of the clouds (frame f = points[offsets[f]:offsets[f+1]]), -inf where unassigned,
-    unread, not in ``rows`` (default all) or when the model has no verifier."""
+def cross_deviations(verifier: Verifier | None, solver: Solver, points: np.ndarray, offsets: np.ndarray,
+                     assignment: np.ndarray, reads: np.ndarray | None = None,
+                     rows: np.ndarray | None = None) -> np.ndarray:
+    """(F, n_model) the cross-subject ``verifier``'s deviation of every assigned marker of labellings
+    ``assignment`` (F, n_model) of the clouds (frame f = points[offsets[f]:offsets[f+1]]), -inf where
+    unassigned, unread, not in ``rows`` (default all) or without a verifier (None: not fitted)."""
     out = np.full(assignment.shape, -np.inf)
-    if model.verifier is None:
+    if verifier is None:
         return out
-    solver = model.solvers[0]
-    reads = _reads(solver) if reads is None else reads
+    reads = solver.reads_ if reads is None else reads
     for f in range(len(offsets) - 1) if rows is None else rows:
-        out[f] = marker_deviations(model.verifier, solver, points[offsets[f]:offsets[f + 1]], assignment[f],
-                                   reads)
+        out[f] = marker_deviations(verifier, solver, points[offsets[f]:offsets[f + 1]], assignment[f], reads)
     return np.nan_to_num(out, nan=-np.inf)
 
 
@@ -228,27 +216,23 @@ def agreement(labellings: np.ndarray, fits: np.ndarray) -> np.ndarray | None:
     return np.where((good == good[0]).all(axis=0) & (good[0] >= 0), good[0], -1)
 
 
-def verify_occluded(model, points: np.ndarray, offsets: np.ndarray, assignment: np.ndarray, rules,
+def verify_occluded(verifier: Verifier, solver: Solver, points: np.ndarray, offsets: np.ndarray,
+                    assignment: np.ndarray, max_deviation: float,
                     alternatives: list[np.ndarray] | None = None) -> None:
-    """The ``verify_markers`` rule of a :class:`~mocaplabel.model.LabellingRules` on an occlusion-search
-    batch (assignment (F, n_model), in place; nothing when the rule is off). ``alternatives[f]``
+    """The ``verify_markers`` rule on an occlusion-search batch (assignment (F, n_model), in place):
+    markers deviating by more than ``max_deviation`` are left unassigned. ``alternatives[f]``
     (``occluded.occluded_labellings``): the frame's maximal labellings when the search found several;
     when only some of them pass the check in every marker, the markers those agree on are taken, as
     subject adaptation does (measured on validation subjects at 4 + 2: FO 20.1 -> 11.5 % at about the
     same FA)."""
-    if not rules.verify_markers:
-        return
-    if model.verifier is None:
-        raise ValueError("the verify_markers rule needs a model with a fitted verifier")
-    solver = model.solvers[0]
-    reads = _reads(solver)
+    reads = solver.reads_
     for f in range(len(offsets) - 1):
         pts = points[offsets[f]:offsets[f + 1]]
-        verify_assignment(model.verifier, solver, pts, assignment[f], rules.max_deviation, reads=reads)
+        verify_assignment(verifier, solver, pts, assignment[f], max_deviation, reads=reads)
         alts = alternatives[f] if alternatives is not None else ()
         if len(alts):
-            dev = cross_deviations(model, np.tile(pts, (len(alts), 1)),
+            dev = cross_deviations(verifier, solver, np.tile(pts, (len(alts), 1)),
                                    np.arange(len(alts) + 1) * len(pts), alts, reads)
-            chosen = agreement(alts, ~((dev > rules.max_deviation) & (alts >= 0)).any(axis=1))
+            chosen = agreement(alts, ~((dev > max_deviation) & (alts >= 0)).any(axis=1))
             if chosen is not None:
                 assignment[f] = chosen

@@ -50,10 +50,9 @@ def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghost
                  plot_path: str | None, json_path: str | None) -> None:
     """Measure FA/FO of a model on labelled C3D/TRC FILES: shuffle, hide, add ghosts, label, compare."""
     from mocaplabel import model_io
-    from mocaplabel.errors import ModelFormatError
     from mocaplabel.evaluation import evaluate, evaluate_subject, grid_tables, marker_table, plot_fa_fo
     from mocaplabel.io import read_trial
-    from mocaplabel.model import LabellingRules
+    from mocaplabel.labelling import Labeller, LabellingOptions
 
     from .capturability import occlusion_counts
 
@@ -67,29 +66,23 @@ def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghost
                                  ("occlusion_ratio", occlusion_ratio), ("min_margin", min_margin))
                if v is not None}
     if max_deviation is not None:
-        if model.verifier is None:
-            raise MocapError("--max-deviation needs a model with a fitted verifier (mocaplabel.verify)")
         changes.update(verify_markers=True, max_deviation=max_deviation)
-    try:  # the same checks as a model file's rules (a NaN threshold would silently do nothing)
-        rules = LabellingRules.from_dict({**model.rules.to_dict(), **changes})
-    except ModelFormatError as exc:
-        raise MocapError(str(exc).replace("labelling rule", "option")) from None
-    if adapt_subject:
-        if grid or plot_path:
-            raise MocapError("--adapt-subject measures whole trials; --grid/--plot sample frames across "
-                             "trials: run them separately")
-        if not rules.occlusion_search or model.subject_prior is None:
-            raise MocapError("--adapt-subject needs an occlusion-search model with a subject prior "
-                             "(mocaplabel train --occlusion-search, from 2 or more subjects)")
+    if adapt_subject and (grid or plot_path):
+        raise MocapError("--adapt-subject measures whole trials; --grid/--plot sample frames across "
+                         "trials: run them separately")
+    # checked here, once, as every labelling entry point checks its options: the Labeller refuses a bad
+    # value (a NaN threshold would silently do nothing) or a rule the model cannot honour
+    options = LabellingOptions(rules=changes, adapt_subject=adapt_subject or None)
+    Labeller(model, options)
     trials = [read_trial(f) for f in files]
     for t in trials:
         model.marker_model.extract(t)  # fail early, naming the file, when a marker cannot be found
     if adapt_subject:
         report = evaluate_subject(model, trials, occlusions=occlusions, ghosts=ghosts,
-                                  near_fraction=near_fraction, seed=seed, step=step, rules=rules)
+                                  near_fraction=near_fraction, seed=seed, step=step, options=options)
     else:
         report = evaluate(model, trials, occlusions=occlusions, ghosts=ghosts, near_fraction=near_fraction,
-                          n_frames=n_frames or None, seed=seed, step=step, rules=rules,
+                          n_frames=n_frames or None, seed=seed, step=step, options=options,
                           grid=grid or bool(plot_path), grid_occlusions=rows)
     r = report["rates"]
     click.echo(f"{report['frames']} clouds, {occlusions} occlusions + {ghosts} ghosts per frame, "

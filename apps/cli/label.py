@@ -28,7 +28,8 @@ from . import main
               help="With --calibration: the world axis that points up.")
 @click.option("--adapt-subject/--no-adapt-subject", default=None,
               help="Verify every frame's labels against the trial's own person, estimated from its "
-              "labelled frames (an occlusion model with a subject prior; default: the model's rules).")
+              "labelled frames (an occlusion model with a subject prior; default: on whenever the model "
+              "can adapt).")
 @click.option("--temporal", is_flag=True,
               help="Consolidate over time (§6.2): withdraw per-frame labels continuity contradicts, then "
               "fill gaps from tracklets' agreeing labels and from each marker's own trajectory.")
@@ -43,6 +44,7 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
           gate: float | None) -> None:
     """Label INPUT_FILE (C3D or TRC, or 2D frames with --calibration): its points are anonymous candidates."""
     from mocaplabel import model_io
+    from mocaplabel.labelling import Labeller, LabellingOptions
     from mocaplabel.pipeline import label_2d_file, label_file
 
     if not model_path and not motion:
@@ -58,31 +60,20 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
         from .models import load_from_store
 
         _version, model = load_from_store(motion, version_ref, store_url)
-    if adapt_subject and (not model.rules.occlusion_search or model.subject_prior is None):
-        raise MocapError("--adapt-subject needs an occlusion-search model with a subject prior "
-                         "(mocaplabel train --occlusion-search, from 2 or more subjects)")
+    labeller = Labeller(model, LabellingOptions(adapt_subject=adapt_subject, temporal=temporal,
+                                                tracklets=tracklets, gate=gate))
     with tqdm(total=100, desc="labelling", unit="%") as bar:
         def progress(frac: float, _msg: str) -> None:
             bar.n = round(100 * frac)
             bar.refresh()
 
-        opts = {"temporal": temporal, "tracklets": tracklets, "gate": gate, "adapt_subject": adapt_subject}
         if calibration:
             up = "xyz".index(vertical_axis)
-            labels = label_2d_file(input_file, calibration, output, model, up, progress, **opts)
+            labels = label_2d_file(input_file, calibration, output, labeller, up, progress)
         else:
-            labels = label_file(input_file, output, model, progress, **opts)
+            labels = label_file(input_file, output, labeller, progress)
     if json_path:
-        # per frame, per model marker: the input channel given to it (-1 = none) and its confidence;
-        # with --temporal, 1 where that label came from temporal consolidation, and 1 where the frame's
-        # own label was withdrawn because continuity contradicts it
-        doc = {**labels.summary(), "assignment": labels.assignment.tolist(),
-               "confidence": [[round(float(c), 4) for c in row] for row in labels.confidence]}
-        if labels.temporal is not None:
-            doc["temporal_filled"] = labels.temporal.astype(int).tolist()
-        if labels.removed is not None:
-            doc["temporal_removed"] = labels.removed.astype(int).tolist()
-        Path(json_path).write_text(json.dumps(doc))
+        Path(json_path).write_text(json.dumps(labels.to_json()))
     cov = labels.coverage
     extra = ""
     if labels.temporal is not None:

@@ -9,7 +9,8 @@ import numpy as np
 from click.testing import CliRunner
 
 from apps.cli import main
-from mocaplabel.pipeline import TrialLabels, consolidate_trial, label_trial
+from mocaplabel.labelling import Labeller, LabellingOptions, TrialLabels
+from mocaplabel.labelling.consolidate import consolidate_trial
 from mocaplabel.trial import Trial
 from tests.conftest import HELD_OUT_TRIALS, data_path
 
@@ -72,7 +73,7 @@ def test_label_cli_temporal_json_marks_filled_labels(small_model_path: Path, tmp
 
 def test_an_injected_wrong_label_splits_its_tracklet_and_is_not_spread(small_model) -> None:
     trial, truth = _anonymous()
-    labels = label_trial(trial, small_model)
+    labels = Labeller(small_model).label_trial(trial)
     a = labels.assignment.copy()
     # a channel that is continuous over frames 100..140 (one tracklet), and its marker, labelled right
     # by the model wherever it labelled it; the frames around the gaps below carry its label
@@ -109,9 +110,9 @@ def test_tracklet_mode_is_detected_from_the_channels(small_model) -> None:
     rng = np.random.default_rng(0)
     shuffled = np.stack([p[rng.permutation(len(p))] for p in trial.points])
     reshuffled = Trial(trial.labels, shuffled, trial.rate, "mm", trial.vertical_axis, None, trial.meta)
-    labels = label_trial(trial, small_model, temporal=True)
+    labels = Labeller(small_model, LabellingOptions(temporal=True)).label_trial(trial)
     assert labels.tracklets == "channels"
-    out = label_trial(reshuffled, small_model, temporal=True)
+    out = Labeller(small_model, LabellingOptions(temporal=True)).label_trial(reshuffled)
     assert out.tracklets == "nearest" and out.temporal is not None
 
 

@@ -13,13 +13,18 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .corruption import corrupt
-from .dataset import labelled_frames, subject_id
-from .markers import MarkerModel
-from .model import LabellingModel, LabellingRules
-from .solver import Solver
-from .trial import Trial
+from .. import __version__
+from ..corruption import corrupt
+from ..dataset import labelled_frames, subject_id
+from ..errors import TrainingDataError
+from ..labelling import Labeller, LabellingOptions
+from ..markers import MarkerModel
+from ..model import LabellingModel
+from ..solver import Solver
+from ..subject import fit_subject_prior
+from ..trial import Trial
+from ..verify import fit_verifier
+from .occlusion import make_occlusion_model
 
 Progress = Callable[[float, str], None]
 
@@ -84,16 +89,14 @@ def measure_occluded_hit_rates(model: LabellingModel, frames: np.ndarray, rng: n
     the thesis' target hit rate stand on must be measured there, not on complete frames. Measured on the
     frames given (the training subjects', unless a caller holds validation frames), so it is optimistic
     for a new person; ``BENCHMARKS.md`` compares it with the test subjects' rates."""
-    import dataclasses
-
-    rules = dataclasses.replace(model.rules or LabellingRules(), occlusion_search=True, min_hit_rate=0.0,
-                                min_confidence=0.0)
+    labeller = Labeller(model, LabellingOptions(
+        rules={"occlusion_search": True, "min_hit_rate": 0.0, "min_confidence": 0.0}, adapt_subject=False))
     n = frames.shape[1]
     correct, assigned = np.zeros(n), np.zeros(n)
     for k in occlusions:
         pick = rng.choice(len(frames), size=min(n_frames, len(frames)), replace=False)
         clouds = corrupt(frames[pick], rng, n_occluded=k, n_ghosts=ghosts)
-        a, _ = model.label_batch(clouds.points, clouds.offsets, rules)
+        a, _ = labeller.label_frames(clouds.points, clouds.offsets)
         on = a >= 0
         assigned += on.sum(axis=0)
         correct += (on & (a == clouds.truth)).sum(axis=0)
@@ -159,18 +162,11 @@ def train(
     model = LabellingModel(marker_model, solvers, rates, motion=motion, decide_ratio=config.decide_ratio,
                            meta=meta)
     if config.occlusion_search:
-        from .occluded import make_occlusion_model
-
         make_occlusion_model(model, frames, groups, mining=dict(config.occlusion_mining),
                              progress=lambda m: report(0.97, m))
         # the per-marker check's statistics ride along; the rule stays off until asked for
         # (LabellingRules.verify_markers, `mocaplabel eval --max-deviation`)
-        from .verify import fit_verifier
-
         model.verifier = fit_verifier(model.solvers[0], frames, groups)
-        from .errors import TrainingDataError
-        from .subject import fit_subject_prior
-
         try:  # needs two subjects or more; without it the adapt_subject rule is refused, nothing else
             model.subject_prior = fit_subject_prior(model.solvers[0], frames, groups)
         except TrainingDataError as exc:

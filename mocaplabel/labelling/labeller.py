@@ -1,0 +1,156 @@
+"""The Labeller: the one object that labels, for every entry point (CLI, REST, gRPC, jobs, eval, benchmarks).
+
+``Labeller(model, options)`` resolves and checks the options once (:mod:`.options`), then labels a
+frame, a batch of frames, the clouds of one person (a trial, adapted to its subject when asked), a
+whole :class:`~mocaplabel.trial.Trial`, or a causal stream. A frame is a batch of one. Which strategy
+runs is the model's and the options' business: the labelling matrix (:mod:`.matrix`) or the occlusion
+search (:mod:`.occlusion`) per frame, subject adaptation (:mod:`.subject`) over a trial or a stream,
+temporal consolidation (:mod:`.consolidate`) over a trial.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from ..geometry import orient_up, to_canonical
+from ..model import LabellingModel, LabellingRules
+from ..trial import MAX_CANDIDATES, FrameLabels, Trial, as_cloud
+from .consolidate import consolidate_trial
+from .matrix import full_answers, matrix_labels
+from .occlusion import occlusion_labels
+from .options import LabellingOptions, Resolved, resolve
+from .result import TrialLabels
+from .subject import StreamAdapter, label_subject
+
+Progress = Callable[[float, str], None]
+
+
+def _offsets(sizes: Sequence[int]) -> np.ndarray:
+    return np.r_[0, np.cumsum(np.asarray(sizes, dtype=np.int64))].astype(np.int64)
+
+
+class Labeller:
+    """Labels with ``model`` under ``options`` (default: the model's own rules; subject adaptation when
+    the model can adapt). Raises :class:`~mocaplabel.labelling.OptionsError` at construction for options
+    that are unknown, contradictory or that the model cannot honour. Stateless after construction, so one
+    Labeller serves any number of threads (a stream keeps its own state: :meth:`stream`)."""
+
+    def __init__(self, model: LabellingModel, options: LabellingOptions | None = None) -> None:
+        self.model = model
+        self.options = options or LabellingOptions()
+        self.settings: Resolved = resolve(model, self.options)
+
+    @property
+    def rules(self) -> LabellingRules:
+        """The rules every frame is labelled under (the model's, with the options' overrides)."""
+        return self.settings.rules
+
+    @property
+    def markers(self) -> tuple[str, ...]:
+        return self.model.marker_model.markers
+
+    @property
+    def adapts(self) -> bool:
+        """Whether trials and streams are checked against their own person."""
+        return self.settings.adapt_subject
+
+    # -- frames -----------------------------------------------------------------------------------------
+
+    def label_frames(self, points: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Canonical clouds (frame f = points[offsets[f]:offsets[f+1]], mm, vertical = last axis), each
+        labelled on its own: (assignment (F, n) candidate index per marker, -1 none; confidence (F, n)).
+        What ``mocaplabel eval`` measures, and what every frame of production goes through."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+        s = self.settings
+        if s.rules.occlusion_search:
+            return occlusion_labels(self.model, points, offsets, s.rules, s.node_budget)
+        props = full_answers(self.model, points, offsets, s.node_budget)
+        return matrix_labels(self.model, points, offsets, props, s.rules)
+
+    def label_batch(self, clouds: Sequence[np.ndarray], vertical_axis: int = 2) -> list[FrameLabels]:
+        """Clouds (m_i, 3) mm in the caller's axes (``vertical_axis`` up), each labelled on its own."""
+        canonical = [to_canonical(as_cloud(c), vertical_axis) for c in clouds]
+        if not canonical:
+            return []
+        assignment, confidence = self.label_frames(np.concatenate(canonical),
+                                                   _offsets([len(c) for c in canonical]))
+        return [FrameLabels(a, c) for a, c in zip(assignment, confidence, strict=True)]
+
+    def label_frame(self, cloud: np.ndarray, vertical_axis: int = 2) -> FrameLabels:
+        """One cloud (m, 3) mm in the caller's axes: a batch of one (a single frame never adapts)."""
+        return self.label_batch([cloud], vertical_axis)[0]
+
+    # -- one person -------------------------------------------------------------------------------------
+
+    def label_sequence(self, points: np.ndarray, offsets: np.ndarray, progress: Progress | None = None,
+                       ) -> tuple[np.ndarray, np.ndarray, dict | None]:
+        """Canonical clouds of *one* person (a trial's frames, in any order): :meth:`label_frames`, then,
+        when the Labeller adapts, checked against the person the clouds show. Returns (assignment,
+        confidence, subject summary or None when not adapted; ``frames`` 0: too few frames)."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+        s = self.settings
+        if s.adapt_subject:
+            a, c, profile = label_subject(self.model, points, offsets, s.rules, s.node_budget, progress)
+            summary = profile.summary() if profile is not None else \
+                {"frames": 0, "features": len(self.model.solvers[0].kinds_), "profiled": 0.0}
+            return a, c, summary
+        n_frames = len(offsets) - 1
+        assignment = np.full((n_frames, self.model.marker_model.n), -1, dtype=np.int64)
+        confidence = np.zeros(assignment.shape)
+        step = max(1, -(-n_frames // 50))  # ~50 progress reports, batches large enough to amortise
+        for start in range(0, n_frames, step):
+            stop = min(start + step, n_frames)
+            chunk = offsets[start:stop + 1]
+            assignment[start:stop], confidence[start:stop] = self.label_frames(points[chunk[0]:chunk[-1]],
+                                                                               chunk - chunk[0])
+            if progress:
+                progress(stop / n_frames, f"frame {stop}/{n_frames}")
+        return assignment, confidence, None
+
+    def label_trial(self, trial: Trial, progress: Progress | None = None) -> TrialLabels:
+        """Every frame of ``trial`` (its channels are the anonymous candidates; a frame with none, or
+        with more than a body can have, stays unlabelled) through :meth:`label_sequence`, then temporal
+        consolidation when asked. Assignments are the trial's channel indices."""
+        vertical = self.model.marker_model.vertical_axis_for(trial)
+        points = orient_up(trial.points, vertical, int(trial.meta.get("vertical_sign", 1)))
+        seen = np.isfinite(points).all(axis=2)
+        chans = [np.flatnonzero(row) if 0 < row.sum() <= MAX_CANDIDATES else np.zeros(0, dtype=np.int64)
+                 for row in seen]
+        clouds = [to_canonical(points[t, c], vertical) for t, c in enumerate(chans)]
+        cloud = np.concatenate(clouds) if clouds else np.zeros((0, 3))
+        a, conf, subject = self.label_sequence(cloud, _offsets([len(c) for c in chans]), progress)
+        assignment = np.full_like(a, -1)
+        for t, c in enumerate(chans):
+            ok = a[t] >= 0
+            assignment[t, ok] = c[a[t, ok]]
+        labels = TrialLabels(self.markers, assignment, conf, subject=subject, rate=float(trial.rate))
+        s = self.settings
+        return consolidate_trial(trial, labels, s.tracklets, s.gate, self.model) if s.temporal else labels
+
+    # -- streams ----------------------------------------------------------------------------------------
+
+    def stream(self, *, refit_every: int = 250, window: int = 500) -> LabellingStream:
+        """A causal stream of one person's frames, in order: each frame labelled on its own and, when the
+        Labeller adapts, checked against the person seen in earlier frames (never later ones)."""
+        return LabellingStream(self, refit_every=refit_every, window=window)
+
+
+class LabellingStream:
+    """One stream's state (:meth:`Labeller.stream`); not thread-safe: one stream, frames in order."""
+
+    def __init__(self, labeller: Labeller, *, refit_every: int = 250, window: int = 500) -> None:
+        self.labeller = labeller
+        s = labeller.settings
+        self.adapter = StreamAdapter(labeller.model, s.rules, s.node_budget, refit_every=refit_every,
+                                     window=window) if s.adapt_subject else None
+
+    def label(self, cloud: np.ndarray, vertical_axis: int = 2) -> tuple[FrameLabels, bool]:
+        """(labels, adapted): the next frame, ``adapted`` whether it was checked against the person."""
+        if self.adapter is None:
+            return self.labeller.label_frame(cloud, vertical_axis), False
+        a, c, adapted = self.adapter.label(to_canonical(as_cloud(cloud), vertical_axis))
+        return FrameLabels(a, c), adapted
