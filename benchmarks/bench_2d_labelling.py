@@ -26,12 +26,13 @@ from mocaplabel import model_io  # noqa: E402
 from mocaplabel.cameras import CaptureNoise, reconstruct, rig_for_trial, simulate_capture  # noqa: E402
 from mocaplabel.dataset import subject_id  # noqa: E402
 from mocaplabel.io import read_trial  # noqa: E402
+from mocaplabel.labelling import Labeller  # noqa: E402
 
 DATA = Path(os.environ.get("MOCAPLABEL_DATA", ROOT.parent / "shared" / "data"))
 
 
-def score(model, cloud: np.ndarray, truth: np.ndarray, acc: dict) -> None:
-    fl = model.label(cloud, vertical_axis=2)
+def score(labeller: Labeller, cloud: np.ndarray, truth: np.ndarray, acc: dict) -> None:
+    fl = labeller.label_frame(cloud, vertical_axis=2)
     for m in range(len(truth)):
         present = len(cloud) and np.linalg.norm(cloud - truth[m], axis=1).min() < 10.0
         c = int(fl.assignment[m])
@@ -50,6 +51,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     model = model_io.load(args.model)
+    labeller = Labeller(model)
     held = set(model.meta["training"]["test_subjects"])
     files = [f for f in sorted((DATA / "gait-walknorm").glob("*.c3d"))
              if any(s in f.name for s in held)][: args.trials]
@@ -64,9 +66,9 @@ def main() -> None:
         rec = reconstruct(cap, group)
         for t in range(len(rec)):
             ok = np.isfinite(pts[t]).all(axis=1)
-            score(model, pts[t][ok], pts[t], res["true"])
+            score(labeller, pts[t][ok], pts[t], res["true"])
             cloud = rec[t]
-            score(model, cloud, pts[t], res["reconstructed"])
+            score(labeller, cloud, pts[t], res["reconstructed"])
             near = np.linalg.norm(cloud[:, None] - pts[t][ok][None], axis=2).min(axis=1) if len(cloud) else []
             ghosts.append(int((np.asarray(near) >= 10.0).sum()))
         print(f.name, subject_id(trial), flush=True)

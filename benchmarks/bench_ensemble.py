@@ -128,8 +128,8 @@ def main() -> None:
     from mocaplabel import model_io
     from mocaplabel.dataset import labelled_frames
     from mocaplabel.evaluation import evaluate, grid_tables, marker_table, plot_fa_fo
+    from mocaplabel.labelling import LabellingOptions
     from mocaplabel.markers import load_marker_model
-    from mocaplabel.model import LabellingRules
     from mocaplabel.training import TrainConfig, train
 
     OUT.mkdir(parents=True, exist_ok=True)
@@ -161,29 +161,31 @@ def main() -> None:
     for name, rules in variants(args.target).items():
         t = time.time()
         r = evaluate(model, test_frames, occlusions=args.occlusions, ghosts=args.ghosts, n_frames=args.frames,
-                     seed=args.seed, rules=rules)
+                     seed=args.seed, options=LabellingOptions.with_rules(rules))
         report["variants"][name] = {**r["rates"], "total": r["total"], "seconds": round(time.time() - t, 1)}
         print(f"{name:36s} FA {r['rates']['fa']:.4%}  FO {r['rates']['fo']:.2%}  missed "
               f"{r['rates']['missed']:.2%}  F1 {r['rates']['f1']:.4f}", flush=True)
 
     # throughput: labelling only (clouds prepared beforehand), one core
     from mocaplabel.evaluation import make_clouds
+    from mocaplabel.labelling import Labeller
 
     cl = make_clouds(test_frames, occlusions=args.occlusions, ghosts=args.ghosts, n_frames=2000, seed=9)
-    best = LabellingRules(min_hit_rate=args.target, full_check=True)
+    best = LabellingOptions(rules={"min_hit_rate": args.target, "full_check": True})
+    labeller = Labeller(model, best)
     t = time.perf_counter()
-    model.label_batch(cl.points, cl.offsets, best)
+    labeller.label_frames(cl.points, cl.offsets)
     batch_fps = cl.n_frames / (time.perf_counter() - t)
     t = time.perf_counter()
     for f in range(500):
-        model.label(cl.frame(f))
+        labeller.label_frame(cl.frame(f))
     frame_fps = 500 / (time.perf_counter() - t)
-    report["frames_per_second"] = {"label_batch": round(batch_fps), "label": round(frame_fps)}
-    print(f"throughput: label_batch {batch_fps:.0f} frames/s, label {frame_fps:.0f} frames/s")
+    report["frames_per_second"] = {"label_frames": round(batch_fps), "label_frame": round(frame_fps)}
+    print(f"throughput: label_frames {batch_fps:.0f} frames/s, label_frame {frame_fps:.0f} frames/s")
 
     if not args.no_grid:
         r = evaluate(model, test_frames, occlusions=args.occlusions, ghosts=args.ghosts, n_frames=args.frames,
-                     seed=args.seed, rules=best, grid=True, progress=progress)
+                     seed=args.seed, options=best, grid=True, progress=progress)
         report["grid"] = r["grid"]
         report["table_5_3"] = marker_table(r)
         print(marker_table(r))
@@ -193,7 +195,7 @@ def main() -> None:
         from mocaplabel.evaluation import evaluate_temporal
 
         seqs = [labelled_frames([t], mm, 1)[0] for t in test_trials]
-        r = evaluate_temporal(model, seqs, occlusions=args.occlusions, ghosts=args.ghosts, rules=best)
+        r = evaluate_temporal(model, seqs, occlusions=args.occlusions, ghosts=args.ghosts, options=best)
         report["temporal"] = r
         for k in ("per_frame", "temporal"):
             print(f"{k:10s} FA {r[k]['fa']:.4%}  FO {r[k]['fo']:.2%}  missed {r[k]['missed']:.2%}")

@@ -67,8 +67,8 @@ def build_occlusion_model(trials: list, marker_model, seed: int = 0, *, full=Non
     full solver on ``trials`` (or ``full``, already trained on them), pair classifiers and occlusion
     mining on every 8th frame. Returns the model (hit rates not yet measured under occlusion)."""
     from mocaplabel.dataset import labelled_frames
-    from mocaplabel.occluded import make_occlusion_model
     from mocaplabel.training import TrainConfig, train
+    from mocaplabel.training.occlusion import make_occlusion_model
 
     model = full if full is not None else train(trials, marker_model, TrainConfig.fast(seed=seed))
     frames, groups = labelled_frames(trials, marker_model, 8)  # TrainConfig.fast() step
@@ -110,10 +110,12 @@ def main() -> None:
     from mocaplabel import model_io
     from mocaplabel.dataset import labelled_frames
     from mocaplabel.evaluation import evaluate, make_clouds
+    from mocaplabel.labelling import Labeller, LabellingOptions
     from mocaplabel.markers import load_marker_model
     from mocaplabel.model import LabellingRules
-    from mocaplabel.occluded import make_occlusion_model, solve_occluded_many
+    from mocaplabel.occluded import solve_occluded_many
     from mocaplabel.training import TrainConfig, calibrate_occlusion_model, train
+    from mocaplabel.training.occlusion import make_occlusion_model
 
     OUT.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -159,7 +161,7 @@ def main() -> None:
     def run(name: str, model, rules, occlusions: int) -> dict:
         t = time.perf_counter()
         r = evaluate(model, test_frames, occlusions=occlusions, ghosts=args.ghosts, n_frames=args.frames,
-                     seed=args.seed, rules=rules)
+                     seed=args.seed, options=LabellingOptions.with_rules(rules))
         dt = time.perf_counter() - t
         row = {**r["rates"], "total": r["total"], "occlusions": occlusions, "rules": rules.to_dict(),
                "frames_per_second_eval": round(r["frames"] / dt)}
@@ -193,17 +195,19 @@ def main() -> None:
     cl = make_clouds(test_frames, occlusions=k, ghosts=args.ghosts, n_frames=2000, seed=9)
     speed = {}
     for spec in args.sweep:
+        labeller = Labeller(occ, LabellingOptions.with_rules(rules_of(spec), adapt_subject=False))
         t = time.perf_counter()
-        occ.label_batch(cl.points, cl.offsets, rules_of(spec))
-        speed[f"label_batch, {name_of(spec)}"] = round(cl.n_frames / (time.perf_counter() - t))
-    occ.rules = base
+        labeller.label_frames(cl.points, cl.offsets)
+        speed[f"label_frames, {name_of(spec)}"] = round(cl.n_frames / (time.perf_counter() - t))
+    labeller = Labeller(occ, LabellingOptions.with_rules(base, adapt_subject=False))
     t = time.perf_counter()
     for f in range(300):
-        occ.label(cl.frame(f))
-    speed["label (one frame a call)"] = round(300 / (time.perf_counter() - t))
+        labeller.label_frame(cl.frame(f))
+    speed["label_frame (one frame a call)"] = round(300 / (time.perf_counter() - t))
     s0 = occ.solvers[0]
+    budget = labeller.settings.node_budget
     _, _, nsol, _, nodes, status = solve_occluded_many(s0, cl.points, cl.offsets, base.max_hidden,
-                                                       base.occlusion_labellings, base.occlusion_nodes)
+                                                       base.occlusion_labellings, budget)
     report["frames_per_second"] = speed
     report["search"] = {"nodes_median": float(np.median(nodes)), "nodes_p90": float(np.percentile(nodes, 90)),
                         "truncated_nodes": float(((status & 2) > 0).mean()),

@@ -1,7 +1,8 @@
 """Throughput of the occlusion-tolerant labelling (``occlusion_search``) on one core, and its answers.
 
 Clouds are prepared first (held-out walkNorm test frames as in ``bench_occluded.py``: k markers hidden,
-g ghosts, ``make_clouds(..., seed=9)``), then ``LabellingModel.label_batch`` is timed ``--runs`` times
+g ghosts, ``make_clouds(..., seed=9)``), then ``Labeller.label_frames`` (what every entry point runs;
+``LabellingModel.label_batch`` in a tree from before the Labeller) is timed ``--runs`` times
 on them with the model's own rules; the report gives the median frames/s, every run's 1-minute load
 average (2 shared cores: other work may run meanwhile), search nodes per frame (median, p90) and the
 time of the search kernel alone.
@@ -71,6 +72,17 @@ def compare(a_path: Path, b_path: Path) -> dict:
     return report
 
 
+def labelling_calls(model) -> tuple:
+    """(label a batch of canonical clouds, label one cloud, node budget) of the tree under test: the
+    Labeller's ``label_frames`` and ``label_frame``, or an older tree's ``label_batch`` and ``label``."""
+    try:
+        from mocaplabel.labelling import Labeller, LabellingOptions
+    except ImportError:  # --tree from before the Labeller
+        return model.label_batch, model.label, model.rules.occlusion_nodes
+    labeller = Labeller(model, LabellingOptions(adapt_subject=False))
+    return labeller.label_frames, labeller.label_frame, labeller.settings.node_budget
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tree", type=Path, help="import mocaplabel from this source tree (an old version)")
@@ -86,7 +98,7 @@ def main() -> None:
     ap.add_argument("--compare", type=Path, help="a --save file to compare this run's answers with")
     ap.add_argument("--json", type=Path, help="report path (default artifacts/occluded/speed_<tag>.json)")
     ap.add_argument("--single", type=int, default=0,
-                    help="also time LabellingModel.label one frame a call on the first N clouds (a gRPC "
+                    help="also time one frame a call (Labeller.label_frame) on the first N clouds (a gRPC "
                          "client's path), --runs times")
     args = ap.parse_args()
     if args.tree:
@@ -112,13 +124,14 @@ def main() -> None:
     clouds = {k: make_clouds(test_frames, occlusions=k, ghosts=args.ghosts, n_frames=n, seed=9)
               for k, n in cells}
     cl = clouds[args.occlusions]
-    model.label_batch(cl.points[: cl.offsets[20]], cl.offsets[:21])  # compile / load the numba cache
+    label_batch, label_frame, node_budget = labelling_calls(model)
+    label_batch(cl.points[: cl.offsets[20]], cl.offsets[:21])  # compile / load the numba cache
 
     runs = []
     for _ in range(args.runs):
         load0 = os.getloadavg()[0]
         t = time.perf_counter()
-        model.label_batch(cl.points, cl.offsets)
+        label_batch(cl.points, cl.offsets)
         dt = time.perf_counter() - t
         runs.append({"frames_per_second": cl.n_frames / dt, "seconds": dt, "load_1min_start": load0,
                      "load_1min_end": os.getloadavg()[0]})
@@ -129,14 +142,14 @@ def main() -> None:
         n1 = min(args.single, cl.n_frames)
         t = time.perf_counter()
         for f in range(n1):
-            model.label(cl.frame(f))
+            label_frame(cl.frame(f))
         single.append(n1 / (time.perf_counter() - t))
         print(f"  label, one frame a call: {single[-1]:7.0f} frames/s", flush=True)
     search_s = []
     for _ in range(args.runs):
         t = time.perf_counter()
         _, _, nsol, _, nodes, status = solve_occluded_many(solver, cl.points, cl.offsets, rules.max_hidden,
-                                                           rules.occlusion_labellings, rules.occlusion_nodes)
+                                                           rules.occlusion_labellings, node_budget)
         search_s.append(time.perf_counter() - t)
     report = {
         "tag": args.tag, "tree": str(Path(mocaplabel.__file__).parent), "model": str(args.model),
@@ -161,9 +174,9 @@ def main() -> None:
     if args.save or args.compare:
         save = {}
         for k, c in clouds.items():
-            assign, _ = model.label_batch(c.points, c.offsets)
+            assign, _ = label_batch(c.points, c.offsets)
             s, _, ns, b, _, st = solve_occluded_many(solver, c.points, c.offsets, rules.max_hidden,
-                                                     rules.occlusion_labellings, rules.occlusion_nodes)
+                                                     rules.occlusion_labellings, node_budget)
             save.update({f"assign_{k}": assign, f"sols_{k}": s, f"nsol_{k}": ns, f"best_{k}": b,
                          f"status_{k}": st})
         path = args.save or Path("/tmp/_occluded_speed_outputs.npz")

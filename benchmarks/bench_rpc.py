@@ -281,9 +281,9 @@ def _lag_of_phase(srv: ServerProcess, lag_file: Path) -> dict:
 
 
 def local_labels(model, clouds: list[np.ndarray], axis: int) -> np.ndarray:
-    """(T, n_markers) candidate of each marker, by ``mocaplabel.pipeline`` (what ``mocaplabel label`` runs)
+    """(T, n_markers) candidate of each marker, by ``Labeller.label_trial`` (what ``mocaplabel label`` runs)
     on a trial whose channels are the candidates of each frame, NaN-padded at the end."""
-    from mocaplabel.pipeline import label_trial
+    from mocaplabel.labelling import Labeller, LabellingOptions
     from mocaplabel.trial import Trial
 
     width = max(len(c) for c in clouds)
@@ -291,7 +291,7 @@ def local_labels(model, clouds: list[np.ndarray], axis: int) -> np.ndarray:
     for t, cloud in enumerate(clouds):
         points[t, : len(cloud)] = cloud
     trial = Trial(tuple(f"C{i}" for i in range(width)), points, rate=250.0, vertical_axis=axis)
-    return label_trial(trial, model).assignment
+    return Labeller(model, LabellingOptions(adapt_subject=False)).label_trial(trial).assignment
 
 
 # -- driver ------------------------------------------------------------------------------------------------
@@ -437,9 +437,12 @@ def main() -> None:
     trial = args.data / "gait-walknorm" / (args.trial or held_out_trial(model, args.data))
     clouds, axis = real_frames(trial, model, args.frames, args.occluded, args.ghosts)
     expected = local_labels(model, clouds, axis)
+    from mocaplabel.labelling import Labeller
+
+    labeller = Labeller(model)
     t0 = time.perf_counter()
     for cloud in clouds[:1000]:
-        model.label(cloud, vertical_axis=axis)
+        labeller.label_frame(cloud, vertical_axis=axis)
     solver_ms = (time.perf_counter() - t0) / min(1000, len(clouds)) * 1e3
     labelled = float((expected >= 0).mean())
 

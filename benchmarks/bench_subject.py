@@ -50,7 +50,8 @@ def trial_passes(model, trials, mm, k: int, g: int, seed: int, profile_frames: i
     """Per trial: (clouds, ``SubjectPasses``), what ``label_subject`` thresholds, so every threshold is
     measured from one labelling. ``profile_frames``: the profile from that many random frames only."""
     from mocaplabel.evaluation import trial_clouds
-    from mocaplabel.subject import subject_passes
+    from mocaplabel.labelling import NODE_BUDGET
+    from mocaplabel.labelling.subject import subject_passes
 
     out = []
     for i, trial in enumerate(trials):
@@ -60,17 +61,19 @@ def trial_passes(model, trials, mm, k: int, g: int, seed: int, profile_frames: i
             allowed = np.zeros(cl.n_frames, dtype=bool)
             pick = np.random.default_rng([seed, i, profile_frames]).permutation(cl.n_frames)[:profile_frames]
             allowed[pick] = True
-        out.append((cl, subject_passes(model, cl.points, cl.offsets, model.rules, profile_from=allowed)))
+        out.append((cl, subject_passes(model, cl.points, cl.offsets, model.rules, NODE_BUDGET,
+                                       profile_from=allowed)))
     return out
 
 
 def curve(parts, which: str, thresholds, max_deviation: float = -4.5, min_share: float = 0.5,
           model=None) -> list[dict]:
     """FA/FO per threshold: ``which`` "cross" (per frame with the cross-subject verifier, through the
-    rules path ``label_batch`` with ``verify_markers``, so with its choice between labellings; needs
+    Labeller's ``label_frames`` with ``verify_markers``, so with its choice between labellings; needs
     ``model``) or "adapted" (subject adaptation; ``max_deviation`` for the markers with less than
     ``min_share`` profiled)."""
     from mocaplabel.evaluation import score
+    from mocaplabel.labelling import Labeller, LabellingOptions
 
     truth = np.concatenate([p[0].truth for p in parts])
     rows = []
@@ -79,7 +82,8 @@ def curve(parts, which: str, thresholds, max_deviation: float = -4.5, min_share:
             v = np.concatenate([p[1].raw for p in parts])
         elif which == "cross":
             rules = dataclasses.replace(model.rules, verify_markers=True, max_deviation=thr)
-            v = np.concatenate([model.label_batch(p[0].points, p[0].offsets, rules)[0] for p in parts])
+            labeller = Labeller(model, LabellingOptions.with_rules(rules, adapt_subject=False))
+            v = np.concatenate([labeller.label_frames(p[0].points, p[0].offsets)[0] for p in parts])
         else:
             v = np.concatenate([p[1].assignment(max_deviation, thr, min_share) for p in parts])
         r = score(v, truth)
@@ -144,8 +148,9 @@ def main() -> None:
     from mocaplabel import model_io
     from mocaplabel.dataset import labelled_frames, subject_id
     from mocaplabel.evaluation import score, trial_clouds
+    from mocaplabel.labelling import Labeller, LabellingOptions
     from mocaplabel.markers import load_marker_model
-    from mocaplabel.subject import fit_profile, fit_subject_prior, label_subject
+    from mocaplabel.subject import fit_profile, fit_subject_prior
     from mocaplabel.verify import fit_verifier
 
     OUT.mkdir(parents=True, exist_ok=True)
@@ -198,9 +203,10 @@ def main() -> None:
     show(f"test {test_s}: cross-subject verifier, 4 + 2", report["test"]["cross"])
     show(f"test {test_s}: adapted to the subject, 4 + 2", report["test"]["adapted"])
 
-    # label_subject (what label/REST/workers run) gives what the threshold applied here gives
+    # Labeller.label_sequence (what label/REST/workers run) gives what the threshold applied here gives
+    adapting = Labeller(occ, LabellingOptions.with_rules(rules, adapt_subject=True))
     t = time.perf_counter()
-    a = [label_subject(occ, p[0].points, p[0].offsets, rules)[0] for p in parts]
+    a = [adapting.label_sequence(p[0].points, p[0].offsets)[0] for p in parts]
     report["label_subject_frames_per_s"] = round(n_test / (time.perf_counter() - t))
     r = score(np.concatenate(a), np.concatenate([p[0].truth for p in parts]))
     row = at(report["test"]["adapted"], chosen)
@@ -247,7 +253,7 @@ def main() -> None:
             rows = []
             for i, trial in enumerate(test_trials):
                 cl = trial_clouds(trial, mm, i, occlusions=4, ghosts=2, seed=args.seed, first=n)
-                a, _, _ = label_subject(occ, cl.points, cl.offsets, rules)
+                a, _, _ = adapting.label_sequence(cl.points, cl.offsets)
                 rows.append((a, cl.truth))
             r = score(np.concatenate([x[0] for x in rows]), np.concatenate([x[1] for x in rows]))["rates"]
             short.append({"trial_frames": n, **r})
@@ -255,16 +261,14 @@ def main() -> None:
         report["short_trials"] = short
         # a real-time stream (gRPC StreamLabels with adapt_subject): frames in time order, each checked
         # against the person profiled from the earlier ones only
-        from mocaplabel.subject import StreamAdapter
-
         got, truth, first, t = [], [], [], time.perf_counter()
         for i, trial in enumerate(test_trials):
             cl = trial_clouds(trial, mm, i, occlusions=4, ghosts=2, seed=args.seed)
-            adapter = StreamAdapter(occ, rules)
-            out = [adapter.label(cl.frame(f)) for f in range(cl.n_frames)]
-            got.append(np.array([o[0] for o in out]))
+            stream = adapting.stream()
+            out = [stream.label(cl.frame(f)) for f in range(cl.n_frames)]
+            got.append(np.array([o[0].assignment for o in out]))
             truth.append(cl.truth)
-            first.append(int(np.argmax([o[2] for o in out])))
+            first.append(int(np.argmax([o[1] for o in out])))
         r = score(np.concatenate(got), np.concatenate(truth))["rates"]
         report["stream"] = {**r, "frames_per_s": round(n_test / (time.perf_counter() - t)),
                             "first_adapted_frame": first}

@@ -1,6 +1,6 @@
 """`mocaplabel label --temporal` vs per-frame labelling vs the tracker baseline, held-out walkNorm subjects.
 
-Each held-out trial becomes an anonymous capture, labelled through ``mocaplabel.pipeline.label_trial``:
+Each held-out trial becomes an anonymous capture, labelled through ``Labeller.label_trial``:
 
 - the 15 Helen Hayes markers as channels in a shuffled order, hidden per the occlusion protocol
   (a hidden sample is a gap in its channel);
@@ -177,11 +177,13 @@ def main() -> None:
     from mocaplabel import model_io
     from mocaplabel.evaluation import score
     from mocaplabel.io import read_trial
-    from mocaplabel.pipeline import consolidate_trial, label_trial
+    from mocaplabel.labelling import Labeller, LabellingOptions
+    from mocaplabel.labelling.consolidate import consolidate_trial
     from mocaplabel.trial import Trial
 
     model = model_io.load(args.model)
     model = dataclasses.replace(model, rules=dataclasses.replace(model.rules, **json.loads(args.rules)))
+    labeller = Labeller(model, LabellingOptions(adapt_subject=False))
     held = args.held_out.split(",")
     files = sorted(p for p in DATA.glob("*.c3d") if any(s in p.name for s in held))
     kinds = args.kinds.split(",")
@@ -207,10 +209,10 @@ def main() -> None:
                 if kind not in kinds:
                     continue
                 trial = Trial(tuple(f"*{k}" for k in range(pts.shape[1])), pts, src.rate, "mm", vertical)
-                per = label_trial(trial, model)
+                per = labeller.label_trial(trial)
                 acc.setdefault(f"{kind}: per frame", []).append(per.assignment)
                 for name, opts in variants.items():
-                    cons = consolidate_trial(trial, per, model=model, **opts)  # as label_trial(temporal=True)
+                    cons = consolidate_trial(trial, per, model=model, **opts)  # as temporal=True does
                     acc.setdefault(f"{kind}: {name} ({cons.tracklets})", []).append(cons.assignment)
                 truths[kind].append(truth)
                 if kind == kinds[-1]:  # the tracker sees what a user's tracker would: a cloud per frame

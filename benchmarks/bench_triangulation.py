@@ -144,9 +144,11 @@ def throughput(trial, n_cameras: int, n_markers: int, frames: slice, repeats: in
 
 def labelling(trials, model_path: Path, frames: slice, seed: int) -> dict:
     """FA / FO of the labeller on true clouds vs reconstructed clouds (needs mocaplabel.model_io)."""
+    from mocaplabel.labelling import Labeller
     from mocaplabel.model_io import load
 
     model = load(model_path)
+    labeller = Labeller(model)
     names = tuple(getattr(model, "markers", ()) or model.marker_model.markers)
     out = {"true": [0, 0, 0], "reconstructed": [0, 0, 0]}  # FA, FO, visible markers
     for labels, pts_all, _ in trials:
@@ -159,7 +161,7 @@ def labelling(trials, model_path: Path, frames: slice, seed: int) -> dict:
         for t in range(len(rec)):
             cloud_true = allp[t][np.isfinite(allp[t]).all(axis=1)]
             for kind, cloud in (("true", cloud_true), ("reconstructed", rec[t])):
-                fl = model.label(cloud, vertical_axis=2)
+                fl = labeller.label_frame(cloud, vertical_axis=2)
                 for m in range(len(names)):
                     if not np.isfinite(truth[t, m]).all():
                         continue

@@ -50,8 +50,16 @@ def deviations(model, clouds, assignment: np.ndarray) -> np.ndarray:
                      for f in range(clouds.n_frames)])
 
 
+def label_frames(model, rules, clouds):
+    """``Labeller.label_frames`` (what every entry point runs) with exactly ``rules``."""
+    from mocaplabel.labelling import Labeller, LabellingOptions
+
+    return Labeller(model, LabellingOptions.with_rules(rules, adapt_subject=False)).label_frames(
+        clouds.points, clouds.offsets)
+
+
 def curve(model, clouds, base, thresholds) -> list[dict]:
-    """FA/FO/missed/F1 per threshold through the rules path (``label_batch`` with ``verify_markers`` at
+    """FA/FO/missed/F1 per threshold through the Labeller (``label_frames`` with ``verify_markers`` at
     each ``max_deviation``): the rule drops markers and, where the search found several maximal
     labellings of which only some pass, takes the markers those agree on, so it is not one threshold
     applied to one labelling."""
@@ -60,7 +68,7 @@ def curve(model, clouds, base, thresholds) -> list[dict]:
     rows = []
     for thr in (None, *thresholds):
         rules = base if thr is None else dataclasses.replace(base, verify_markers=True, max_deviation=thr)
-        a, _ = model.label_batch(clouds.points, clouds.offsets, rules)
+        a, _ = label_frames(model, rules, clouds)
         r = score(a, clouds.truth)
         rows.append({"max_deviation": thr, **r["rates"], "wrong": r["total"]["wrong"],
                      "assigned": r["total"]["assigned"]})
@@ -136,6 +144,7 @@ def main() -> None:
     from mocaplabel import model_io
     from mocaplabel.dataset import labelled_frames, subject_id
     from mocaplabel.evaluation import evaluate, make_clouds, score
+    from mocaplabel.labelling import LabellingOptions
     from mocaplabel.markers import load_marker_model
     from mocaplabel.verify import fit_verifier
 
@@ -188,7 +197,7 @@ def main() -> None:
     model_io.save(occ, OUT / "occlusion_verified.model")
     test_frames, _ = labelled_frames(test_trials, mm, 1)
     cl = make_clouds(test_frames, occlusions=4, ghosts=2, n_frames=args.frames, seed=args.seed)
-    a, _ = occ.label_batch(cl.points, cl.offsets, base)
+    a, _ = label_frames(occ, base, cl)
     t = time.perf_counter()
     deviations(occ, cl, a)
     ms = 1000 * (time.perf_counter() - t) / cl.n_frames
@@ -196,15 +205,15 @@ def main() -> None:
     show(f"test: {test_s}, {cl.n_frames} clouds, 4 + 2", rows)
     reference = {}
     for name, rules in (("ratio 0.1 + min_margin 0.05", dataclasses.replace(base, min_margin=0.05)),):
-        ref, _ = occ.label_batch(cl.points, cl.offsets, rules)
+        ref, _ = label_frames(occ, rules, cl)
         reference[name] = score(ref, cl.truth)["rates"]
     report["test"] = {"clouds": cl.n_frames, "curve": rows, "reference": reference,
                       "verify_ms_per_frame": round(ms, 2)}
     print(f"reference {reference}\nverification {ms:.2f} ms/frame")
 
-    # evaluate (what `mocaplabel eval` runs) gives the same answer as label_batch with the rule
+    # evaluate (what `mocaplabel eval` runs) gives the same answer as label_frames with the rule
     r = evaluate(occ, test_frames, occlusions=4, ghosts=2, n_frames=args.frames, seed=args.seed,
-                 rules=verified)
+                 options=LabellingOptions.with_rules(verified))
     row = next(x for x in rows[1:] if x["max_deviation"] == chosen)
     same = r["total"]["wrong"] == row["wrong"] and r["total"]["assigned"] == row["assigned"]
     assert same, (r["total"], row)
@@ -214,7 +223,7 @@ def main() -> None:
         cell = {"occlusions": k}
         for key, rules in (("base", base), ("verified", verified)):
             res = evaluate(occ, test_frames, occlusions=k, ghosts=2, n_frames=args.frames, seed=args.seed,
-                           rules=rules)
+                           options=LabellingOptions.with_rules(rules))
             cell[key] = {**res["rates"], "wrong": res["total"]["wrong"], "assigned": res["total"]["assigned"]}
         sweep.append(cell)
         b, v = cell["base"], cell["verified"]
@@ -238,11 +247,11 @@ def main() -> None:
     fps = {}
     for key, rules in (("off", base), ("verified", verified)):
         t = time.perf_counter()
-        occ.label_batch(cl.points, cl.offsets, rules)
+        label_frames(occ, rules, cl)
         fps[key] = round(cl.n_frames / (time.perf_counter() - t))
-    report["test"]["label_batch_frames_per_second"] = fps
+    report["test"]["label_frames_frames_per_second"] = fps
     report["load_average_end"] = os.getloadavg()
-    print(f"label_batch frames/s {fps}; load {report['load_average']} -> {report['load_average_end']}")
+    print(f"label_frames frames/s {fps}; load {report['load_average']} -> {report['load_average_end']}")
     (OUT / "bench_verify.json").write_text(json.dumps(report, indent=1))
     args.plot.parent.mkdir(parents=True, exist_ok=True)
     plot(report, args.plot)

@@ -2,8 +2,8 @@
 it runs (labelling matrix, occlusion search, subject adaptation, temporal consolidation)."""
 
 from .labeller import Labeller, LabellingStream
-from .options import NODE_BUDGET, LabellingOptions, OptionsError
+from .options import NODE_BUDGET, LabellingOptions, OptionsError, UnsupportedOptionError
 from .result import FrameLabels, TrialLabels
 
 __all__ = ["NODE_BUDGET", "FrameLabels", "Labeller", "LabellingOptions", "LabellingStream", "OptionsError",
-           "TrialLabels"]
+           "TrialLabels", "UnsupportedOptionError"]

@@ -29,6 +29,11 @@ class OptionsError(MocapError):
     """Labelling options are unknown, contradictory, or ask for what the model cannot do."""
 
 
+class UnsupportedOptionError(OptionsError):
+    """Valid options that this model cannot honour (it lacks what they need: a transport answers with a
+    precondition failure, not a bad request)."""
+
+
 @dataclass(frozen=True)
 class LabellingOptions:
     """What to change from the model's own labelling (all optional).
@@ -52,6 +57,13 @@ class LabellingOptions:
             raise OptionsError(f"rules must map rule names to values, not be a {type(self.rules).__name__}")
         object.__setattr__(self, "rules", MappingProxyType(dict(self.rules)))
 
+    @classmethod
+    def with_rules(cls, rules: LabellingRules, **options: Any) -> LabellingOptions:
+        """Options that label with exactly ``rules`` (every field but ``adapt_subject``, an option)."""
+        fields = rules.to_dict()
+        fields.pop("adapt_subject")
+        return cls(rules=fields, **options)
+
     def __hash__(self) -> int:
         return hash((tuple(sorted(self.rules.items())), self.adapt_subject, self.temporal, self.tracklets,
                      self.gate, self.node_budget))
@@ -74,7 +86,7 @@ def adaptation_refusal(model: LabellingModel, rules: LabellingRules) -> str | No
     """Why ``model`` under ``rules`` cannot adapt to the subject, or None when it can: the one place
     that answers "can this model adapt?"."""
     if not rules.occlusion_search:
-        return "it does not use the occlusion search (train it with `mocaplabel train --occlusion-search`)"
+        return "it is not an occlusion-search model (train one with `mocaplabel train --occlusion-search`)"
     if model.subject_prior is None:
         return "it has no fitted subject prior (train it from 2 or more subjects)"
     return None
@@ -84,8 +96,8 @@ def require_adaptable(model: LabellingModel, rules: LabellingRules) -> None:
     """Raise :class:`OptionsError` unless ``model`` under ``rules`` can adapt to the subject."""
     refusal = adaptation_refusal(model, rules)
     if refusal:
-        raise OptionsError(f"subject adaptation needs an occlusion-search model with a subject prior; this "
-                           f"model cannot adapt: {refusal}")
+        raise UnsupportedOptionError("subject adaptation needs an occlusion-search model with a subject "
+                                     f"prior; this model cannot adapt: {refusal}")
 
 
 def resolve(model: LabellingModel, options: LabellingOptions) -> Resolved:
@@ -107,7 +119,8 @@ def resolve(model: LabellingModel, options: LabellingOptions) -> Resolved:
             raise OptionsError(f"{', '.join(asked)} act(s) only in the occlusion search, which is off: "
                                "set occlusion_search too, or leave them out")
     if rules.verify_markers and model.verifier is None:
-        raise OptionsError("verify_markers needs a model with a fitted verifier (mocaplabel.verify)")
+        raise UnsupportedOptionError("verify_markers needs a model with a fitted verifier "
+                                     "(mocaplabel.verify)")
     if options.adapt_subject not in (None, True, False):
         raise OptionsError(f"adapt_subject must be true, false or unset, not {options.adapt_subject!r}")
     if options.adapt_subject:

@@ -19,7 +19,9 @@ import numpy as np
 import sqlalchemy as sa
 from fastapi import Request
 
+from mocaplabel.labelling import Labeller, LabellingOptions, UnsupportedOptionError
 from models_store import db as store_db
+from models_store.cache import MODELS, store_model
 from models_store.schema import jobs, motion_types, trials
 from models_store.settings import Settings as StoreSettings
 from models_store.store import Store, open_store
@@ -31,7 +33,6 @@ from .uploads import StoredUpload
 
 _ALIAS_TTL = 2.0  # seconds a resolved alias is trusted by the synchronous labeller
 _MAX_PLOTS = 64  # rendered report plots kept per API process
-_MAX_MODELS = 8  # loaded models kept per API process
 _KEY_TTL = 5.0  # seconds a verified API key is trusted without a lookup (a revocation takes this long)
 _REF = re.compile(r"^(\d{1,9}|[a-z][a-z0-9_.-]{0,31})$")
 # A worker names the temporary copy it parsed; a client only knows the file it sent.
@@ -49,11 +50,11 @@ class Backend:
         self.store = store or open_store()  # migrates and installs the shipped default model on first use
         self.store_settings: StoreSettings = self.store.settings or StoreSettings()
         self.engine = self.store.engine
-        self._models: dict[tuple[str, str], Any] = {}
         self._refs: dict[tuple[str, str], tuple[int, float]] = {}
+        self._shas: dict[tuple[str, int], str] = {}  # (motion, version) -> artifact sha256: MODELS' key
         self._keys: dict[str, tuple[str, float]] = {}
         self._plots: dict[str, dict[str, str]] = {}
-        self._models_lock = threading.Lock()
+        self._plots_lock = threading.Lock()
 
     # -- API keys -------------------------------------------------------------------------------
     def key_name(self, key: str) -> str | None:
@@ -217,7 +218,7 @@ class Backend:
             plots = report_mod.render_plots(
                 labels["markers"], labels["assignment"], labels["confidence"], labels["rate"]
             )
-            with self._models_lock:
+            with self._plots_lock:
                 while len(self._plots) >= _MAX_PLOTS:
                     self._plots.pop(next(iter(self._plots)))
                 self._plots[trial_id] = plots
@@ -227,11 +228,11 @@ class Backend:
     def submit_trial(self, upload: StoredUpload, motion: str, version: str | None,
                      temporal: bool = False, adapt_subject: bool | None = None) -> dict:
         """Store the upload as a trial, create its labelling job (per frame, or with temporal
-        consolidation; adapted to the subject or not, None: as the model's rules say) and queue it.
-        Subject adaptation asked of a model version that cannot do it → 409, nothing stored."""
+        consolidation; adapted to the subject or not, None: whenever the model can) and queue it.
+        Options the model version cannot honour (subject adaptation without a prior) → 409, nothing
+        stored: the job's Labeller is built here first, so no job is queued that can only fail."""
         resolved = self.resolve_version(motion, version)
-        if adapt_subject:
-            self._require_subject_prior(motion, resolved)
+        self.labeller(motion, str(resolved), LabellingOptions(adapt_subject=adapt_subject, temporal=temporal))
         data = upload.path.read_bytes()
         trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
         now = store_db.utcnow()
@@ -273,27 +274,6 @@ class Backend:
             )
         self._enqueue("label_trial", job_id)
         return self.job(job_id)
-
-    def _require_subject_prior(self, motion: str, number: int) -> None:
-        """409 unless version ``number`` of ``motion`` can adapt to the subject (occlusion search and a
-        fitted subject prior), so no job is queued that can only fail. The model is the cached one."""
-        hit = self.cached_model(motion, str(number))
-        _number, model = hit if hit is not None else self.model(motion, str(number))
-        if not model.rules.occlusion_search:
-            reason = "it is not an occlusion-search model"
-        elif model.subject_prior is None:
-            reason = "it has no fitted subject prior"
-        else:
-            return
-        raise ApiProblem(
-            409,
-            "subject-adaptation-unavailable",
-            f"model version {number} of {motion!r} cannot adapt to the subject: {reason} (train one with "
-            "`mocaplabel train --occlusion-search` from 2 or more subjects); upload without "
-            "adapt_subject, or name a model_version that has one",
-            title="Model cannot adapt to the subject",
-            model_version=str(number),
-        )
 
     def submit_model_job(self, kind: str, motion: str, params: dict) -> dict:
         with self.engine.connect() as conn:
@@ -352,26 +332,39 @@ class Backend:
             if hit is None or time.monotonic() - hit[1] > _ALIAS_TTL:
                 return None
             number = hit[0]
-        model = self._models.get((motion, str(number)))
+        sha = self._shas.get((motion, number))
+        model = None if sha is None else MODELS.peek(("sha256", sha))
         return None if model is None else (number, model)
 
     def model(self, motion: str, version: str | None) -> tuple[int, Any]:
-        """(version number, LabellingModel), cached: a version is immutable, so its model is too. Which
-        version an alias names is re-read at most every ``_ALIAS_TTL`` seconds."""
+        """(version number, LabellingModel) from the process's model cache (``models_store.cache``): a
+        version is immutable, so its model is too. Which version an alias names is re-read at most every
+        ``_ALIAS_TTL`` seconds by :meth:`cached_model` callers."""
         ref = version or "production"
-        number = self.resolve_version(motion, ref)
-        self._refs[(motion, ref)] = (number, time.monotonic())
-        key = (motion, str(number))
-        model = self._models.get(key)
-        if model is None:
-            with self._models_lock:
-                model = self._models.get(key)
-                if model is None:
-                    _mv, model = self.registry.load(motion, number)
-                    while len(self._models) >= _MAX_MODELS:
-                        self._models.pop(next(iter(self._models)))  # the oldest loaded
-                    self._models[key] = model
-        return number, model
+        if not _REF.match(ref):
+            raise ApiProblem(422, "model-version", f"model_version {ref!r} is neither a number nor an alias")
+        mv, model = store_model(self.store, motion, ref)
+        self._refs[(motion, ref)] = (mv.version, time.monotonic())
+        self._shas[(motion, mv.version)] = mv.artifact_sha256
+        return mv.version, model
+
+    def labeller(self, motion: str, version: str | None, options: LabellingOptions | None = None,
+                 ) -> tuple[int, Labeller]:
+        """(version number, Labeller) of a model version with ``options``; options it cannot honour →
+        409 naming the version (other bad options: 422 through the MocapError handler)."""
+        number, model = self.cached_model(motion, version) or self.model(motion, version)
+        try:
+            return number, Labeller(model, options)
+        except UnsupportedOptionError as exc:
+            adapting = "subject" in str(exc)
+            raise ApiProblem(
+                409,
+                "subject-adaptation-unavailable" if adapting else "option-unsupported",
+                f"model version {number} of {motion!r} cannot honour these options: {exc}; "
+                + ("upload without adapt_subject, or " if adapting else "") + "name a model_version that can",
+                title="Model cannot adapt to the subject" if adapting else "Model cannot honour the options",
+                model_version=str(number),
+            ) from None
 
     def _motion_out(self, mt, request: Request | None) -> MotionOut:
         base = self._base(request)

@@ -16,6 +16,7 @@ from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from mocaplabel import errors
+from mocaplabel.labelling import OptionsError, UnsupportedOptionError
 from models_store import errors as store_errors
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
@@ -62,6 +63,8 @@ _MOCAP_STATUS: dict[type[errors.MocapError], tuple[int, str, str]] = {
     errors.ModelFormatError: (409, "model-format", "Stored labelling model is unusable"),
     errors.CalibrationError: (422, "calibration", "Camera calibration is malformed"),
     errors.InvalidFrameError: (422, "invalid-frame", "Candidate cloud is malformed"),
+    OptionsError: (422, "labelling-options", "Labelling options are not valid"),
+    UnsupportedOptionError: (409, "option-unsupported", "The model cannot honour these options"),
     store_errors.NotFoundError: (404, "not-found", "Not found"),
     store_errors.AliasNotSetError: (409, "no-model", "No model version under that alias"),
     store_errors.VersionInUseError: (409, "version-in-use", "Version is in use"),

@@ -34,6 +34,7 @@ from typing import Protocol
 import numpy as np
 
 from mocaplabel.errors import InvalidFrameError, MocapError, ModelFormatError
+from mocaplabel.labelling import Labeller, LabellingOptions
 
 from .sources import ModelSource, UnknownMotionError, UnknownVersionError
 
@@ -64,23 +65,14 @@ class Engine(Protocol):
     async def close(self) -> None: ...
 
 
-def _warm(model) -> None:
-    """Label one made-up cloud so compiled kernels are built before the first real frame arrives."""
-    rng = np.random.default_rng(0)
-    n = len(model.marker_model.markers)
-    cloud = rng.normal(scale=(150.0, 150.0, 400.0), size=(n + 2, 3)) + np.array([0.0, 0.0, 900.0])
-    with contextlib.suppress(Exception):  # a made-up cloud may be refused; compiling was the point
-        model.label(cloud, vertical_axis=2)
+def _labeller(source: ModelSource, motion: str, version: str) -> Labeller:
+    """The Labeller of one served version: the model from this process's cache (loaded and warmed once),
+    the model's own options (frames one at a time: a stream that adapts has its own, in the server)."""
+    return Labeller(source.load(motion, version), LabellingOptions(adapt_subject=False))
 
 
-def _load_warm(source: ModelSource, motion: str, version: str):
-    model = source.load(motion, version)
-    _warm(model)
-    return model
-
-
-def _label(model, cloud: np.ndarray, vertical_axis: int) -> Result:
-    labels = model.label(cloud, vertical_axis=vertical_axis)
+def _label(labeller: Labeller, cloud: np.ndarray, vertical_axis: int) -> Result:
+    labels = labeller.label_frame(cloud, vertical_axis=vertical_axis)
     return (
         np.asarray(labels.assignment, dtype=np.int32),
         np.asarray(labels.confidence, dtype=np.float32),
@@ -96,15 +88,15 @@ class ThreadEngine:
     def __init__(self, source: ModelSource, threads: int = 1) -> None:
         self._source = source
         self._pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="label")
-        self._models: dict[int, object] = {}
+        self._models: dict[int, Labeller] = {}
 
     async def start(self) -> None:
         return None
 
     async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]:
-        model = await asyncio.to_thread(_load_warm, self._source, motion, version)
-        self._models[key] = model
-        return tuple(model.marker_model.markers)
+        labeller = await asyncio.to_thread(_labeller, self._source, motion, version)
+        self._models[key] = labeller
+        return labeller.markers
 
     def submit(self, key: int, cloud: np.ndarray, vertical_axis: int) -> asyncio.Future[Result]:
         return asyncio.get_running_loop().run_in_executor(
@@ -123,7 +115,7 @@ class ThreadEngine:
 
 @dataclass(eq=False)
 class _InlineModel:
-    model: object
+    labeller: Labeller
     max_candidates: int  # larger clouds go to the fallback engine; lowered when a size proves slow
     slow: collections.Counter = field(default_factory=collections.Counter)  # cloud size -> slow frames
 
@@ -164,11 +156,11 @@ class InlineEngine:
     async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]:
         markers = await self._fallback.prepare(key, motion, version)
         try:
-            model = await asyncio.to_thread(_load_warm, self._source, motion, version)
+            labeller = await asyncio.to_thread(_labeller, self._source, motion, version)
         except BaseException:
             await self._fallback.release(key)
             raise
-        self._models[key] = _InlineModel(model, len(markers) + self._extra)
+        self._models[key] = _InlineModel(labeller, len(markers) + self._extra)
         return markers
 
     def counters(self) -> dict[str, int]:
@@ -185,7 +177,7 @@ class InlineEngine:
         fut = asyncio.get_running_loop().create_future()
         t0 = time.thread_time()  # CPU time: a preemption on a busy machine is not the frame's cost
         try:
-            fut.set_result(_label(entry.model, cloud, vertical_axis))
+            fut.set_result(_label(entry.labeller, cloud, vertical_axis))
         except MocapError as exc:  # the user's input: its own status and message
             fut.set_exception(exc)
         except Exception:  # ours: the log gets the traceback, the client one line (as from a worker)
@@ -197,7 +189,7 @@ class InlineEngine:
             # interrupt handling charged to this thread (seen under load with 4 streams) is not
             t0 = time.thread_time()
             with contextlib.suppress(Exception):
-                _label(entry.model, cloud, vertical_axis)
+                _label(entry.labeller, cloud, vertical_axis)
             spent = time.thread_time() - t0
         if spent > self._max_s:
             entry.slow[m] += 1
@@ -229,7 +221,7 @@ class InlineEngine:
 def _worker_main(conn, source: ModelSource) -> None:
     """Loop of one worker process: requests in, replies out, strictly in order."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle; it closes our pipe
-    models: dict[int, object] = {}
+    models: dict[int, Labeller] = {}
     while True:
         try:
             msg = conn.recv_bytes()
@@ -246,12 +238,12 @@ def _worker_main(conn, source: ModelSource) -> None:
                 )
             elif op == _OP_LOAD:
                 key, motion, version = json.loads(msg[1:])
-                model = _load_warm(source, motion, version)
-                models[key] = model
+                labeller = _labeller(source, motion, version)
+                models[key] = labeller
                 gc.unfreeze()  # so that models released since the last load can be collected
                 gc.collect()
                 gc.freeze()  # a model lives long: keep full collections (pauses) from walking it
-                conn.send_bytes(bytes((_OK,)) + json.dumps(list(model.marker_model.markers)).encode())
+                conn.send_bytes(bytes((_OK,)) + json.dumps(list(labeller.markers)).encode())
             elif op == _OP_RELEASE:
                 models.pop(struct.unpack_from("<I", msg, 1)[0], None)
                 conn.send_bytes(bytes((_OK,)))

@@ -29,7 +29,14 @@ from mocaplabel.errors import (
     ModelFormatError,
     TrialFormatError,
 )
-from mocaplabel.trial import as_cloud
+from mocaplabel.labelling import (
+    Labeller,
+    LabellingOptions,
+    LabellingStream,
+    OptionsError,
+    UnsupportedOptionError,
+)
+from mocaplabel.trial import FrameLabels, as_cloud
 
 from .engine import Engine, InlineEngine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
 from .lag import LagMonitor
@@ -52,6 +59,8 @@ _STATUS: tuple[tuple[type[BaseException], grpc.StatusCode], ...] = (
     (SourceUnavailable, grpc.StatusCode.UNAVAILABLE),
     (WorkerLost, grpc.StatusCode.UNAVAILABLE),
     (ModelFormatError, grpc.StatusCode.FAILED_PRECONDITION),
+    (UnsupportedOptionError, grpc.StatusCode.FAILED_PRECONDITION),
+    (OptionsError, grpc.StatusCode.INVALID_ARGUMENT),
     (LabelFailed, grpc.StatusCode.INTERNAL),
     (MocapError, grpc.StatusCode.INVALID_ARGUMENT),
 )
@@ -91,27 +100,24 @@ def _cloud(msg) -> tuple[np.ndarray, int]:
 
 
 def _labels(assignment: np.ndarray, confidence: np.ndarray, n_candidates: int):
-    # plain lists, not numpy: for ~15 markers the loop is 3x cheaper than the masked-array version
-    marker_candidate = assignment.tolist()
-    conf = confidence.tolist()
-    candidate_marker = [-1] * n_candidates
-    confidences: list[float] = []
-    occluded: list[int] = []
-    for marker, candidate in enumerate(marker_candidate):
-        if candidate >= 0:
-            if candidate >= n_candidates:
-                raise LabelFailed("solver returned a candidate index outside the cloud")
-            candidate_marker[candidate] = marker
-            confidences.append(conf[marker])
-        else:
-            occluded.append(marker)
-            confidences.append(0.0)
+    labels = FrameLabels(assignment, confidence)
+    try:
+        candidate_marker = labels.marker_of_candidates(n_candidates)
+    except ValueError:
+        raise LabelFailed("solver returned a candidate index outside the cloud") from None
+    on = assignment >= 0
     return pb2.Labels(
-        candidate_marker=candidate_marker,
-        marker_candidate=marker_candidate,
-        confidence=confidences,
-        occluded_markers=occluded,
+        candidate_marker=candidate_marker.tolist(),
+        marker_candidate=assignment.tolist(),
+        confidence=np.where(on, confidence, 0.0).tolist(),
+        occluded_markers=np.flatnonzero(~on).tolist(),
     )
+
+
+def _stream_label(stream: LabellingStream, cloud: np.ndarray, axis: int,
+                  ) -> tuple[np.ndarray, np.ndarray, bool]:
+    labels, adapted = stream.label(cloud, axis)
+    return labels.assignment, labels.confidence, adapted
 
 
 def _check_deadline(context: grpc.aio.ServicerContext) -> None:
@@ -126,7 +132,6 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
         self._engine = engine
         self._settings = settings
         self._infos: dict[tuple[int, bool], object] = {}
-        self._adapt_models: dict[int, object] = {}  # served key -> this process's copy, for adapting streams
 
     def _info(self, served: Served):
         production = self._registry.is_production(served)
@@ -173,32 +178,23 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
 
     # -- stream -----------------------------------------------------------------------------------------
 
-    async def _adapter(self, served: Served):
-        """A StreamAdapter for one stream, on this process's own copy of the model (the adapter keeps the
-        stream's profile, so its frames cannot be spread over the engine's workers)."""
-        from mocaplabel.subject import StreamAdapter
-
-        from .engine import _load_warm
+    async def _adapter(self, served: Served) -> LabellingStream:
+        """An adapting stream on this process's copy of the model (from the process's model cache): the
+        stream keeps its person's profile, so its frames cannot be spread over the engine's workers."""
         from .registry import NoSuchMotion, NoSuchVersion
         from .sources import UnknownMotionError, UnknownVersionError
 
-        model = self._adapt_models.get(served.key)
-        if model is None:
-            try:  # warmed, so the first frames do not wait for compiled kernels
-                model = await asyncio.to_thread(_load_warm, self._registry.source, served.motion,
-                                                served.version)
-            except UnknownVersionError as exc:
-                raise NoSuchVersion(str(exc)) from None
-            except UnknownMotionError:
-                raise NoSuchMotion(f"unknown motion {served.motion!r}") from None
-            while len(self._adapt_models) >= 4:
-                self._adapt_models.pop(next(iter(self._adapt_models)))
-            self._adapt_models[served.key] = model
         try:
-            return StreamAdapter(model)
-        except ModelFormatError as exc:
-            raise ModelFormatError(f"{served.motion} version {served.version} cannot adapt to the subject: "
-                                   f"{exc}") from None
+            model = await asyncio.to_thread(self._registry.source.load, served.motion, served.version)
+        except UnknownVersionError as exc:
+            raise NoSuchVersion(str(exc)) from None
+        except UnknownMotionError:
+            raise NoSuchMotion(f"unknown motion {served.motion!r}") from None
+        try:
+            return Labeller(model, LabellingOptions(adapt_subject=True)).stream()
+        except UnsupportedOptionError as exc:
+            raise UnsupportedOptionError(f"{served.motion} version {served.version} cannot adapt to the "
+                                         f"subject: {exc}") from None
 
     async def StreamLabels(self, request_iterator, context) -> AsyncIterator:
         # A reader task keeps up to stream_depth frames in the engine while this generator writes the
@@ -232,7 +228,8 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
                         raise InvalidFrameError(f"frame {req.frame_index}: {exc}") from None
                     if adapting:
                         adapter, pool = adapting[0]
-                        fut = asyncio.get_running_loop().run_in_executor(pool, adapter.label, cloud, axis)
+                        fut = asyncio.get_running_loop().run_in_executor(pool, _stream_label, adapter, cloud,
+                                                                         axis)
                     else:
                         fut = self._engine.submit(served.key, cloud, axis)
                     await queue.put((req.frame_index, cloud.shape[0], fut))

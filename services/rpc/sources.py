@@ -8,10 +8,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
-if TYPE_CHECKING:
-    from mocaplabel.model_io import LabellingModel
+from mocaplabel import model_io
+from mocaplabel.model import LabellingModel
+from models_store.cache import MODELS, store_model
 
 PRODUCTION = "production"
 
@@ -81,12 +82,14 @@ class FolderSource:
         return out
 
     def load(self, motion: str, version: str) -> LabellingModel:
+        """From the process's model cache, keyed by the file's path, size and modification time (a file
+        replaced under the same name is a new model)."""
         file = self._motion_dir(motion) / f"{version}.model"
         if "/" in version or not file.exists():
             raise UnknownVersionError(f"{motion} has no version {version!r}")
-        from mocaplabel import model_io
-
-        return model_io.load(file)
+        stat = file.stat()
+        key = ("file", str(file.resolve()), stat.st_size, stat.st_mtime_ns)
+        return MODELS.model(key, lambda: model_io.load(file))
 
     def describe(self) -> str:
         return f"model folder {self.root}"
@@ -127,16 +130,14 @@ class StoreSource:
         return out
 
     def load(self, motion: str, version: str) -> LabellingModel:
-        from mocaplabel import model_io
         from models_store import NotFoundError
 
         if not version.isdigit():
             raise UnknownVersionError(f"{motion} versions are numbers, not {version!r}")
         try:
-            data = self._store().artifact(motion, int(version))
+            return store_model(self._store(), motion, int(version))[1]
         except NotFoundError as exc:
             raise UnknownVersionError(str(exc)) from None
-        return model_io.loads(data)
 
     def describe(self) -> str:
         return f"model store {self._store().url}"

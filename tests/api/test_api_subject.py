@@ -30,8 +30,8 @@ def _adapting_models() -> tuple[bytes, bytes]:
     from mocaplabel.dataset import labelled_frames
     from mocaplabel.io import read_trial
     from mocaplabel.model import LabellingRules
-    from mocaplabel.occluded import add_pair_classifiers
     from mocaplabel.subject import fit_subject_prior
+    from mocaplabel.training.occlusion import add_pair_classifiers
     from models_store.default import default_model_files
 
     files = default_model_files("gait")

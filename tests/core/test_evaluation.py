@@ -12,7 +12,7 @@ import pytest
 from click.testing import CliRunner
 
 from mocaplabel.evaluation import evaluate, grid_tables, make_clouds, marker_table, score
-from mocaplabel.model import LabellingRules
+from mocaplabel.labelling import Labeller, LabellingOptions
 from tests.conftest import data_path
 
 TRAIN = ("walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d", "walkNorm_NP1004a05.c3d",
@@ -60,9 +60,10 @@ def test_without_occlusion_the_full_solver_labels_unseen_frames(trained) -> None
 def test_batched_labelling_is_the_per_frame_labelling(trained) -> None:
     model, frames, _ = trained
     cl = make_clouds(frames, occlusions=2, ghosts=2, n_frames=60, seed=1)
-    a, c = model.label_batch(cl.points, cl.offsets)
+    labeller = Labeller(model)
+    a, c = labeller.label_frames(cl.points, cl.offsets)
     for f in range(cl.n_frames):
-        one = model.label(cl.frame(f))
+        one = labeller.label_frame(cl.frame(f))
         assert np.array_equal(one.assignment, a[f]) and np.allclose(one.confidence, c[f])
 
 
@@ -70,7 +71,7 @@ def test_rules_and_grid(trained) -> None:
     model, frames, _ = trained
     base = evaluate(model, frames, occlusions=2, ghosts=2, n_frames=300, seed=2)
     checked = evaluate(model, frames, occlusions=2, ghosts=2, n_frames=300, seed=2,
-                       rules=LabellingRules(full_check=True))
+                       options=LabellingOptions(rules={"full_check": True}))
     assert checked["total"]["wrong"] <= base["total"]["wrong"]
     assert checked["total"]["assigned"] <= base["total"]["assigned"]
     g = evaluate(model, frames, occlusions=2, ghosts=2, n_frames=100, grid=True, grid_occlusions=(1, 3))

@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 
 from mocaplabel.evaluation import evaluate, make_clouds
+from mocaplabel.labelling import Labeller, LabellingOptions
 from mocaplabel.model import LabellingRules
 from tests.conftest import HELD_OUT_TRIALS, data_path
 
@@ -36,9 +37,9 @@ def test_target_hit_rate_filters_the_full_solver(small_model) -> None:
     assert cells[(0, 1.0)]["fa"] == 0.0 and cells[(1, 1.0)]["total"]["assigned"] == 0
     # what stays at the middle target is exactly the full answer on the trusted markers
     cl = make_clouds(frames, occlusions=0, ghosts=2, n_frames=40, seed=4)
-    rules = dataclasses.replace(small_model.rules, min_hit_rate=middle)
-    a_all, _ = small_model.label_batch(cl.points, cl.offsets)
-    a_mid, c_mid = small_model.label_batch(cl.points, cl.offsets, rules)
+    a_all, _ = Labeller(small_model).label_frames(cl.points, cl.offsets)
+    a_mid, c_mid = Labeller(small_model, LabellingOptions(rules={"min_hit_rate": middle})).label_frames(
+        cl.points, cl.offsets)
     assert (a_mid[:, ~trusted] == -1).all() and (c_mid[:, ~trusted] == 0).all()
     assert np.array_equal(a_mid[:, trusted], a_all[:, trusted])
 
@@ -48,9 +49,10 @@ def test_label_applies_the_models_rules_like_the_batch(small_model) -> None:
     cl = make_clouds(frames, occlusions=0, ghosts=2, n_frames=40, seed=5)
     rates = np.nan_to_num(small_model.hit_rates[0])
     strict = dataclasses.replace(small_model, rules=LabellingRules(min_confidence=float(np.median(rates))))
-    a, c = strict.label_batch(cl.points, cl.offsets)
+    labeller = Labeller(strict)
+    a, c = labeller.label_frames(cl.points, cl.offsets)
     for f in range(cl.n_frames):
-        one = strict.label(cl.frame(f))
+        one = labeller.label_frame(cl.frame(f))
         assert np.array_equal(one.assignment, a[f]) and np.allclose(one.confidence, c[f])
     assert (a[:, rates < np.median(rates)] == -1).all()
 

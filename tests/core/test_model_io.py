@@ -10,6 +10,7 @@ import pytest
 
 from mocaplabel import model_io
 from mocaplabel.errors import ModelFormatError
+from mocaplabel.labelling import Labeller
 
 
 def test_round_trip_labels_identically(small_model, small_model_path: Path, tmp_path: Path) -> None:
@@ -22,7 +23,8 @@ def test_round_trip_labels_identically(small_model, small_model_path: Path, tmp_
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     rng = np.random.default_rng(0)
     cloud = rng.uniform(-500, 500, size=(15, 3))
-    assert np.array_equal(small_model.label(cloud).assignment, again.label(cloud).assignment)
+    assert np.array_equal(Labeller(small_model).label_frame(cloud).assignment,
+                          Labeller(again).label_frame(cloud).assignment)
     doc = json.loads(small_model_path.read_bytes())
     assert doc["format"] == "mocaplabel-model" and doc["version"] == 1 and len(doc["sha256"]) == 64
 

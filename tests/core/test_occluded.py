@@ -11,8 +11,10 @@ import pytest
 from mocaplabel import model_io
 from mocaplabel.corruption import corrupt
 from mocaplabel.kernels import TRUNCATED_NODES
+from mocaplabel.labelling import Labeller, LabellingOptions
 from mocaplabel.model import LabellingRules
-from mocaplabel.occluded import add_pair_classifiers, decide_occluded, solve_occluded
+from mocaplabel.occluded import decide_occluded, solve_occluded
+from mocaplabel.training.occlusion import add_pair_classifiers
 from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames, data_path
 
 LTOE = 13
@@ -99,23 +101,24 @@ def test_model_labels_occluded_frames_and_round_trips(occ_model, small_model_pat
     assert again.rules == occ_model.rules and again.rules.occlusion_search
     assert model_io.dumps(again) == model_io.dumps(occ_model)
     clouds = corrupt(held_out[:8], np.random.default_rng(3), n_occluded=3, n_ghosts=1)
-    batch, conf = again.label_batch(clouds.points, clouds.offsets)
+    labeller = Labeller(again)
+    batch, conf = labeller.label_frames(clouds.points, clouds.offsets)
     for f in range(clouds.n_frames):
-        one = again.label(clouds.frame(f), vertical_axis=2)
+        one = labeller.label_frame(clouds.frame(f), vertical_axis=2)
         assert np.array_equal(one.assignment, batch[f])
     assert (batch >= 0).mean() > 0.3 and ((batch < 0) | (conf > 0)).all()
-    off, _ = dataclasses.replace(again, rules=LabellingRules()).label_batch(clouds.points, clouds.offsets)
+    off, _ = Labeller(dataclasses.replace(again, rules=LabellingRules())).label_frames(clouds.points,
+                                                                                    clouds.offsets)
     assert (off >= 0).sum() < (batch >= 0).sum()  # without it, the full solver alone finds ~nothing
     # the target hit rate governs this mode too: markers below it are left unassigned, in both paths
     rate = np.nan_to_num(again.hit_rates[0])
     target = float(np.median(rate))
     assert (rate < target).any() and ((batch[:, rate < target]) >= 0).any()  # the check can bite
-    strict = dataclasses.replace(again.rules, min_hit_rate=target)
-    high, _ = again.label_batch(clouds.points, clouds.offsets, rules=strict)
+    strict = Labeller(again, LabellingOptions(rules={"min_hit_rate": target}))
+    high, _ = strict.label_frames(clouds.points, clouds.offsets)
     assert not (high[:, rate < target] >= 0).any()
     assert np.array_equal(high[:, rate >= target], batch[:, rate >= target])
-    cut = dataclasses.replace(again, rules=strict)
-    assert np.array_equal(cut.label(clouds.frame(0), vertical_axis=2).assignment, high[0])
+    assert np.array_equal(strict.label_frame(clouds.frame(0), vertical_axis=2).assignment, high[0])
 
 
 def test_typicality_ratio_prefers_the_plausible_labelling(occ_model, held_out) -> None:
@@ -159,14 +162,14 @@ def test_train_cli_builds_an_occlusion_model(tmp_path: Path, held_out) -> None:
     assert np.isfinite(model.hit_rates[0]).all() and (model.hit_rates[0] < 1).all()
     assert np.ptp(model.hit_rates[0]) > 0  # measured with markers hidden: they differ marker by marker
     clouds = corrupt(held_out[:6], np.random.default_rng(4), n_occluded=2)
-    labels, _ = model.label_batch(clouds.points, clouds.offsets)
+    labels, _ = Labeller(model).label_frames(clouds.points, clouds.offsets)
     assert (labels >= 0).sum() > 0
 
 
 def test_subject_specificity_flags_placement_signatures() -> None:
     """A feature nearly constant within each person but different between people (a marker placement)
     scores high; one that varies within each person as much as between them scores low."""
-    from mocaplabel.occluded import subject_specificity
+    from mocaplabel.training.occlusion import subject_specificity
 
     rng = np.random.default_rng(5)
     groups = np.repeat(np.arange(10), 50)
@@ -334,7 +337,7 @@ def test_hit_rates_under_occlusion_count_what_the_search_gets_right(occ_model, h
         rng = np.random.default_rng(7)
         pick = rng.choice(len(held_out), size=min(60, len(held_out)), replace=False)
         clouds = corrupt(held_out[pick], rng, n_occluded=k, n_ghosts=2)
-        a, _ = occ_model.label_batch(clouds.points, clouds.offsets)
+        a, _ = Labeller(occ_model).label_frames(clouds.points, clouds.offsets)
         on = a >= 0
         expect = ((on & (a == clouds.truth)).sum(axis=0) + 1.0) / (on.sum(axis=0) + 2.0)
         assert np.allclose(rates[k], expect)

@@ -10,7 +10,8 @@ import pytest
 from mocaplabel import model_io
 from mocaplabel.corruption import corrupt
 from mocaplabel.kernels import TRUNCATED_SOLUTIONS
-from mocaplabel.occluded import add_pair_classifiers, solve_occluded, solve_occluded_many
+from mocaplabel.occluded import solve_occluded, solve_occluded_many
+from mocaplabel.training.occlusion import add_pair_classifiers
 from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames
 
 

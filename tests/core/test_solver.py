@@ -7,6 +7,7 @@ import numpy as np
 from mocaplabel.corruption import corrupt
 from mocaplabel.dataset import labelled_frames
 from mocaplabel.io import read_trial
+from mocaplabel.labelling import Labeller
 from mocaplabel.markers import load_marker_model
 from mocaplabel.pool import FeaturePool, evaluate_pool
 from tests.conftest import HELD_OUT_TRIALS, data_path
@@ -168,7 +169,7 @@ def test_a_full_body_frame_is_searched_within_budget_and_never_mislabelled(small
     assert len(cloud) > 60
     truth_pts, _ = mm.extract(trial)
     start = time.perf_counter()
-    res = small_model.label(cloud, trial.vertical_axis)
+    res = Labeller(small_model).label_frame(cloud, trial.vertical_axis)
     assert time.perf_counter() - start < 5.0
     for j, c in enumerate(res.assignment):
         if c >= 0:

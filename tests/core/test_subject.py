@@ -15,11 +15,13 @@ from mocaplabel import model_io
 from mocaplabel.dataset import labelled_frames
 from mocaplabel.errors import ModelFormatError
 from mocaplabel.evaluation import make_clouds, score
+from mocaplabel.geometry import to_canonical
 from mocaplabel.io import read_trial
+from mocaplabel.labelling import NODE_BUDGET, Labeller, LabellingOptions, OptionsError
+from mocaplabel.labelling.subject import label_subject
 from mocaplabel.model import LabellingRules
-from mocaplabel.occluded import add_pair_classifiers, combine_occluded
-from mocaplabel.pipeline import label_trial
-from mocaplabel.subject import SubjectPrior, adapted_deviations, fit_profile, fit_subject_prior, label_subject
+from mocaplabel.subject import SubjectPrior, adapted_deviations, fit_profile, fit_subject_prior
+from mocaplabel.training.occlusion import add_pair_classifiers
 from mocaplabel.verify import fit_verifier, marker_deviations
 from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames, data_path
 
@@ -27,6 +29,17 @@ from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames, data_
 # cross-subject scale than the benchmark's mined one (test_verify.py: -3 there vs -4.5); the adapted
 # threshold is the benchmark's, chosen on validation subjects (benchmarks/bench_subject.py).
 CROSS, ADAPTED = -3.0, 4.0
+
+
+def _adapted(model, points: np.ndarray, offsets: np.ndarray):
+    """Both passes of subject adaptation over one person's clouds, under the model's own rules."""
+    return label_subject(model, points, offsets, model.rules, NODE_BUDGET)
+
+
+def _verified(model, points: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Per frame, with the cross-subject verifier on: what adaptation is compared with."""
+    options = LabellingOptions(rules={"verify_markers": True}, adapt_subject=False)
+    return Labeller(model, options).label_frames(points, offsets)[0]
 
 
 @pytest.fixture(scope="module")
@@ -86,13 +99,12 @@ def test_adapting_to_the_trial_cuts_false_assignments(model, unseen) -> None:
     """The whole held-out trial at 4 hidden + 2 ghosts per frame, labelled together: far fewer wrong
     labels than per frame with the cross-subject verifier, and fewer false occlusions."""
     cl = make_clouds(unseen, occlusions=4, ghosts=2, seed=0)
-    a, conf, profile = label_subject(model, cl.points, cl.offsets)
+    a, conf, profile = _adapted(model, cl.points, cl.offsets)
     # the small model labels something in 75 % of these frames (no occlusion mining)
     assert profile is not None and profile.frames > 0.5 * cl.n_frames
     assert profile.profiled.mean() >= 0.95, profile.profiled.mean()
     assert ((conf > 0) == (a >= 0)).all()
-    per_frame, _ = combine_occluded(model, cl.points, cl.offsets, None,
-                                    dataclasses.replace(model.rules, verify_markers=True))
+    per_frame = _verified(model, cl.points, cl.offsets)
     adapted, cross = score(a, cl.truth)["rates"], score(per_frame, cl.truth)["rates"]
     assert adapted["fa"] <= cross["fa"] / 4  # measured 0.03 % vs 1.75 %
     # where several labellings fit the frame, the person picks (no occlusion mining in this model, so
@@ -107,8 +119,8 @@ def test_frame_order_carries_nothing(model, unseen) -> None:
     perm = np.random.default_rng(1).permutation(cl.n_frames)
     pts = np.concatenate([cl.frame(f) for f in perm])
     offsets = np.concatenate([[0], np.cumsum(np.diff(cl.offsets)[perm])])
-    a, _, p = label_subject(model, cl.points, cl.offsets)
-    b, _, q = label_subject(model, pts, offsets)
+    a, _, p = _adapted(model, cl.points, cl.offsets)
+    b, _, q = _adapted(model, pts, offsets)
     assert np.array_equal(p.mean, q.mean) and np.array_equal(p.profiled, q.profiled)
     assert np.array_equal(a[perm], b)
 
@@ -118,10 +130,9 @@ def test_a_short_trial_gets_the_per_frame_answer(model, unseen) -> None:
     per-frame labelling with cross-subject verification; a feature seen in too few frames keeps the
     training mean and is not used."""
     cl = make_clouds(unseen[:12], occlusions=4, ghosts=2, seed=2)
-    a, _, profile = label_subject(model, cl.points, cl.offsets)
+    a, _, profile = _adapted(model, cl.points, cl.offsets)
     assert profile is None
-    rules = dataclasses.replace(model.rules, verify_markers=True)
-    assert np.array_equal(a, combine_occluded(model, cl.points, cl.offsets, None, rules)[0])
+    assert np.array_equal(a, _verified(model, cl.points, cl.offsets))
     raw = np.tile(np.arange(15), (12, 1))
     pts = unseen[:12].reshape(-1, 3)
     few = fit_profile(model.subject_prior, model.solvers[0], pts, np.arange(13) * 15, raw, min_frames=20)
@@ -152,10 +163,10 @@ def test_label_trial_adapts_and_reports_it(model) -> None:
     """An anonymous upload (2 hidden + 1 ghost per frame) through the pipeline: the summary says the
     adaptation ran, and it labels with fewer mistakes than per frame."""
     trial, truth = _anonymous_trial()
-    labels = label_trial(trial, model, adapt_subject=True)
+    labels = Labeller(model, LabellingOptions(adapt_subject=True)).label_trial(trial)
     summary = labels.summary()["subject_adaptation"]
     assert summary["frames"] > 0.9 * trial.n_frames and summary["profiled"] >= 0.95
-    off = label_trial(trial, model, adapt_subject=False)
+    off = Labeller(model, LabellingOptions(adapt_subject=False)).label_trial(trial)
     assert off.subject is None and "subject_adaptation" not in off.summary()
     adapted, per_frame = score(labels.assignment, truth)["rates"], score(off.assignment, truth)["rates"]
     assert adapted["recall"] >= 0.8 and adapted["fa"] <= 0.002
@@ -193,9 +204,8 @@ def test_model_file_keeps_the_prior_and_refuses_bad_ones(model, tmp_path: Path) 
 
     with pytest.raises(ModelFormatError, match="subject prior is malformed"):
         model_io.load(rewrite(negative_std))
-    with pytest.raises(ModelFormatError, match="subject prior"):
-        label_subject(dataclasses.replace(model, subject_prior=None), np.zeros((0, 3)),
-                      np.zeros(1, dtype=int))
+    with pytest.raises(OptionsError, match="subject prior"):
+        _adapted(dataclasses.replace(model, subject_prior=None), np.zeros((0, 3)), np.zeros(1, dtype=int))
 
 
 def test_one_subject_cannot_fit_a_prior(model) -> None:
@@ -232,34 +242,33 @@ def test_cli_label_adapt_subject(model, tmp_path: Path) -> None:
 
 
 def test_a_stream_adapts_after_its_first_frames_and_never_looks_ahead(model) -> None:
-    """StreamAdapter (what gRPC StreamLabels with adapt_subject runs): the first frames get the per-frame
+    """Labeller.stream (what gRPC StreamLabels with adapt_subject runs): the first frames get the per-frame
     answer, later ones are checked against the person profiled from earlier frames only; over the stream
     it makes fewer mistakes than per frame, and a frame's answer does not depend on frames after it."""
-    from mocaplabel.subject import StreamAdapter
-
     trial, truth = _anonymous_trial(occluded=4, ghosts=2)
     clouds = [trial.points[t][np.isfinite(trial.points[t]).all(axis=1)] for t in range(trial.n_frames)]
-    adapter = StreamAdapter(model)
+    adapter = Labeller(model).stream()
     got, adapted = [], []
     for cloud in clouds:
-        a, conf, flag = adapter.label(cloud, trial.vertical_axis)
+        labels, flag = adapter.label(cloud, trial.vertical_axis)
+        a, conf = labels.assignment, labels.confidence
         assert ((conf > 0) == (a >= 0)).all()
         got.append(a)
         adapted.append(flag)
     adapted = np.array(adapted)
     first = int(np.argmax(adapted))
     assert 20 <= first <= 40 and adapted[first:].all()  # 20 labelled frames, then every frame
-    per_frame = StreamAdapter(model, dataclasses.replace(model.rules, adapt_min_frames=10**9))
-    plain = np.array([per_frame.label(c, trial.vertical_axis)[0] for c in clouds])
+    per_frame = Labeller(model, LabellingOptions(rules={"adapt_min_frames": 10**9})).stream()
+    plain = np.array([per_frame.label(c, trial.vertical_axis)[0].assignment for c in clouds])
     np.testing.assert_array_equal(np.array(got)[:first], plain[:first])
     streamed, alone = score(np.array(got), truth)["rates"], score(plain, truth)["rates"]
     assert streamed["fa"] <= alone["fa"] / 2 and streamed["fo"] <= alone["fo"] + 0.03
     # causal: replaying the first 150 frames alone gives the same answers for them
-    replay = StreamAdapter(model)
-    np.testing.assert_array_equal([replay.label(c, trial.vertical_axis)[0] for c in clouds[:150]],
+    replay = Labeller(model).stream()
+    np.testing.assert_array_equal([replay.label(c, trial.vertical_axis)[0].assignment for c in clouds[:150]],
                                   np.array(got)[:150])
-    with pytest.raises(ModelFormatError, match="subject prior"):
-        StreamAdapter(dataclasses.replace(model, subject_prior=None))
+    with pytest.raises(OptionsError, match="subject prior"):
+        Labeller(dataclasses.replace(model, subject_prior=None), LabellingOptions(adapt_subject=True))
 
 
 def test_cli_eval_adapt_subject(model, tmp_path: Path) -> None:
@@ -285,7 +294,8 @@ def test_passes_choose_between_labellings_only_on_what_fits() -> None:
     """SubjectPasses.assignment on small arrays: a frame's decided labelling is checked marker by
     marker; where only some of its maximal labellings fit the person, the markers those agree on are
     taken; a marker with no profiled feature is never judged against the person (share 0)."""
-    from mocaplabel.subject import SubjectPasses, SubjectProfile
+    from mocaplabel.labelling.subject import SubjectPasses
+    from mocaplabel.subject import SubjectProfile
 
     raw = np.array([[0, 1, 2, -1], [3, 4, 5, 6]])
     cross = np.full(raw.shape, -9.0)
@@ -310,14 +320,12 @@ def test_passes_choose_between_labellings_only_on_what_fits() -> None:
 def test_stream_window_and_refits(model) -> None:
     """A small window wraps: profiles are refitted as labelled frames double (20, 40, then every 30) and
     each is the median of the last ``window`` pass-1 rows. Nonsense sizes are refused."""
-    from mocaplabel.subject import StreamAdapter
-
     trial, _ = _anonymous_trial()
     clouds = [trial.points[t][np.isfinite(trial.points[t]).all(axis=1)] for t in range(trial.n_frames)]
-    adapter = StreamAdapter(model, window=50, refit_every=30)
+    adapter = Labeller(model).stream(window=50, refit_every=30).adapter
     refits, last = [], None
     for cloud in clouds[:200]:
-        adapter.label(cloud, trial.vertical_axis)
+        adapter.label(to_canonical(cloud, trial.vertical_axis))
         if adapter.profile_ is not last:
             last = adapter.profile_
             refits.append(adapter._kept)
@@ -328,7 +336,7 @@ def test_stream_window_and_refits(model) -> None:
     assert refits[:4] == [20, 40, 70, 100]
     for bad in ({"window": 0}, {"refit_every": 0}):
         with pytest.raises(ValueError, match=">= 1"):
-            StreamAdapter(model, **bad)
+            Labeller(model).stream(**bad)
 
 
 def test_rules_and_labellings_are_checked(model, tmp_path: Path) -> None:

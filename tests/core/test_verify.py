@@ -13,8 +13,9 @@ import pytest
 from mocaplabel import model_io
 from mocaplabel.corruption import corrupt
 from mocaplabel.errors import ModelFormatError
+from mocaplabel.labelling import Labeller, LabellingOptions
 from mocaplabel.model import LabellingRules
-from mocaplabel.occluded import add_pair_classifiers
+from mocaplabel.training.occlusion import add_pair_classifiers
 from mocaplabel.verify import Verifier, fit_verifier, marker_deviations, verify_assignment
 from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames, data_path
 
@@ -84,7 +85,7 @@ def test_a_ghost_near_a_hidden_markers_place_is_rejected(model, held_out) -> Non
 
 
 def test_verification_cuts_false_assignments_of_the_occlusion_search(model, held_out) -> None:
-    """Held-out frames, 3 hidden + 2 ghosts, through label_batch: the rule leaves fewer wrong markers.
+    """Held-out frames, 3 hidden + 2 ghosts, through label_frames: the rule leaves fewer wrong markers.
     It drops markers, and where the search found several maximal labellings of which only some pass
     the check, it takes the markers those agree on: a marker it labels differently from the search's
     own decision (the safe rule, or the most typical labelling) gets a candidate one of the frame's
@@ -92,9 +93,10 @@ def test_verification_cuts_false_assignments_of_the_occlusion_search(model, held
     from mocaplabel.occluded import occluded_labellings
 
     clouds = corrupt(held_out, np.random.default_rng(8), n_occluded=3, n_ghosts=2)
-    off = dataclasses.replace(model.rules, verify_markers=False)
-    a_off, _ = model.label_batch(clouds.points, clouds.offsets, off)
-    a_on, conf = model.label_batch(clouds.points, clouds.offsets)
+    off = Labeller(model, LabellingOptions(rules={"verify_markers": False}, adapt_subject=False))
+    a_off, _ = off.label_frames(clouds.points, clouds.offsets)
+    on = Labeller(model, LabellingOptions(adapt_subject=False))
+    a_on, conf = on.label_frames(clouds.points, clouds.offsets)
     _, alternatives = occluded_labellings(model.solvers[0], clouds.points, clouds.offsets, model.rules)
     added = (a_on >= 0) & (a_on != a_off)
     assert added.any()  # the choice between labellings happens on these frames
@@ -108,7 +110,7 @@ def test_verification_cuts_false_assignments_of_the_occlusion_search(model, held
     assert (a_on >= 0).sum() >= 0.8 * (a_off >= 0).sum()
     assert ((a_on < 0) | (conf > 0)).all()
     for f in range(0, clouds.n_frames, 7):  # one frame a call gives the batch's answer
-        assert np.array_equal(model.label(clouds.frame(f), vertical_axis=2).assignment, a_on[f])
+        assert np.array_equal(on.label_frame(clouds.frame(f), vertical_axis=2).assignment, a_on[f])
 
 
 def test_verifier_and_rule_round_trip_and_are_validated(model, small_model_path: Path,

@@ -75,9 +75,9 @@ def frames(models) -> tuple[list[np.ndarray], int]:
 
 
 def _pipeline(model, clouds, axis) -> np.ndarray:
-    """(T, n_markers) candidate of each marker per frame, by ``mocaplabel.pipeline`` (what the CLI runs):
+    """(T, n_markers) candidate of each marker per frame, by ``Labeller.label_trial`` (what the CLI runs):
     the clouds become a trial whose channels are the candidates, NaN-padded at the end."""
-    from mocaplabel.pipeline import label_trial
+    from mocaplabel.labelling import Labeller
     from mocaplabel.trial import Trial
 
     width = max(len(c) for c in clouds)
@@ -85,11 +85,14 @@ def _pipeline(model, clouds, axis) -> np.ndarray:
     for t, cloud in enumerate(clouds):
         points[t, : len(cloud)] = cloud
     trial = Trial(tuple(f"C{i}" for i in range(width)), points, rate=150.0, vertical_axis=axis)
-    return label_trial(trial, model).assignment
+    return Labeller(model).label_trial(trial).assignment
 
 
 def _local(model, clouds, axis) -> list[np.ndarray]:
-    return [model.label(c, vertical_axis=axis).marker_of_candidates(len(c)) for c in clouds]
+    from mocaplabel.labelling import Labeller
+
+    labeller = Labeller(model)
+    return [labeller.label_frame(c, vertical_axis=axis).marker_of_candidates(len(c)) for c in clouds]
 
 
 @pytest.fixture(scope="session")
@@ -435,7 +438,7 @@ def test_label_frame_2d_named_and_inline_calibration(model_dir, models, rig, tmp
                 resp = labeller.stub.LabelFrame2D(_request_2d(group, blobs, axis, ref))
                 cloud = np.asarray(resp.cloud.xyz).reshape(-1, 3)
                 np.testing.assert_allclose(cloud, local_cloud, atol=1e-9)
-                want = models["1"].label(cloud, vertical_axis=axis).marker_of_candidates(len(cloud))
+                want = _local(models["1"], [cloud], axis)[0]
                 np.testing.assert_array_equal(np.asarray(resp.labels.candidate_marker), want)
                 assert resp.model.version == "1"
 

@@ -25,9 +25,9 @@ def models():
     from mocaplabel.io import read_trial
     from mocaplabel.markers import load_marker_model
     from mocaplabel.model import LabellingRules
-    from mocaplabel.occluded import add_pair_classifiers
     from mocaplabel.subject import fit_subject_prior
     from mocaplabel.training import TrainConfig, train
+    from mocaplabel.training.occlusion import add_pair_classifiers
     from mocaplabel.verify import fit_verifier
 
     trials = [read_trial(data_path("gait-walknorm", n)) for n in TRAIN]
@@ -71,11 +71,13 @@ def clouds():
 
 def test_adapting_stream_matches_the_core_adapter_and_says_when_it_adapted(model_dir, models, clouds):
     from mocaplabel.evaluation import score
-    from mocaplabel.subject import StreamAdapter
+    from mocaplabel.labelling import Labeller as CoreLabeller
+    from mocaplabel.labelling import LabellingOptions
 
     frames, axis, truth = clouds
-    adapter = StreamAdapter(models["2"])
-    local = [adapter.label(c, axis) for c in frames]
+    stream = CoreLabeller(models["2"], LabellingOptions(adapt_subject=True)).stream()
+    local = [(fl.assignment, fl.confidence, adapted)
+             for fl, adapted in (stream.label(c, axis) for c in frames)]
     with ServerProcess(["--models-dir", str(model_dir), "--poll-interval", "0.2"]) as srv, \
             Labeller(srv.target) as labeller:
         results = list(labeller.stream(frames, MOTION, version="2", vertical_axis=axis, adapt_subject=True))

@@ -193,13 +193,15 @@ def _label_2d(stack, tmp_path):
     out = done.result["frames"]
     assert len(out) == 10 and done.result["model_version"] == 1
     right = wrong = 0
-    for t, frame in enumerate(out):
-        cand = np.asarray(frame["candidates"]).reshape(-1, 3)
-        assert len(frame["labels"]) == len(cand) and set(frame["confidence"]) == set(mm.markers)
-        for xyz, label in zip(cand, frame["labels"], strict=True):
-            if label is None:
+    assert done.result["markers"] == list(mm.markers)
+    for t, frame in enumerate(out):  # the frame form of POST /v1/label/2d (FrameLabels.to_json)
+        cand = np.asarray(frame["points"]).reshape(-1, 3)
+        assert list(frame["labels"]) == list(mm.markers) and len(frame["confidence"]) == len(mm.markers)
+        assert [-1 if c is None else c for c in frame["labels"].values()] == frame["assignment"]
+        for label, c in frame["labels"].items():
+            if c is None:
                 continue
-            nearest = mm.markers[int(np.nanargmin(np.linalg.norm(points[t] - xyz, axis=1)))]
+            nearest = mm.markers[int(np.nanargmin(np.linalg.norm(points[t] - cand[c], axis=1)))]
             right, wrong = right + (nearest == label), wrong + (nearest != label)
     assert right > 0 and wrong <= 0.05 * (right + wrong), (right, wrong)
 

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
 from fastapi import APIRouter
 from fastapi.concurrency import run_in_threadpool
 
+from mocaplabel.labelling import Labeller
 from mocaplabel.trial import as_cloud
 
 from ..deps import BackendDep, KeyDep, SettingsDep
@@ -24,16 +24,6 @@ _RESPONSES = {c: PROBLEM_RESPONSES[c] for c in (401, 404, 409, 413, 422)}
 
 
 INLINE_CANDIDATES = 64  # total candidates of a request labelled directly on the event loop
-
-
-def _frame_result(markers: tuple[str, ...], labels) -> dict:
-    assignment = [int(a) for a in np.asarray(labels.assignment)]
-    confidence = [float(c) for c in np.asarray(labels.confidence)]
-    return {
-        "labels": {m: (a if a >= 0 else None) for m, a in zip(markers, assignment, strict=True)},
-        "assignment": assignment,
-        "confidence": confidence,
-    }
 
 
 def _check_count(n: int, settings) -> None:
@@ -56,14 +46,13 @@ async def label_frames(
     version, model = backend.cached_model(body.motion, body.model_version) or await run_in_threadpool(
         backend.model, body.motion, body.model_version
     )
-    markers = tuple(model.marker_model.markers)
+    labeller = Labeller(model)  # single frames: never adapted to a subject
+    markers = labeller.markers
     clouds = [as_cloud(f.points) for f in body.frames]  # InvalidFrameError → 422 problem
 
     def run() -> list[FrameResult]:
-        return [
-            FrameResult(**_frame_result(markers, model.label(c, vertical_axis=body.vertical_axis)))
-            for c in clouds
-        ]
+        labels = labeller.label_batch(clouds, body.vertical_axis)
+        return [FrameResult(**fl.to_json(markers)) for fl in labels]
 
     # A body-sized frame searches in microseconds; crowded frames can take up to the node budget each,
     # which must not stall every other request on the loop: those go to a thread.
@@ -85,13 +74,12 @@ def label_frames_2d(
     body: Label2DRequest, backend: BackendDep, settings: SettingsDep, _key: KeyDep
 ) -> Label2DResponse:
     _check_count(len(body.frames), settings)
-    version, model = backend.model(body.motion, body.model_version)
-    markers = tuple(model.marker_model.markers)
+    version, labeller = backend.labeller(body.motion, body.model_version)
+    markers = labeller.markers
     clouds = backend.reconstruct(body.calibration, [f.cameras for f in body.frames])
-    results = []
-    for cloud in clouds:
-        res = _frame_result(markers, model.label(as_cloud(cloud), vertical_axis=body.vertical_axis))
-        results.append(Label2DFrameResult(points=[tuple(p) for p in cloud.tolist()], **res))
+    labels = labeller.label_batch(clouds, body.vertical_axis)
+    results = [Label2DFrameResult(points=[tuple(p) for p in cloud.tolist()], **fl.to_json(markers))
+               for cloud, fl in zip(clouds, labels, strict=True)]
     return Label2DResponse(
         motion=body.motion, model_version=str(version), markers=list(markers), frames=results
     )
