@@ -8,8 +8,9 @@ subject not trained on, when the model does not say), 15 shuffled points + 2 gho
 and the CLI run), and one cloud a call (``Labeller.label_frame``: REST ``/v1/label`` and gRPC). ``--tree``
 imports ``mocaplabel`` from another checkout (e.g. ``git worktree add /work/wt-before c3089ff``); a tree
 from before the Labeller is timed through ``LabellingModel.label_batch`` and ``label``, its equivalents.
-Reports medians of wall-clock frames/s, the 1-minute load average around each run (the machine has 2
-shared cores: other work runs meanwhile) and a digest of the assignments, equal when both trees agree.
+Reports medians of wall-clock and CPU-time frames/s (CPU time is the steadier figure on a shared
+machine), the 1-minute load average around each run (the machine has 2 shared cores: other work runs
+meanwhile) and a digest of the assignments, equal when both trees agree.
 """
 
 from __future__ import annotations
@@ -68,22 +69,25 @@ def main() -> None:
     batch, one = calls(model)
     batch(clouds.points[: clouds.offsets[20]], clouds.offsets[:21])  # compile / load numba's cache
     runs, single = [], []
+    n1 = min(args.single, clouds.n_frames)
     for _ in range(args.runs):
         load0 = os.getloadavg()[0]
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         assignment, _ = batch(clouds.points, clouds.offsets)
-        runs.append({"frames_per_second": clouds.n_frames / (time.perf_counter() - t), "load_start": load0,
-                     "load_end": os.getloadavg()[0]})
-        n1 = min(args.single, clouds.n_frames)
-        t = time.perf_counter()
+        runs.append({"frames_per_second": clouds.n_frames / (time.perf_counter() - t),
+                     "cpu_frames_per_second": clouds.n_frames / (time.process_time() - c),
+                     "load_start": load0, "load_end": os.getloadavg()[0]})
+        t, c = time.perf_counter(), time.process_time()
         for f in range(n1):
             one(clouds.frame(f))
-        single.append(n1 / (time.perf_counter() - t))
+        single.append({"frames_per_second": n1 / (time.perf_counter() - t),
+                       "cpu_frames_per_second": n1 / (time.process_time() - c)})
     report = {
         "tree": str(Path(mocaplabel.__file__).parent), "model": str(args.model), "clouds": clouds.n_frames,
-        "test_subjects": sorted(test), "runs": runs, "one_frame_a_call_frames_per_second": single,
-        "batch_frames_per_second_median": float(np.median([r["frames_per_second"] for r in runs])),
-        "one_frame_a_call_frames_per_second_median": float(np.median(single)),
+        "test_subjects": sorted(test), "runs": runs, "one_frame_a_call": single,
+        **{f"{what}_{key}_median": float(np.median([r[key] for r in rows]))
+           for what, rows in (("batch", runs), ("one_frame_a_call", single))
+           for key in ("frames_per_second", "cpu_frames_per_second")},
         "assignment_sha256": hashlib.sha256(np.ascontiguousarray(assignment, dtype=np.int64)).hexdigest(),
         "correct_share": float(((assignment >= 0) & (assignment == clouds.truth)).sum()
                                / max((clouds.truth >= 0).sum(), 1)),

@@ -283,7 +283,8 @@ def _lag_of_phase(srv: ServerProcess, lag_file: Path) -> dict:
 def local_labels(model, clouds: list[np.ndarray], axis: int) -> np.ndarray:
     """(T, n_markers) candidate of each marker, by ``Labeller.label_trial`` (what ``mocaplabel label`` runs)
     on a trial whose channels are the candidates of each frame, NaN-padded at the end."""
-    from mocaplabel.labelling import Labeller, LabellingOptions
+    from mocaplabel.labelling import Labeller as CoreLabeller
+    from mocaplabel.labelling import LabellingOptions
     from mocaplabel.trial import Trial
 
     width = max(len(c) for c in clouds)
@@ -291,7 +292,7 @@ def local_labels(model, clouds: list[np.ndarray], axis: int) -> np.ndarray:
     for t, cloud in enumerate(clouds):
         points[t, : len(cloud)] = cloud
     trial = Trial(tuple(f"C{i}" for i in range(width)), points, rate=250.0, vertical_axis=axis)
-    return Labeller(model, LabellingOptions(adapt_subject=False)).label_trial(trial).assignment
+    return CoreLabeller(model, LabellingOptions(adapt_subject=False)).label_trial(trial).assignment
 
 
 # -- driver ------------------------------------------------------------------------------------------------
@@ -437,9 +438,9 @@ def main() -> None:
     trial = args.data / "gait-walknorm" / (args.trial or held_out_trial(model, args.data))
     clouds, axis = real_frames(trial, model, args.frames, args.occluded, args.ghosts)
     expected = local_labels(model, clouds, axis)
-    from mocaplabel.labelling import Labeller
+    from mocaplabel.labelling import Labeller as CoreLabeller
 
-    labeller = Labeller(model)
+    labeller = CoreLabeller(model)
     t0 = time.perf_counter()
     for cloud in clouds[:1000]:
         labeller.label_frame(cloud, vertical_axis=axis)

@@ -124,16 +124,17 @@ def trial_clouds(trial, marker_model, index: int, *, occlusions: int, ghosts: in
 
 
 def label_trials(labeller: Labeller, trials: Sequence, *, occlusions: int = 4, ghosts: int = 2,
-                 near_fraction: float = 0.5, seed: int = 0, step: int = 1,
+                 near_fraction: float = 0.5, seed: int = 0, step: int = 1, first: int | None = None,
                  progress: Progress | None = None) -> list[tuple[Clouds, np.ndarray, dict | None]]:
     """The per-trial protocol's labelling: per labelled trial, its clouds (:func:`trial_clouds`, trial
-    ``i`` seeded ``seed * 1000 + i``) labelled together by ``Labeller.label_sequence``, as a clinic's
-    upload is. Returns (clouds, assignment, subject summary) per trial."""
+    ``i`` seeded ``seed * 1000 + i``; its ``first`` frames only, when given) labelled together by
+    ``Labeller.label_sequence``, as a clinic's upload is. Returns (clouds, assignment, subject summary)
+    per trial."""
     report = progress or (lambda _f, _m: None)
     out = []
     for i, trial in enumerate(trials):
         cl = trial_clouds(trial, labeller.model.marker_model, i, occlusions=occlusions, ghosts=ghosts,
-                          near_fraction=near_fraction, seed=seed, step=step)
+                          near_fraction=near_fraction, seed=seed, step=step, first=first)
         a, _, subject = labeller.label_sequence(cl.points, cl.offsets)
         out.append((cl, a, subject))
         report((i + 1) / len(trials), f"trial {i + 1}/{len(trials)}")

@@ -81,7 +81,9 @@ class Labeller:
 
     def label_frame(self, cloud: np.ndarray, vertical_axis: int = 2) -> FrameLabels:
         """One cloud (m, 3) mm in the caller's axes: a batch of one (a single frame never adapts)."""
-        return self.label_batch([cloud], vertical_axis)[0]
+        pts = to_canonical(as_cloud(cloud), vertical_axis)
+        assignment, confidence = self.label_frames(pts, np.array([0, len(pts)], dtype=np.int64))
+        return FrameLabels(assignment[0], confidence[0])
 
     # -- one person -------------------------------------------------------------------------------------
 
