@@ -108,10 +108,12 @@ def resolve(model: LabellingModel, options: LabellingOptions) -> Resolved:
         hint = " (use the adapt_subject option)" if "adapt_subject" in unknown else ""
         raise OptionsError(f"unknown labelling rule(s) {', '.join(unknown)}{hint}; known: "
                            f"{', '.join(sorted(names))}")
-    try:  # the model file's checks: the compiled searches size arrays and budgets from these numbers
-        rules = LabellingRules.from_dict({**model.rules.to_dict(), **options.rules})
-    except ModelFormatError as exc:
-        raise OptionsError(str(exc).replace("labelling rule", "option")) from None
+    rules = model.rules  # checked when the model was loaded
+    if options.rules:
+        try:  # the model file's checks: the compiled searches size arrays and budgets from these numbers
+            rules = LabellingRules.from_dict({**rules.to_dict(), **options.rules})
+        except ModelFormatError as exc:
+            raise OptionsError(str(exc).replace("labelling rule", "option")) from None
     if not rules.occlusion_search:
         asked = [k for k in _OCCLUSION_ONLY if k in options.rules and options.rules[k] != getattr(
             LabellingRules(), k)]
@@ -139,5 +141,7 @@ def resolve(model: LabellingModel, options: LabellingOptions) -> Resolved:
     budget = options.node_budget
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
         raise OptionsError(f"node_budget must be a positive whole number of nodes, not {budget!r}")
-    return Resolved(replace(rules, adapt_subject=adapt), adapt, bool(options.temporal), options.tracklets,
-                    None if gate is None else float(gate), budget)
+    if rules.adapt_subject != adapt:
+        rules = replace(rules, adapt_subject=adapt)
+    gate = None if gate is None else float(gate)
+    return Resolved(rules, adapt, bool(options.temporal), options.tracklets, gate, budget)

@@ -55,7 +55,7 @@ _UPLOAD_BODY = {
                         "description": "verify every frame's labels against the trial's own person, "
                         "estimated from its labelled frames (`mocaplabel label --adapt-subject`); needs an "
                         "occlusion-search model version with a fitted subject prior (409 otherwise). "
-                        "Absent: the model version's own rules decide",
+                        "Absent: on whenever the model version can adapt",
                     },
                 },
             }
@@ -108,7 +108,7 @@ async def upload_trial(
             )
         version = upload.fields.get("model_version") or None
         temporal = bool(_boolean_field(upload.fields, "temporal"))
-        adapt_subject = _boolean_field(upload.fields, "adapt_subject")  # None: the model's rules decide
+        adapt_subject = _boolean_field(upload.fields, "adapt_subject")  # None: on when the model can adapt
         if upload.kind == "c3d" and c3d_processor(upload.path) == MIPS:
             raise ApiProblem(
                 415,
