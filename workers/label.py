@@ -9,7 +9,6 @@ succeeded, so a redelivered job labels the trial once.
 
 from __future__ import annotations
 
-import struct
 import tempfile
 import threading
 from collections import OrderedDict
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mocaplabel.errors import TrialFormatError
+from mocaplabel.io import parse_c3d_header
 
 from .app import app
 from .jobs import JobContext, JobTask, _settings, run_job
@@ -43,15 +43,9 @@ def cached_model(store, motion: str, ref: int | str):
 
 
 def c3d_rate(data: bytes) -> float:
-    """The frame rate in a C3D header (float32 at byte 20; little-endian as our own writer emits), or 0."""
-    if len(data) < 512 or data[1] != 0x50:
-        return 0.0
-    try:
-        proc = data[(data[0] - 1) * 512 + 3]
-        rate = struct.unpack("<f" if proc == 84 else ">f", data[20:24])[0]
-    except (IndexError, struct.error):
-        return 0.0
-    return float(rate) if np.isfinite(rate) and rate > 0 else 0.0
+    """The frame rate in a C3D header (the core's one header reader), or 0 when it has none."""
+    header = parse_c3d_header(data)
+    return 0.0 if header is None else header.rate
 
 
 def trial_report(labels, rate: float = 0.0) -> dict:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import struct
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +16,7 @@ from pathlib import Path
 from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.requests import Request
 
-from mocaplabel.io import kind_of
+from mocaplabel.io import kind_of, parse_c3d_header, read_c3d_header
 
 from .problems import ApiProblem
 
@@ -51,35 +50,15 @@ def sniff_kind(head: bytes) -> str | None:
 
 
 def c3d_header_counts(head: bytes) -> tuple[int, int] | None:
-    """(points per frame, frames) from the C3D header block, or None when the header cannot tell.
-
-    The byte order comes from the processor type stored in the first parameter block (84 Intel, 85 DEC:
-    little-endian; 86 MIPS: big-endian); when that block lies beyond ``head`` little-endian is assumed,
-    which only matters for this sanity check, never for the data.
-    """
-    if len(head) < 512:
-        return None
-    param_at = (head[0] - 1) * 512
-    order = "<"
-    if param_at + 4 <= len(head) and head[param_at + 3] == 86:
-        order = ">"
-    n_points, _analog, first, last = struct.unpack_from(order + "HHHH", head, 2)
-    frames = last - first + 1 if last >= first else 0
-    return n_points, frames
-
-
-MIPS = 86  # C3D processor type of SGI/MIPS files (big-endian floats), which the reader does not support
+    """(points per frame, frames) from the C3D header block (the core's one header reader), or None."""
+    header = parse_c3d_header(head)
+    return None if header is None else (header.n_points, header.n_frames)
 
 
 def c3d_processor(path: Path) -> int | None:
-    """The processor type byte of a stored C3D's first parameter block (84 Intel, 85 DEC, 86 MIPS)."""
-    with open(path, "rb") as fh:
-        first = fh.read(1)
-        if not first or first[0] < 1:
-            return None
-        fh.seek((first[0] - 1) * 512 + 3)
-        byte = fh.read(1)
-    return byte[0] if byte else None
+    """The processor type of a stored C3D (84 Intel, 85 DEC, 86 MIPS), None when unknown."""
+    header = read_c3d_header(path)
+    return None if header is None else header.processor
 
 
 def trc_header_counts(head: bytes) -> tuple[int, int] | None:

@@ -9,11 +9,13 @@ from fastapi import APIRouter, Path, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
+from mocaplabel.io import C3D_MIPS
+
 from .. import report as report_mod
 from ..deps import BackendDep, KeyDep, SettingsDep
 from ..problems import PROBLEM_RESPONSES, ApiProblem
 from ..schemas import JobOut, TrialOut
-from ..uploads import MIPS, c3d_processor, header_counts, receive_trial_upload
+from ..uploads import c3d_processor, header_counts, receive_trial_upload
 
 router = APIRouter(prefix="/v1/trials", tags=["trials"])
 
@@ -109,7 +111,7 @@ async def upload_trial(
         version = upload.fields.get("model_version") or None
         temporal = bool(_boolean_field(upload.fields, "temporal"))
         adapt_subject = _boolean_field(upload.fields, "adapt_subject")  # None: the model's rules decide
-        if upload.kind == "c3d" and c3d_processor(upload.path) == MIPS:
+        if upload.kind == "c3d" and c3d_processor(upload.path) == C3D_MIPS:
             raise ApiProblem(
                 415,
                 "unsupported-c3d-processor",
