@@ -7,6 +7,11 @@ class MocapError(Exception):
     """Base class: the message is one readable line, safe to show to a user."""
 
 
+class NotFoundError(MocapError):
+    """Something a request names does not exist: a file, motion type, model version, job, trial, API key
+    or calibration. The one not-found family: REST answers 404, gRPC NOT_FOUND, the CLI exit code 2."""
+
+
 class TrialFormatError(MocapError):
     """A C3D/TRC/2D-frames file could not be read (malformed, unsupported, or crashed the parser)."""
 

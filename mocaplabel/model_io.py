@@ -53,7 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_bytes_atomically
-from .errors import MarkerModelError, ModelFormatError
+from .errors import MarkerModelError, ModelFormatError, NotFoundError
 from .markers import MarkerModel, with_builtin_aliases
 from .model import LabellingModel
 from .solver import Solver
@@ -263,6 +263,8 @@ def load(path: str | Path) -> LabellingModel:
     path = Path(path)
     try:
         data = path.read_bytes()
+    except FileNotFoundError:
+        raise NotFoundError(f"no model file {path}") from None
     except OSError as exc:
         raise ModelFormatError(f"cannot read model {path}: {exc.strerror}") from None
     return loads(data)

@@ -1,9 +1,10 @@
 """What the store refuses, as MocapError subclasses so every boundary maps them to its own status
 (REST: NotFoundError → 404, AliasNotSetError/VersionInUseError → 409;
-gRPC: NOT_FOUND, FAILED_PRECONDITION)."""
+gRPC: NOT_FOUND, FAILED_PRECONDITION). NotFoundError is the core's not-found family."""
 
 from __future__ import annotations
 
+from mocaplabel import errors as _core
 from mocaplabel.errors import MocapError, ModelFormatError
 
 
@@ -11,7 +12,7 @@ class StoreError(MocapError):
     """Base class of the store's refusals."""
 
 
-class NotFoundError(StoreError):
+class NotFoundError(StoreError, _core.NotFoundError):
     """A motion type, model version, job, trial or API key that does not exist."""
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from mocaplabel.errors import MocapError
+from mocaplabel.errors import MocapError, NotFoundError
 
 from . import main
 
@@ -52,7 +52,7 @@ def capturability_cmd(model_path: str, files: tuple[str, ...], json_path: str | 
     counts = occlusion_counts(occlusions)
     for f in (model_path, *files):
         if not Path(f).is_file():
-            raise MocapError(f"no such file: {f}")
+            raise NotFoundError(f"no such file: {f}")
     for target_path in (json_path, plot_path):
         if target_path and not Path(target_path).resolve().parent.is_dir():
             raise MocapError(f"cannot write {target_path}: its folder does not exist")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from mocaplabel.errors import MocapError
+from mocaplabel.errors import MocapError, NotFoundError
 
 from . import main
 
@@ -60,7 +60,7 @@ def evaluate_cmd(files: tuple[str, ...], model_path: str, occlusions: int, ghost
     rows = occlusion_counts(grid_occlusions)
     for f in files:
         if not Path(f).is_file():
-            raise MocapError(f"no such file: {f}")
+            raise NotFoundError(f"no such file: {f}")
     model = model_io.load(model_path)
     changes = {k: v for k, v in (("min_hit_rate", min_hit_rate), ("min_confidence", min_confidence),
                                  ("full_check", full_check), ("occlusion_search", occlusion_search),

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
-from mocaplabel.errors import MocapError
+from mocaplabel.errors import MocapError, NotFoundError
 
 from . import main
 
@@ -48,7 +48,7 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
     if not model_path and not motion:
         raise MocapError("no model given: pass --model FILE or --motion MOTION (its production version)")
     if not Path(input_file).is_file():
-        raise MocapError(f"no such file: {input_file}")
+        raise NotFoundError(f"no such file: {input_file}")
     for target in (output, json_path):
         if target and not Path(target).resolve().parent.is_dir():
             raise MocapError(f"cannot write {target}: its folder does not exist")

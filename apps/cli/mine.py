@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from mocaplabel.errors import MocapError
+from mocaplabel.errors import MocapError, NotFoundError
 
 from . import main
 
@@ -36,7 +36,7 @@ def mine(files: tuple[str, ...], held: tuple[str, ...], marker_model: str, targe
 
     for f in files:
         if not Path(f).is_file():
-            raise MocapError(f"no such file: {f}")
+            raise NotFoundError(f"no such file: {f}")
     spec = {"files": [str(Path(f).resolve()) for f in files], "marker_model": marker_model, "step": 4,
             "held_subjects": list(held)}
     try:

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
-from mocaplabel.errors import MocapError
+from mocaplabel.errors import MocapError, NotFoundError
 
 from . import main
 
@@ -40,7 +40,7 @@ def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | 
         raise MocapError(f"cannot write {output}: its folder does not exist")
     for f in files:
         if not Path(f).is_file():
-            raise MocapError(f"no such file: {f}")
+            raise NotFoundError(f"no such file: {f}")
     trials = [read_trial(f) for f in tqdm(files, desc="reading", unit="trial", leave=False)]
     for t in trials:
         mm.extract(t)  # fail early, naming the file, when a marker cannot be found

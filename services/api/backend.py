@@ -19,6 +19,7 @@ import numpy as np
 import sqlalchemy as sa
 from fastapi import Request
 
+from mocaplabel.errors import NotFoundError
 from models_store import db as store_db
 from models_store.schema import jobs, motion_types, trials
 from models_store.settings import Settings as StoreSettings
@@ -135,14 +136,14 @@ class Backend:
         with self.engine.connect() as conn:
             row = conn.execute(sa.select(jobs).where(jobs.c.id == job_id)).first()
         if row is None:
-            raise ApiProblem(404, "job-not-found", f"no job {job_id}")
+            raise NotFoundError(f"no job {job_id}")
         return dict(row._mapping)
 
     def trial(self, trial_id: str) -> dict:
         with self.engine.connect() as conn:
             row = conn.execute(sa.select(*_TRIAL_META).where(trials.c.id == trial_id)).first()
         if row is None:
-            raise ApiProblem(404, "trial-not-found", f"no trial {trial_id}")
+            raise NotFoundError(f"no trial {trial_id}")
         return dict(row._mapping)
 
     def _require_labelled(self, trial: dict) -> None:
@@ -170,10 +171,8 @@ class Backend:
             is not None
         )
 
-    def _unknown_motion(self, motion: str) -> ApiProblem:
-        return ApiProblem(
-            404, "motion-not-found", f"no motion type {motion!r}; GET /v1/models lists the known ones"
-        )
+    def _unknown_motion(self, motion: str) -> NotFoundError:
+        return NotFoundError(f"no motion type {motion!r}; GET /v1/models lists the known ones")
 
     # -- report -----------------------------------------------------------------------------------
     def report(self, trial_id: str, request: Request | None) -> tuple[dict, dict]:

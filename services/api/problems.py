@@ -62,7 +62,7 @@ _MOCAP_STATUS: dict[type[errors.MocapError], tuple[int, str, str]] = {
     errors.ModelFormatError: (409, "model-format", "Stored labelling model is unusable"),
     errors.CalibrationError: (422, "calibration", "Camera calibration is malformed"),
     errors.InvalidFrameError: (422, "invalid-frame", "Candidate cloud is malformed"),
-    store_errors.NotFoundError: (404, "not-found", "Not found"),
+    errors.NotFoundError: (404, "not-found", "Not found"),
     store_errors.AliasNotSetError: (409, "no-model", "No model version under that alias"),
     store_errors.VersionInUseError: (409, "version-in-use", "Version is in use"),
     store_errors.RollbackError: (409, "no-rollback", "Nothing to roll back to"),

@@ -18,23 +18,11 @@ import time
 from dataclasses import dataclass
 
 from .engine import Engine, WorkerLost
-from .sources import PRODUCTION, ModelSource, UnknownMotionError, UnknownVersionError, VersionInfo
+from .sources import PRODUCTION, ModelSource, UnknownMotionError, VersionInfo
 
 log = logging.getLogger(__name__)
 
 RETRY_FAILED_LOAD_S = 30.0  # a version that failed to load (corrupt artifact) is not retried every poll
-
-
-class NotFound(LookupError):
-    """Something a request names does not exist here (NOT_FOUND)."""
-
-
-class NoSuchMotion(NotFound):
-    pass
-
-
-class NoSuchVersion(NotFound):
-    pass
 
 
 class NothingPromoted(LookupError):
@@ -160,7 +148,7 @@ class Registry:
         if self._source_error is not None:
             return SourceUnavailable(f"model source unreachable ({self._source_error})")
         known = ", ".join(sorted(self._motions)) or "none"
-        return NoSuchMotion(f"unknown motion {motion!r} (known: {known})")
+        return UnknownMotionError(f"unknown motion {motion!r} (known: {known})")
 
     def production(self, motion: str) -> Served:
         """The current production entry (no reference taken: for a single frame labelled right away)."""
@@ -181,12 +169,7 @@ class Registry:
             if served is None:
                 if motion not in self._motions:
                     raise self._missing(motion)
-                try:
-                    served = await self._load(motion, version)
-                except UnknownVersionError as exc:
-                    raise NoSuchVersion(str(exc)) from None
-                except UnknownMotionError:
-                    raise NoSuchMotion(f"unknown motion {motion!r}") from None
+                served = await self._load(motion, version)  # UnknownVersionError: NOT_FOUND
         self._refs[served.key] += 1
         return served
 
@@ -242,10 +225,7 @@ class Registry:
     async def versions(self, motion: str = "") -> list[VersionInfo]:
         if motion and motion not in self._motions:
             raise self._missing(motion)
-        try:
-            return await asyncio.to_thread(self._source.versions, motion or None)
-        except UnknownMotionError:
-            raise NoSuchMotion(f"unknown motion {motion!r}") from None
+        return await asyncio.to_thread(self._source.versions, motion or None)
 
     def markers_of(self, motion: str, version: str) -> tuple[str, ...] | None:
         served = self._loaded.get((motion, version))

@@ -27,13 +27,14 @@ from mocaplabel.errors import (
     InvalidFrameError,
     MocapError,
     ModelFormatError,
+    NotFoundError,
     TrialFormatError,
 )
 from mocaplabel.trial import as_cloud
 
 from .engine import Engine, InlineEngine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
 from .lag import LagMonitor
-from .registry import NotFound, NothingPromoted, Registry, Served, SourceUnavailable
+from .registry import NothingPromoted, Registry, Served, SourceUnavailable
 from .settings import RpcSettings
 from .sources import PRODUCTION, FolderSource, ModelSource, StoreSource
 from .stubs import SERVICE_NAME, pb2, pb2_grpc
@@ -47,7 +48,7 @@ _STATUS: tuple[tuple[type[BaseException], grpc.StatusCode], ...] = (
     (InvalidFrameError, grpc.StatusCode.INVALID_ARGUMENT),
     (CalibrationError, grpc.StatusCode.INVALID_ARGUMENT),
     (TrialFormatError, grpc.StatusCode.INVALID_ARGUMENT),
-    (NotFound, grpc.StatusCode.NOT_FOUND),
+    (NotFoundError, grpc.StatusCode.NOT_FOUND),
     (NothingPromoted, grpc.StatusCode.FAILED_PRECONDITION),
     (SourceUnavailable, grpc.StatusCode.UNAVAILABLE),
     (WorkerLost, grpc.StatusCode.UNAVAILABLE),
@@ -179,18 +180,11 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
         from mocaplabel.subject import StreamAdapter
 
         from .engine import _load_warm
-        from .registry import NoSuchMotion, NoSuchVersion
-        from .sources import UnknownMotionError, UnknownVersionError
 
         model = self._adapt_models.get(served.key)
         if model is None:
-            try:  # warmed, so the first frames do not wait for compiled kernels
-                model = await asyncio.to_thread(_load_warm, self._registry.source, served.motion,
-                                                served.version)
-            except UnknownVersionError as exc:
-                raise NoSuchVersion(str(exc)) from None
-            except UnknownMotionError:
-                raise NoSuchMotion(f"unknown motion {served.motion!r}") from None
+            # warmed, so the first frames do not wait for compiled kernels; a vanished version: NOT_FOUND
+            model = await asyncio.to_thread(_load_warm, self._registry.source, served.motion, served.version)
             while len(self._adapt_models) >= 4:
                 self._adapt_models.pop(next(iter(self._adapt_models)))
             self._adapt_models[served.key] = model

@@ -10,18 +10,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
+from mocaplabel.errors import NotFoundError
+
 if TYPE_CHECKING:
     from mocaplabel.model_io import LabellingModel
 
 PRODUCTION = "production"
 
 
-class UnknownMotionError(LookupError):
-    """The source has no motion type of that name."""
+class UnknownMotionError(NotFoundError):
+    """The source has no motion type of that name (gRPC NOT_FOUND)."""
 
 
-class UnknownVersionError(LookupError):
-    """The motion exists but has no version of that name."""
+class UnknownVersionError(NotFoundError):
+    """The motion exists but has no version of that name (gRPC NOT_FOUND)."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,7 @@ class FolderSource:
     def _motion_dir(self, motion: str) -> Path:
         path = self.root / motion
         if not motion or "/" in motion or motion.startswith(".") or not path.is_dir():
-            raise UnknownMotionError(motion)
+            raise UnknownMotionError(f"unknown motion {motion!r}")
         return path
 
     def production_versions(self) -> dict[str, str | None]:
@@ -122,7 +124,7 @@ class StoreSource:
             try:
                 listed = store.models.list_versions(name)
             except NotFoundError:
-                raise UnknownMotionError(name) from None
+                raise UnknownMotionError(f"unknown motion {name!r}") from None
             out += [VersionInfo(v.motion, str(v.version), tuple(v.aliases)) for v in listed]
         return out
 

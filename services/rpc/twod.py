@@ -15,9 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from mocaplabel import cameras
-from mocaplabel.errors import CalibrationError, InvalidFrameError
+from mocaplabel.errors import CalibrationError, InvalidFrameError, NotFoundError
 
-from .registry import NotFound
 from .stubs import pb2
 
 _SUFFIX = {
@@ -27,7 +26,7 @@ _SUFFIX = {
 }
 
 
-class UnknownCalibrationError(NotFound):
+class UnknownCalibrationError(NotFoundError):
     """A calibration name the server's folder does not hold."""
 
 

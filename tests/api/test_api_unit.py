@@ -239,3 +239,17 @@ def test_apikeys_cli_prints_a_key_once_and_stores_only_its_hash(tmp_path):
     assert stored != key and len(stored) == 64
     assert runner.invoke(main, ["apikeys", "revoke", "1", "--store", url]).exit_code == 0
     assert store.api_keys.verify(key) is None
+
+
+def test_every_not_found_is_one_404_problem(client):
+    """Unknown job, trial and motion all come from the one not-found family, mapped once to 404."""
+    missing = "00000000-0000-0000-0000-000000000000"
+    for path, needle in (
+        (f"/v1/jobs/{missing}", f"no job {missing}"),
+        (f"/v1/trials/{missing}", f"no trial {missing}"),
+        (f"/v1/trials/{missing}/labelled.c3d", f"no trial {missing}"),
+        ("/v1/models/juggling/versions", "'juggling'"),
+    ):
+        body = _is_problem(client.get(path), 404)
+        assert body["type"] == "urn:mocaplabel:problem:not-found", (path, body)
+        assert needle in body["detail"], (path, body)

@@ -207,3 +207,19 @@ def test_process_engine_unknown_version_is_not_found_without_a_traceback(tmp_pat
         code, details = _code(lambda: client.label(CLOUD, motion="gait", version=version))
     assert code == grpc.StatusCode.NOT_FOUND, details
     assert "Traceback" not in details
+
+
+def test_not_found_is_one_family(tmp_path):
+    """What a gRPC request can name and miss (motion, version, calibration) is the core's NotFoundError,
+    which the server maps once to NOT_FOUND."""
+    from mocaplabel.errors import NotFoundError
+    from services.rpc.sources import FolderSource
+    from services.rpc.twod import UnknownCalibrationError
+
+    (tmp_path / "gait").mkdir()
+    source = FolderSource(tmp_path)
+    with pytest.raises(NotFoundError, match="unknown motion 'juggling'"):
+        source.versions("juggling")
+    with pytest.raises(NotFoundError, match="gait has no version '7'"):
+        source.load("gait", "7")
+    assert issubclass(UnknownCalibrationError, NotFoundError)
