@@ -93,9 +93,3 @@ class FrameLabels:
             if c >= 0:
                 out[c] = i
         return out
-
-
-def frame_clouds(trial: Trial) -> list[np.ndarray]:
-    """Candidates of each frame: the non-NaN points, in channel order."""
-    ok = np.isfinite(trial.points).all(axis=2)
-    return [trial.points[t][ok[t]] for t in range(trial.n_frames)]

@@ -12,8 +12,7 @@ import os
 import random
 import threading
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TypeVar
@@ -136,12 +135,6 @@ def dispose_all() -> None:
             if pid == os.getpid():
                 engine.dispose()
         _ENGINES.clear()
-
-
-@contextmanager
-def transaction(engine: Engine) -> Iterator[Connection]:
-    with engine.begin() as conn:
-        yield conn
 
 
 def is_conflict(exc: BaseException) -> bool:

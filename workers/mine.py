@@ -20,7 +20,6 @@ the last third of the subjects), ``settings`` (MiningSettings fields), ``target`
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import uuid
@@ -178,8 +177,3 @@ def _mine(ctx: JobContext) -> dict:
 )
 def mine(self, job_id: str) -> dict:
     return run_job(self, job_id, _mine)
-
-
-def checkpoint_digest(state: dict) -> str:
-    """A short digest of a search state, for logs and tests comparing two runs."""
-    return hashlib.sha256(json.dumps(state, sort_keys=True, default=str).encode()).hexdigest()[:16]
