@@ -201,9 +201,9 @@ def solver_to_dict(solver: Solver) -> dict:
 
 
 def solver_from_dict(d: dict) -> Solver:
-    from .model_io import _solver_from
+    from .model_io import solver_from
 
-    return _solver_from(d, int(d["n_model"]))[0]
+    return solver_from(d, int(d["n_model"]))[0]
 
 
 def measure(solver: Solver, clouds: Clouds, decide_ratio: float) -> tuple[np.ndarray, ...]:

@@ -138,7 +138,7 @@ def dumps(model: LabellingModel) -> bytes:
     return json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
 
-def _solver_from(d: dict, n_model: int) -> tuple[Solver, np.ndarray]:
+def solver_from(d: dict, n_model: int) -> tuple[Solver, np.ndarray]:
     """One solver, checked structurally first: the compiled search indexes arrays with these numbers,
     so a checksummed but inconsistent file must be refused here rather than crash the process there."""
     markers = np.array(d["markers"], dtype=np.int64)
@@ -199,7 +199,7 @@ def loads(data: bytes) -> LabellingModel:
         raise ModelFormatError("model checksum mismatch: the file is corrupted or was edited")
     try:
         marker_model = with_builtin_aliases(MarkerModel.from_dict(payload["marker_model"]))
-        pairs = [_solver_from(d, marker_model.n) for d in payload["solvers"]]
+        pairs = [solver_from(d, marker_model.n) for d in payload["solvers"]]
         if not pairs:
             raise ModelFormatError("model has no solver")
         verifier = _verifier_from(payload, len(pairs[0][0].kinds_))

@@ -301,12 +301,17 @@ class Solver:
             np.asarray(score_precision, dtype=np.float64)
         self.order_ = order
         ptr = np.searchsorted(level[by_level], np.arange(len(order) + 1)).astype(np.int64)
-        self._plan = self._make_plan(self.lo_, self.hi_, by_level, ptr)
-        self._fallback_plan = None
+        self.plan_ = self._make_plan(self.lo_, self.hi_, by_level, ptr)
+        self.fallback_plan_ = None
         if self.fallback_widen > 1.0:
             mid, half = (self.hi_ + self.lo_) / 2, (self.hi_ - self.lo_) / 2
             w = self.fallback_widen
-            self._fallback_plan = self._make_plan(mid - w * half, mid + w * half, by_level, ptr)
+            self.fallback_plan_ = self._make_plan(mid - w * half, mid + w * half, by_level, ptr)
+
+    @property
+    def _plan(self) -> tuple:
+        """Old name of ``plan_``, kept only while mocaplabel/occluded.py still reads it (labeller branch)."""
+        return self.plan_
 
     def _make_plan(self, lo: np.ndarray, hi: np.ndarray, by_level: np.ndarray, ptr: np.ndarray) -> tuple:
         plan_kinds, plan_lo, plan_hi = cosine_plan(self.kinds_[by_level], lo[by_level], hi[by_level])
@@ -345,9 +350,9 @@ class Solver:
         """All accepted labellings of one canonical cloud (m, 3), up to ``max_solutions``, within
         ``max_nodes`` node evaluations per tier (status bits say when a limit cut the search short)."""
         cloud = np.ascontiguousarray(cloud, dtype=np.float64)
-        res = self._solve_one(self._plan, cloud, max_solutions, max_nodes)
-        if fallback and self._fallback_plan is not None and not len(res.solutions) and res.status == 0:
-            wide = self._solve_one(self._fallback_plan, cloud, max_solutions, max_nodes)
+        res = self._solve_one(self.plan_, cloud, max_solutions, max_nodes)
+        if fallback and self.fallback_plan_ is not None and not len(res.solutions) and res.status == 0:
+            wide = self._solve_one(self.fallback_plan_, cloud, max_solutions, max_nodes)
             res = SolveResult(self._within_violations(cloud, wide.solutions), res.nodes + wide.nodes,
                               wide.status)
         return res
@@ -368,15 +373,15 @@ class Solver:
         points = np.ascontiguousarray(points, dtype=np.float64)
         offsets = np.asarray(offsets, dtype=np.int64)
         k = max_solutions or self.max_solutions
-        sols, nsol, nodes, status = self._search_batch(self._plan, points, offsets, k, max_nodes)
-        if not fallback or self._fallback_plan is None:
+        sols, nsol, nodes, status = self._search_batch(self.plan_, points, offsets, k, max_nodes)
+        if not fallback or self.fallback_plan_ is None:
             return sols, nsol, nodes, status
         redo = np.flatnonzero((nsol == 0) & (status == 0))
         if len(redo):
             lengths = offsets[redo + 1] - offsets[redo]
             sub_off = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
             sub_pts = np.concatenate([points[offsets[f]:offsets[f + 1]] for f in redo])
-            s2, n2, d2, st2 = self._search_batch(self._fallback_plan, sub_pts, sub_off, k, max_nodes)
+            s2, n2, d2, st2 = self._search_batch(self.fallback_plan_, sub_pts, sub_off, k, max_nodes)
             for i, f in enumerate(redo):
                 kept = self._within_violations(points[offsets[f]:offsets[f + 1]], s2[i, : n2[i]])
                 s2[i, : len(kept)], s2[i, len(kept):], n2[i] = kept, -1, len(kept)

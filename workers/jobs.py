@@ -67,13 +67,14 @@ class JobFailed(Exception):
 
 
 @lru_cache(maxsize=1)
-def _settings() -> Settings:
+def worker_settings() -> Settings:
+    """The workers' settings, read once per process (task decorators need them at import)."""
     return Settings()
 
 
 def get_store() -> Store:
     """This process's store (engines are per process, so this is safe after the prefork fork)."""
-    return open_store(settings=_settings())
+    return open_store(settings=worker_settings())
 
 
 @dataclass
@@ -142,7 +143,7 @@ class Heartbeat:
 
 def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict:
     store = get_store()
-    s = _settings()
+    s = worker_settings()
     try:
         job = store.jobs.start(job_id, worker=worker_name(task), stale_after=s.job_stale_after)
     except JobBusyError as exc:
@@ -171,7 +172,7 @@ def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict
     except SoftTimeLimitExceeded:
         return _fail(ctx, f"the job exceeded its time limit ({task.soft_time_limit or '?'} s)")
     except TRANSIENT as exc:
-        if task.request.retries < _settings().task_max_retries:
+        if task.request.retries < worker_settings().task_max_retries:
             try:
                 store.jobs.requeue(job_id, f"transient error, retrying: {exc}")
             except Exception:  # the database itself may be what is down; the retry still goes out

@@ -20,7 +20,7 @@ from mocaplabel.errors import TrialFormatError
 from mocaplabel.io import parse_c3d_header
 
 from .app import app
-from .jobs import JobContext, JobTask, _settings, run_job
+from .jobs import JobContext, JobTask, run_job, worker_settings
 
 _SUFFIXES = {".c3d", ".trc"}
 _models: OrderedDict[tuple[str, int, str], object] = OrderedDict()
@@ -126,8 +126,8 @@ def _label_trial(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.label_trial",
-    soft_time_limit=_settings().label_soft_time_limit,
-    time_limit=_settings().label_time_limit,
+    soft_time_limit=worker_settings().label_soft_time_limit,
+    time_limit=worker_settings().label_time_limit,
 )
 def label_trial(self, job_id: str) -> dict:
     return run_job(self, job_id, _label_trial)
@@ -169,8 +169,8 @@ def _label_frames_2d(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.label_frames_2d",
-    soft_time_limit=_settings().label_soft_time_limit,
-    time_limit=_settings().label_time_limit,
+    soft_time_limit=worker_settings().label_soft_time_limit,
+    time_limit=worker_settings().label_time_limit,
 )
 def label_frames_2d(self, job_id: str) -> dict:
     return run_job(self, job_id, _label_frames_2d)

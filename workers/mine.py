@@ -30,7 +30,7 @@ from celery import group
 from mocaplabel.errors import MocapError
 
 from .app import app, queue_for
-from .jobs import JobContext, JobTask, _settings, run_job
+from .jobs import JobContext, JobTask, run_job, worker_settings
 from .train import DEFAULT_MARKER_MODEL, read_trials, resolve_files
 
 SEARCH_PARAMS = ("population", "generations", "max_evaluations", "seed", "min_size", "init_sizes")
@@ -45,8 +45,8 @@ def local_spec(spec: dict) -> dict:
     name="mocaplabel.mine_evaluate",
     acks_late=True,
     reject_on_worker_lost=True,
-    soft_time_limit=_settings().label_soft_time_limit,
-    time_limit=_settings().label_time_limit,
+    soft_time_limit=worker_settings().label_soft_time_limit,
+    time_limit=worker_settings().label_time_limit,
 )
 def mine_evaluate(subset: list[int], spec: dict, settings: dict) -> dict:
     """One candidate of a mining job: pure, so running it twice (after a crash) is harmless."""
@@ -64,7 +64,7 @@ def queue_evaluator(ctx: JobContext, spec: dict, settings: dict):
     """A mining Evaluator that maps ``mine_evaluate`` over the workers of the label queue."""
     from mocaplabel.mining import CandidateResult
 
-    s = _settings()
+    s = worker_settings()
     queue = queue_for("mocaplabel.mine_evaluate", s)
 
     def run(subsets):
@@ -157,7 +157,7 @@ def _mine(ctx: JobContext) -> dict:
         model_io.dumps(model),
         marker_model=marker_name,
         params={"mining": {k: v for k, v in p.items() if k != "files"}, "settings": settings},
-        training_files=file_hashes(paths, root=_settings().data_dir),
+        training_files=file_hashes(paths, root=worker_settings().data_dir),
         metrics={"partial_solver_hit_rates": {",".join(map(str, r.markers)): r.hit_rates for r in fitted}},
         parent_version=base.version,
         source_job_id=ctx.job.id,
@@ -172,8 +172,8 @@ def _mine(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.mine",
-    soft_time_limit=_settings().train_soft_time_limit,
-    time_limit=_settings().train_time_limit,
+    soft_time_limit=worker_settings().train_soft_time_limit,
+    time_limit=worker_settings().train_time_limit,
 )
 def mine(self, job_id: str) -> dict:
     return run_job(self, job_id, _mine)

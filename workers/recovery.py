@@ -8,7 +8,7 @@ from __future__ import annotations
 import logging
 
 from .app import app
-from .jobs import _settings, get_store
+from .jobs import get_store, worker_settings
 from .submit import KINDS, enqueue
 
 log = logging.getLogger(__name__)
@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 def recover_jobs(older_than: float | None = None) -> dict:
     store = get_store()
     sent = []
-    for job in store.jobs.claim_stale(older_than or _settings().job_stale_after):
+    for job in store.jobs.claim_stale(older_than or worker_settings().job_stale_after):
         if job.kind in KINDS:
             enqueue(job.kind, job.id, app=app)
             sent.append(job.id)

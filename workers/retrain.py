@@ -16,7 +16,7 @@ from mocaplabel.errors import MocapError
 from models_store import CANDIDATE, PRODUCTION, AliasNotSetError, LockHeldError
 
 from .app import app
-from .jobs import JobContext, JobTask, _settings, get_store, run_job
+from .jobs import JobContext, JobTask, get_store, run_job, worker_settings
 from .train import DEFAULT_MARKER_MODEL, evaluate_on, read_trials, store_trial_files, train_config
 
 # The promotion rule: the new version may not make more false assignments (the dangerous error: a
@@ -49,7 +49,7 @@ def not_worse(new: dict, old: dict | None) -> tuple[bool, str]:
 
 
 def _retrain(ctx: JobContext) -> dict:
-    s = _settings()
+    s = worker_settings()
     store = ctx.store
     motion = ctx.params["motion"]
     try:
@@ -120,8 +120,8 @@ def _retrain(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.retrain",
-    soft_time_limit=_settings().train_soft_time_limit,
-    time_limit=_settings().train_time_limit,
+    soft_time_limit=worker_settings().train_soft_time_limit,
+    time_limit=worker_settings().train_time_limit,
 )
 def retrain(self, job_id: str | None = None, motion: str | None = None) -> dict:
     """From the beat (``motion=``, no job yet: the task id becomes the job id) or from ``submit_job``."""

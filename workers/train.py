@@ -20,7 +20,7 @@ from pathlib import Path
 from mocaplabel.errors import MocapError
 
 from .app import app
-from .jobs import JobContext, JobTask, _settings, run_job
+from .jobs import JobContext, JobTask, run_job, worker_settings
 
 DEFAULT_MARKER_MODEL = "helen-hayes-15"
 
@@ -30,7 +30,7 @@ def resolve_files(files: Sequence[str], data_dir: Path | None = None) -> list[Pa
 
     Job parameters come from API clients: a path outside the data folder (absolute, or climbing out
     with ``..``) is refused without saying whether it exists, so no worker file can be read or probed."""
-    root = Path(data_dir or _settings().data_dir).resolve()
+    root = Path(data_dir or worker_settings().data_dir).resolve()
     out = []
     for f in files:
         p = (root / f).resolve()
@@ -131,7 +131,7 @@ def _train(ctx: JobContext) -> dict:
         )
         ctx.progress(0.85, "evaluating")
         metrics = evaluate_on(model, holdout)
-        hashes = file_hashes(resolve_files(p.get("files") or []), root=_settings().data_dir)
+        hashes = file_hashes(resolve_files(p.get("files") or []), root=worker_settings().data_dir)
         hashes += [
             {"name": f"trial:{t}", "sha256": ctx.store.trials.get(t).input_sha256}
             for t in p.get("trial_ids") or []
@@ -155,8 +155,8 @@ def _train(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.train",
-    soft_time_limit=_settings().train_soft_time_limit,
-    time_limit=_settings().train_time_limit,
+    soft_time_limit=worker_settings().train_soft_time_limit,
+    time_limit=worker_settings().train_time_limit,
 )
 def train(self, job_id: str) -> dict:
     return run_job(self, job_id, _train)
@@ -177,8 +177,8 @@ def _evaluate(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.evaluate",
-    soft_time_limit=_settings().train_soft_time_limit,
-    time_limit=_settings().train_time_limit,
+    soft_time_limit=worker_settings().train_soft_time_limit,
+    time_limit=worker_settings().train_time_limit,
 )
 def evaluate(self, job_id: str) -> dict:
     return run_job(self, job_id, _evaluate)

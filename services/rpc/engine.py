@@ -73,7 +73,8 @@ def _warm(model) -> None:
         model.label(cloud, vertical_axis=2)
 
 
-def _load_warm(source: ModelSource, motion: str, version: str):
+def load_warm(source: ModelSource, motion: str, version: str):
+    """A version's model with its kernels compiled, so its first frames do not wait for numba."""
     model = source.load(motion, version)
     _warm(model)
     return model
@@ -102,7 +103,7 @@ class ThreadEngine:
         return None
 
     async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]:
-        model = await asyncio.to_thread(_load_warm, self._source, motion, version)
+        model = await asyncio.to_thread(load_warm, self._source, motion, version)
         self._models[key] = model
         return tuple(model.marker_model.markers)
 
@@ -164,7 +165,7 @@ class InlineEngine:
     async def prepare(self, key: int, motion: str, version: str) -> tuple[str, ...]:
         markers = await self._fallback.prepare(key, motion, version)
         try:
-            model = await asyncio.to_thread(_load_warm, self._source, motion, version)
+            model = await asyncio.to_thread(load_warm, self._source, motion, version)
         except BaseException:
             await self._fallback.release(key)
             raise
@@ -246,7 +247,7 @@ def _worker_main(conn, source: ModelSource) -> None:
                 )
             elif op == _OP_LOAD:
                 key, motion, version = json.loads(msg[1:])
-                model = _load_warm(source, motion, version)
+                model = load_warm(source, motion, version)
                 models[key] = model
                 gc.unfreeze()  # so that models released since the last load can be collected
                 gc.collect()

@@ -179,12 +179,12 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
         stream's profile, so its frames cannot be spread over the engine's workers)."""
         from mocaplabel.subject import StreamAdapter
 
-        from .engine import _load_warm
+        from .engine import load_warm
 
         model = self._adapt_models.get(served.key)
         if model is None:
             # warmed, so the first frames do not wait for compiled kernels; a vanished version: NOT_FOUND
-            model = await asyncio.to_thread(_load_warm, self._registry.source, served.motion, served.version)
+            model = await asyncio.to_thread(load_warm, self._registry.source, served.motion, served.version)
             while len(self._adapt_models) >= 4:
                 self._adapt_models.pop(next(iter(self._adapt_models)))
             self._adapt_models[served.key] = model

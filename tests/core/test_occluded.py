@@ -210,7 +210,7 @@ def _reference_labellings(solver, cloud: np.ndarray, max_hidden: int) -> tuple[s
     smallest hidden count with any labelling wins. Returns (labellings as tuples, hidden count)."""
     from mocaplabel.kernels import feature_value
 
-    kinds, idx, lo, hi, ptr = solver._plan
+    kinds, idx, lo, hi, ptr = solver.plan_
     order, n, m = solver.order_, len(solver.order_), len(cloud)
     assign = np.full(solver.n_model_, -1, dtype=np.int64)
     never = np.isin(kinds, (2, 4, 7, 17)) & (idx[:, 0] == idx[:, 1])
@@ -275,7 +275,7 @@ def test_search_finds_exactly_the_maximal_labellings_of_the_definition(occ_model
                 assign = np.full(solver.n_model_, -1, dtype=np.int64)  # support by its definition
                 assign[solver.order_] = s
                 expect = np.zeros(n, dtype=np.int64)
-                _leaf_support(assign, solver.order_, solver._plan[1], expect)
+                _leaf_support(assign, solver.order_, solver.plan_[1], expect)
                 assert np.array_equal(got_support, expect)
 
 
@@ -285,7 +285,7 @@ def test_pair_table_matches_the_generic_one(occ_model, held_out) -> None:
     from mocaplabel.kernels import occlusion_tables, pair_compat, pair_table
 
     solver = occ_model.solvers[0]
-    kinds, idx, lo, hi, _ = solver._plan
+    kinds, idx, lo, hi, _ = solver.plan_
     t = occlusion_tables(solver.order_, kinds, idx, lo, hi, solver.n_model_)
     clouds = corrupt(held_out[:20], np.random.default_rng(7), n_occluded=3, n_ghosts=3)
     for f in range(clouds.n_frames):

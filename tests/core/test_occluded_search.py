@@ -60,7 +60,7 @@ def test_more_than_64_candidates_use_multiword_bitsets_alike(solver) -> None:
         ghosts = rng.uniform(f.min(axis=0) - 300, f.max(axis=0) + 300, size=(55 + i, 3))
         c = np.concatenate([f[rng.permutation(15)[: 14 - i]], ghosts])
         clouds.append(c[rng.permutation(len(c))])
-    kinds, idx, lo, hi, _ = solver._plan
+    kinds, idx, lo, hi, _ = solver.plan_
     t = occlusion_tables(solver.order_, kinds, idx, lo, hi, solver.n_model_)
     for c in clouds:
         m = len(c)
