@@ -65,7 +65,7 @@ _MOCAP_STATUS: dict[type[errors.MocapError], tuple[int, str, str]] = {
     errors.InvalidFrameError: (422, "invalid-frame", "Candidate cloud is malformed"),
     OptionsError: (422, "labelling-options", "Labelling options are not valid"),
     UnsupportedOptionError: (409, "option-unsupported", "The model cannot honour these options"),
-    store_errors.NotFoundError: (404, "not-found", "Not found"),
+    errors.NotFoundError: (404, "not-found", "Not found"),
     store_errors.AliasNotSetError: (409, "no-model", "No model version under that alias"),
     store_errors.VersionInUseError: (409, "version-in-use", "Version is in use"),
     store_errors.RollbackError: (409, "no-rollback", "Nothing to roll back to"),

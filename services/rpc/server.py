@@ -27,6 +27,7 @@ from mocaplabel.errors import (
     InvalidFrameError,
     MocapError,
     ModelFormatError,
+    NotFoundError,
     TrialFormatError,
 )
 from mocaplabel.labelling import (
@@ -40,7 +41,7 @@ from mocaplabel.trial import FrameLabels, as_cloud
 
 from .engine import Engine, InlineEngine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
 from .lag import LagMonitor
-from .registry import NotFound, NothingPromoted, Registry, Served, SourceUnavailable
+from .registry import NothingPromoted, Registry, Served, SourceUnavailable
 from .settings import RpcSettings
 from .sources import PRODUCTION, FolderSource, ModelSource, StoreSource
 from .stubs import SERVICE_NAME, pb2, pb2_grpc
@@ -54,7 +55,7 @@ _STATUS: tuple[tuple[type[BaseException], grpc.StatusCode], ...] = (
     (InvalidFrameError, grpc.StatusCode.INVALID_ARGUMENT),
     (CalibrationError, grpc.StatusCode.INVALID_ARGUMENT),
     (TrialFormatError, grpc.StatusCode.INVALID_ARGUMENT),
-    (NotFound, grpc.StatusCode.NOT_FOUND),
+    (NotFoundError, grpc.StatusCode.NOT_FOUND),
     (NothingPromoted, grpc.StatusCode.FAILED_PRECONDITION),
     (SourceUnavailable, grpc.StatusCode.UNAVAILABLE),
     (WorkerLost, grpc.StatusCode.UNAVAILABLE),

@@ -11,18 +11,19 @@ from pathlib import Path
 from typing import Protocol
 
 from mocaplabel import model_io
+from mocaplabel.errors import NotFoundError
 from mocaplabel.model import LabellingModel
 from models_store.cache import MODELS, store_model
 
 PRODUCTION = "production"
 
 
-class UnknownMotionError(LookupError):
-    """The source has no motion type of that name."""
+class UnknownMotionError(NotFoundError):
+    """The source has no motion type of that name (gRPC NOT_FOUND)."""
 
 
-class UnknownVersionError(LookupError):
-    """The motion exists but has no version of that name."""
+class UnknownVersionError(NotFoundError):
+    """The motion exists but has no version of that name (gRPC NOT_FOUND)."""
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,7 @@ class FolderSource:
     def _motion_dir(self, motion: str) -> Path:
         path = self.root / motion
         if not motion or "/" in motion or motion.startswith(".") or not path.is_dir():
-            raise UnknownMotionError(motion)
+            raise UnknownMotionError(f"unknown motion {motion!r}")
         return path
 
     def production_versions(self) -> dict[str, str | None]:
@@ -125,7 +126,7 @@ class StoreSource:
             try:
                 listed = store.models.list_versions(name)
             except NotFoundError:
-                raise UnknownMotionError(name) from None
+                raise UnknownMotionError(f"unknown motion {name!r}") from None
             out += [VersionInfo(v.motion, str(v.version), tuple(v.aliases)) for v in listed]
         return out
 
