@@ -43,6 +43,7 @@ class Job:
     attempts: int
     worker: str | None = None
     heartbeat: datetime | None = None
+    clinic: str | None = None  # the owner; None: an admin's or the system's job
 
     @property
     def done(self) -> bool:
@@ -72,6 +73,7 @@ def _job(row) -> Job:
         attempts=row.attempts,
         worker=row.worker,
         heartbeat=as_utc(row.heartbeat),
+        clinic=row.clinic,
     )
 
 
@@ -80,7 +82,13 @@ class JobRepository:
         self.engine = engine
 
     def create(
-        self, kind: str, params: dict | None = None, *, motion: str | None = None, job_id: str | None = None
+        self,
+        kind: str,
+        params: dict | None = None,
+        *,
+        motion: str | None = None,
+        job_id: str | None = None,
+        clinic: str | None = None,
     ) -> Job:
         """A new ``queued`` job; ``job_id`` lets a caller choose the id (a repeat returns the job)."""
         jid = str(uuid.UUID(job_id)) if job_id else str(uuid.uuid4())
@@ -99,6 +107,7 @@ class JobRepository:
                         created=(now := utcnow()),
                         heartbeat=now,
                         attempts=0,
+                        clinic=clinic,
                     )
                 )
 

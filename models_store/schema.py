@@ -109,6 +109,7 @@ jobs = sa.Table(
     sa.Column("attempts", sa.Integer, nullable=False, server_default="0"),
     sa.Column("worker", sa.String(255), nullable=True),
     sa.Column("heartbeat", sa.DateTime(timezone=True), nullable=True),  # migration 0002
+    sa.Column("clinic", sa.String(64), nullable=True),  # owner (0003); NULL: an admin's or the system's
     sa.CheckConstraint("status IN ('queued', 'running', 'succeeded', 'failed')", name="status"),
     sa.Index("ix_jobs_status_heartbeat", "status", "heartbeat"),
 )
@@ -140,7 +141,9 @@ trials = sa.Table(
     sa.Column("verified", sa.Boolean, nullable=False, server_default=sa.false()),
     sa.Column("corrected", sa.Boolean, nullable=False, server_default=sa.false()),
     sa.Column("verified_at", sa.DateTime(timezone=True), nullable=True),
-    sa.Column("created", sa.DateTime(timezone=True), nullable=False),
+    sa.Column("created", sa.DateTime(timezone=True), nullable=False, index=True),
+    sa.Column("clinic", sa.String(64), nullable=True),  # owner (0003); NULL: uploaded with an admin key
+    sa.Index("ix_trials_clinic_created", "clinic", "created"),
 )
 
 api_keys = sa.Table(
@@ -151,6 +154,42 @@ api_keys = sa.Table(
     sa.Column("key_sha256", sa.String(64), nullable=False, unique=True),
     sa.Column("created", sa.DateTime(timezone=True), nullable=False),
     sa.Column("revoked", sa.Boolean, nullable=False, server_default=sa.false()),
+    sa.Column("clinic", sa.String(64), nullable=True),  # 0003: the clinic a key acts for (None: admin)
+    sa.Column("is_admin", sa.Boolean, nullable=False, server_default=sa.false()),
+)
+
+# The evaluation gate (0003): a candidate's FA/FO on the held validation set beside production's, on the
+# same corrupted frames; a promotion to production needs one that passed, or an admin's recorded force.
+evaluations = sa.Table(
+    "evaluations",
+    metadata,
+    sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("motion", sa.String(64), nullable=False),
+    sa.Column("version", sa.Integer, nullable=False),
+    sa.Column("production_version", sa.Integer, nullable=True),
+    sa.Column("validation", sa.JSON, nullable=False),  # files, their sha256, frames, corruption
+    sa.Column("candidate_metrics", sa.JSON, nullable=False),
+    sa.Column("production_metrics", sa.JSON, nullable=True),
+    sa.Column("passed", sa.Boolean, nullable=False),
+    sa.Column("rule", sa.Text, nullable=False),
+    sa.Column("forced", sa.Boolean, nullable=False, server_default=sa.false()),
+    sa.Column("by", sa.String(160), nullable=False),
+    sa.Column("created", sa.DateTime(timezone=True), nullable=False),
+    sa.Index("ix_evaluations_motion_version", "motion", "version"),
+)
+
+# Who did what to models and trials (0003). Append-only; readable by admins (GET /v1/audit).
+audit_log = sa.Table(
+    "audit_log",
+    metadata,
+    sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("created", sa.DateTime(timezone=True), nullable=False, index=True),
+    sa.Column("key_name", sa.String(128), nullable=False),
+    sa.Column("clinic", sa.String(64), nullable=True),
+    sa.Column("is_admin", sa.Boolean, nullable=False, server_default=sa.false()),
+    sa.Column("action", sa.String(64), nullable=False),
+    sa.Column("target", sa.String(160), nullable=False),
+    sa.Column("detail", sa.JSON, nullable=False),
 )
 
 # Leases: a named lock held until released or until ``expires`` passes (so a crashed holder frees it).

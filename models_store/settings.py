@@ -66,6 +66,27 @@ class Settings(BaseSettings):
     retrain_holdout: float = Field(0.25, description="fraction of verified trials held out for evaluation")
     retrain_config: str = Field("default", description="preset of scheduled retraining: default | fast")
 
+    # -- evaluation gate (models_store.gate) -----------------------------------------------------
+    gate_validation: dict[str, list[str]] = Field(
+        default_factory=lambda: {"gait": ["gait-walknorm/walkNorm_NP1013a06.c3d"]},
+        description="per motion, the held validation trials (relative to data_dir) every promotion to "
+        "production is evaluated on; keep them out of every training set (a candidate trained on one is "
+        "refused). The gait default is a subject held out of the shipped model",
+    )
+    gate_frames: int = Field(60, gt=0, le=5000, description="validation frames evaluated per promotion")
+    gate_step: int = Field(4, gt=0, description="every gate_step-th frame of the validation trials")
+    # No marker hidden by default: a full-solver model (the shipped one) labels no frame with a marker
+    # missing, so hiding some would compare two models on nothing; the ghosts still test every label.
+    gate_occlusions: int = Field(0, ge=0, description="markers hidden per validation frame (fixed)")
+    gate_ghosts: int = Field(2, ge=0, description="ghosts added per validation frame (fixed corruption)")
+    gate_seed: int = Field(0, description="seed of the validation corruption: the same frames every time")
+
+    # -- retention --------------------------------------------------------------------------------
+    retention_days: float = Field(
+        0.0, ge=0, description="trials older than this are erased with their jobs (0: keep for ever)"
+    )
+    retention_interval: float = Field(3600.0, gt=0, description="seconds between two retention sweeps (beat)")
+
     @model_validator(mode="after")
     def _derive(self) -> Settings:
         if not self.database_url:

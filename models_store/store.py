@@ -9,6 +9,7 @@ from sqlalchemy.engine import Engine
 
 from .apikeys import ApiKeyRepository
 from .artifacts import ArtifactStore
+from .audit import AuditLog
 from .db import engine_for
 from .jobs import JobRepository
 from .locks import LockRepository
@@ -25,19 +26,21 @@ class Store:
     - ``trials``: TrialRepository (create, get, set_labelled, verify, list_verified, bytes getters)
     - ``api_keys``: ApiKeyRepository (create, verify, revoke, list)
     - ``locks``: LockRepository (acquire, release, hold)
+    - ``audit``: AuditLog (record, list): who did what to models and trials
     """
 
     def __init__(
         self, engine: Engine, artifact_dir: Path | None = None, settings: Settings | None = None
     ) -> None:
         self.engine = engine
-        self.settings = settings
+        self.settings = settings or Settings()
         self.artifacts = ArtifactStore(artifact_dir)
         self.models = ModelRegistry(engine, self.artifacts)
         self.jobs = JobRepository(engine)
         self.trials = TrialRepository(engine)
         self.api_keys = ApiKeyRepository(engine)
         self.locks = LockRepository(engine)
+        self.audit = AuditLog(engine)
 
     @property
     def url(self) -> str:

@@ -14,7 +14,7 @@ from .artifacts import sha256_hex
 from .db import as_utc, run_with_retry, utcnow
 from .errors import NotFoundError
 from .registry import ModelRegistry, check_name
-from .schema import trials
+from .schema import job_checkpoints, jobs, trials
 
 UPLOADED, LABELLED, FAILED = "uploaded", "labelled", "failed"
 
@@ -38,6 +38,7 @@ class Trial:
     verified_at: datetime | None
     created: datetime
     has_labelled: bool
+    clinic: str | None = None
 
 
 def _trial(row) -> Trial:
@@ -55,6 +56,7 @@ def _trial(row) -> Trial:
         verified_at=as_utc(row.verified_at),
         created=as_utc(row.created),
         has_labelled=bool(row.has_labelled),
+        clinic=row.clinic,
     )
 
 
@@ -66,8 +68,11 @@ class TrialRepository:
     def __init__(self, engine: Engine) -> None:
         self.engine = engine
 
-    def create(self, motion: str, original_name: str, data: bytes, *, trial_id: str | None = None) -> Trial:
-        """Store an uploaded trial (the motion type is created if new)."""
+    def create(
+        self, motion: str, original_name: str, data: bytes, *, trial_id: str | None = None,
+        clinic: str | None = None,
+    ) -> Trial:
+        """Store an uploaded trial of ``clinic`` (the motion type is created if new)."""
         check_name("motion", motion)
         tid = str(uuid.UUID(trial_id)) if trial_id else str(uuid.uuid4())
 
@@ -82,6 +87,7 @@ class TrialRepository:
                     input_sha256=sha256_hex(bytes(data)),
                     status=UPLOADED,
                     created=utcnow(),
+                    clinic=clinic,
                 )
             )
 
@@ -188,3 +194,38 @@ class TrialRepository:
     def list_verified(self, motion: str) -> list[Trial]:
         """The retraining set of ``motion``, oldest first."""
         return self.list(motion, verified=True, limit=1_000_000)
+
+    def delete(self, trial_id: str, conn: Connection | None = None) -> bool:
+        """Erase a trial: its input, labelled and corrected C3D, report, and the jobs that worked on it
+        (their parameters and results name it). False when there was no such trial."""
+
+        def work(c: Connection) -> bool:
+            row = c.execute(sa.select(trials.c.job_id).where(trials.c.id == trial_id)).first()
+            if row is None:
+                return False
+            erase_trial_rows(c, [trial_id], [row.job_id] if row.job_id else [])
+            return True
+
+        if conn is not None:
+            return work(conn)
+        return run_with_retry(self.engine, work)
+
+    def older_than(self, cutoff: datetime, limit: int = 500) -> list[tuple[str, str | None, str | None]]:
+        """(id, clinic, job id) of up to ``limit`` trials created before ``cutoff``, oldest first."""
+        with self.engine.connect() as conn:
+            rows = conn.execute(
+                sa.select(trials.c.id, trials.c.clinic, trials.c.job_id)
+                .where(trials.c.created < cutoff)
+                .order_by(trials.c.created)
+                .limit(limit)
+            ).all()
+        return [(r.id, r.clinic, r.job_id) for r in rows]
+
+
+def erase_trial_rows(conn: Connection, trial_ids: list[str], job_ids: list[str]) -> None:
+    """Delete trials and their jobs (checkpoints too) inside ``conn``'s transaction."""
+    if job_ids:
+        conn.execute(job_checkpoints.delete().where(job_checkpoints.c.job_id.in_(job_ids)))
+        conn.execute(jobs.delete().where(jobs.c.id.in_(job_ids)))
+    if trial_ids:
+        conn.execute(trials.delete().where(trials.c.id.in_(trial_ids)))

@@ -1,8 +1,14 @@
-"""``mocaplabel apikeys create|list|revoke``: the keys the REST API's write endpoints require."""
+"""``mocaplabel apikeys create|list|revoke``: the keys every REST and gRPC call needs.
+
+A key acts for one clinic (``--clinic CLINIC``: it sees only that clinic's trials and jobs) or is an
+admin key (``--admin``: models, the audit log, every clinic's records). One of the two must be chosen.
+"""
 
 from __future__ import annotations
 
 import click
+
+from mocaplabel.errors import MocapError
 
 from . import main
 
@@ -27,19 +33,24 @@ def apikeys() -> None:
 
 @apikeys.command("create")
 @click.argument("name")
+@click.option("--clinic", default=None, help="the clinic the key acts for (lower-case, e.g. clinic-a)")
+@click.option("--admin", is_flag=True, help="an admin key: models, the audit log, every clinic's records")
 @_store_option
-def create(name: str, store: str | None) -> None:
-    """Create a key named NAME and print it: the only time it is shown."""
-    _record, key = _keys(store).create(name)
+def create(name: str, clinic: str | None, admin: bool, store: str | None) -> None:
+    """Create a key named NAME for a clinic (or an admin key) and print it: the only time it is shown."""
+    if admin == (clinic is not None):
+        raise MocapError("say whom the key is for: --clinic CLINIC, or --admin (not both)")
+    _record, key = _keys(store).create(name, clinic=clinic, admin=admin)
     click.echo(key)
 
 
 @apikeys.command("list")
 @_store_option
 def list_(store: str | None) -> None:
-    """Id, name, state and creation time of every key (never the key itself)."""
+    """Id, name, role, state and creation time of every key (never the key itself)."""
     for k in _keys(store).list():
-        click.echo(f"{k.id}\t{k.name}\t{'revoked' if k.revoked else 'active'}\t{k.created.isoformat()}")
+        state = "revoked" if k.revoked else "active"
+        click.echo(f"{k.id}\t{k.name}\t{k.role}\t{state}\t{k.created.isoformat()}")
 
 
 @apikeys.command("revoke")

@@ -144,10 +144,23 @@ def register_cmd(
 @click.argument("motion")
 @click.argument("version", type=int)
 @click.option("--alias", default="production", show_default=True)
+@click.option("--force", is_flag=True, help="promote to production even if the gate finds it worse (recorded)")
 @_STORE
-def promote_cmd(motion: str, version: int, alias: str, store_url: str | None) -> None:
-    """Point ALIAS (default production) of MOTION at VERSION."""
-    open_cli_store(store_url).models.promote(motion, version, alias, reason={"by": "cli promote"})
+def promote_cmd(motion: str, version: int, alias: str, force: bool, store_url: str | None) -> None:
+    """Point ALIAS (default production) of MOTION at VERSION; production only through the evaluation
+    gate (VERSION and the current production evaluated on the held validation set, and recorded)."""
+    store = open_cli_store(store_url)
+    if alias != "production":
+        store.models.promote(motion, version, alias, reason={"by": "cli promote"})
+    else:
+        import getpass
+
+        from models_store import gate
+        from models_store.audit import Principal
+
+        _mv, ev = gate.promote(store, motion, version, Principal(f"cli:{getpass.getuser()}", None, True),
+                               force=force, reason={"via": "cli"})
+        click.echo(f"evaluation {ev.id}: {ev.rule}" + (" (forced)" if ev.forced else ""), err=True)
     click.echo(f"{motion} {alias} -> v{version}")
 
 

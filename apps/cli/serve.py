@@ -168,7 +168,7 @@ def _demo_thread(server, base: str, sample: Path | None, store, exit_after: bool
             return
         time.sleep(0.05)
     try:
-        _record, key = store.api_keys.create("demo")
+        _record, key = store.api_keys.create("demo", clinic="demo")
         run_demo(base, key, sample, echo=click.echo)
         outcome["ok"] = True
         if not exit_after:

@@ -20,6 +20,8 @@ import sqlalchemy as sa
 from fastapi import Request
 
 from models_store import db as store_db
+from models_store import gate
+from models_store.audit import Principal
 from models_store.schema import jobs, motion_types, trials
 from models_store.settings import Settings as StoreSettings
 from models_store.store import Store, open_store
@@ -51,19 +53,19 @@ class Backend:
         self.engine = self.store.engine
         self._models: dict[tuple[str, str], Any] = {}
         self._refs: dict[tuple[str, str], tuple[int, float]] = {}
-        self._keys: dict[str, tuple[str, float]] = {}
+        self._keys: dict[str, tuple[Principal, float]] = {}
         self._plots: dict[str, dict[str, str]] = {}
         self._models_lock = threading.Lock()
 
     # -- API keys -------------------------------------------------------------------------------
-    def key_name(self, key: str) -> str | None:
-        """The name of a key checked less than ``_KEY_TTL`` seconds ago (no database access), else None."""
+    def cached_principal(self, key: str) -> Principal | None:
+        """The caller of a key checked less than ``_KEY_TTL`` seconds ago (no database access), else None."""
         hit = self._keys.get(hashlib.sha256(key.encode()).hexdigest())
         if hit is not None and time.monotonic() - hit[1] < _KEY_TTL:
             return hit[0]
         return None
 
-    def check_key(self, key: str) -> str | None:
+    def check_key(self, key: str) -> Principal | None:
         """Look the key up in the store (only its sha256 is kept, here as there)."""
         record = self.store.api_keys.verify(key)
         digest = hashlib.sha256(key.encode()).hexdigest()
@@ -72,8 +74,9 @@ class Backend:
             return None
         if len(self._keys) > 10_000:
             self._keys.clear()
-        self._keys[digest] = (record.name, time.monotonic())
-        return record.name
+        who = Principal(record.name, record.clinic, record.is_admin)
+        self._keys[digest] = (who, time.monotonic())
+        return who
 
     # -- links ------------------------------------------------------------------------------------
     def _base(self, request: Request | None) -> str:
@@ -131,17 +134,19 @@ class Backend:
         )
 
     # -- lookups ----------------------------------------------------------------------------------
-    def job(self, job_id: str) -> dict:
+    # Another clinic's record answers exactly as a missing one: 404 with the same text, so an id tells
+    # a caller nothing about what other clinics hold.
+    def job(self, job_id: str, who: Principal) -> dict:
         with self.engine.connect() as conn:
             row = conn.execute(sa.select(jobs).where(jobs.c.id == job_id)).first()
-        if row is None:
+        if row is None or not who.owns(row.clinic):
             raise ApiProblem(404, "job-not-found", f"no job {job_id}")
         return dict(row._mapping)
 
-    def trial(self, trial_id: str) -> dict:
+    def trial(self, trial_id: str, who: Principal) -> dict:
         with self.engine.connect() as conn:
             row = conn.execute(sa.select(*_TRIAL_META).where(trials.c.id == trial_id)).first()
-        if row is None:
+        if row is None or not who.owns(row.clinic):
             raise ApiProblem(404, "trial-not-found", f"no trial {trial_id}")
         return dict(row._mapping)
 
@@ -155,13 +160,14 @@ class Backend:
                 f"/v1/jobs/{trial.get('job_id')} until 'succeeded'",
             )
 
-    def labelled_c3d(self, trial_id: str) -> bytes:
-        trial = self.trial(trial_id)
+    def labelled_c3d(self, trial_id: str, who: Principal) -> bytes:
+        trial = self.trial(trial_id, who)
         self._require_labelled(trial)
         with self.engine.connect() as conn:
             data = conn.execute(sa.select(trials.c.labelled_c3d).where(trials.c.id == trial_id)).scalar()
         if data is None:
             raise ApiProblem(409, "trial-not-labelled", f"trial {trial_id} has no labelled C3D")
+        self.store.audit.record(who, "trial.download", trial_id, {"what": "labelled.c3d"})
         return bytes(data)
 
     def motion_exists(self, conn: sa.Connection, motion: str) -> bool:
@@ -176,11 +182,11 @@ class Backend:
         )
 
     # -- report -----------------------------------------------------------------------------------
-    def report(self, trial_id: str, request: Request | None) -> tuple[dict, dict]:
+    def report(self, trial_id: str, who: Principal, request: Request | None) -> tuple[dict, dict]:
         """(report JSON, labels for the plots) of a labelled trial."""
         from . import report as report_mod
 
-        trial = self.trial(trial_id)
+        trial = self.trial(trial_id, who)
         self._require_labelled(trial)
         stored = trial.get("report") or {}
         labels = _labels_from_stored(stored)
@@ -225,10 +231,14 @@ class Backend:
 
     # -- writes -----------------------------------------------------------------------------------
     def submit_trial(self, upload: StoredUpload, motion: str, version: str | None,
-                     temporal: bool = False, adapt_subject: bool | None = None) -> dict:
+                     temporal: bool = False, adapt_subject: bool | None = None,
+                     who: Principal | None = None) -> dict:
         """Store the upload as a trial, create its labelling job (per frame, or with temporal
         consolidation; adapted to the subject or not, None: as the model's rules say) and queue it.
-        Subject adaptation asked of a model version that cannot do it → 409, nothing stored."""
+        Subject adaptation asked of a model version that cannot do it → 409, nothing stored. The trial
+        and its job belong to ``who``'s clinic (None: an admin's upload, seen by admins only)."""
+        if who is None:
+            raise ValueError("submit_trial needs the caller")
         resolved = self.resolve_version(motion, version)
         if adapt_subject:
             self._require_subject_prior(motion, resolved)
@@ -255,6 +265,7 @@ class Backend:
                     verified=False,
                     corrected=False,
                     created=now,
+                    clinic=who.clinic,
                 )
             )
             conn.execute(
@@ -269,10 +280,13 @@ class Backend:
                     created=now,
                     attempts=0,
                     heartbeat=now,
+                    clinic=who.clinic,
                 )
             )
+            self.store.audit.record(who, "trial.upload", trial_id,
+                                    {"job": job_id, "motion": motion, "model_version": resolved}, conn=conn)
         self._enqueue("label_trial", job_id)
-        return self.job(job_id)
+        return self.job(job_id, who)
 
     def _require_subject_prior(self, motion: str, number: int) -> None:
         """409 unless version ``number`` of ``motion`` can adapt to the subject (occlusion search and a
@@ -295,20 +309,41 @@ class Backend:
             model_version=str(number),
         )
 
-    def submit_model_job(self, kind: str, motion: str, params: dict) -> dict:
+    def submit_model_job(self, kind: str, motion: str, params: dict, who: Principal) -> dict:
         with self.engine.connect() as conn:
             if not self.motion_exists(conn, motion):
                 raise self._unknown_motion(motion)
-        job = self.store.jobs.create(kind, {"motion": motion, **params}, motion=motion)
+        # who asked for it travels with the job: the worker promotes through the gate in its name
+        params = {"motion": motion, **params, "requested_by": who.key_name}
+        job = self.store.jobs.create(kind, params, motion=motion)
+        self.store.audit.record(who, f"model.{kind}", motion, {"job": job.id})
         self._enqueue(kind, job.id)
-        return self.job(job.id)
+        return self.job(job.id, who)
 
-    def verify(self, trial_id: str, corrected: bytes | None) -> dict:
-        trial = self.trial(trial_id)
+    def verify(self, trial_id: str, corrected: bytes | None, who: Principal) -> dict:
+        """Only the trial's own clinic makes it ground truth (it then feeds every clinic's retraining)."""
+        trial = self.trial(trial_id, who)
+        if who.clinic is None or trial.get("clinic") != who.clinic:
+            raise ApiProblem(403, "clinic-required",
+                             f"only the clinic that uploaded trial {trial_id} may verify it")
         if corrected is None:
             self._require_labelled(trial)
         self.store.trials.verify(trial_id, corrected)
-        return self.trial(trial_id)
+        self.store.audit.record(who, "trial.verify", trial_id, {"corrected": corrected is not None})
+        return self.trial(trial_id, who)
+
+    def delete_trial(self, trial_id: str, who: Principal) -> None:
+        """Erase the trial, its input, outputs, report and jobs; audit-logged in the same transaction."""
+        trial = self.trial(trial_id, who)
+
+        def work(conn: sa.Connection) -> None:
+            if self.store.trials.delete(trial_id, conn=conn):
+                detail = {"clinic": trial.get("clinic"), "job": trial.get("job_id")}
+                self.store.audit.record(who, "trial.delete", trial_id, detail, conn=conn)
+
+        store_db.run_with_retry(self.engine, work)
+        with self._models_lock:
+            self._plots.pop(trial_id, None)
 
     # -- integration points with models_store / workers (filled in as they land) -----------------
     def _enqueue(self, kind: str, job_id: str) -> None:
@@ -407,17 +442,34 @@ class Backend:
             for mv in self.registry.list_versions(motion)
         ]
 
-    def promote(self, motion: str, version: str, who: str, request: Request | None) -> MotionOut:
-        if not version.isdigit():
+    def promote(self, motion: str, version: str, who: Principal, request: Request | None,
+                force: bool = False) -> MotionOut:
+        """Through the evaluation gate (models_store.gate): refused with 409 and both versions' figures
+        when the candidate is worse than production, unless an admin forces it (recorded)."""
+        if not version.isdigit() or len(version) > 9:
             raise ApiProblem(422, "model-version", f"promote needs a version number, got {version!r}")
-        self.registry.promote(motion, int(version), reason={"by": f"api:{who}"})
+        try:
+            gate.promote(self.store, motion, int(version), who, force=force, reason={"via": "api"})
+        except gate.GateRefusedError as exc:
+            raise ApiProblem(409, "gate-refused", str(exc), title="Candidate is worse than production",
+                             evaluation=exc.evaluation.to_dict()) from None
+        except gate.GateError as exc:
+            raise ApiProblem(409, "gate-unavailable", str(exc), title="Cannot evaluate it") from None
         self._refs.clear()
         return self._motion(motion, request)
 
-    def rollback(self, motion: str, who: str, request: Request | None) -> MotionOut:
-        self.registry.rollback(motion, reason={"by": f"api:{who}"})
+    def rollback(self, motion: str, who: Principal, request: Request | None) -> MotionOut:
+        """Back to the version production named before: one that already served (no new evaluation)."""
+        mv = self.registry.rollback(motion, reason={"by": gate.who(who)})
+        self.store.audit.record(who, "model.rollback", f"{motion}/v{mv.version}")
         self._refs.clear()
         return self._motion(motion, request)
+
+    def delete_version(self, motion: str, version: int, who: Principal) -> None:
+        self.registry.delete(motion, version)
+        self.store.audit.record(who, "model.delete", f"{motion}/v{version}")
+        with self._models_lock:
+            self._models.pop((motion, str(version)), None)
 
     def reconstruct(self, calibration: dict, frames: list[dict[str, list]]) -> list[np.ndarray]:
         """Candidate clouds (m, 3) mm of each frame from its 2D centroids per camera (thesis Algorithms
@@ -447,7 +499,7 @@ class Backend:
                 conn.execute(sa.text("SELECT 1"))
             checks["database"] = "ok"
         except Exception as exc:
-            checks["database"] = f"error: {type(exc).__name__}: {exc}"[:300]
+            checks["database"] = _unready("database", exc)
         try:
             from kombu import Connection
 
@@ -455,14 +507,21 @@ class Backend:
                 conn.ensure_connection(max_retries=1, timeout=2)
             checks["broker"] = "ok"
         except Exception as exc:
-            checks["broker"] = f"error: {type(exc).__name__}: {exc}"[:300]
+            checks["broker"] = _unready("broker", exc)
         try:
             motion = self.api.ready_motion
             self.model(motion, None)
             checks["model"] = "ok"
         except Exception as exc:
-            checks["model"] = f"error: {type(exc).__name__}: {exc}"[:300]
+            checks["model"] = _unready("model", exc)
         return checks
+
+
+def _unready(what: str, exc: Exception) -> str:
+    """What /readyz (which needs no key) says of a failed check: the kind of error only; the message,
+    which can name hosts, users and server paths, goes to the log."""
+    log.warning("readiness: %s check failed: %s: %s", what, type(exc).__name__, exc)
+    return f"error: {type(exc).__name__}"
 
 
 def _s(value: object) -> str | None:

@@ -32,7 +32,6 @@ class ApiSettings(BaseSettings):
     max_frames_per_trial: int = Field(200_000, gt=0, description="Refuse trials longer than this (422).")
     max_points_per_frame: int = Field(512, gt=0, description="Refuse C3D files with more POINT channels.")
     max_sync_frames: int = Field(32, gt=0, description="Frames accepted by one POST /v1/label call.")
-    require_api_key: bool = Field(True, description="Write endpoints need 'Authorization: Bearer <key>'.")
     ready_motion: str = Field("gait", description="/readyz needs this motion's production model to load.")
     public_url: str | None = Field(None, description="Base URL printed in links; default: the request's.")
 

@@ -14,7 +14,7 @@ from . import problems
 from .backend import Backend
 from .config import ApiSettings, get_settings
 from .limits import BodyLimitMiddleware
-from .routes import health, jobs, label, models, trials
+from .routes import audit, health, jobs, label, models, trials
 
 UPLOAD_PATHS = ("/v1/trials",)
 
@@ -27,8 +27,11 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
         version=__version__,
         summary="Label optical motion-capture trials: upload a C3D or TRC, get it labelled with a QA report.",
         description=(
-            "Every error is `application/problem+json` (RFC 9457). Write endpoints need "
-            "`Authorization: Bearer <key>`; create a key with `mocaplabel apikeys create NAME`."
+            "Every error is `application/problem+json` (RFC 9457). Every endpoint but `/healthz`, "
+            "`/readyz` and the docs needs `Authorization: Bearer <key>`. A key belongs to one clinic "
+            "(`mocaplabel apikeys create NAME --clinic CLINIC`), which sees only its own trials and jobs "
+            "(another clinic's id answers 404), or is an admin key (`--admin`), which alone trains, "
+            "mines, promotes, rolls back and deletes models and reads the audit log (403 otherwise)."
         ),
         responses={422: problems.PROBLEM_RESPONSES[422]},
     )
@@ -43,7 +46,7 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
         return settings.max_json_bytes
 
     app.add_middleware(BodyLimitMiddleware, cap_for=cap_for)
-    for module in (health, trials, jobs, label, models):
+    for module in (health, trials, jobs, label, models, audit):
         app.include_router(module.router)
     return app
 

@@ -121,11 +121,27 @@ class MotionOut(BaseModel):
 class PromoteRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
     version: str = Field(min_length=1, max_length=64, description="version to make 'production'")
+    force: bool = Field(
+        False,
+        description="promote even when the evaluation gate finds the version worse than production "
+        "(admin only; the forcing is recorded in the evaluation, the alias event and the audit log)",
+    )
 
 
 class TrainRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
     params: dict = Field(default_factory=dict, description="training parameters, passed to the worker")
+
+
+class AuditEntryOut(BaseModel):
+    id: int
+    time: str
+    key_name: str
+    clinic: str | None
+    is_admin: bool
+    action: str
+    target: str
+    detail: dict
 
 
 class Health(BaseModel):

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-from fastapi import APIRouter
+from fastapi import APIRouter, Depends
 from fastapi.concurrency import run_in_threadpool
 
 from mocaplabel.trial import as_cloud
 
-from ..deps import BackendDep, KeyDep, SettingsDep
+from ..deps import BackendDep, SettingsDep, require_principal
 from ..problems import PROBLEM_RESPONSES, ApiProblem
 from ..schemas import (
     FrameResult,
@@ -19,7 +19,7 @@ from ..schemas import (
     LabelResponse,
 )
 
-router = APIRouter(prefix="/v1/label", tags=["label"])
+router = APIRouter(prefix="/v1/label", tags=["label"], dependencies=[Depends(require_principal)])
 _RESPONSES = {c: PROBLEM_RESPONSES[c] for c in (401, 404, 409, 413, 422)}
 
 
@@ -47,9 +47,7 @@ def _check_count(n: int, settings) -> None:
 
 
 @router.post("", response_model=LabelResponse, summary="Label 3D frames now", responses=_RESPONSES)
-async def label_frames(
-    body: LabelRequest, backend: BackendDep, settings: SettingsDep, _key: KeyDep
-) -> LabelResponse:
+async def label_frames(body: LabelRequest, backend: BackendDep, settings: SettingsDep) -> LabelResponse:
     # Labelling a frame takes tens of microseconds: done on the event loop, without a thread hop. Only a
     # model not loaded yet, or an alias not re-read for a while, goes to the database (in a thread).
     _check_count(len(body.frames), settings)
@@ -81,9 +79,7 @@ async def label_frames(
     "3.2), then labels the reconstructed candidates.",
     responses={**_RESPONSES},
 )
-def label_frames_2d(
-    body: Label2DRequest, backend: BackendDep, settings: SettingsDep, _key: KeyDep
-) -> Label2DResponse:
+def label_frames_2d(body: Label2DRequest, backend: BackendDep, settings: SettingsDep) -> Label2DResponse:
     _check_count(len(body.frames), settings)
     version, model = backend.model(body.motion, body.model_version)
     markers = tuple(model.marker_model.markers)

@@ -1,21 +1,23 @@
-"""Trials: upload (queues a labelling job), labelled C3D, QA report, verify."""
+"""Trials: upload (queues a labelling job), labelled C3D, QA report, verify, erase.
+
+A trial belongs to the clinic whose key uploaded it; another clinic's trial answers 404 everywhere."""
 
 from __future__ import annotations
 
 import re
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Request
+from fastapi import APIRouter, Depends, Path, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from .. import report as report_mod
-from ..deps import BackendDep, KeyDep, SettingsDep
+from ..deps import BackendDep, PrincipalDep, SettingsDep, require_principal
 from ..problems import PROBLEM_RESPONSES, ApiProblem
 from ..schemas import JobOut, TrialOut
 from ..uploads import MIPS, c3d_processor, header_counts, receive_trial_upload
 
-router = APIRouter(prefix="/v1/trials", tags=["trials"])
+router = APIRouter(prefix="/v1/trials", tags=["trials"], dependencies=[Depends(require_principal)])
 
 TrialId = Annotated[str, Path(pattern=r"^[0-9a-f-]{36}$", description="trial id (UUID)")]
 _MOTION = re.compile(r"^[a-z][a-z0-9_.-]{0,63}$")
@@ -93,7 +95,7 @@ def _boolean_field(fields: dict[str, str], name: str) -> bool | None:
     responses=_responses(401, 404, 409, 413, 415, 422),
 )
 async def upload_trial(
-    request: Request, backend: BackendDep, settings: SettingsDep, _key: KeyDep
+    request: Request, backend: BackendDep, settings: SettingsDep, who: PrincipalDep
 ) -> Response:
     upload = await receive_trial_upload(request, settings.upload_dir, settings.max_upload_bytes)
     try:
@@ -135,7 +137,7 @@ async def upload_trial(
                     f"{settings.max_frames_per_trial}; split the trial",
                 )
         job = await run_in_threadpool(
-            backend.submit_trial, upload, motion, version, temporal, adapt_subject
+            backend.submit_trial, upload, motion, version, temporal, adapt_subject, who
         )
     finally:
         upload.path.unlink(missing_ok=True)
@@ -144,20 +146,34 @@ async def upload_trial(
 
 
 @router.get(
-    "/{trial_id}", response_model=TrialOut, summary="A trial and its links", responses=_responses(404)
+    "/{trial_id}", response_model=TrialOut, summary="A trial and its links", responses=_responses(401, 404)
 )
-def get_trial(trial_id: TrialId, request: Request, backend: BackendDep) -> TrialOut:
-    return backend.trial_out(backend.trial(trial_id), request)
+def get_trial(trial_id: TrialId, request: Request, backend: BackendDep, who: PrincipalDep) -> TrialOut:
+    return backend.trial_out(backend.trial(trial_id, who), request)
+
+
+@router.delete(
+    "/{trial_id}",
+    status_code=204,
+    response_class=Response,
+    summary="Erase a trial with its input, outputs, report and jobs",
+    description="A clinic erases its own trials (another clinic's id answers 404); an admin any. "
+    "Recorded in the audit log.",
+    responses=_responses(401, 404),
+)
+def delete_trial(trial_id: TrialId, backend: BackendDep, who: PrincipalDep) -> Response:
+    backend.delete_trial(trial_id, who)
+    return Response(status_code=204)
 
 
 @router.get(
     "/{trial_id}/labelled.c3d",
     summary="The labelled C3D",
     response_class=Response,
-    responses={200: {"content": {"application/octet-stream": {}}}, **_responses(404, 409)},
+    responses={200: {"content": {"application/octet-stream": {}}}, **_responses(401, 404, 409)},
 )
-def labelled_c3d(trial_id: TrialId, backend: BackendDep) -> Response:
-    data = backend.labelled_c3d(trial_id)
+def labelled_c3d(trial_id: TrialId, backend: BackendDep, who: PrincipalDep) -> Response:
+    data = backend.labelled_c3d(trial_id, who)
     return Response(
         data,
         media_type="application/octet-stream",
@@ -169,23 +185,23 @@ def labelled_c3d(trial_id: TrialId, backend: BackendDep) -> Response:
     "/{trial_id}/report",
     summary="QA report: per-marker coverage and confidence",
     description="JSON by default; `Accept: text/html` (or `/report.html`) gives the page with plots.",
-    responses={200: {"content": {"application/json": {}, "text/html": {}}}, **_responses(404, 409)},
+    responses={200: {"content": {"application/json": {}, "text/html": {}}}, **_responses(401, 404, 409)},
 )
-def report(trial_id: TrialId, request: Request, backend: BackendDep) -> Response:
+def report(trial_id: TrialId, request: Request, backend: BackendDep, who: PrincipalDep) -> Response:
     accept = request.headers.get("accept", "")
     if "text/html" in accept and "application/json" not in accept.split(",")[0]:
-        return report_html(trial_id, request, backend)
-    return JSONResponse(backend.report(trial_id, request)[0])
+        return report_html(trial_id, request, backend, who)
+    return JSONResponse(backend.report(trial_id, who, request)[0])
 
 
 @router.get(
     "/{trial_id}/report.html",
     summary="QA report page with plots",
     response_class=HTMLResponse,
-    responses=_responses(404, 409),
+    responses=_responses(401, 404, 409),
 )
-def report_html(trial_id: TrialId, request: Request, backend: BackendDep) -> HTMLResponse:
-    data, labels = backend.report(trial_id, request)
+def report_html(trial_id: TrialId, request: Request, backend: BackendDep, who: PrincipalDep) -> HTMLResponse:
+    data, labels = backend.report(trial_id, who, request)
     plots = backend.cached_plots(trial_id, labels)
     names = {"labelled_c3d": "labelled C3D", "report_json": "report (JSON)", "trial": "trial (JSON)"}
     links = {names[k]: v for k, v in data.get("links", {}).items() if k in names}
@@ -217,12 +233,13 @@ _VERIFY_BODY = {
     summary="Mark a trial as ground truth",
     description="The trial, as labelled or with a corrected C3D, joins its motion's retraining set.",
     openapi_extra={"requestBody": _VERIFY_BODY},
-    responses=_responses(401, 404, 409, 413, 415, 422),
+    responses=_responses(401, 403, 404, 409, 413, 415, 422),
 )
 async def verify(
-    trial_id: TrialId, request: Request, backend: BackendDep, settings: SettingsDep, _key: KeyDep
+    trial_id: TrialId, request: Request, backend: BackendDep, settings: SettingsDep, who: PrincipalDep
 ) -> TrialOut:
     corrected: bytes | None = None
+    await run_in_threadpool(backend.trial, trial_id, who)  # 404 before reading another clinic's upload
     if request.headers.get("content-type", "").startswith("multipart/"):
         upload = await receive_trial_upload(request, settings.upload_dir, settings.max_upload_bytes)
         try:
@@ -231,5 +248,5 @@ async def verify(
             corrected = upload.path.read_bytes()
         finally:
             upload.path.unlink(missing_ok=True)
-    trial = await run_in_threadpool(backend.verify, trial_id, corrected)
+    trial = await run_in_threadpool(backend.verify, trial_id, corrected, who)
     return backend.trial_out(trial, request)

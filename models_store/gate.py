@@ -1,0 +1,270 @@
+"""The evaluation gate: no model version becomes ``production`` without an evaluation recorded here.
+
+A promotion evaluates the candidate and the current production version on the same held validation set
+(``Settings.gate_validation``: labelled trials of subjects kept out of training), the same frames and the
+same fixed corruption (``gate_occlusions`` hidden markers and ``gate_ghosts`` ghosts per frame, seed
+``gate_seed``), and records both FA/FO (thesis chapter 5) in ``evaluations``. A candidate worse than
+production (:func:`not_worse`), or one trained on a validation trial, is refused; an admin may force it,
+and the forcing is recorded in the evaluation, the alias event and the audit log. Every way into
+production goes through :func:`promote`: the REST and CLI promote, training jobs asking for
+``alias: production``, and scheduled retraining.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import sqlalchemy as sa
+
+from .audit import Principal
+from .db import as_utc, utcnow
+from .errors import AliasNotSetError, StoreError
+from .registry import PRODUCTION, ModelVersion, file_hashes
+from .schema import evaluations
+
+# The rule: the candidate may not make more false assignments (the dangerous error: a wrong label looks
+# right) nor, beyond a small slack, more false occlusions than production, on the same corrupted frames.
+FA_SLACK = 0.001
+FO_SLACK = 0.01
+
+
+class GateError(StoreError):
+    """The gate cannot evaluate: no validation set for the motion, or its files are missing."""
+
+
+class GateRefusedError(StoreError):
+    """The candidate is worse than production on the validation set (or was trained on it)."""
+
+    def __init__(self, message: str, evaluation: Evaluation) -> None:
+        super().__init__(message)
+        self.evaluation = evaluation
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    id: int
+    motion: str
+    version: int
+    production_version: int | None
+    validation: dict
+    candidate: dict
+    production: dict | None
+    passed: bool
+    rule: str
+    forced: bool
+    by: str
+    created: datetime
+
+    def to_dict(self) -> dict:
+        return {
+            "id": self.id,
+            "motion": self.motion,
+            "version": self.version,
+            "production_version": self.production_version,
+            "validation": self.validation,
+            "candidate": self.candidate,
+            "production": self.production,
+            "passed": self.passed,
+            "rule": self.rule,
+            "forced": self.forced,
+            "by": self.by,
+            "created": self.created.isoformat(),
+        }
+
+
+def not_worse(new: dict, old: dict | None) -> tuple[bool, str]:
+    """(promote?, the rule and its numbers as text). With no production yet, a new version is accepted."""
+    if not old:
+        return True, "no production version: accept"
+    if not all(k in new and k in old for k in ("fa", "fo")):
+        return False, "FA/FO missing from an evaluation: keep production"
+    ok_fa = new["fa"] <= old["fa"] + FA_SLACK
+    ok_fo = new["fo"] <= old["fo"] + FO_SLACK
+    rule = (
+        f"FA new {new['fa']:.4%} <= production {old['fa']:.4%} + {FA_SLACK:.2%}: {ok_fa}; "
+        f"FO new {new['fo']:.4%} <= production {old['fo']:.4%} + {FO_SLACK:.2%}: {ok_fo}"
+    )
+    return ok_fa and ok_fo, rule
+
+
+_TRIALS: dict[tuple[str, int, int], object] = {}  # (path, sha256) → Trial: validation files are read once
+_TRIALS_LOCK = threading.Lock()
+
+
+def validation_set(settings, motion: str) -> tuple[list[Path], dict]:
+    """(paths, description) of ``motion``'s held validation set; GateError when none is usable."""
+    names = (settings.gate_validation or {}).get(motion) or []
+    if not names:
+        raise GateError(
+            f"no validation set for motion {motion!r}: set MOCAPLABEL_GATE_VALIDATION (a JSON object "
+            "motion → labelled trials under the data folder) before promoting"
+        )
+    root = Path(settings.data_dir).resolve()
+    paths = []
+    for name in names:
+        p = (root / name).resolve()
+        if not p.is_relative_to(root) or not p.is_file():
+            # the data folder is the server's: name only the configured file, not where it was looked for
+            raise GateError(f"validation trial {name} of {motion!r} is not in the data folder")
+        paths.append(p)
+    files = file_hashes(paths, root=root)
+    return paths, {
+        "files": files,
+        "frames": settings.gate_frames,
+        "step": settings.gate_step,
+        "occlusions": settings.gate_occlusions,
+        "ghosts": settings.gate_ghosts,
+        "seed": settings.gate_seed,
+    }
+
+
+def _trials(paths: list[Path]) -> list:
+    from mocaplabel.io import read_trial
+
+    out = []
+    for p in paths:
+        st = p.stat()
+        key = (str(p), st.st_mtime_ns, st.st_size)
+        with _TRIALS_LOCK:
+            trial = _TRIALS.get(key)
+        if trial is None:
+            trial = read_trial(p)
+            with _TRIALS_LOCK:
+                _TRIALS[key] = trial
+        out.append(trial)
+    return out
+
+
+def measure(model, trials: list, validation: dict) -> dict:
+    """FA/FO per frame of ``model`` on the validation frames under the fixed corruption."""
+    import numpy as np
+
+    from mocaplabel.dataset import labelled_frames
+    from mocaplabel.evaluation import evaluate
+
+    frames, _ = labelled_frames(trials, model.marker_model, validation["step"])
+    frames = frames[np.isfinite(frames).all(axis=(1, 2))][: validation["frames"]]
+    if len(frames) == 0:
+        raise GateError("the validation trials have no complete frame of this model's markers")
+    report = evaluate(
+        model,
+        frames,
+        occlusions=validation["occlusions"],
+        ghosts=validation["ghosts"],
+        n_frames=None,
+        seed=validation["seed"],
+    )
+    rates = report["rates"]
+    return {
+        "fa": float(rates["fa"]),
+        "fo": float(rates["fo"]),
+        "missed": float(rates["missed"]),
+        "frames": int(report["frames"]),
+    }
+
+
+def _contaminated(mv: ModelVersion, validation: dict) -> list[str]:
+    held = {f["sha256"] for f in validation["files"]}
+    return sorted(f.get("name", "?") for f in mv.training_files if f.get("sha256") in held)
+
+
+def evaluate_for_production(store, motion: str, version: int, by: Principal) -> Evaluation:
+    """Evaluate ``version`` beside the current production on the validation set and record it."""
+    paths, validation = validation_set(store.settings, motion)
+    candidate_mv, candidate = store.models.load(motion, version)
+    try:
+        prod_mv, prod_model = store.models.load(motion, PRODUCTION)
+    except AliasNotSetError:
+        prod_mv, prod_model = None, None
+    trials = _trials(paths)
+    new = measure(candidate, trials, validation)
+    old = None
+    if prod_mv is not None:
+        old = new if prod_mv.version == version else measure(prod_model, trials, validation)
+    passed, rule = not_worse(new, old)
+    leaked = _contaminated(candidate_mv, validation)
+    if leaked:
+        passed, rule = False, f"trained on validation trials {', '.join(leaked)}: its figures mean nothing"
+    values = {
+        "motion": motion,
+        "version": version,
+        "production_version": prod_mv.version if prod_mv else None,
+        "validation": validation,
+        "candidate_metrics": new,
+        "production_metrics": old,
+        "passed": passed,
+        "rule": rule,
+        "forced": False,
+        "by": who(by),
+        "created": utcnow(),
+    }
+    with store.engine.begin() as conn:
+        eid = conn.execute(evaluations.insert().values(**values).returning(evaluations.c.id)).scalar_one()
+    return get_evaluation(store, eid)
+
+
+def who(p: Principal) -> str:
+    return f"{p.key_name} ({'admin' if p.is_admin else 'clinic ' + str(p.clinic)})"[:160]
+
+
+def get_evaluation(store, evaluation_id: int) -> Evaluation:
+    with store.engine.connect() as conn:
+        r = conn.execute(sa.select(evaluations).where(evaluations.c.id == evaluation_id)).one()
+    return Evaluation(
+        r.id,
+        r.motion,
+        r.version,
+        r.production_version,
+        r.validation,
+        r.candidate_metrics,
+        r.production_metrics,
+        bool(r.passed),
+        r.rule,
+        bool(r.forced),
+        r.by,
+        as_utc(r.created),
+    )
+
+
+def list_evaluations(store, motion: str, version: int | None = None) -> list[Evaluation]:
+    q = sa.select(evaluations.c.id).where(evaluations.c.motion == motion).order_by(evaluations.c.id)
+    if version is not None:
+        q = q.where(evaluations.c.version == version)
+    with store.engine.connect() as conn:
+        ids = conn.execute(q).scalars().all()
+    return [get_evaluation(store, i) for i in ids]
+
+
+def promote(
+    store, motion: str, version: int, by: Principal, *, force: bool = False, reason: dict | None = None
+) -> tuple[ModelVersion, Evaluation]:
+    """Make ``version`` production through the gate: evaluated and recorded first; refused
+    (GateRefusedError) when worse than production, unless ``force`` by an admin (recorded)."""
+    if force and not by.is_admin:
+        raise StoreError("only an admin key may force a promotion past the evaluation gate")
+    ev = evaluate_for_production(store, motion, version, by)
+    if not ev.passed and not force:
+        raise GateRefusedError(
+            f"{motion} v{version} is not promoted: {ev.rule} (evaluation {ev.id}; an admin may force it)", ev
+        )
+    forced = force and not ev.passed
+    with store.engine.begin() as conn:
+        if forced:
+            conn.execute(evaluations.update().where(evaluations.c.id == ev.id).values(forced=True))
+        store.audit.record(
+            by,
+            "model.promote.forced" if forced else "model.promote",
+            f"{motion}/v{version}",
+            {"evaluation": ev.id, "rule": ev.rule, "from": ev.production_version},
+            conn=conn,
+        )
+    mv = store.models.promote(
+        motion,
+        version,
+        PRODUCTION,
+        reason={**(reason or {}), "by": who(by), "evaluation": ev.id, "forced": forced},
+    )
+    return mv, get_evaluation(store, ev.id)
