@@ -144,7 +144,7 @@ def register_cmd(
 @click.argument("motion")
 @click.argument("version", type=int)
 @click.option("--alias", default="production", show_default=True)
-@click.option("--force", is_flag=True, help="promote to production even if the gate finds it worse (recorded)")
+@click.option("--force", is_flag=True, help="promote to production even if the gate finds it worse")
 @_STORE
 def promote_cmd(motion: str, version: int, alias: str, force: bool, store_url: str | None) -> None:
     """Point ALIAS (default production) of MOTION at VERSION; production only through the evaluation
@@ -158,9 +158,9 @@ def promote_cmd(motion: str, version: int, alias: str, force: bool, store_url: s
         from models_store import gate
         from models_store.audit import Principal
 
-        _mv, ev = gate.promote(store, motion, version, Principal(f"cli:{getpass.getuser()}", None, True),
-                               force=force, reason={"via": "cli"})
-        click.echo(f"evaluation {ev.id}: {ev.rule}" + (" (forced)" if ev.forced else ""), err=True)
+        # the evaluation is recorded in the store (and refusals are raised with its figures)
+        who = Principal(f"cli:{getpass.getuser()}", None, True)
+        gate.promote(store, motion, version, who, force=force, reason={"via": "cli"})
     click.echo(f"{motion} {alias} -> v{version}")
 
 

@@ -12,8 +12,12 @@ def test_models_commands(tmp_path, monkeypatch):
     url = f"sqlite:///{tmp_path / 'store.db'}"
     monkeypatch.setenv("MOCAPLABEL_INSTALL_DEFAULT_MODEL", "false")
     store = open_store(url, install_default=False)
-    for i in range(2):
-        store.models.register("gait", f"m{i}".encode(), marker_model="helen-hayes-15")
+    # real models (the shipped one, twice): promotion to production evaluates them through the gate
+    from models_store.default import default_model_files
+
+    shipped = default_model_files("gait")[0].read_bytes()
+    for _ in range(2):
+        store.models.register("gait", shipped, marker_model="helen-hayes-15")
     run = CliRunner().invoke
     out = run(main, ["models", "list", "--store", url])
     assert out.exit_code == 0 and "gait" in out.output and "-" in out.output

@@ -113,9 +113,10 @@ def test_trials_upload_label_verify(store):
 
 
 def test_api_keys_hashed_verified_revoked(store):
-    rec, key = store.api_keys.create("clinic A")
+    rec, key = store.api_keys.create("clinic A", clinic="clinic-a")
     assert key.startswith("mcl_") and len(key) > 40
     assert store.api_keys.verify(key).name == "clinic A"
+    assert (store.api_keys.verify(key).clinic, store.api_keys.verify(key).is_admin) == ("clinic-a", False)
     assert store.api_keys.verify(key + "x") is None and store.api_keys.verify("") is None
     from models_store.schema import api_keys
 
