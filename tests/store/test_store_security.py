@@ -57,7 +57,8 @@ def test_older_than_lists_only_expired_trials(store):
     old = store.trials.create("gait", "old.c3d", b"x", clinic="c")
     new = store.trials.create("gait", "new.c3d", b"y", clinic="c")
     with store.engine.begin() as conn:
-        conn.execute(trials.update().where(trials.c.id == old.id).values(created=utcnow() - timedelta(days=40)))
+        forty_days_ago = utcnow() - timedelta(days=40)
+        conn.execute(trials.update().where(trials.c.id == old.id).values(created=forty_days_ago))
     got = store.trials.older_than(utcnow() - timedelta(days=30))
     assert [t[0] for t in got] == [old.id] and new.id not in {t[0] for t in got}
 
