@@ -18,7 +18,10 @@ from kombu import Queue
 
 from models_store.settings import Settings
 
-TASK_MODULES = ("workers.label", "workers.train", "workers.mine", "workers.retrain", "workers.recovery")
+TASK_MODULES = (
+    "workers.label", "workers.train", "workers.mine", "workers.retrain", "workers.recovery",
+    "workers.retention",
+)
 
 # task name → which queue (by role) it goes to
 ROUTES = {
@@ -30,6 +33,7 @@ ROUTES = {
     "mocaplabel.evaluate": "train",
     "mocaplabel.retrain": "train",
     "mocaplabel.recover_jobs": "label",
+    "mocaplabel.purge_trials": "label",  # short batches of deletes
 }
 
 
@@ -87,6 +91,12 @@ def retrain_schedule(settings: Settings) -> dict:
             "options": {"queue": settings.label_queue, "expires": settings.recover_interval},
         }
     }
+    if settings.retention_days > 0:
+        schedule["purge-trials"] = {
+            "task": "mocaplabel.purge_trials",
+            "schedule": settings.retention_interval,
+            "options": {"queue": settings.label_queue, "expires": settings.retention_interval},
+        }
     return schedule | {
         f"retrain-{motion}": {
             "task": "mocaplabel.retrain",

@@ -32,7 +32,7 @@ from mocaplabel.errors import MocapError
 
 from .app import app, queue_for
 from .jobs import JobContext, JobTask, _settings, run_job
-from .train import DEFAULT_MARKER_MODEL, read_trials, resolve_files
+from .train import DEFAULT_MARKER_MODEL, read_trials, register_and_alias, resolve_files
 
 SEARCH_PARAMS = ("population", "generations", "max_evaluations", "seed", "min_size", "init_sizes")
 
@@ -153,20 +153,20 @@ def _mine(ctx: JobContext) -> dict:
         "held_subjects": spec["held_subjects"],
         "resumed_from": resumed_from,
     }
-    mv = store.models.register(
+    registered = register_and_alias(
+        ctx,
         motion,
         model_io.dumps(model),
+        p.get("alias"),
         marker_model=marker_name,
         params={"mining": {k: v for k, v in p.items() if k != "files"}, "settings": settings},
         training_files=file_hashes(paths, root=_settings().data_dir),
         metrics={"partial_solver_hit_rates": {",".join(map(str, r.markers)): r.hit_rates for r in fitted}},
         parent_version=base.version,
-        source_job_id=ctx.job.id,
-        alias=p.get("alias"),
         reason={"by": f"mine:{ctx.job.id}"},
         note=f"mined ensemble of {len(chosen)} partial solvers on v{base.version}",
     )
-    return {"motion": motion, "version": mv.version, **mining_meta, "history": search.history}
+    return {"motion": motion, **registered, **mining_meta, "history": search.history}
 
 
 @app.task(

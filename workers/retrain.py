@@ -1,5 +1,6 @@
 """Scheduled retraining (thesis §6.3, the semi-supervised loop): verified trials → new version →
-``candidate`` → ``production`` only if it is not worse on held-out verified trials.
+``candidate`` → ``production`` only if it is not worse on held-out verified trials, and then only
+through the evaluation gate (``models_store.gate``) every promotion passes.
 
 One beat sends ``mocaplabel.retrain(motion=...)`` per motion type every ``retrain_interval`` seconds (see
 ``workers.app.retrain_schedule``; run exactly one ``celery beat``). A lease ``retrain:<motion>`` in the
@@ -13,17 +14,15 @@ from __future__ import annotations
 import hashlib
 
 from mocaplabel.errors import MocapError
-from models_store import CANDIDATE, PRODUCTION, AliasNotSetError, LockHeldError
+from models_store import CANDIDATE, PRODUCTION, AliasNotSetError, LockHeldError, gate
+from models_store.audit import SYSTEM, Principal
+from models_store.gate import not_worse
 
 from .app import app
 from .jobs import JobContext, JobTask, _settings, get_store, run_job
 from .train import DEFAULT_MARKER_MODEL, evaluate_on, read_trials, store_trial_files, train_config
 
-# The promotion rule: the new version may not make more false assignments (the dangerous error: a
-# wrong label looks right) nor, beyond a small slack, more false occlusions than production, both
-# measured on the same held-out verified trials with the same corrupted clouds.
-FA_SLACK = 0.001
-FO_SLACK = 0.01
+__all__ = ["not_worse", "retrain", "split_holdout"]  # not_worse: the gate's rule, here on held-out trials
 
 
 def split_holdout(trial_ids: list[str], fraction: float) -> tuple[list[str], list[str]]:
@@ -31,21 +30,6 @@ def split_holdout(trial_ids: list[str], fraction: float) -> tuple[list[str], lis
     ranked = sorted(trial_ids, key=lambda t: hashlib.sha256(t.encode()).hexdigest())
     n_hold = min(len(ranked) - 1, max(1, round(fraction * len(ranked))))
     return ranked[n_hold:], ranked[:n_hold]
-
-
-def not_worse(new: dict, old: dict | None) -> tuple[bool, str]:
-    """(promote?, the rule and its numbers as text). With no production yet, a new version is accepted."""
-    if not old:
-        return True, "no production version: accept"
-    if not all(k in new and k in old for k in ("fa", "fo")):
-        return False, "FA/FO missing from an evaluation: keep production"
-    ok_fa = new["fa"] <= old["fa"] + FA_SLACK
-    ok_fo = new["fo"] <= old["fo"] + FO_SLACK
-    rule = (
-        f"FA new {new['fa']:.4%} <= production {old['fa']:.4%} + {FA_SLACK:.2%}: {ok_fa}; "
-        f"FO new {new['fo']:.4%} <= production {old['fo']:.4%} + {FO_SLACK:.2%}: {ok_fo}"
-    )
-    return ok_fa and ok_fo, rule
 
 
 def _retrain(ctx: JobContext) -> dict:
@@ -108,9 +92,16 @@ def _retrain(ctx: JobContext) -> dict:
                 reason={"by": f"retrain:{ctx.job.id}", **decision},
             )
             if promote:
-                store.models.promote(
-                    motion, mv.version, PRODUCTION, reason={"by": f"retrain:{ctx.job.id}", **decision}
-                )
+                # the held-out verdict is not enough: the gate's validation set must agree too
+                who = Principal(f"{SYSTEM}:retrain", None, True)
+                try:
+                    _mv, ev = gate.promote(store, motion, mv.version, who,
+                                           reason={"job": ctx.job.id, **decision})
+                    decision["gate"] = ev.to_dict()
+                except (gate.GateRefusedError, gate.GateError) as exc:
+                    decision["promoted"] = False
+                    decision["gate"] = getattr(exc, "evaluation", None) and exc.evaluation.to_dict()
+                    decision["gate_refusal"] = str(exc)
             return {"motion": motion, "version": mv.version, **decision}
     except LockHeldError as exc:
         return {"motion": motion, "skipped": str(exc)}

@@ -4,7 +4,8 @@
   ``files``: trial files, relative to ``data_dir`` or absolute; ``trial_ids``: verified trials of the store;
   ``marker_model`` (default ``helen-hayes-15``); ``config``: ``"fast"`` or ``"default"``;
   ``holdout_files`` / ``holdout_trial_ids``: trials to evaluate the new version on (metrics recorded);
-  ``parent_version``; ``alias``: move this alias (e.g. ``candidate``) to the new version.
+  ``parent_version``; ``alias``: move this alias (e.g. ``candidate``) to the new version; ``production``
+  only through the evaluation gate (``models_store.gate``: the result says whether it passed).
 The version is registered with ``source_job_id`` = the job id, so a redelivered job registers once.
 
 ``evaluate`` job params: ``motion``, ``version`` (number or alias), and ``files`` / ``trial_ids``.
@@ -34,10 +35,11 @@ def resolve_files(files: Sequence[str], data_dir: Path | None = None) -> list[Pa
     out = []
     for f in files:
         p = (root / f).resolve()
+        # the text goes back to API clients: it names their file, never the server's folders
         if not p.is_relative_to(root):
-            raise MocapError(f"training file {f} is outside the data folder; name it relative to {root}")
+            raise MocapError(f"training file {f} is outside the data folder; name it relative to that folder")
         if not p.is_file():
-            raise MocapError(f"training file {f} not found (relative paths are under {root})")
+            raise MocapError(f"training file {f} not found in the data folder")
         out.append(p)
     return out
 
@@ -95,6 +97,27 @@ def metrics_of(report: dict) -> dict:
     }
 
 
+def register_and_alias(ctx: JobContext, motion: str, artifact: bytes, alias: str | None, **register) -> dict:
+    """Register the job's version; ``alias`` is moved with it, except ``production``, which only the
+    evaluation gate gives (in the name of the admin who asked for the job). {"version", "gate"?}."""
+    from models_store import PRODUCTION, gate
+    from models_store.audit import Principal
+
+    direct = None if alias == PRODUCTION else alias
+    mv = ctx.store.models.register(motion, artifact, alias=direct, source_job_id=ctx.job.id, **register)
+    out: dict = {"version": mv.version}
+    if alias == PRODUCTION:
+        who = Principal(str(ctx.params.get("requested_by") or f"job:{ctx.job.id}"), None, True)
+        try:
+            _mv, ev = gate.promote(ctx.store, motion, mv.version, who, reason={"job": ctx.job.id})
+            out["gate"] = {"promoted": True, **ev.to_dict()}
+        except gate.GateRefusedError as exc:
+            out["gate"] = {"promoted": False, **exc.evaluation.to_dict()}
+        except gate.GateError as exc:
+            out["gate"] = {"promoted": False, "rule": str(exc)}
+    return out
+
+
 @contextmanager
 def _trial_paths(ctx: JobContext, files_key: str, ids_key: str) -> Iterator[list[Path]]:
     files = resolve_files(ctx.params.get(files_key) or [])
@@ -136,19 +159,19 @@ def _train(ctx: JobContext) -> dict:
             {"name": f"trial:{t}", "sha256": ctx.store.trials.get(t).input_sha256}
             for t in p.get("trial_ids") or []
         ]
-    mv = ctx.store.models.register(
+    registered = register_and_alias(
+        ctx,
         motion,
         model_io.dumps(model),
+        p.get("alias"),
         marker_model=marker_name,
         params={"config": p.get("config") or "default", "n_trials": len(paths)},
         training_files=hashes,
         metrics=metrics,
         parent_version=p.get("parent_version"),
-        source_job_id=ctx.job.id,
-        alias=p.get("alias"),
         reason={"by": f"job:{ctx.job.id}"},
     )
-    return {"motion": motion, "version": mv.version, "metrics": metrics}
+    return {"motion": motion, **registered, "metrics": metrics}
 
 
 @app.task(

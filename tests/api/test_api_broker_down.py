@@ -18,11 +18,12 @@ from services.api.main import create_app
 home = Path(sys.argv[1])
 app = create_app(ApiSettings(spool_dir=home / "spool"))
 with TestClient(app, raise_server_exceptions=False) as c:
-    _rec, key = app.state.backend.store.api_keys.create("t")
+    _rec, key = app.state.backend.store.api_keys.create("t", clinic="clinic-t")
     sample = Path("services/api/samples/gait-sample.c3d").read_bytes()
     r = c.post("/v1/trials", files={"file": ("s.c3d", sample)}, data={"motion": "gait"},
                headers={"Authorization": f"Bearer {key}"})
-    job = c.get(r.json().get("job", "/v1/jobs/none")).json() if r.status_code == 503 else {}
+    job = c.get(r.json().get("job", "/v1/jobs/none"),
+                headers={"Authorization": f"Bearer {key}"}).json() if r.status_code == 503 else {}
     print(json.dumps({"status": r.status_code, "type": r.headers.get("content-type"), "body": r.json(),
                       "job_status": job.get("status")}))
 '''

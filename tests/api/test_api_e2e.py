@@ -291,28 +291,28 @@ def test_label_frames_from_2d_centroids(stack):
 def test_promote_and_rollback(stack):
     versions = stack.client.get("/v1/models/gait/versions").json()
     prod = next(v["version"] for v in versions if "production" in v["aliases"])
-    _problem(stack.client.post("/v1/models/gait/promote", json={"version": "999"}), 404)
-    _problem(stack.client.post("/v1/models/nosuch/promote", json={"version": "1"}), 404)
-    r = stack.client.post("/v1/models/gait/promote", json={"version": prod})
+    _problem(stack.admin.post("/v1/models/gait/promote", json={"version": "999"}), 404)
+    _problem(stack.admin.post("/v1/models/nosuch/promote", json={"version": "1"}), 404)
+    r = stack.admin.post("/v1/models/gait/promote", json={"version": prod})
     assert r.status_code == 200 and r.json()["production"] == prod
-    r = stack.client.post("/v1/models/gait/rollback")
+    r = stack.admin.post("/v1/models/gait/rollback")
     assert r.status_code in (200, 409), r.text
     if r.status_code == 200:  # promote again so later tests keep a production model
-        stack.client.post("/v1/models/gait/promote", json={"version": prod}).raise_for_status()
+        stack.admin.post("/v1/models/gait/promote", json={"version": prod}).raise_for_status()
 
 
 def test_train_and_mine_are_jobs(stack):
     jobs = {
-        "retrain": stack.client.post("/v1/models/gait/train"),
-        "train": stack.client.post("/v1/models/gait/train", json={"params": {"files": ["x.c3d"]}}),
-        "mine": stack.client.post("/v1/models/gait/mine", json={"params": {"files": ["a.c3d", "b.c3d"]}}),
+        "retrain": stack.admin.post("/v1/models/gait/train"),
+        "train": stack.admin.post("/v1/models/gait/train", json={"params": {"files": ["x.c3d"]}}),
+        "mine": stack.admin.post("/v1/models/gait/mine", json={"params": {"files": ["a.c3d", "b.c3d"]}}),
     }
     for kind, r in jobs.items():
         assert r.status_code == 202 and r.headers["Location"].startswith("/v1/jobs/"), r.text
-        job = stack.client.get(r.headers["Location"]).json()
+        job = stack.admin.get(r.headers["Location"]).json()
         assert job["kind"] == kind and job["status"] in ("queued", "running", "succeeded", "failed")
-    _problem(stack.client.post("/v1/models/nosuch/train"), 404)
-    _problem(stack.client.post("/v1/models/gait/mine"), 422)
+    _problem(stack.admin.post("/v1/models/nosuch/train"), 404)
+    _problem(stack.admin.post("/v1/models/gait/mine"), 422)
 
 
 def test_no_promoted_model_is_409(stack, gait_trial):

@@ -30,7 +30,7 @@ def client(tmp_path_factory, monkeypatch_module):
     )
     app = create_app(settings)
     with TestClient(app, raise_server_exceptions=False) as c:
-        _rec, key = app.state.backend.store.api_keys.create("unit")
+        _rec, key = app.state.backend.store.api_keys.create("unit", clinic="clinic-unit")
         c.headers["Authorization"] = f"Bearer {key}"
         yield c
 
@@ -224,7 +224,9 @@ def test_apikeys_cli_prints_a_key_once_and_stores_only_its_hash(tmp_path):
 
     url = f"sqlite:///{tmp_path / 'keys.db'}"
     runner = CliRunner()
-    res = runner.invoke(main, ["apikeys", "create", "clinic-a", "--store", url])
+    res = runner.invoke(main, ["apikeys", "create", "front-desk", "--store", url])
+    assert res.exit_code == 2 and "--clinic CLINIC, or --admin" in res.output  # no rights by default
+    res = runner.invoke(main, ["apikeys", "create", "clinic-a", "--clinic", "clinic-a", "--store", url])
     assert res.exit_code == 0, res.output
     key = res.output.strip()
     assert key.startswith("mcl_") and len(key) > 40
@@ -232,6 +234,7 @@ def test_apikeys_cli_prints_a_key_once_and_stores_only_its_hash(tmp_path):
     assert "clinic-a" in listed and key not in listed
     store = open_store(url, install_default=False)
     assert store.api_keys.verify(key).name == "clinic-a"
+    assert store.api_keys.verify(key).clinic == "clinic-a" and "clinic:clinic-a" in listed
     import sqlalchemy as sa
 
     with store.engine.connect() as conn:

@@ -85,6 +85,8 @@ class ApiStack:
     """Store + worker + API server. ``embedded=True`` uses SQLite and kombu's SQLAlchemy transport in
     ``tmp`` instead of PostgreSQL and Redis. ``extra_env`` adds MOCAPLABEL_* settings for every process."""
 
+    CLINIC = "clinic-test"
+
     def __init__(
         self,
         tmp: Path,
@@ -146,10 +148,14 @@ class ApiStack:
                 ],
             )
             self._wait_healthy()
-            _rec, self.key = self.store.api_keys.create("test")
-            self.client = httpx.Client(
-                base_url=self.base, timeout=120, headers={"Authorization": f"Bearer {self.key}"}
-            )
+            # ``client`` holds a key of clinic ``CLINIC`` (uploads, its own trials and jobs); ``admin``
+            # an admin key (training, mining, promotion, rollback, the audit log); ``clinic_client``
+            # makes another clinic's.
+            self._clients: list[httpx.Client] = []
+            _rec, self.key = self.store.api_keys.create("test-clinic", clinic=self.CLINIC)
+            _rec, self.admin_key = self.store.api_keys.create("test-admin", admin=True)
+            self.client = self.client_for(self.key)
+            self.admin = self.client_for(self.admin_key)
         except BaseException:
             self.close()
             raise
@@ -220,9 +226,21 @@ class ApiStack:
         path = self.logs.get(name)
         return path.read_text(errors="replace")[-6000:] if path and path.exists() else ""
 
+    def client_for(self, key: str | None) -> httpx.Client:
+        """A client of this server sending ``key`` (None: no Authorization header at all)."""
+        headers = {"Authorization": f"Bearer {key}"} if key else {}
+        client = httpx.Client(base_url=self.base, timeout=120, headers=headers)
+        getattr(self, "_clients", []).append(client)
+        return client
+
+    def clinic_client(self, clinic: str, name: str | None = None) -> httpx.Client:
+        """A client holding a new key of ``clinic``."""
+        _rec, key = self.store.api_keys.create(name or f"{clinic}-key", clinic=clinic)
+        return self.client_for(key)
+
     def close(self) -> None:
-        if getattr(self, "client", None) is not None:
-            self.client.close()
+        for client in getattr(self, "_clients", []):
+            client.close()
         for proc in self.procs.values():
             if proc.poll() is None:
                 proc.terminate()
@@ -247,16 +265,20 @@ class ApiStack:
         self.close()
 
     # -- client helpers ---------------------------------------------------------------------------
-    def upload(self, path: Path, motion: str = "gait", **kw) -> httpx.Response:
+    def upload(
+        self, path: Path, motion: str = "gait", client: httpx.Client | None = None, **kw
+    ) -> httpx.Response:
         with Path(path).open("rb") as fh:
-            return self.client.post(
+            return (client or self.client).post(
                 "/v1/trials", files={"file": (Path(path).name, fh)}, data={"motion": motion}, **kw
             )
 
-    def wait(self, location: str, timeout: float = 240, poll: float = 0.05) -> dict:
+    def wait(
+        self, location: str, timeout: float = 240, poll: float = 0.05, client: httpx.Client | None = None
+    ) -> dict:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            job = self.client.get(location).json()
+            job = (client or self.client).get(location).json()
             if job["status"] in ("succeeded", "failed"):
                 return job
             time.sleep(poll)

@@ -1,0 +1,69 @@
+"""Retention: trials older than ``Settings.retention_days`` are erased (input, outputs, report, jobs),
+each erasure audit-logged, and the database compacted so its files shrink back.
+
+A patient recording is kept only as long as the clinic needs it; the beat runs :func:`purge` every
+``retention_interval`` seconds (``workers.retention``). Batches keep each transaction short, so uploads
+and labelling carry on while a large backlog is purged.
+"""
+
+from __future__ import annotations
+
+import logging
+from datetime import timedelta
+
+import sqlalchemy as sa
+
+from .audit import SYSTEM_PRINCIPAL
+from .db import run_with_retry, utcnow
+from .trials import erase_trial_rows
+
+log = logging.getLogger(__name__)
+
+BATCH = 200
+
+
+def purge(store, older_than_days: float, *, batch: int = BATCH, compact: bool = True) -> dict:
+    """Erase every trial created more than ``older_than_days`` days ago; {"erased", "compacted"}."""
+    if older_than_days <= 0:
+        return {"erased": 0, "compacted": False}
+    cutoff = utcnow() - timedelta(days=older_than_days)
+    erased = 0
+    while True:
+        expired = store.trials.older_than(cutoff, limit=batch)
+        if not expired:
+            break
+
+        def work(conn: sa.Connection, expired=expired) -> None:
+            erase_trial_rows(conn, [t for t, _c, _j in expired], [j for _t, _c, j in expired if j])
+            for tid, clinic, job in expired:
+                store.audit.record(
+                    SYSTEM_PRINCIPAL,
+                    "trial.purge",
+                    tid,
+                    {"clinic": clinic, "job": job, "retention_days": older_than_days},
+                    conn=conn,
+                )
+
+        run_with_retry(store.engine, work)
+        erased += len(expired)
+    done = compact and erased > 0 and _compact(store.engine)
+    if erased:
+        log.info("retention: erased %d trials older than %s days", erased, older_than_days)
+    return {"erased": erased, "compacted": bool(done)}
+
+
+def _compact(engine: sa.Engine) -> bool:
+    """Give the freed pages back: VACUUM on SQLite (the file shrinks; its WAL is checkpointed), VACUUM
+    of the big tables on PostgreSQL (space reused at once instead of at the next autovacuum)."""
+    try:
+        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+            if engine.dialect.name == "sqlite":
+                conn.exec_driver_sql("VACUUM")
+                conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
+            elif engine.dialect.name == "postgresql":
+                for table in ("trials", "jobs", "job_checkpoints"):
+                    conn.exec_driver_sql(f"VACUUM {table}")
+        return True
+    except sa.exc.DBAPIError as exc:  # another writer held SQLite: the next sweep compacts
+        log.warning("retention: compaction skipped: %s", exc)
+        return False
