@@ -200,6 +200,11 @@ def measure_stream(target: str, clouds: list[np.ndarray], axis: int) -> tuple[fl
     return len(out) / elapsed, out
 
 
+def _key_metadata() -> tuple[tuple[str, str], ...]:
+    """The API key of the server under test, as call metadata (raw aio stubs do not go through Labeller)."""
+    return (("authorization", f"Bearer {os.environ['MOCAPLABEL_API_KEY']}"),)
+
+
 async def _streams(target: str, clouds: list[np.ndarray], axis: int, k: int) -> list[float]:
     reqs = [
         pb2.StreamLabelsRequest(frame_index=i, cloud=cloud_pb(c, axis), motion=MOTION if i == 0 else "")
@@ -211,7 +216,7 @@ async def _streams(target: str, clouds: list[np.ndarray], axis: int, k: int) -> 
         async def one() -> float:
             t0 = time.perf_counter()
             n = 0
-            async for resp in stub.StreamLabels(iter(reqs)):
+            async for resp in stub.StreamLabels(iter(reqs), metadata=_key_metadata()):
                 assert resp.frame_index == n, "stream out of order"
                 n += 1
             return n / (time.perf_counter() - t0)
@@ -244,7 +249,7 @@ async def _paced(target: str, clouds: list[np.ndarray], axis: int, k: int, rate:
                     sent[i] = clock()
                     yield req
 
-            async for resp in stub.StreamLabels(gen()):
+            async for resp in stub.StreamLabels(gen(), metadata=_key_metadata()):
                 lat.append(clock() - sent[resp.frame_index])
 
         await asyncio.gather(*(one(j / (rate * k)) for j in range(k)))
@@ -316,6 +321,7 @@ def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> di
     if args.workers:
         server_args += ["--workers", str(args.workers)]
     with ServerProcess(server_args) as srv:  # no lag monitor here: its 1 ms wake-ups would cost latency
+        os.environ["MOCAPLABEL_API_KEY"] = srv.key  # what Labeller and _key_metadata send
         if args.pin:
             pin(srv.proc.pid)
         cpu0 = server_cpu_s(srv.proc.pid)
@@ -335,6 +341,7 @@ def run_engine(args, engine: str, model_dir: Path, clouds, axis, expected) -> di
         if args.run_queue:
             waits = wait_summary(*measure_unary_waits(srv.target, srv.proc.pid, clouds, axis, args.unary))
     with ServerProcess([*server_args, "--lag-report", str(lag_file)]) as srv:
+        os.environ["MOCAPLABEL_API_KEY"] = srv.key
         if args.pin:
             pin(srv.proc.pid)
         _lag_of_phase(srv, lag_file)  # discard the lag of start-up

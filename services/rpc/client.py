@@ -61,16 +61,59 @@ def _result(labels, frame_index: int, model, adapted: bool = False) -> Result:
     )
 
 
+class _WithKey(
+    grpc.UnaryUnaryClientInterceptor,
+    grpc.UnaryStreamClientInterceptor,
+    grpc.StreamUnaryClientInterceptor,
+    grpc.StreamStreamClientInterceptor,
+):
+    """Adds ``authorization: Bearer <key>`` to the metadata of every call."""
+
+    def __init__(self, key: str) -> None:
+        self._entry = ("authorization", f"Bearer {key}")
+
+    def _details(self, details):
+        return details._replace(metadata=[*(details.metadata or ()), self._entry])
+
+    def intercept_unary_unary(self, continuation, details, request):
+        return continuation(self._details(details), request)
+
+    def intercept_unary_stream(self, continuation, details, request):
+        return continuation(self._details(details), request)
+
+    def intercept_stream_unary(self, continuation, details, requests):
+        return continuation(self._details(details), requests)
+
+    def intercept_stream_stream(self, continuation, details, requests):
+        return continuation(self._details(details), requests)
+
+
 class Labeller:
-    def __init__(self, target: str, max_message_bytes: int = 4 * 1024 * 1024) -> None:
-        self.channel = grpc.insecure_channel(
-            target,
-            options=[
-                ("grpc.max_receive_message_length", max_message_bytes),
-                ("grpc.max_send_message_length", max_message_bytes),
-            ],
-        )
-        self.stub = pb2_grpc.LabellingServiceStub(self.channel)
+    """A client of LabellingService. ``api_key`` (default: ``MOCAPLABEL_API_KEY``) goes in every call's
+    metadata; ``root_certificates`` (PEM bytes) makes the channel TLS, trusting that certificate."""
+
+    def __init__(
+        self,
+        target: str,
+        max_message_bytes: int = 4 * 1024 * 1024,
+        api_key: str | None = None,
+        root_certificates: bytes | None = None,
+    ) -> None:
+        import os
+
+        options = [
+            ("grpc.max_receive_message_length", max_message_bytes),
+            ("grpc.max_send_message_length", max_message_bytes),
+        ]
+        if root_certificates is not None:
+            creds = grpc.ssl_channel_credentials(root_certificates=root_certificates)
+            self.channel = grpc.secure_channel(target, creds, options=options)
+        else:
+            self.channel = grpc.insecure_channel(target, options=options)
+        key = api_key if api_key is not None else os.environ.get("MOCAPLABEL_API_KEY")
+        # on the channel, so every call of the stub carries it (tests use ``stub`` directly too)
+        calls = grpc.intercept_channel(self.channel, _WithKey(key)) if key else self.channel
+        self.stub = pb2_grpc.LabellingServiceStub(calls)
 
     def __enter__(self) -> Labeller:
         return self

@@ -11,6 +11,7 @@ import re
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
@@ -24,7 +25,10 @@ _READY = re.compile(r"listening on (\S+):(\d+)")
 
 
 class ServerProcess:
-    """``with ServerProcess(["--models-dir", d]) as srv: srv.target`` -> ``"127.0.0.1:PORT"``."""
+    """``with ServerProcess(["--models-dir", d]) as srv: srv.target`` -> ``"127.0.0.1:PORT"``.
+
+    ``srv.key`` is an admin API key of the server's key store: the ``--store`` given, else
+    ``MOCAPLABEL_RPC_KEYS_URL`` from ``env``, else a fresh SQLite file of its own (``srv.keys_url``)."""
 
     def __init__(self, args: list[str], env: dict[str, str] | None = None, start_timeout: float = 60.0):
         self.args = ["--host", "127.0.0.1", "--port", "0", *args]
@@ -34,6 +38,23 @@ class ServerProcess:
         self.port: int | None = None
         self.output: deque[str] = deque(maxlen=400)
         self._ready = threading.Event()
+        self.key: str | None = None
+        self.keys_url: str | None = None
+        self._keys_dir: tempfile.TemporaryDirectory | None = None
+
+    def _prepare_keys(self) -> None:
+        from models_store.store import open_store
+
+        if "--store" in self.args:
+            url = self.args[self.args.index("--store") + 1]
+        elif self.env.get("MOCAPLABEL_RPC_KEYS_URL"):
+            url = self.env["MOCAPLABEL_RPC_KEYS_URL"]
+        else:
+            self._keys_dir = tempfile.TemporaryDirectory(prefix="mocaplabel-rpc-keys-")
+            url = f"sqlite:///{self._keys_dir.name}/keys.db"
+            self.env["MOCAPLABEL_RPC_KEYS_URL"] = url
+        self.keys_url = url
+        _rec, self.key = open_store(url, install_default=False).api_keys.create("rpc-process", admin=True)
 
     @property
     def target(self) -> str:
@@ -50,6 +71,7 @@ class ServerProcess:
         self._ready.set()
 
     def start(self) -> ServerProcess:
+        self._prepare_keys()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "services.rpc", *self.args],
             cwd=ROOT,
@@ -88,6 +110,9 @@ class ServerProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        if self._keys_dir is not None:
+            self._keys_dir.cleanup()
+            self._keys_dir = None
         return self.proc.returncode
 
     def log(self) -> str:

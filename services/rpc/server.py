@@ -31,6 +31,7 @@ from mocaplabel.errors import (
 )
 from mocaplabel.trial import as_cloud
 
+from .auth import CALLER, AuthInterceptor, KeyChecker
 from .engine import Engine, InlineEngine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
 from .lag import LagMonitor
 from .registry import NotFound, NothingPromoted, Registry, Served, SourceUnavailable
@@ -146,8 +147,9 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
     async def _fail(self, context: grpc.aio.ServicerContext, exc: BaseException):
         status = _status_of(exc)
         if status is None:
+            # the text may name server paths or hosts: it goes to the log, never to the client
             log.exception("unexpected error in an RPC", exc_info=exc)
-            status = (grpc.StatusCode.INTERNAL, f"{type(exc).__name__}: {exc}")
+            status = (grpc.StatusCode.INTERNAL, "the server failed on this request; it has been logged")
         await context.abort(*status)
 
     # -- unary ------------------------------------------------------------------------------------------
@@ -282,7 +284,7 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
         try:
             served = await self._registry.acquire(request.motion, request.model_version)
             cloud = await asyncio.to_thread(
-                twod.reconstruct_request, request, self._settings.calibrations_dir
+                twod.reconstruct_request, request, self._settings.calibrations_dir, CALLER.get()
             )
             axis = _axis(request.vertical_axis)
             _check_deadline(context)
@@ -352,7 +354,11 @@ async def serve(
     source = source or make_source(settings)
     engine = make_engine(settings, source)
     registry = Registry(source, engine, poll_interval=settings.poll_interval)
+    if (settings.tls_cert is None) != (settings.tls_key is None):
+        raise ListenError("TLS needs both MOCAPLABEL_RPC_TLS_CERT and MOCAPLABEL_RPC_TLS_KEY")
+    keys = KeyChecker(settings.keys_url or settings.store_url)
     server = grpc.aio.server(
+        interceptors=[AuthInterceptor(SERVICE_NAME, keys)],
         options=[
             ("grpc.max_receive_message_length", settings.max_receive_message_bytes),
             ("grpc.max_send_message_length", settings.max_receive_message_bytes),
@@ -361,7 +367,15 @@ async def serve(
     )
     address = f"{settings.host}:{settings.port}"
     try:  # bind first: a taken port fails in milliseconds, before any worker is spawned
-        port = server.add_insecure_port(address)
+        if settings.tls_cert is not None:
+            creds = grpc.ssl_server_credentials(
+                [(settings.tls_key.read_bytes(), settings.tls_cert.read_bytes())]
+            )
+            port = server.add_secure_port(address, creds)
+        else:
+            port = server.add_insecure_port(address)
+    except OSError as exc:
+        raise ListenError(f"cannot read the TLS certificate or key: {exc.strerror}") from None
     except RuntimeError:
         port = 0
     if port == 0:

@@ -30,7 +30,16 @@ class RpcSettings(BaseSettings):
     inline_max_ms: float = Field(
         0.5, gt=0, description="engine=inline: a frame slower than this moves its cloud size off the loop"
     )
-    calibrations_dir: Path | None = Field(None, description="folder of camera calibrations for LabelFrame2D")
+    calibrations_dir: Path | None = Field(
+        None,
+        description="folder of camera calibrations for LabelFrame2D: files here are shared; a clinic's own "
+        "are in clinics/<clinic>/ and only its keys can name them",
+    )
+    keys_url: str | None = Field(
+        None, description="store holding the API keys; None: store_url, else the store's own settings"
+    )
+    tls_cert: Path | None = Field(None, description="server certificate (PEM); with tls_key: serve TLS only")
+    tls_key: Path | None = Field(None, description="private key (PEM) of tls_cert")
     poll_interval: float = Field(1.0, gt=0, description="seconds between two reads of the production aliases")
     max_receive_message_bytes: int = Field(4 * 1024 * 1024, gt=0)
     stream_depth: int = Field(8, ge=1, description="frames of one stream being labelled at once")

@@ -132,6 +132,8 @@ class StoreSource:
 
         if not version.isdigit():
             raise UnknownVersionError(f"{motion} versions are numbers, not {version!r}")
+        if len(version) > 9:  # beyond the store's integer column: cannot exist
+            raise UnknownVersionError(f"{motion} has no version {version}")
         try:
             data = self._store().artifact(motion, int(version))
         except NotFoundError as exc:

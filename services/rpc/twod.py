@@ -56,7 +56,14 @@ def _from_bytes(digest: str, data: bytes, suffix: str) -> cameras.CameraGroup:
         os.unlink(name)
 
 
-def calibration_of(ref, folder: Path | None) -> cameras.CameraGroup:
+def _folders(folder: Path, who) -> list[Path]:
+    """Where a caller's calibration names resolve: its clinic's own folder first, then the shared one.
+    Another clinic's folder is never searched (a name cannot hold a '/')."""
+    own = [folder / "clinics" / who.clinic] if who is not None and who.clinic else []
+    return [*(p for p in own if p.is_dir()), folder]
+
+
+def calibration_of(ref, folder: Path | None, who=None) -> cameras.CameraGroup:
     which = ref.WhichOneof("source")
     if which == "inline_file":
         data = bytes(ref.inline_file)
@@ -70,18 +77,19 @@ def calibration_of(ref, folder: Path | None) -> cameras.CameraGroup:
         name = ref.name
         if not name or "/" in name or name.startswith("."):
             raise InvalidFrameError(f"calibration name {name!r} is not a file name")
-        matches = [p for p in (folder / name, *folder.glob(f"{name}.*")) if p.is_file()]
+        folders = _folders(folder, who)
+        matches = [p for f in folders for p in (f / name, *f.glob(f"{name}.*")) if p.is_file()]
         if not matches:
-            known = ", ".join(sorted(p.stem for p in folder.iterdir() if p.is_file())) or "none"
+            known = ", ".join(sorted({p.stem for f in folders for p in f.iterdir() if p.is_file()})) or "none"
             raise UnknownCalibrationError(f"no calibration {name!r} on this server (known: {known})")
         path = matches[0]
         return _from_file(str(path), path.stat().st_mtime_ns)
     raise CalibrationError("calibration is missing: give its name or the file inline")
 
 
-def reconstruct_request(request, folder: Path | None) -> np.ndarray:
-    """The (m, 3) mm candidate cloud of one LabelFrame2D request."""
-    group = calibration_of(request.calibration, folder)
+def reconstruct_request(request, folder: Path | None, who=None) -> np.ndarray:
+    """The (m, 3) mm candidate cloud of one LabelFrame2D request by ``who`` (a Principal)."""
+    group = calibration_of(request.calibration, folder, who)
     index = {name: i for i, name in enumerate(group.names)}
     blobs = [np.zeros((0, 2)) for _ in group.names]
     for cam in request.cameras:

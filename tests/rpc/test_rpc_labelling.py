@@ -130,7 +130,7 @@ def _wait_version(labeller: Labeller, cloud, axis, version: str, timeout: float 
 @pytest.mark.parametrize("engine", ["process", "thread", "inline"])
 def test_unary_labels_equal_local_labelling(model_dir, frames, expected, engine):
     clouds, axis = frames
-    with _server(model_dir, "--engine", engine) as srv, Labeller(srv.target) as labeller:
+    with _server(model_dir, "--engine", engine) as srv, Labeller(srv.target, api_key=srv.key) as labeller:
         for i in range(0, len(clouds), 7):
             result = labeller.label(clouds[i], MOTION, vertical_axis=axis)
             assert result.version == "1" and result.motion == MOTION
@@ -161,7 +161,7 @@ def test_inline_engine_hands_clouds_over_its_limit_to_the_workers(model_dir, fra
     report = tmp_path / "lag.json"
     args = ("--engine", "inline", "--inline-extra-candidates", "0", "--workers", "1")
     args += ("--lag-report", str(report))
-    with _server(model_dir, *args) as srv, Labeller(srv.target) as labeller:
+    with _server(model_dir, *args) as srv, Labeller(srv.target, api_key=srv.key) as labeller:
         picked = range(0, len(clouds), 5)
         for i in picked:
             np.testing.assert_array_equal(
@@ -183,7 +183,7 @@ def test_inline_engine_moves_a_slow_cloud_size_off_the_loop(model_dir, frames, e
     report = tmp_path / "lag.json"
     args = ("--engine", "inline", "--inline-max-ms", "1e-6", "--workers", "1", "--lag-report", str(report))
     small = [i for i, c in enumerate(clouds) if len(c) == 13][:20]
-    with _server(model_dir, *args) as srv, Labeller(srv.target) as labeller:
+    with _server(model_dir, *args) as srv, Labeller(srv.target, api_key=srv.key) as labeller:
         for i in small:
             np.testing.assert_array_equal(
                 labeller.label(clouds[i], MOTION, vertical_axis=axis).candidate_marker, expected["1"][i]
@@ -195,7 +195,7 @@ def test_inline_engine_moves_a_slow_cloud_size_off_the_loop(model_dir, frames, e
 
 def test_stream_preserves_order_and_labels_identical_to_the_cli_pipeline(models, model_dir, frames, expected):
     clouds, axis = frames
-    with _server(model_dir, "--workers", "2") as srv, Labeller(srv.target) as labeller:
+    with _server(model_dir, "--workers", "2") as srv, Labeller(srv.target, api_key=srv.key) as labeller:
         results = list(labeller.stream(clouds, MOTION, vertical_axis=axis))
     assert [r.frame_index for r in results] == list(range(len(clouds)))
     for r, e in zip(results, expected["1"], strict=True):
@@ -218,7 +218,7 @@ def test_stream_bad_frame_is_invalid_argument_after_the_good_ones(model_dir, fra
                 cloud=pb2.Cloud(xyz=xyz, vertical_axis=axis + 1),
             )
 
-    with _server(model_dir) as srv, Labeller(srv.target) as labeller:
+    with _server(model_dir) as srv, Labeller(srv.target, api_key=srv.key) as labeller:
         got = []
         with pytest.raises(grpc.RpcError) as info:
             for resp in labeller.stub.StreamLabels(requests()):
@@ -256,7 +256,11 @@ def test_promotion_mid_stream_keeps_the_open_stream_on_its_model(model_dir, fram
             )
             i += 1
 
-    with _server(model_dir) as srv, Labeller(srv.target) as labeller, Labeller(srv.target) as other:
+    with (
+        _server(model_dir) as srv,
+        Labeller(srv.target, api_key=srv.key) as labeller,
+        Labeller(srv.target, api_key=srv.key) as other,
+    ):
         responses = labeller.stub.StreamLabels(requests())
         got = []
         for cloud in clouds[:half]:
@@ -290,7 +294,7 @@ def test_promotion_mid_stream_keeps_the_open_stream_on_its_model(model_dir, fram
 def test_corrupt_promoted_model_keeps_the_previous_one_serving(model_dir, frames, expected):
     clouds, axis = frames
     (model_dir / MOTION / "3.model").write_bytes(b"this is not a model")
-    with _server(model_dir) as srv, Labeller(srv.target) as labeller:
+    with _server(model_dir) as srv, Labeller(srv.target, api_key=srv.key) as labeller:
         _promote(model_dir, "3")
         deadline = time.monotonic() + 30
         while "cannot load gait version 3" not in srv.log():
@@ -303,7 +307,7 @@ def test_corrupt_promoted_model_keeps_the_previous_one_serving(model_dir, frames
 
 def test_killed_worker_is_replaced(model_dir, frames, expected):
     clouds, axis = frames
-    with _server(model_dir, "--workers", "1") as srv, Labeller(srv.target) as labeller:
+    with _server(model_dir, "--workers", "1") as srv, Labeller(srv.target, api_key=srv.key) as labeller:
         labeller.label(clouds[0], MOTION, vertical_axis=axis)
         children = _worker_pids(srv.proc.pid)
         assert children
@@ -334,7 +338,7 @@ def test_many_concurrent_streams_each_keep_their_order(model_dir, frames, expect
 
     def one(k: int) -> None:
         try:
-            with Labeller(srv.target) as labeller:
+            with Labeller(srv.target, api_key=srv.key) as labeller:
                 # each stream sends its own slice so an interleaving bug would show as wrong labels
                 mine = clouds[k * 30 : k * 30 + n]
                 res = list(labeller.stream(mine, MOTION, vertical_axis=axis))
@@ -371,7 +375,7 @@ def test_store_backed_server_follows_promote_and_rollback(model_bytes, frames, e
         store.models.promote(MOTION, 1)
         with (
             ServerProcess(["--store", url, "--poll-interval", "0.2"]) as srv,
-            Labeller(srv.target) as labeller,
+            Labeller(srv.target, api_key=srv.key) as labeller,
         ):
             result = labeller.label(clouds[0], MOTION, vertical_axis=axis)
             assert result.version == "1"
@@ -426,7 +430,7 @@ def test_label_frame_2d_named_and_inline_calibration(model_dir, models, rig, tmp
     inline = (cal_dir / "lab.json").read_bytes()
     with (
         _server(model_dir, "--calibrations-dir", str(cal_dir)) as srv,
-        Labeller(srv.target) as labeller,
+        Labeller(srv.target, api_key=srv.key) as labeller,
     ):
         for t in range(frames2d.n_frames):
             blobs = frames2d.frame(t)

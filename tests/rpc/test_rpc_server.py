@@ -32,7 +32,7 @@ def server(tmp_path_factory):
 
 @pytest.fixture()
 def labeller(server):
-    with Labeller(server.target) as client:
+    with Labeller(server.target, api_key=server.key) as client:
         yield client
 
 
@@ -203,7 +203,7 @@ def test_process_engine_unknown_version_is_not_found_without_a_traceback(tmp_pat
     and no Python traceback may cross the wire."""
     (tmp_path / "gait").mkdir()
     with ServerProcess(["--models-dir", str(tmp_path), "--engine", "process", "--workers", "1"]) as srv, \
-            Labeller(srv.target) as client:
+            Labeller(srv.target, api_key=srv.key) as client:
         code, details = _code(lambda: client.label(CLOUD, motion="gait", version=version))
     assert code == grpc.StatusCode.NOT_FOUND, details
     assert "Traceback" not in details

@@ -77,7 +77,7 @@ def test_adapting_stream_matches_the_core_adapter_and_says_when_it_adapted(model
     adapter = StreamAdapter(models["2"])
     local = [adapter.label(c, axis) for c in frames]
     with ServerProcess(["--models-dir", str(model_dir), "--poll-interval", "0.2"]) as srv, \
-            Labeller(srv.target) as labeller:
+            Labeller(srv.target, api_key=srv.key) as labeller:
         results = list(labeller.stream(frames, MOTION, version="2", vertical_axis=axis, adapt_subject=True))
         plain = list(labeller.stream(frames, MOTION, version="2", vertical_axis=axis))
     assert [r.frame_index for r in results] == list(range(len(frames)))
@@ -97,7 +97,7 @@ def test_adapting_stream_matches_the_core_adapter_and_says_when_it_adapted(model
 def test_a_model_that_cannot_adapt_is_failed_precondition(model_dir, clouds):
     frames, axis, _ = clouds
     with ServerProcess(["--models-dir", str(model_dir), "--poll-interval", "0.2"]) as srv, \
-            Labeller(srv.target) as labeller:
+            Labeller(srv.target, api_key=srv.key) as labeller:
         with pytest.raises(grpc.RpcError) as err:
             list(labeller.stream(frames[:5], MOTION, vertical_axis=axis, adapt_subject=True))
         assert err.value.code() == grpc.StatusCode.FAILED_PRECONDITION
