@@ -1,8 +1,12 @@
 # Production layout: each part in its own container on PostgreSQL + Redis.
-#   docker compose up -d && docker compose exec api mocaplabel apikeys create clinic
+#   docker compose up -d && docker compose exec api mocaplabel apikeys create NAME --clinic CLINIC
 # Every setting is an environment variable read by pydantic-settings (prefix MOCAPLABEL_):
 # models_store.settings.Settings (store, queue), services.api.config.ApiSettings (REST limits),
 # services.rpc.settings.RpcSettings (MOCAPLABEL_RPC_*). Override them in a .env file beside this one.
+# Only the API and gRPC ports are published, and only on the host's loopback: put the TLS-terminating
+# reverse proxy of the hospital in front (or set MOCAPLABEL_API_BIND / MOCAPLABEL_RPC_BIND to the one
+# interface it must be reached on). PostgreSQL and Redis are never published. Every call needs an API
+# key (`docker compose exec api mocaplabel apikeys create NAME --clinic CLINIC`, or `--admin`).
 
 x-common-env: &common-env
   MOCAPLABEL_DATABASE_URL: postgresql+psycopg://mocaplabel:${POSTGRES_PASSWORD:-mocaplabel}@postgres:5432/mocaplabel
@@ -63,7 +67,7 @@ services:
       MOCAPLABEL_MAX_UPLOAD_BYTES: "67108864"
       MOCAPLABEL_SPOOL_DIR: /tmp/mocaplabel-uploads
     ports:
-      - "8000:8000"
+      - "${MOCAPLABEL_API_BIND:-127.0.0.1}:8000:8000"
     healthcheck:
       test: ["CMD", "python", "-c",
              "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=4)"]
@@ -80,7 +84,7 @@ services:
       MOCAPLABEL_RPC_HOST: 0.0.0.0
       MOCAPLABEL_RPC_PORT: "50051"
     ports:
-      - "50051:50051"
+      - "${MOCAPLABEL_RPC_BIND:-127.0.0.1}:50051:50051"
     healthcheck:
       test: ["CMD", "python", "-c",
              "import grpc; from grpc_health.v1 import health_pb2 as h, health_pb2_grpc as g; import sys; ch = grpc.insecure_channel('127.0.0.1:50051'); sys.exit(0 if g.HealthStub(ch).Check(h.HealthCheckRequest(), timeout=4).status == 1 else 1)"]

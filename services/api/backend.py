@@ -27,7 +27,7 @@ from models_store.settings import Settings as StoreSettings
 from models_store.store import Store, open_store
 
 from .config import ApiSettings
-from .problems import ApiProblem
+from .problems import ApiProblem, scrub_paths
 from .schemas import JobOut, ModelVersionOut, MotionOut, TrialOut
 from .uploads import StoredUpload
 
@@ -104,7 +104,7 @@ class Backend:
             progress=float(job.get("progress") or 0),
             created_at=store_db.as_utc(job.get("created")),
             updated_at=store_db.as_utc(job.get("finished") or job.get("started") or job.get("created")),
-            error=_WORKER_PATH.sub("the uploaded file", job["error"]) if job.get("error") else None,
+            error=_client_error(job.get("error")),
             links=links,
             result=result,
         )
@@ -515,6 +515,12 @@ class Backend:
         except Exception as exc:
             checks["model"] = _unready("model", exc)
         return checks
+
+
+def _client_error(error: str | None) -> str | None:
+    """A job's error as a client may read it: the worker's copy named as the file they sent, and no
+    other server path."""
+    return scrub_paths(_WORKER_PATH.sub("the uploaded file", error)) if error else None
 
 
 def _unready(what: str, exc: Exception) -> str:

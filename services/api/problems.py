@@ -6,6 +6,7 @@ with media type ``application/problem+json``; validation errors add ``errors`` (
 
 from __future__ import annotations
 
+import re
 from http import HTTPStatus
 from typing import Any
 
@@ -21,6 +22,16 @@ from models_store import errors as store_errors
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 # Problem types are URNs: stable identifiers a client can switch on, not links to pages that do not exist.
 TYPE_BASE = "urn:mocaplabel:problem:"
+
+
+# An absolute file path of the server (two or more segments), except the API's own /v1/ links.
+_SERVER_PATH = re.compile(r"(?<![\w.:/])(?!/v1/)(?:/[\w.+@-]+){2,}/?")
+
+
+def scrub_paths(text: str) -> str:
+    """The text a client may see: any server file path replaced by a neutral word, so an error message
+    tells nothing about the server's folders, users or layout."""
+    return _SERVER_PATH.sub("<server file>", text)
 
 
 class Problem(BaseModel):
@@ -118,7 +129,7 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(errors.MocapError)
     async def _mocap(request: Request, exc: errors.MocapError) -> JSONResponse:
         status, slug, title = mocap_status(exc)
-        return problem_response(request, status, title, str(exc), slug)
+        return problem_response(request, status, title, scrub_paths(str(exc)), slug)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:

@@ -121,3 +121,18 @@ def test_docker_compose_accepts_the_file():
         [docker, "compose", "-f", str(COMPOSE), "config", "-q"], capture_output=True, text=True
     )
     assert res.returncode == 0, res.stderr
+
+
+def test_only_the_api_and_rpc_are_published_and_only_on_loopback(compose):
+    """Patient data behind the API: nothing else reachable from the network, and by default not even
+    the API itself beyond the host (a reverse proxy or an explicit bind address opens it)."""
+    services = compose["services"]
+    published = {name for name, svc in services.items() if svc.get("ports")}
+    assert published == {"api", "rpc"}, published
+    for name in ("postgres", "redis"):
+        assert not services[name].get("expose") and not services[name].get("network_mode"), name
+    for name in published:
+        for port in services[name]["ports"]:
+            spec = _expand(str(port))
+            host = spec.rsplit(":", 2)[0] if spec.count(":") >= 2 else "0.0.0.0"
+            assert host in ("127.0.0.1", "::1", "[::1]"), f"{name} publishes {spec} beyond loopback"
