@@ -89,7 +89,7 @@ class ServerProcess:
 
     def _wait_serving(self) -> None:
         deadline = time.monotonic() + self.start_timeout
-        with grpc.insecure_channel(self.target) as channel:
+        with self.channel() as channel:
             stub = health_pb2_grpc.HealthStub(channel)
             while True:
                 try:
@@ -99,6 +99,14 @@ class ServerProcess:
                     if time.monotonic() > deadline:
                         raise
                     time.sleep(0.1)
+
+    def channel(self) -> grpc.Channel:
+        """A channel to the server: TLS trusting its own certificate when it serves TLS."""
+        cert = self.env.get("MOCAPLABEL_RPC_TLS_CERT")
+        if cert:
+            creds = grpc.ssl_channel_credentials(root_certificates=Path(cert).read_bytes())
+            return grpc.secure_channel(self.target, creds)
+        return grpc.insecure_channel(self.target)
 
     def stop(self, timeout: float = 20.0) -> int | None:
         if self.proc is None:
