@@ -173,6 +173,7 @@ def _contaminated(mv: ModelVersion, validation: dict) -> list[str]:
 
 def evaluate_for_production(store, motion: str, version: int, by: Principal) -> Evaluation:
     """Evaluate ``version`` beside the current production on the validation set and record it."""
+    store.models.get(motion, version)  # an unknown motion or version is NotFound before anything else
     paths, validation = validation_set(store.settings, motion)
     candidate_mv, candidate = store.models.load(motion, version)
     try:
