@@ -9,6 +9,7 @@ and labelling carry on while a large backlog is purged.
 from __future__ import annotations
 
 import logging
+import sqlite3
 from datetime import timedelta
 
 import sqlalchemy as sa
@@ -56,14 +57,20 @@ def _compact(engine: sa.Engine) -> bool:
     """Give the freed pages back: VACUUM on SQLite (the file shrinks; its WAL is checkpointed), VACUUM
     of the big tables on PostgreSQL (space reused at once instead of at the next autovacuum)."""
     try:
-        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
-            if engine.dialect.name == "sqlite":
-                conn.exec_driver_sql("VACUUM")
-                conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
-            elif engine.dialect.name == "postgresql":
+        if engine.dialect.name == "sqlite":
+            # on the driver's own connection: the engine wraps every transaction in BEGIN IMMEDIATE, and
+            # VACUUM cannot run inside one (the driver here is in autocommit mode, see models_store.db)
+            raw = engine.raw_connection()
+            try:
+                raw.driver_connection.execute("VACUUM")
+                raw.driver_connection.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            finally:
+                raw.close()
+        elif engine.dialect.name == "postgresql":
+            with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
                 for table in ("trials", "jobs", "job_checkpoints"):
                     conn.exec_driver_sql(f"VACUUM {table}")
         return True
-    except sa.exc.DBAPIError as exc:  # another writer held SQLite: the next sweep compacts
+    except (sa.exc.DBAPIError, sqlite3.Error) as exc:  # another writer held SQLite: the next sweep compacts
         log.warning("retention: compaction skipped: %s", exc)
         return False

@@ -108,3 +108,32 @@ def test_upgrade_from_0002_gives_old_keys_and_records_the_default_clinic(tmp_pat
     key = store.api_keys.verify("mcl_old")
     assert (key.name, key.clinic, key.is_admin) == ("old", "default", False)
     assert store.trials.get(tid).clinic == "default" and store.jobs.get(jid).clinic == "default"
+
+
+def test_purge_erases_expired_trials_audits_each_and_compacts(store):
+    from models_store import retention
+
+    old = [store.trials.create("gait", f"old{i}.c3d", bytes(200_000), clinic="c").id for i in range(5)]
+    keep = store.trials.create("gait", "new.c3d", b"y", clinic="c").id
+    with store.engine.begin() as conn:
+        conn.execute(trials.update().where(trials.c.id.in_(old)).values(created=utcnow() - timedelta(days=9)))
+    assert retention.purge(store, 0) == {"erased": 0, "compacted": False}  # 0: keep for ever
+    assert retention.purge(store, 10)["erased"] == 0
+    size = _file_size(store)
+    res = retention.purge(store, 7, batch=2)  # three batches
+    assert res == {"erased": 5, "compacted": True}
+    assert [t.id for t in store.trials.list()] == [keep]
+    purged = store.audit.list(action="trial.purge")
+    assert sorted(e.target for e in purged) == sorted(old) and {e.key_name for e in purged} == {"system"}
+    if size is not None:
+        assert _file_size(store) < size - 500_000  # SQLite gave the pages back
+
+
+def _file_size(store) -> int | None:
+    if store.engine.dialect.name != "sqlite":
+        return None
+    from pathlib import Path
+
+    db = Path(store.engine.url.database)
+    wal = db.with_name(db.name + "-wal")
+    return db.stat().st_size + (wal.stat().st_size if wal.exists() else 0)  # the issue: 290 MB + 135 MB WAL
