@@ -135,6 +135,8 @@ class StoreSource:
 
         if not version.isdigit():
             raise UnknownVersionError(f"{motion} versions are numbers, not {version!r}")
+        if len(version) > 9:  # beyond the store's integer column: cannot exist
+            raise UnknownVersionError(f"{motion} has no version {version}")
         try:
             return store_model(self._store(), motion, int(version))[1]
         except NotFoundError as exc:
