@@ -321,7 +321,7 @@ class Backend:
                 self.store.audit.record(who, "trial.delete", trial_id, detail, conn=conn)
 
         store_db.run_with_retry(self.engine, work)
-        with self._models_lock:
+        with self._plots_lock:
             self._plots.pop(trial_id, None)
 
     # -- integration points with models_store / workers (filled in as they land) -----------------
@@ -460,8 +460,7 @@ class Backend:
     def delete_version(self, motion: str, version: int, who: Principal) -> None:
         self.registry.delete(motion, version)
         self.store.audit.record(who, "model.delete", f"{motion}/v{version}")
-        with self._models_lock:
-            self._models.pop((motion, str(version)), None)
+        self._shas.pop((motion, int(version)), None)  # its artifact may stay cached: keyed by checksum
 
     def reconstruct(self, calibration: dict, frames: list[dict[str, list]]) -> list[np.ndarray]:
         """Candidate clouds (m, 3) mm of each frame from its 2D centroids per camera (thesis Algorithms
