@@ -44,7 +44,12 @@ def test_a_job_failing_on_bad_input_is_failed_not_retried(stack, tmp_path):
     store, app = stack.store, stack.app
     with WorkerProcess(stack.env, "label", log_dir=tmp_path) as worker:
         job = submit_job(store, "label_trial", {"trial_id": "00000000-0000-0000-0000-000000000000"}, app=app)
-        done = stack.wait(job.id)
+        # The worker marks the job failed in the database, then raises, and only then does Celery store
+        # FAILURE: wait for Celery's final state (the later of the two writes), never poll the earlier one
+        # and read the other while the worker may still be between them.
+        celery_result = app.AsyncResult(job.id)
+        celery_result.get(timeout=120, propagate=False)
+        assert celery_result.state == "FAILURE", worker.log_tail()
+        done = store.jobs.get(job.id)
         assert done.status == "failed", worker.log_tail()
         assert "no trial" in done.error and done.attempts == 1
-        assert app.AsyncResult(job.id).state == "FAILURE"
