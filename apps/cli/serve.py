@@ -28,33 +28,38 @@ from . import main
 _CLI = "from apps.cli import main; main()"
 
 
+# SIGTERM/SIGINT to the last child killed; with reaping and exit it stays under the 10 s systemd and docker
+# allow, even at a load of 20 on 2 cores (where an idle Celery worker's own warm stop took longer than 7 s)
+STOP_SECONDS = 6.0
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: its own process group (so a stop reaches its pool and beat too), and
+    SIGTERM from the kernel when `serve` dies, even by SIGKILL, so no child outlives it (Linux)."""
+    os.setpgid(0, 0)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
+
+
 def _child(argv: list[str], name: str) -> subprocess.Popen:
     shown = ["mocaplabel", *argv[2:]] if argv[:2] == ["-c", _CLI] else argv[1:]
     click.echo(f"mocaplabel: starting {name}: {' '.join(shown)}", err=True)
-    return subprocess.Popen([sys.executable, *argv])
+    return subprocess.Popen([sys.executable, *argv], preexec_fn=_die_with_parent)
 
 
-def worker_argv(settings, concurrency: int) -> list[str]:
-    """The embedded setup's one Celery worker: both queues, and the retraining beat inside it (``-B``;
-    the schedule file lives in the store's home folder)."""
-    return [
-        "-m",
-        "celery",
-        "-A",
-        "workers.app:app",
-        "worker",
-        "-Q",
-        f"{settings.label_queue},{settings.train_queue}",
-        "--concurrency",
-        str(concurrency),
-        "-B",
-        "--schedule",
-        str(settings.home / "celerybeat-schedule"),
-        "-n",
-        f"mocaplabel-serve-{os.getpid()}@%h",
-        "-l",
-        "INFO",
-    ]
+def worker_argv(settings, concurrency: int, role: str = "label") -> list[str]:
+    """A Celery worker of the embedded setup. ``label``: the label queue with ``concurrency`` processes
+    and the beat inside it (``-B``; the schedule file lives in the store's home folder). ``train``: the
+    train queue, one process, so a training never holds a labelling job back."""
+    queue = settings.label_queue if role == "label" else settings.train_queue
+    argv = ["-m", "celery", "-A", "workers.app:app", "worker", "-Q", queue,
+            "--concurrency", str(concurrency if role == "label" else 1)]  # fmt: skip
+    if role == "label":
+        argv += ["-B", "--schedule", str(settings.home / "celerybeat-schedule")]
+    return [*argv, "-n", f"mocaplabel-serve-{role}-{os.getpid()}@%h", "-l", "INFO"]
 
 
 def rpc_available() -> bool:
@@ -66,17 +71,58 @@ def rpc_available() -> bool:
     return True
 
 
-def _stop(children: list[subprocess.Popen]) -> None:
+def _signal_groups(children: list[subprocess.Popen], sig: int) -> None:
+    """Send ``sig`` to each child's process group (the child, its pool processes and its beat)."""
+    for proc in children:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, sig)
+
+
+def _stop(children: list[subprocess.Popen], deadline: float) -> None:
+    """Ask every child to stop (a Celery worker warm-stops on SIGTERM), then SIGKILL whatever of their
+    process groups is left at ``deadline``: a running training must not hold the shutdown."""
     for proc in children:
         if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + 15
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(signal.SIGTERM)
     for proc in children:
-        try:
-            proc.wait(max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(max(0.05, deadline - time.monotonic()))
+    _signal_groups(children, signal.SIGKILL)  # stragglers: pool processes, a beat, a stuck child
+    for proc in children:
+        proc.wait()
+
+
+def _server_class():
+    import uvicorn
+
+    class Server(uvicorn.Server):
+        """uvicorn's server, which on SIGTERM/SIGINT also starts stopping the children at once, so the
+        API's graceful shutdown and theirs run together and all end within ``STOP_SECONDS``."""
+
+        def __init__(self, config: uvicorn.Config, children: list[subprocess.Popen]) -> None:
+            super().__init__(config)
+            self.children = children
+            self.stop_deadline: float | None = None
+
+        def run(self, sockets: list | None = None) -> None:
+            # uvicorn restores the handlers it found and raises the signal again once it has stopped;
+            # with these handlers that re-raise lands here instead of killing `serve` before it has
+            # stopped its children.
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, self.handle_exit)
+            super().run(sockets)
+
+        def handle_exit(self, sig: int, frame: object) -> None:
+            if self.stop_deadline is None:
+                self.stop_deadline = time.monotonic() + STOP_SECONDS
+                for proc in self.children:
+                    if proc.poll() is None:
+                        with contextlib.suppress(ProcessLookupError):
+                            proc.send_signal(signal.SIGTERM)
+            super().handle_exit(sig, frame)
+
+    return Server
 
 
 @main.command("serve")
@@ -88,7 +134,8 @@ def _stop(children: list[subprocess.Popen]) -> None:
     type=int,
     default=1,
     show_default=True,
-    help="worker processes for labelling and training jobs (0: start none, use external ones)",
+    help="labelling worker processes; training gets one process of its own (0: start no worker, use "
+    "external ones)",
 )
 @click.option(
     "--rpc-port",
@@ -129,25 +176,37 @@ def serve(
     click.echo(f"mocaplabel: store {store.url}", err=True)
     click.echo(f"mocaplabel: broker {_redact(store.settings.broker_url)}", err=True)
     children: list[subprocess.Popen] = []
-    if n_workers > 0:
-        store.settings.home.mkdir(parents=True, exist_ok=True)
-        children.append(_child(worker_argv(store.settings, n_workers), "worker"))
-    if rpc_port and rpc_available():
-        # Hook for services/rpc: the gRPC server runs as its own process on the same store.
-        children.append(_child(["-c", _CLI, "rpc", "--host", host, "--port", str(rpc_port)], "gRPC server"))
-    app = create_app(get_settings())
-    config = uvicorn.Config(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=10)
-    server = uvicorn.Server(config)
-    outcome: dict[str, object] = {}
-    if demo:
-        base = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}"
-        threading.Thread(
-            target=_demo_thread, args=(server, base, sample, store, exit_after_demo, outcome), daemon=True
-        ).start()
+    server_class = _server_class()
+    server: uvicorn.Server | None = None
     try:
+        if n_workers > 0:
+            store.settings.home.mkdir(parents=True, exist_ok=True)
+            children.append(_child(worker_argv(store.settings, n_workers, "label"), "labelling worker"))
+            children.append(_child(worker_argv(store.settings, 1, "train"), "training worker"))
+        if rpc_port and rpc_available():
+            # Hook for services/rpc: the gRPC server runs as its own process on the same store.
+            rpc_argv = ["-c", _CLI, "rpc", "--host", host, "--port", str(rpc_port)]
+            children.append(_child(rpc_argv, "gRPC server"))
+        app = create_app(get_settings())
+        config = uvicorn.Config(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=5)
+        server = server_class(config, children)
+        outcome: dict[str, object] = {}
+        if demo:
+            base = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}"
+            threading.Thread(
+                target=_demo_thread, args=(server, base, sample, store, exit_after_demo, outcome), daemon=True
+            ).start()
         server.run()
     finally:
-        _stop(children)
+        deadline = server.stop_deadline if server is not None else None
+        _stop(children, deadline or time.monotonic() + STOP_SECONDS)
+        if deadline is not None:
+            # Stopped by a signal, and everything is stopped: leave now. The interpreter's own teardown
+            # (gRPC, database pools, library threads) took 4 s on a loaded machine, past what
+            # systemd and docker wait before their SIGKILL.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)
     if demo and exit_after_demo and not outcome.get("ok"):
         raise click.ClickException(f"the demo did not complete: {outcome.get('error', 'server stopped')}")
 
