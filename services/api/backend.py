@@ -225,15 +225,26 @@ class Backend:
 
     # -- writes -----------------------------------------------------------------------------------
     def submit_trial(self, upload: StoredUpload, motion: str, version: str | None,
-                     temporal: bool = False, adapt_subject: bool | None = None) -> dict:
+                     temporal: bool = False, adapt_subject: bool | None = None,
+                     idempotency: tuple[str, str] | None = None) -> dict:
         """Store the upload as a trial, create its labelling job (per frame, or with temporal
         consolidation; adapted to the subject or not, None: as the model's rules say) and queue it.
-        Subject adaptation asked of a model version that cannot do it → 409, nothing stored."""
+        Subject adaptation asked of a model version that cannot do it → 409, nothing stored.
+
+        ``idempotency`` = (caller, Idempotency-Key): the trial and job ids are derived from it, so the
+        database's primary key makes a retry (after a lost answer, a crash of this process, or two
+        retries racing) find the first upload's job instead of storing the trial twice."""
+        if idempotency is not None:
+            trial_id, job_id = _idempotent_ids(*idempotency)
+            first = self._replay(trial_id, upload, motion)
+            if first is not None:
+                return first
+        else:
+            trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
         resolved = self.resolve_version(motion, version)
         if adapt_subject:
             self._require_subject_prior(motion, resolved)
         data = upload.path.read_bytes()
-        trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
         now = store_db.utcnow()
         params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind,
                   "temporal": bool(temporal), "adapt_subject": adapt_subject}
@@ -241,6 +252,41 @@ class Backend:
         name = upload.original_name or f"upload.{upload.kind}"
         if not name.lower().endswith("." + upload.kind):
             name = f"{name}.{upload.kind}"
+        try:
+            self._insert_trial(trial_id, job_id, motion, name, data, upload.sha256, resolved, params, now)
+        except sa.exc.IntegrityError:
+            first = self._replay(trial_id, upload, motion) if idempotency is not None else None
+            if first is None:
+                raise
+            return first  # a retry with the same key won the race
+        self._enqueue("label_trial", job_id)
+        return self.job(job_id)
+
+    def _replay(self, trial_id: str, upload: StoredUpload, motion: str) -> dict | None:
+        """The job of the trial a first upload with this idempotency key stored (marked ``replayed``),
+        None when there is none; 422 when that key came with another file or motion."""
+        with self.engine.connect() as conn:
+            row = conn.execute(
+                sa.select(trials.c.input_sha256, trials.c.motion, trials.c.job_id)
+                .where(trials.c.id == trial_id)
+            ).first()
+        if row is None:
+            return None
+        if row.input_sha256 != upload.sha256 or row.motion != motion:
+            raise ApiProblem(
+                422, "idempotency-key-reused",
+                "this Idempotency-Key was already used for another upload; use a new key for a new trial",
+            )
+        job = self.job(row.job_id)
+        if job["status"] == "queued":
+            # the first request may have died between its commit and its message: send it (again);
+            # a worker runs a job id once, so a second message is harmless
+            self._enqueue("label_trial", job["id"])
+        return {**job, "replayed": True}
+
+    def _insert_trial(self, trial_id: str, job_id: str, motion: str, name: str, data: bytes, sha256: str,
+                      resolved: int, params: dict, now) -> None:
+        """The trial and its queued labelling job, in one transaction."""
         with self.engine.begin() as conn:
             conn.execute(
                 trials.insert().values(
@@ -248,7 +294,7 @@ class Backend:
                     motion=motion,
                     original_name=name[-255:],
                     input_data=data,
-                    input_sha256=upload.sha256,
+                    input_sha256=sha256,
                     status="uploaded",
                     model_version=resolved,
                     job_id=job_id,
@@ -271,8 +317,6 @@ class Backend:
                     heartbeat=now,
                 )
             )
-        self._enqueue("label_trial", job_id)
-        return self.job(job_id)
 
     def _require_subject_prior(self, motion: str, number: int) -> None:
         """409 unless version ``number`` of ``motion`` can adapt to the subject (occlusion search and a
@@ -463,6 +507,15 @@ class Backend:
         except Exception as exc:
             checks["model"] = f"error: {type(exc).__name__}: {exc}"[:300]
         return checks
+
+
+_IDEMPOTENCY_NS = uuid.UUID("6f1d2c3e-8f5b-5c1a-9d57-7a0e4b2f9c11")
+
+
+def _idempotent_ids(caller: str, key: str) -> tuple[str, str]:
+    """(trial id, job id) of an upload with this caller's Idempotency-Key: the same on every retry."""
+    trial, job = (str(uuid.uuid5(_IDEMPOTENCY_NS, f"{kind}\0{caller}\0{key}")) for kind in ("trial", "job"))
+    return trial, job
 
 
 def _s(value: object) -> str | None:

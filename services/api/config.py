@@ -28,6 +28,9 @@ class ApiSettings(BaseSettings):
         description="Folder where an upload is streamed before it goes into the store (then deleted).",
     )
     max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0, description="Cap on one uploaded trial (413).")
+    upload_timeout: float = Field(
+        120.0, gt=0, description="Seconds a whole upload may take to arrive (408, its partial file removed)."
+    )
     max_json_bytes: int = Field(2 * 1024 * 1024, gt=0, description="Cap on any other request body (413).")
     max_frames_per_trial: int = Field(200_000, gt=0, description="Refuse trials longer than this (422).")
     max_points_per_frame: int = Field(512, gt=0, description="Refuse C3D files with more POINT channels.")

@@ -15,6 +15,7 @@ from .backend import Backend
 from .config import ApiSettings, get_settings
 from .limits import BodyLimitMiddleware
 from .routes import health, jobs, label, models, trials
+from .uploads import Spool
 
 UPLOAD_PATHS = ("/v1/trials",)
 
@@ -34,6 +35,7 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
     )
     app.state.settings = settings
     app.state.backend = backend or Backend(settings)
+    app.state.spool = Spool(settings.spool_dir)  # and the folders of API processes that died, removed
     problems.install(app)
 
     def cap_for(path: str) -> int:

@@ -74,7 +74,7 @@ _MOCAP_STATUS: dict[type[errors.MocapError], tuple[int, str, str]] = {
 # Responses every route may produce; listed in OpenAPI so clients (and schemathesis) know the shape.
 PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
     code: {"model": Problem, "content": {PROBLEM_MEDIA_TYPE: {}}, "description": HTTPStatus(code).phrase}
-    for code in (401, 404, 409, 413, 415, 422)
+    for code in (401, 404, 408, 409, 413, 415, 422, 503, 507)
 }
 
 

@@ -7,9 +7,16 @@ of the c3d.org corpus makes ezc3d kill the process that reads it.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import errno
+import fcntl
 import hashlib
 import os
+import shutil
 import struct
+import time
+import unicodedata
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +30,114 @@ from .problems import ApiProblem
 
 _SNIFF = 1024  # enough for the C3D header block and the first parameter block header
 _MAX_FIELD = 256  # bytes of any text field (motion, model_version)
+MAX_NAME = 200  # characters kept of a client's file name
+# Unicode categories never kept in a stored file name: controls (NUL included), format characters (a
+# right-to-left override can make "evil.exe.c3d" read otherwise), line/paragraph separators, surrogates.
+_DROPPED = {"Cc", "Cf", "Zl", "Zp", "Cs", "Co", "Cn"}
+_FULL = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+
+
+def safe_name(raw: bytes | str | None) -> str:
+    """The client's file name as it may be stored and shown: its last path component (``/`` or ``\\``),
+    UTF-8 (undecodable bytes become U+FFFD), no control or format characters, at most ``MAX_NAME``
+    characters with the extension kept. Only for display: nothing is ever opened under this name."""
+    if raw is None:
+        return ""
+    text = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else raw
+    text = text.replace("\\", "/").rsplit("/", 1)[-1]
+    text = "".join(ch for ch in text if unicodedata.category(ch) not in _DROPPED).strip()
+    if len(text) > MAX_NAME:
+        _stem, dot, ext = text.rpartition(".")
+        keep = f"{dot}{ext}" if dot and len(ext) <= 10 else ""
+        text = text[: MAX_NAME - len(keep)] + keep
+    return text
+
+
+def storage_problem(exc: OSError) -> ApiProblem:
+    """A server-side storage failure as the client should see it: 507 when the disk is full, 503 when
+    the folder cannot be written; never the server's path or errno text."""
+    if exc.errno in _FULL:
+        return ApiProblem(
+            507, "insufficient-storage", "the server has no space left to store this upload; try again later",
+            headers={"Retry-After": "60"},
+        )
+    return ApiProblem(
+        503, "storage-unavailable", "the server cannot write uploads right now; try again later",
+        headers={"Retry-After": "60"},
+    )
+
+
+class Spool:
+    """This API process's own upload folder under ``root``, locked (``flock``) while the process lives.
+
+    A process killed mid-upload leaves its folder behind with the lock released by the kernel; the next
+    API to start removes every such folder, so no half-received upload outlives a crash. Live processes
+    sharing ``root`` keep their locks and so their files. A folder that cannot be created leaves
+    ``error`` set: the API still starts, ``/readyz`` says why and uploads get a 503/507."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.dir = self.root / f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        self.error: OSError | None = None
+        self.removed = 0
+        self._lock = None
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            self.removed = self.sweep()
+            self.dir.mkdir()
+            (self.dir / ".lock").touch()
+            # read-only: an fd open for writing would keep the folder's file system from going read-only
+            self._lock = open(self.dir / ".lock", "rb")  # noqa: SIM115 - held for the process's life
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            self.error = exc
+
+    def sweep(self) -> int:
+        """Remove the folders of dead API processes (lock free) and loose files older versions left at
+        the top level; returns how many files went."""
+        removed = 0
+        for entry in self.root.iterdir():
+            if entry.is_dir() and not entry.is_symlink():
+                try:
+                    with open(entry / ".lock", "rb") as fh:
+                        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                        removed += sum(1 for f in entry.iterdir() if f.name != ".lock")
+                        shutil.rmtree(entry, ignore_errors=True)
+                except BlockingIOError:
+                    continue  # a live process's folder
+                except FileNotFoundError:  # died before taking its lock, or is taking it right now
+                    if time.time() - entry.stat().st_mtime > 60:
+                        removed += sum(1 for f in entry.iterdir())
+                        shutil.rmtree(entry, ignore_errors=True)
+            elif entry.is_file() and (entry.suffix in (".part", ".c3d", ".trc")):
+                entry.unlink(missing_ok=True)
+                removed += 1
+        return removed
+
+    def folder(self) -> Path:
+        """Where this process streams uploads; raises the storage ApiProblem when it has none."""
+        if self.error is not None:
+            raise storage_problem(self.error)
+        return self.dir
+
+    def check(self, min_free: int) -> str:
+        """'ok', or what is wrong with the folder (for /readyz; no path named)."""
+        if self.error is not None:
+            return f"error: upload folder unusable ({errno.errorcode.get(self.error.errno or 0, 'OSError')})"
+        try:
+            probe = self.dir / f".probe-{uuid.uuid4().hex}"
+            with open(probe, "wb") as fh:
+                fh.write(b"\0" * 4096)
+                fh.flush()
+                os.fsync(fh.fileno())
+            probe.unlink()
+            st = os.statvfs(self.dir)
+        except OSError as exc:
+            return f"error: upload folder not writable ({errno.errorcode.get(exc.errno or 0, 'OSError')})"
+        free = st.f_bavail * st.f_frsize
+        if free < min_free:
+            return f"error: upload folder has {free // 2**20} MiB free, less than one upload may need"
+        return "ok"
 
 
 @dataclass(frozen=True)
@@ -139,13 +254,13 @@ class _UploadWriter:
         _, params = parse_options_header(self.part.headers.get(b"content-disposition", b""))
         self.part.name = params.get(b"name", b"").decode("utf-8", "replace") or None
         fname = params.get(b"filename")
-        self.part.filename = fname.decode("utf-8", "replace") if fname is not None else None
+        self.part.filename = safe_name(fname) if fname is not None else None
         if self.part.name == "file":
             if self.file_seen:
                 self._fail(422, "upload-fields", "send exactly one 'file' part")
                 return
             self.file_seen = True
-            self.original_name = os.path.basename(self.part.filename or "")[:200]
+            self.original_name = self.part.filename or ""
 
     def on_part_data(self, data: bytes, start: int, end: int) -> None:
         if self.error is not None:
@@ -184,7 +299,10 @@ class _UploadWriter:
             if len(self.head) >= _SNIFF:
                 self._open_checked()
         else:
-            self.fh.write(chunk)
+            try:
+                self.fh.write(chunk)
+            except OSError as exc:
+                self._storage_failed(exc)
 
     def _open_checked(self) -> None:
         head = bytes(self.head)
@@ -197,38 +315,54 @@ class _UploadWriter:
                 "'PathFileType'); export the trial as C3D or TRC",
             )
             return
-        self.upload_dir.mkdir(parents=True, exist_ok=True)
-        self.tmp_path = self.upload_dir / f".{uuid.uuid4().hex}.part"
-        self.fh = open(self.tmp_path, "wb")  # noqa: SIM115 - closed in finish/abort
-        self.fh.write(head)
+        try:
+            path = self.upload_dir / f".{uuid.uuid4().hex}.part"
+            self.fh = open(path, "wb")  # noqa: SIM115 - closed in finish/abort
+            self.tmp_path = path
+            self.fh.write(head)
+        except OSError as exc:
+            self._storage_failed(exc)
 
     def _fail(self, status: int, slug: str, detail: str) -> None:
         if self.error is None:
             self.error = ApiProblem(status, slug, detail)
 
+    def _storage_failed(self, exc: OSError) -> None:
+        if self.error is None:
+            self.error = storage_problem(exc)
+
     def abort(self) -> None:
         if self.fh is not None:
-            self.fh.close()
+            with contextlib.suppress(OSError):  # a full disk refuses the last flush; the file goes anyway
+                self.fh.close()
             self.fh = None
         if self.tmp_path is not None:
-            self.tmp_path.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):  # the spool of a dead process is swept at the next start
+                self.tmp_path.unlink(missing_ok=True)
 
     def finish(self) -> StoredUpload:
         if not self.file_seen:
             raise ApiProblem(422, "upload-fields", "multipart field 'file' (the C3D or TRC trial) is missing")
         if self.fh is None or self.tmp_path is None or self.kind is None:
             raise ApiProblem(422, "upload-fields", "the uploaded file is empty")
-        self.fh.close()  # no fsync: the file lives only until its bytes are committed to the store
-        self.fh = None
         final = self.upload_dir / f"{uuid.uuid4().hex}.{self.kind}"
-        os.replace(self.tmp_path, final)  # atomic: a worker never sees a half-written upload
+        try:
+            self.fh.close()  # no fsync: the file lives only until its bytes are committed to the store
+            self.fh = None
+            os.replace(self.tmp_path, final)  # atomic: a worker never sees a half-written upload
+        except OSError as exc:
+            raise storage_problem(exc) from None
         return StoredUpload(
             final, self.kind, self.size, self.digest.hexdigest(), self.original_name, dict(self.fields)
         )
 
 
-async def receive_trial_upload(request: Request, upload_dir: Path, max_bytes: int) -> StoredUpload:
-    """Stream a ``multipart/form-data`` body to ``upload_dir``. Raises ApiProblem 413/415/422."""
+async def receive_trial_upload(
+    request: Request, upload_dir: Path, max_bytes: int, timeout: float | None = None
+) -> StoredUpload:
+    """Stream a ``multipart/form-data`` body to ``upload_dir``. Raises ApiProblem 413/415/422, 408 when
+    the whole body has not arrived within ``timeout`` seconds (a slow or half-sent upload must not hold
+    a connection and a ``.part`` file for as long as its client likes), 503/507 on storage errors."""
     ctype, params = parse_options_header(request.headers.get("content-type", ""))
     boundary = params.get(b"boundary")
     if ctype != b"multipart/form-data" or not boundary:
@@ -248,9 +382,22 @@ async def receive_trial_upload(request: Request, upload_dir: Path, max_bytes: in
             "on_headers_finished",
         )
     }
+    deadline = None if timeout is None else asyncio.get_running_loop().time() + timeout
     try:
         parser = MultipartParser(boundary, callbacks)  # type: ignore[arg-type]
-        async for chunk in request.stream():
+        chunks = request.stream().__aiter__()
+        while True:
+            try:
+                async with asyncio.timeout_at(deadline):
+                    chunk = await chunks.__anext__()
+            except StopAsyncIteration:
+                break
+            except TimeoutError:
+                raise ApiProblem(
+                    408, "upload-timeout",
+                    f"the upload did not arrive within {timeout:.0f} s; send it again on a faster link",
+                    headers={"Connection": "close"},
+                ) from None
             parser.write(chunk)
             if writer.error is not None:
                 raise writer.error
@@ -267,4 +414,6 @@ async def receive_trial_upload(request: Request, upload_dir: Path, max_bytes: in
 
         if isinstance(exc, BodyTooLarge):
             raise ApiProblem(413, "upload-too-large", exc.detail) from None
+        if isinstance(exc, OSError):
+            raise storage_problem(exc) from None
         raise ApiProblem(422, "malformed-multipart", f"the multipart body cannot be read: {exc}") from None

@@ -128,24 +128,8 @@ class ApiStack:
             self.start_worker()
             self.port = free_port()
             self.base = f"http://127.0.0.1:{self.port}"
-            self._start(
-                "api",
-                [
-                    sys.executable,
-                    "-m",
-                    "uvicorn",
-                    "services.api.main:app",
-                    "--host",
-                    "127.0.0.1",
-                    "--port",
-                    str(self.port),
-                    "--log-level",
-                    "warning",
-                    "--workers",
-                    str(api_workers),
-                ],
-            )
-            self._wait_healthy()
+            self.api_workers = api_workers
+            self.start_api()
             _rec, self.key = self.store.api_keys.create("test")
             self.client = httpx.Client(
                 base_url=self.base, timeout=120, headers={"Authorization": f"Bearer {self.key}"}
@@ -153,6 +137,23 @@ class ApiStack:
         except BaseException:
             self.close()
             raise
+
+    def start_api(self) -> None:
+        """(Re)start the API server on this stack's port and wait until it answers."""
+        self._start(
+            "api",
+            [sys.executable, "-m", "uvicorn", "services.api.main:app", "--host", "127.0.0.1",
+             "--port", str(self.port), "--log-level", "warning", "--workers", str(self.api_workers)],
+        )  # fmt: skip
+        self._wait_healthy()
+
+    def kill_api(self) -> None:
+        """SIGKILL the API server's whole process group, as a crash or an OOM kill would."""
+        import signal
+
+        proc = self.procs["api"]
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
 
     def _open_store(self):
         from models_store.settings import Settings

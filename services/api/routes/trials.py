@@ -68,6 +68,26 @@ def _responses(*codes: int) -> dict:
     return {c: PROBLEM_RESPONSES[c] for c in codes}
 
 
+_IDEMPOTENCY_KEY = re.compile(r"^[\x21-\x7e]{1,255}$")
+
+
+def _receive(request: Request, settings):
+    """The upload streamed into this process's spool folder, within the upload time limit."""
+    return receive_trial_upload(
+        request, request.app.state.spool.folder(), settings.max_upload_bytes, settings.upload_timeout
+    )
+
+
+def _idempotency_key(request: Request) -> str | None:
+    """The ``Idempotency-Key`` header (1-255 visible ASCII characters), None when absent; 422 otherwise."""
+    raw = request.headers.get("idempotency-key")
+    if raw is None:
+        return None
+    if not _IDEMPOTENCY_KEY.match(raw):
+        raise ApiProblem(422, "idempotency-key", "Idempotency-Key must be 1-255 visible ASCII characters")
+    return raw
+
+
 def _boolean_field(fields: dict[str, str], name: str) -> bool | None:
     """A true/false/1/0 multipart field; None when absent, 422 when it is anything else."""
     raw = fields.get(name)
@@ -84,18 +104,22 @@ def _boolean_field(fields: dict[str, str], name: str) -> bool | None:
     status_code=202,
     response_model=JobOut,
     summary="Upload a trial to be labelled",
-    description="Streams the file to storage (size cap enforced while it arrives, 413), checks the C3D or "
-    "TRC magic (415) and queues a labelling job. Poll the `Location` (`/v1/jobs/{id}`). Options: "
+    description="Streams the file to storage (size cap enforced while it arrives, 413; the whole upload "
+    "must arrive within the server's upload time limit, 408), checks the C3D or TRC magic (415) and queues "
+    "a labelling job. Poll the `Location` (`/v1/jobs/{id}`). With an `Idempotency-Key` header a retry of "
+    "the same upload (same key, same file) answers with the first upload's job instead of storing the "
+    "trial again (the same key with another file: 422). Storage failures on the server: 503/507. Options: "
     "`temporal` (consolidate over time) and `adapt_subject` (verify the labels against the trial's own "
     "person; refused with 409 `subject-adaptation-unavailable` when the model version has no subject "
     "prior or no occlusion search).",
     openapi_extra={"requestBody": _UPLOAD_BODY},
-    responses=_responses(401, 404, 409, 413, 415, 422),
+    responses=_responses(401, 404, 408, 409, 413, 415, 422, 503, 507),
 )
 async def upload_trial(
     request: Request, backend: BackendDep, settings: SettingsDep, _key: KeyDep
 ) -> Response:
-    upload = await receive_trial_upload(request, settings.upload_dir, settings.max_upload_bytes)
+    idempotency = _idempotency_key(request)
+    upload = await _receive(request, settings)
     try:
         motion = upload.fields.get("motion", "")
         if not motion:
@@ -134,13 +158,17 @@ async def upload_trial(
                     f"the file declares {n_frames} frames; the limit is "
                     f"{settings.max_frames_per_trial}; split the trial",
                 )
+        scope = (str(getattr(_key, "name", _key)), idempotency) if idempotency else None
         job = await run_in_threadpool(
-            backend.submit_trial, upload, motion, version, temporal, adapt_subject
+            backend.submit_trial, upload, motion, version, temporal, adapt_subject, scope
         )
     finally:
         upload.path.unlink(missing_ok=True)
     out = backend.job_out(job, request)
-    return JSONResponse(out.model_dump(mode="json"), status_code=202, headers={"Location": out.links["self"]})
+    headers = {"Location": out.links["self"]}
+    if job.get("replayed"):
+        headers["Idempotent-Replayed"] = "true"
+    return JSONResponse(out.model_dump(mode="json"), status_code=202, headers=headers)
 
 
 @router.get(
@@ -224,7 +252,7 @@ async def verify(
 ) -> TrialOut:
     corrected: bytes | None = None
     if request.headers.get("content-type", "").startswith("multipart/"):
-        upload = await receive_trial_upload(request, settings.upload_dir, settings.max_upload_bytes)
+        upload = await _receive(request, settings)
         try:
             if upload.kind != "c3d":
                 raise ApiProblem(415, "unsupported-trial-format", "a corrected trial must be a C3D file")
