@@ -21,9 +21,9 @@ from .db import as_utc, run_with_retry, utcnow
 from .errors import JobBusyError, JobCheckpointError, NotFoundError
 from .schema import job_checkpoints, jobs
 
-QUEUED, RUNNING, SUCCEEDED, FAILED = "queued", "running", "succeeded", "failed"
-STATUSES = (QUEUED, RUNNING, SUCCEEDED, FAILED)
-FINAL = (SUCCEEDED, FAILED)
+QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELLED = "queued", "running", "succeeded", "failed", "cancelled"
+STATUSES = (QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELLED)
+FINAL = (SUCCEEDED, FAILED, CANCELLED)
 
 
 @dataclass(frozen=True)
@@ -178,33 +178,29 @@ class JobRepository:
                 jobs.update().where(jobs.c.id == job_id, jobs.c.status == RUNNING).values(heartbeat=utcnow())
             )
 
-    def claim_stale(self, older_than: float, limit: int = 100) -> list[Job]:
-        """Unfinished jobs with no sign of life for ``older_than`` seconds: their message or their worker was
-        lost. Each is claimed: put back to ``queued`` (so the next worker takes it at once) with a fresh
+    def claim_stale(
+        self, older_than: float, limit: int = 100, queued_older_than: float | None = None
+    ) -> list[Job]:
+        """Unfinished jobs with no sign of life: running ones silent for ``older_than`` seconds (their
+        worker died), queued ones for ``queued_older_than`` (default the same; their message may be lost).
+        Each is claimed: put back to ``queued`` (so the next worker takes it at once) with a fresh
         heartbeat (so only one sweeper sends it again per period). The caller sends their messages."""
-        cutoff = utcnow() - timedelta(seconds=older_than)
+        now = utcnow()
+        queued_after = older_than if queued_older_than is None else queued_older_than
         last = sa.func.coalesce(jobs.c.heartbeat, jobs.c.started, jobs.c.created)
+        silent = sa.or_(
+            sa.and_(jobs.c.status == RUNNING, last < now - timedelta(seconds=older_than)),
+            sa.and_(jobs.c.status == QUEUED, last < now - timedelta(seconds=queued_after)),
+        )
         with self.engine.connect() as conn:
-            ids = (
-                conn.execute(
-                    sa.select(jobs.c.id)
-                    .where(jobs.c.status.in_((QUEUED, RUNNING)), last < cutoff)
-                    .limit(limit)
-                )
-                .scalars()
-                .all()
-            )
+            ids = conn.execute(sa.select(jobs.c.id).where(silent).limit(limit)).scalars().all()
         claimed = []
         for jid in ids:
             with self.engine.begin() as conn:
                 res = conn.execute(
                     jobs.update()
-                    .where(jobs.c.id == jid, jobs.c.status.in_((QUEUED, RUNNING)), last < cutoff)
-                    .values(
-                        status=QUEUED,
-                        heartbeat=utcnow(),
-                        message=f"sent again: silent for {older_than:.0f} s",
-                    )
+                    .where(jobs.c.id == jid, silent)
+                    .values(status=QUEUED, heartbeat=utcnow(), message="sent again: no sign of life")
                 )
             if res.rowcount == 1:
                 claimed.append(self.get(jid))
@@ -231,6 +227,17 @@ class JobRepository:
         if conn is not None:
             return work(conn)
         return run_with_retry(self.engine, work)
+
+    def cancel(self, job_id: str, by: str = "") -> bool:
+        """Mark a queued or running job ``cancelled`` (a worker running it stops at its next heartbeat and
+        nothing it would have written is kept); False when it had already finished."""
+        note = f"cancelled by {by}" if by else "cancelled"
+        return self._finish(job_id, CANCELLED, None, error=note, message="cancelled")
+
+    def is_cancelled(self, job_id: str) -> bool:
+        with self.engine.connect() as conn:
+            status = conn.execute(sa.select(jobs.c.status).where(jobs.c.id == job_id)).scalar()
+        return status == CANCELLED
 
     def requeue(self, job_id: str, message: str = "queued for retry") -> None:
         with self.engine.begin() as conn:

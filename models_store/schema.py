@@ -109,7 +109,7 @@ jobs = sa.Table(
     sa.Column("attempts", sa.Integer, nullable=False, server_default="0"),
     sa.Column("worker", sa.String(255), nullable=True),
     sa.Column("heartbeat", sa.DateTime(timezone=True), nullable=True),  # migration 0002
-    sa.CheckConstraint("status IN ('queued', 'running', 'succeeded', 'failed')", name="status"),
+    sa.CheckConstraint("status IN ('queued', 'running', 'succeeded', 'failed', 'cancelled')", name="status"),
     sa.Index("ix_jobs_status_heartbeat", "status", "heartbeat"),
 )
 

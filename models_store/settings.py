@@ -49,15 +49,25 @@ class Settings(BaseSettings):
     train_soft_time_limit: float = 6 * 3600.0
     train_time_limit: float = 6 * 3600.0 + 600.0
     visibility_timeout: float = Field(
-        0.0, description="seconds before an unacknowledged job is redelivered; 0: train_time_limit + 10 min"
+        0.0,
+        description="seconds before an unacknowledged message is redelivered; 0: label_time_limit + 1 min. "
+        "Only label-queue messages stay unacknowledged while they run: training-queue tasks are "
+        "acknowledged on receipt and recovered by the job sweep, so no message waits out a 6 h limit",
     )
     broker_restore_interval: float = Field(10.0, description="seconds between sweeps for lost messages")
     task_max_retries: int = 3
-    job_heartbeat_interval: float = Field(30.0, description="seconds between a running job's heartbeats")
+    job_heartbeat_interval: float = Field(10.0, description="seconds between a running job's heartbeats")
     job_stale_after: float = Field(
-        300.0, description="a job silent this long lost its worker or message: it may be run again"
+        40.0,
+        description="a running job silent this long lost its worker: it is sent again (with "
+        "recover_interval, a job orphaned by a dead worker runs again within 60 s)",
     )
-    recover_interval: float = Field(60.0, description="seconds between sweeps for lost jobs (beat)")
+    job_queued_resend_after: float = Field(
+        120.0,
+        description="a queued job waiting this long may have lost its message (the broker was down when it "
+        "was sent): it is sent again; longer than job_stale_after, as a queued job may just be waiting",
+    )
+    recover_interval: float = Field(10.0, description="seconds between sweeps for lost jobs (beat)")
 
     # -- scheduled retraining ---------------------------------------------------------------------
     retrain_motions: list[str] = Field(default_factory=lambda: ["gait"])
@@ -78,7 +88,7 @@ class Settings(BaseSettings):
             else:
                 self.result_backend = f"db+sqlite:///{self.home / 'results.db'}"
         if self.visibility_timeout <= 0:
-            self.visibility_timeout = self.train_time_limit + 600.0
+            self.visibility_timeout = self.label_time_limit + 60.0
         return self
 
     def ensure_home(self) -> None:

@@ -1,10 +1,13 @@
 """The Celery application: two queues, ``label`` (short jobs) and ``train`` (long jobs), settings from
 ``models_store.settings.Settings`` (environment ``MOCAPLABEL_*``).
 
-Delivery guarantees come from the broker and the job table together: a message is acknowledged only
-after its task returns (``acks_late``), a message whose worker process died is requeued
-(``task_reject_on_worker_lost``), and a message whose whole worker vanished is redelivered after the
-broker's visibility timeout, which is longer than the longest job. Redelivery is harmless because every
+Delivery guarantees come from the broker and the job table together. A labelling message is acknowledged
+only after its task returns (``acks_late``), a message whose worker process died is requeued
+(``task_reject_on_worker_lost``), and one whose whole worker vanished is redelivered after the broker's
+visibility timeout (label time limit + 1 min). Training-queue tasks (hours long) are acknowledged when
+they start instead, so no message stays unacknowledged for hours: the job table is what recovers them,
+as it does every job — a running job whose heartbeat stopped for ``job_stale_after`` is sent again by
+the beat's sweep every ``recover_interval`` (together under 60 s). Redelivery is harmless because every
 task is idempotent by job id (see ``workers.jobs``).
 
 Run a worker with ``mocaplabel worker -Q label`` / ``-Q train`` or

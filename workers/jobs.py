@@ -11,10 +11,15 @@
 3. A MocapError (bad input, unknown model) fails the job at once; a transient database or broker error
    is retried with exponential backoff up to ``task_max_retries``; anything else fails the job with the
    exception text. A job whose worker died ``MAX_DELIVERIES`` times is failed instead of looping.
+4. A job cancelled while it runs (``DELETE /v1/jobs/{id}``) is stopped by its heartbeat thread, which
+   raises ``JobCancelled`` in the thread running the body; nothing it would have written is written (its
+   writes go through ``ctx.succeed``, refused for a cancelled job, or are checked with
+   ``ctx.check_cancelled`` just before).
 """
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import socket
@@ -66,6 +71,10 @@ class JobFailed(Exception):
     """Raised after a job is marked failed, so Celery's task state says FAILURE too."""
 
 
+class JobCancelled(Exception):
+    """Raised inside a running job whose row was marked ``cancelled``."""
+
+
 @lru_cache(maxsize=1)
 def _settings() -> Settings:
     return Settings()
@@ -102,6 +111,12 @@ class JobContext:
                 meta={"job_id": self.job.id, "progress": float(fraction), "message": message},
             )
 
+    def check_cancelled(self) -> None:
+        """Raise JobCancelled when the job was cancelled: call it before a write that is not part of
+        ``succeed``'s transaction (registering a model version)."""
+        if self.store.jobs.is_cancelled(self.job.id):
+            raise JobCancelled(self.job.id)
+
     def succeed(self, result: dict, also: Callable[[Connection], None] | None = None) -> bool:
         """Mark the job succeeded and run ``also(conn)`` in the same transaction, once. False (and no
         write) when another delivery finished the job first."""
@@ -119,25 +134,43 @@ def worker_name(task: Task) -> str:
 
 class Heartbeat:
     """A daemon thread touching the job's heartbeat while the job runs, so sweepers and redeliveries can
-    tell a live job from one whose worker died."""
+    tell a live job from one whose worker died; and stopping the job (JobCancelled raised in the thread
+    that entered the block) when its row says it was cancelled."""
 
     def __init__(self, store: Store, job_id: str, interval: float) -> None:
         self._stop = threading.Event()
+        self._armed = threading.Lock()  # held while the job may still be interrupted
+        self._target = threading.get_ident()
+        self.cancelled = False
         self._thread = threading.Thread(target=self._run, args=(store, job_id, interval), daemon=True)
 
     def _run(self, store: Store, job_id: str, interval: float) -> None:
         while not self._stop.wait(interval):
             try:
                 store.jobs.touch(job_id)
+                if store.jobs.is_cancelled(job_id):
+                    self._interrupt()
+                    return
             except Exception:  # a missed beat only makes the job look older
                 log.warning("heartbeat of job %s failed", job_id, exc_info=True)
+
+    def _interrupt(self) -> None:
+        with self._armed:
+            if self._stop.is_set():
+                return
+            self.cancelled = True
+            exc = ctypes.py_object(JobCancelled)
+            ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(self._target), exc)
 
     def __enter__(self) -> Heartbeat:
         self._thread.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self._stop.set()
+        with self._armed:
+            self._stop.set()
+        if self.cancelled:  # fired after the body had returned: drop it, it must not escape the task
+            ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(self._target), None)
 
 
 def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict:
@@ -148,8 +181,11 @@ def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict
     except JobBusyError as exc:
         # A duplicate message while a live worker runs the job: look again once the job would have
         # gone stale, so the job still runs if that worker dies without its message coming back.
-        log.info("%s; checking again in %.0f s", exc, s.job_stale_after)
-        task.apply_async(args=(job_id,), task_id=job_id, countdown=s.job_stale_after)
+        # A duplicate message while a live worker runs the job: acknowledge it. Should that worker die,
+        # its heartbeat stops and the recovery sweep sends the job again within job_stale_after +
+        # recover_interval, so the duplicate need not be kept (re-sending it every job_stale_after made
+        # one message loop for as long as a training ran).
+        log.info("%s; dropping the duplicate message", exc)
         return {"status": "running elsewhere"}
     if job is None:
         done = store.jobs.get(job_id)
@@ -166,6 +202,9 @@ def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict
         return ctx._done if ctx._done is not None else result
     except Retry:
         raise
+    except JobCancelled:
+        log.warning("job %s was cancelled while it ran; stopped", job_id)
+        return {"status": "cancelled"}
     except MocapError as exc:
         return _fail(ctx, str(exc))
     except SoftTimeLimitExceeded:

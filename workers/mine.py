@@ -32,6 +32,7 @@ from mocaplabel.errors import MocapError
 
 from .app import app, queue_for
 from .jobs import JobContext, JobTask, _settings, run_job
+from .limits import check_params
 from .train import DEFAULT_MARKER_MODEL, read_trials, resolve_files
 
 SEARCH_PARAMS = ("population", "generations", "max_evaluations", "seed", "min_size", "init_sizes")
@@ -98,6 +99,7 @@ def _mine(ctx: JobContext) -> dict:
     from models_store import file_hashes
 
     p = ctx.params
+    check_params("mine", p)
     store = ctx.store
     motion = p.get("motion") or ctx.job.motion
     if not motion or not p.get("files"):
@@ -153,6 +155,7 @@ def _mine(ctx: JobContext) -> dict:
         "held_subjects": spec["held_subjects"],
         "resumed_from": resumed_from,
     }
+    ctx.check_cancelled()  # a cancelled mining leaves no version
     mv = store.models.register(
         motion,
         model_io.dumps(model),
@@ -173,6 +176,7 @@ def _mine(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.mine",
+    acks_late=False,  # acknowledged on receipt: the job sweep recovers it (workers.app)
     soft_time_limit=_settings().train_soft_time_limit,
     time_limit=_settings().train_time_limit,
 )

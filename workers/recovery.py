@@ -17,8 +17,13 @@ log = logging.getLogger(__name__)
 @app.task(name="mocaplabel.recover_jobs", ignore_result=True)
 def recover_jobs(older_than: float | None = None) -> dict:
     store = get_store()
+    s = _settings()
     sent = []
-    for job in store.jobs.claim_stale(older_than or _settings().job_stale_after):
+    if older_than:  # one threshold for both, as asked
+        stale = store.jobs.claim_stale(older_than)
+    else:
+        stale = store.jobs.claim_stale(s.job_stale_after, queued_older_than=s.job_queued_resend_after)
+    for job in stale:
         if job.kind in KINDS:
             enqueue(job.kind, job.id, app=app)
             sent.append(job.id)

@@ -17,6 +17,7 @@ from models_store import CANDIDATE, PRODUCTION, AliasNotSetError, LockHeldError
 
 from .app import app
 from .jobs import JobContext, JobTask, _settings, get_store, run_job
+from .limits import check_params
 from .train import DEFAULT_MARKER_MODEL, evaluate_on, read_trials, store_trial_files, train_config
 
 # The promotion rule: the new version may not make more false assignments (the dangerous error: a
@@ -51,6 +52,7 @@ def not_worse(new: dict, old: dict | None) -> tuple[bool, str]:
 def _retrain(ctx: JobContext) -> dict:
     s = _settings()
     store = ctx.store
+    check_params("retrain", ctx.params)
     motion = ctx.params["motion"]
     try:
         with store.locks.hold(f"retrain:{motion}", ttl=s.train_time_limit):
@@ -95,6 +97,7 @@ def _retrain(ctx: JobContext) -> dict:
                 "production": old_metrics,
                 "production_version": prod.version if prod else None,
             }
+            ctx.check_cancelled()  # a cancelled retraining leaves no version
             mv = store.models.register(
                 motion,
                 model_io.dumps(model),
@@ -120,6 +123,7 @@ def _retrain(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.retrain",
+    acks_late=False,  # acknowledged on receipt: the job sweep recovers it (workers.app)
     soft_time_limit=_settings().train_soft_time_limit,
     time_limit=_settings().train_time_limit,
 )

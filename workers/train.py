@@ -21,6 +21,7 @@ from mocaplabel.errors import MocapError
 
 from .app import app
 from .jobs import JobContext, JobTask, _settings, run_job
+from .limits import check_params
 
 DEFAULT_MARKER_MODEL = "helen-hayes-15"
 
@@ -108,6 +109,7 @@ def _train(ctx: JobContext) -> dict:
     from models_store import file_hashes
 
     p = ctx.params
+    check_params("train", p)
     motion = p.get("motion") or ctx.job.motion
     if not motion:
         raise MocapError("a training job needs a motion")
@@ -136,6 +138,7 @@ def _train(ctx: JobContext) -> dict:
             {"name": f"trial:{t}", "sha256": ctx.store.trials.get(t).input_sha256}
             for t in p.get("trial_ids") or []
         ]
+    ctx.check_cancelled()  # a cancelled training leaves no version
     mv = ctx.store.models.register(
         motion,
         model_io.dumps(model),
@@ -155,6 +158,7 @@ def _train(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.train",
+    acks_late=False,  # acknowledged on receipt: the job sweep recovers it (workers.app)
     soft_time_limit=_settings().train_soft_time_limit,
     time_limit=_settings().train_time_limit,
 )
@@ -177,6 +181,7 @@ def _evaluate(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.evaluate",
+    acks_late=False,  # acknowledged on receipt: the job sweep recovers it (workers.app)
     soft_time_limit=_settings().train_soft_time_limit,
     time_limit=_settings().train_time_limit,
 )

@@ -340,12 +340,34 @@ class Backend:
         )
 
     def submit_model_job(self, kind: str, motion: str, params: dict) -> dict:
+        from workers.limits import JobParamsError, check_params
+
+        try:
+            check_params(kind, params)
+        except JobParamsError as exc:
+            raise ApiProblem(422, "job-params", str(exc), title="Job parameters out of bounds",
+                             errors=exc.errors) from None
         with self.engine.connect() as conn:
             if not self.motion_exists(conn, motion):
                 raise self._unknown_motion(motion)
         job = self.store.jobs.create(kind, {"motion": motion, **params}, motion=motion)
         self._enqueue(kind, job.id)
         return self.job(job.id)
+
+    def cancel_job(self, job_id: str, who: str) -> dict:
+        """Cancel a queued or running job: its row says ``cancelled`` at once (a worker that gets its
+        message acknowledges it without running; one running it stops at its next heartbeat, writing
+        nothing), and the broker is asked to drop the message. 409 when the job had already finished."""
+        job = self.job(job_id)
+        if not self.store.jobs.cancel(job_id, by=f"api:{who}"):
+            raise ApiProblem(409, "job-finished", f"job {job_id} is already {self.job(job_id)['status']}")
+        try:
+            from workers.app import app
+
+            app.control.revoke(job_id)
+        except Exception as exc:  # the database already says cancelled; the worker honours that
+            log.warning("could not revoke job %s at the broker: %s", job_id, exc)
+        return {**job, **self.job(job_id)}
 
     def verify(self, trial_id: str, corrected: bytes | None) -> dict:
         trial = self.trial(trial_id)

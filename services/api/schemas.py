@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-JobStatus = Literal["queued", "running", "succeeded", "failed"]
+JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
 # A coordinate a body of markers can have, in mm: large enough for any capture volume, small enough that
 # squares of differences stay finite. Pixels likewise.

@@ -49,7 +49,7 @@ def test_models_store_public_names():
     }
     for name in models_store.__all__:
         assert getattr(models_store, name) is not None
-    assert models_store.STATUSES == ("queued", "running", "succeeded", "failed")
+    assert models_store.STATUSES == ("queued", "running", "succeeded", "failed", "cancelled")
 
 
 def test_store_errors_are_user_errors():
@@ -69,14 +69,16 @@ def test_job_kinds_and_routes():
     app = create_app(models_store.Settings(broker_url="redis://127.0.0.1:6379/5"))
     conf = app.conf
     assert conf.task_acks_late and conf.task_reject_on_worker_lost and conf.worker_prefetch_multiplier == 1
-    assert conf.broker_transport_options["visibility_timeout"] > conf_hard_limit(app)
+    # a label message is never redelivered while it may still run, and none stays unacknowledged for
+    # hours: training-queue tasks are acknowledged on receipt and recovered by the job sweep instead
+    s = app.mocaplabel_settings
+    assert s.label_time_limit < conf.broker_transport_options["visibility_timeout"] < s.train_time_limit
+    app.loader.import_default_modules()
+    for name, role in ROUTES.items():
+        assert app.tasks[name].acks_late is (role == "label"), name
+    assert s.job_stale_after + s.recover_interval <= 60  # an orphaned job runs again within a minute
     assert {q.name for q in conf.task_queues} == {"label", "train"}
     app.close()
-
-
-def conf_hard_limit(app) -> float:
-    s = app.mocaplabel_settings
-    return max(s.train_time_limit, s.label_time_limit)
 
 
 def test_core_never_imports_the_store_or_celery():

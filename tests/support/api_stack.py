@@ -93,6 +93,7 @@ class ApiStack:
         worker_concurrency: int = 1,
         extra_env: dict[str, str] | None = None,
         api_workers: int = 1,
+        worker_queues: tuple[str, ...] = ("label",),
     ) -> None:
         tag = uuid.uuid4().hex[:10]
         self.tmp = Path(tmp)
@@ -123,6 +124,7 @@ class ApiStack:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         self.worker_concurrency = worker_concurrency
+        self.worker_queues = worker_queues
         try:
             self.store = self._open_store()
             self.start_worker()
@@ -193,7 +195,7 @@ class ApiStack:
                 "workers.app:app",
                 "worker",
                 "-Q",
-                self.env["MOCAPLABEL_LABEL_QUEUE"],
+                ",".join(self.env[f"MOCAPLABEL_{q.upper()}_QUEUE"] for q in self.worker_queues),
                 "--concurrency",
                 str(self.worker_concurrency),
                 "-n",

@@ -47,6 +47,7 @@ def service_env(database_url: str, *, redis_db: int = 5, run_id: str | None = No
         "MOCAPLABEL_JOB_HEARTBEAT_INTERVAL": "1",
         "MOCAPLABEL_JOB_STALE_AFTER": "8",  # < visibility timeout: a redelivered job's worker is known dead
         "MOCAPLABEL_RECOVER_INTERVAL": "3",
+        "MOCAPLABEL_JOB_QUEUED_RESEND_AFTER": "8",
         "MOCAPLABEL_INSTALL_DEFAULT_MODEL": "false",
     }
     env.update({f"MOCAPLABEL_{k.upper()}": str(v) for k, v in extra.items()})

@@ -6,11 +6,12 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Request
 
-from ..deps import BackendDep
+from ..deps import BackendDep, KeyDep
 from ..problems import PROBLEM_RESPONSES
 from ..schemas import JobOut
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+JobId = Annotated[str, Path(pattern=r"^[0-9a-f-]{36}$")]
 
 
 @router.get(
@@ -23,3 +24,16 @@ def get_job(
     job_id: Annotated[str, Path(pattern=r"^[0-9a-f-]{36}$")], request: Request, backend: BackendDep
 ) -> JobOut:
     return backend.job_out(backend.job(job_id), request)
+
+
+@router.delete(
+    "/{job_id}",
+    response_model=JobOut,
+    summary="Cancel a queued or running job",
+    description="The job's status becomes `cancelled` at once. A queued job never runs; a running one "
+    "(a training, a mining) stops within a heartbeat interval and leaves no model version or labelled "
+    "trial behind. 409 when the job has already finished.",
+    responses={c: PROBLEM_RESPONSES[c] for c in (401, 404, 409)},
+)
+def cancel_job(job_id: JobId, request: Request, backend: BackendDep, key: KeyDep) -> JobOut:
+    return backend.job_out(backend.cancel_job(job_id, str(getattr(key, "name", key))), request)
