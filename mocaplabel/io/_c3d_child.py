@@ -184,6 +184,20 @@ def _fit_analog_channels(c: Any) -> None:
             analog["SCALE"]["value"] = np.where(scale == 0, 1.0, scale)
 
 
+def _fit_analog_rate(c: Any, point_rate: float, n_frames: int) -> None:
+    """Make ANALOG:RATE the rate the stored samples have (samples per frame x POINT:RATE), which ezc3d's
+    writer insists on. Some writers store another: EVaRT's sample_11 says 1000 Hz over 16 samples per
+    60 Hz frame (960 Hz, which its header's own analog rate says too)."""
+    analog = c["parameters"].get("ANALOG")
+    n_samples = int(np.asarray(c["data"]["analogs"]).shape[2])
+    if analog is None or "RATE" not in analog or n_frames == 0 or n_samples % n_frames:
+        return
+    stored = point_rate * (n_samples // n_frames)
+    rate = np.asarray(analog["RATE"]["value"], dtype=np.float64).ravel()
+    if n_samples and (not rate.size or not math.isclose(float(rate[0]), stored, rel_tol=1e-6)):
+        analog["RATE"]["value"] = np.array([stored])
+
+
 def do_write(req: dict) -> dict:
     with np.load(req["arrays"], allow_pickle=False) as z:
         labelled = np.asarray(z["labelled"], dtype=np.float64)
@@ -227,6 +241,7 @@ def do_write(req: dict) -> dict:
         desc = [""] * len(names) + kept_desc
         _drop_spill_over(point)
         _fit_analog_channels(c)
+        _fit_analog_rate(c, src_rate, n_frames)
     else:
         c = ezc3d.c3d()
         point = c["parameters"]["POINT"]
@@ -251,7 +266,9 @@ def do_write(req: dict) -> dict:
     got = concat_param(check["parameters"]["POINT"], "LABELS")
     if [g.strip() for g in got] != list(all_names) or check["data"]["points"].shape[2] != n_frames:
         raise RequestError("the written file does not read back with the channels and frames given")
-    if not np.allclose(check["data"]["analogs"], analogs, rtol=1e-6, atol=0, equal_nan=True):
+    # C3D stores float32: a source value below float32's smallest normal (EVaRT's -1e-307) reads back 0
+    tiny = float(np.finfo(np.float32).tiny)
+    if not np.allclose(check["data"]["analogs"], analogs, rtol=1e-6, atol=tiny, equal_nan=True):
         raise RequestError("the written file does not read back the source's analog values")
     return {"n_channels": len(all_names)}
 
