@@ -63,9 +63,10 @@ class Settings(BaseSettings):
         "recover_interval, a job orphaned by a dead worker runs again within 60 s)",
     )
     job_queued_resend_after: float = Field(
-        120.0,
+        50.0,
         description="a queued job waiting this long may have lost its message (the broker was down when it "
-        "was sent): it is sent again; longer than job_stale_after, as a queued job may just be waiting",
+        "was sent, or a dead worker had prefetched it): it is sent again (a duplicate is dropped by the "
+        "worker that gets it second)",
     )
     recover_interval: float = Field(10.0, description="seconds between sweeps for lost jobs (beat)")
 

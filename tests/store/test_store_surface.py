@@ -76,7 +76,8 @@ def test_job_kinds_and_routes():
     app.loader.import_default_modules()
     for name, role in ROUTES.items():
         assert app.tasks[name].acks_late is (role == "label"), name
-    assert s.job_stale_after + s.recover_interval <= 60  # an orphaned job runs again within a minute
+    # an orphaned job (running, or queued with its message lost) runs again within a minute
+    assert max(s.job_stale_after, s.job_queued_resend_after) + s.recover_interval <= 60
     assert {q.name for q in conf.task_queues} == {"label", "train"}
     app.close()
 
