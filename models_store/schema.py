@@ -110,7 +110,7 @@ jobs = sa.Table(
     sa.Column("worker", sa.String(255), nullable=True),
     sa.Column("heartbeat", sa.DateTime(timezone=True), nullable=True),  # migration 0002
     sa.Column("clinic", sa.String(64), nullable=True),  # owner (0003); NULL: an admin's or the system's
-    sa.CheckConstraint("status IN ('queued', 'running', 'succeeded', 'failed')", name="status"),
+    sa.CheckConstraint("status IN ('queued', 'running', 'succeeded', 'failed', 'cancelled')", name="status"),
     sa.Index("ix_jobs_status_heartbeat", "status", "heartbeat"),
 )
 

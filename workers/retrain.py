@@ -20,6 +20,7 @@ from models_store.gate import not_worse
 
 from .app import app
 from .jobs import JobContext, JobTask, get_store, run_job, worker_settings
+from .limits import check_params
 from .train import DEFAULT_MARKER_MODEL, evaluate_on, read_trials, store_trial_files, train_config
 
 __all__ = ["not_worse", "retrain", "split_holdout"]  # not_worse: the gate's rule, here on held-out trials
@@ -35,6 +36,7 @@ def split_holdout(trial_ids: list[str], fraction: float) -> tuple[list[str], lis
 def _retrain(ctx: JobContext) -> dict:
     s = worker_settings()
     store = ctx.store
+    check_params("retrain", ctx.params)
     motion = ctx.params["motion"]
     try:
         with store.locks.hold(f"retrain:{motion}", ttl=s.train_time_limit):
@@ -79,6 +81,7 @@ def _retrain(ctx: JobContext) -> dict:
                 "production": old_metrics,
                 "production_version": prod.version if prod else None,
             }
+            ctx.check_cancelled()  # a cancelled retraining leaves no version
             mv = store.models.register(
                 motion,
                 model_io.dumps(model),
@@ -111,6 +114,7 @@ def _retrain(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.retrain",
+    acks_late=False,  # acknowledged on receipt: the job sweep recovers it (workers.app)
     soft_time_limit=worker_settings().train_soft_time_limit,
     time_limit=worker_settings().train_time_limit,
 )

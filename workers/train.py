@@ -22,6 +22,7 @@ from mocaplabel.errors import MocapError
 
 from .app import app
 from .jobs import JobContext, JobTask, run_job, worker_settings
+from .limits import check_params
 
 DEFAULT_MARKER_MODEL = "helen-hayes-15"
 
@@ -131,6 +132,7 @@ def _train(ctx: JobContext) -> dict:
     from models_store import file_hashes
 
     p = ctx.params
+    check_params("train", p)
     motion = p.get("motion") or ctx.job.motion
     if not motion:
         raise MocapError("a training job needs a motion")
@@ -159,6 +161,7 @@ def _train(ctx: JobContext) -> dict:
             {"name": f"trial:{t}", "sha256": ctx.store.trials.get(t).input_sha256}
             for t in p.get("trial_ids") or []
         ]
+    ctx.check_cancelled()  # a cancelled training leaves no version
     registered = register_and_alias(
         ctx,
         motion,
@@ -178,6 +181,7 @@ def _train(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.train",
+    acks_late=False,  # acknowledged on receipt: the job sweep recovers it (workers.app)
     soft_time_limit=worker_settings().train_soft_time_limit,
     time_limit=worker_settings().train_time_limit,
 )
@@ -200,6 +204,7 @@ def _evaluate(ctx: JobContext) -> dict:
     bind=True,
     base=JobTask,
     name="mocaplabel.evaluate",
+    acks_late=False,  # acknowledged on receipt: the job sweep recovers it (workers.app)
     soft_time_limit=worker_settings().train_soft_time_limit,
     time_limit=worker_settings().train_time_limit,
 )

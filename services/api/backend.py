@@ -232,18 +232,28 @@ class Backend:
     # -- writes -----------------------------------------------------------------------------------
     def submit_trial(self, upload: StoredUpload, motion: str, version: str | None,
                      temporal: bool = False, adapt_subject: bool | None = None,
-                     who: Principal | None = None) -> dict:
+                     who: Principal | None = None, idempotency: tuple[str, str] | None = None) -> dict:
         """Store the upload as a trial, create its labelling job (per frame, or with temporal
         consolidation; adapted to the subject or not, None: whenever the model can) and queue it.
         Options the model version cannot honour (subject adaptation without a prior) → 409, nothing
         stored: the job's Labeller is built here first, so no job is queued that can only fail. The
-        trial and its job belong to ``who``'s clinic (None: refused)."""
+        trial and its job belong to ``who``'s clinic (None: refused).
+
+        ``idempotency`` = (caller, Idempotency-Key): the trial and job ids are derived from it, so the
+        database's primary key makes a retry (after a lost answer, a crash of this process, or two
+        retries racing) find the first upload's job instead of storing the trial twice."""
         if who is None:
             raise ValueError("submit_trial needs the caller")
+        if idempotency is not None:
+            trial_id, job_id = _idempotent_ids(*idempotency)
+            first = self._replay(trial_id, upload, motion, who)
+            if first is not None:
+                return first
+        else:
+            trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
         resolved = self.resolve_version(motion, version)
         self.labeller(motion, str(resolved), LabellingOptions(adapt_subject=adapt_subject, temporal=temporal))
         data = upload.path.read_bytes()
-        trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
         now = store_db.utcnow()
         params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind,
                   "temporal": bool(temporal), "adapt_subject": adapt_subject}
@@ -251,6 +261,42 @@ class Backend:
         name = upload.original_name or f"upload.{upload.kind}"
         if not name.lower().endswith("." + upload.kind):
             name = f"{name}.{upload.kind}"
+        try:
+            self._insert_trial(trial_id, job_id, motion, name, data, upload.sha256, resolved, params, now,
+                               who)
+        except sa.exc.IntegrityError:
+            first = self._replay(trial_id, upload, motion, who) if idempotency is not None else None
+            if first is None:
+                raise
+            return first  # a retry with the same key won the race
+        self._enqueue("label_trial", job_id)
+        return self.job(job_id, who)
+
+    def _replay(self, trial_id: str, upload: StoredUpload, motion: str, who: Principal) -> dict | None:
+        """The job of the trial a first upload with this idempotency key stored (marked ``replayed``),
+        None when there is none; 422 when that key came with another file or motion."""
+        with self.engine.connect() as conn:
+            row = conn.execute(
+                sa.select(trials.c.input_sha256, trials.c.motion, trials.c.job_id)
+                .where(trials.c.id == trial_id)
+            ).first()
+        if row is None:
+            return None
+        if row.input_sha256 != upload.sha256 or row.motion != motion:
+            raise ApiProblem(
+                422, "idempotency-key-reused",
+                "this Idempotency-Key was already used for another upload; use a new key for a new trial",
+            )
+        job = self.job(row.job_id, who)
+        if job["status"] == "queued":
+            # the first request may have died between its commit and its message: send it (again);
+            # a worker runs a job id once, so a second message is harmless
+            self._enqueue("label_trial", job["id"])
+        return {**job, "replayed": True}
+
+    def _insert_trial(self, trial_id: str, job_id: str, motion: str, name: str, data: bytes, sha256: str,
+                      resolved: int, params: dict, now, who: Principal) -> None:
+        """The trial and its queued labelling job, in one transaction."""
         with self.engine.begin() as conn:
             conn.execute(
                 trials.insert().values(
@@ -258,7 +304,7 @@ class Backend:
                     motion=motion,
                     original_name=name[-255:],
                     input_data=data,
-                    input_sha256=upload.sha256,
+                    input_sha256=sha256,
                     status="uploaded",
                     model_version=resolved,
                     job_id=job_id,
@@ -285,10 +331,15 @@ class Backend:
             )
             self.store.audit.record(who, "trial.upload", trial_id,
                                     {"job": job_id, "motion": motion, "model_version": resolved}, conn=conn)
-        self._enqueue("label_trial", job_id)
-        return self.job(job_id, who)
 
     def submit_model_job(self, kind: str, motion: str, params: dict, who: Principal) -> dict:
+        from workers.limits import JobParamsError, check_params
+
+        try:
+            check_params(kind, params)
+        except JobParamsError as exc:
+            raise ApiProblem(422, "job-params", str(exc), title="Job parameters out of bounds",
+                             errors=exc.errors) from None
         with self.engine.connect() as conn:
             if not self.motion_exists(conn, motion):
                 raise self._unknown_motion(motion)
@@ -298,6 +349,23 @@ class Backend:
         self.store.audit.record(who, f"model.{kind}", motion, {"job": job.id})
         self._enqueue(kind, job.id)
         return self.job(job.id, who)
+
+    def cancel_job(self, job_id: str, who: Principal) -> dict:
+        """Cancel a queued or running job: its row says ``cancelled`` at once (a worker that gets its
+        message acknowledges it without running; one running it stops at its next heartbeat, writing
+        nothing), and the broker is asked to drop the message. 409 when the job had already finished."""
+        job = self.job(job_id, who)  # another clinic's job: 404
+        if not self.store.jobs.cancel(job_id, by=f"api:{who.key_name}"):
+            status = self.job(job_id, who)["status"]
+            raise ApiProblem(409, "job-finished", f"job {job_id} is already {status}")
+        try:
+            from workers.app import app
+
+            app.control.revoke(job_id)
+        except Exception as exc:  # the database already says cancelled; the worker honours that
+            log.warning("could not revoke job %s at the broker: %s", job_id, exc)
+        self.store.audit.record(who, "job.cancel", job_id)
+        return {**job, **self.job(job_id, who)}
 
     def verify(self, trial_id: str, corrected: bytes | None, who: Principal) -> dict:
         """Only the trial's own clinic makes it ground truth (it then feeds every clinic's retraining)."""
@@ -519,6 +587,15 @@ def _unready(what: str, exc: Exception) -> str:
     which can name hosts, users and server paths, goes to the log."""
     log.warning("readiness: %s check failed: %s: %s", what, type(exc).__name__, exc)
     return f"error: {type(exc).__name__}"
+
+
+_IDEMPOTENCY_NS = uuid.UUID("6f1d2c3e-8f5b-5c1a-9d57-7a0e4b2f9c11")
+
+
+def _idempotent_ids(caller: str, key: str) -> tuple[str, str]:
+    """(trial id, job id) of an upload with this caller's Idempotency-Key: the same on every retry."""
+    trial, job = (str(uuid.uuid5(_IDEMPOTENCY_NS, f"{kind}\0{caller}\0{key}")) for kind in ("trial", "job"))
+    return trial, job
 
 
 def _s(value: object) -> str | None:

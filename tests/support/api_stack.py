@@ -95,6 +95,7 @@ class ApiStack:
         worker_concurrency: int = 1,
         extra_env: dict[str, str] | None = None,
         api_workers: int = 1,
+        worker_queues: tuple[str, ...] = ("label",),
     ) -> None:
         tag = uuid.uuid4().hex[:10]
         self.tmp = Path(tmp)
@@ -125,29 +126,14 @@ class ApiStack:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         self.worker_concurrency = worker_concurrency
+        self.worker_queues = worker_queues
         try:
             self.store = self._open_store()
             self.start_worker()
             self.port = free_port()
             self.base = f"http://127.0.0.1:{self.port}"
-            self._start(
-                "api",
-                [
-                    sys.executable,
-                    "-m",
-                    "uvicorn",
-                    "services.api.main:app",
-                    "--host",
-                    "127.0.0.1",
-                    "--port",
-                    str(self.port),
-                    "--log-level",
-                    "warning",
-                    "--workers",
-                    str(api_workers),
-                ],
-            )
-            self._wait_healthy()
+            self.api_workers = api_workers
+            self.start_api()
             # ``client`` holds a key of clinic ``CLINIC`` (uploads, its own trials and jobs); ``admin``
             # an admin key (training, mining, promotion, rollback, the audit log); ``clinic_client``
             # makes another clinic's.
@@ -159,6 +145,23 @@ class ApiStack:
         except BaseException:
             self.close()
             raise
+
+    def start_api(self) -> None:
+        """(Re)start the API server on this stack's port and wait until it answers."""
+        self._start(
+            "api",
+            [sys.executable, "-m", "uvicorn", "services.api.main:app", "--host", "127.0.0.1",
+             "--port", str(self.port), "--log-level", "warning", "--workers", str(self.api_workers)],
+        )  # fmt: skip
+        self._wait_healthy()
+
+    def kill_api(self) -> None:
+        """SIGKILL the API server's whole process group, as a crash or an OOM kill would."""
+        import signal
+
+        proc = self.procs["api"]
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
 
     def _open_store(self):
         from models_store.settings import Settings
@@ -198,7 +201,7 @@ class ApiStack:
                 "workers.app:app",
                 "worker",
                 "-Q",
-                self.env["MOCAPLABEL_LABEL_QUEUE"],
+                ",".join(self.env[f"MOCAPLABEL_{q.upper()}_QUEUE"] for q in self.worker_queues),
                 "--concurrency",
                 str(self.worker_concurrency),
                 "-n",
