@@ -285,16 +285,17 @@ def label_file(
     adapt_subject: bool | None = None,
 ) -> TrialLabels:
     """Read a C3D/TRC (parsed in a child process), label it (optionally adapted to the subject and with
-    temporal consolidation, see :func:`label_trial`), write the labelled C3D atomically."""
-    from .io import read_trial, write_labelled_c3d
+    temporal consolidation, see :func:`label_trial`), write the labelled C3D (or TRC, by ``out_path``'s
+    suffix) atomically, with each label's confidence."""
+    from .io import read_trial, write_labelled
 
     trial = read_trial(in_path)
     labels = label_trial(trial, model, progress, temporal=temporal, tracklets=tracklets, gate=gate,
                          adapt_subject=adapt_subject)
     labelled, extra = labelled_points(trial, labels)
-    write_labelled_c3d(
+    write_labelled(
         out_path, marker_names=model.marker_model.markers, labelled=labelled, extra=extra,
-        rate=trial.rate, source=in_path, vertical_axis=trial.vertical_axis,
+        rate=trial.rate, source=in_path, vertical_axis=trial.vertical_axis, confidence=labels.confidence,
     )
     return labels
 
@@ -320,12 +321,12 @@ def label_2d_file(
     tracklets: str = "auto", gate: float | None = None, adapt_subject: bool | None = None,
 ) -> TrialLabels:
     """2D frames + calibration -> labelled C3D in one call: reconstruct, label, write."""
-    from .io import write_labelled_c3d
+    from .io import write_labelled
 
     trial = reconstructed_trial(frames2d_path, calibration_path, vertical_axis)
     labels = label_trial(trial, model, progress, temporal=temporal, tracklets=tracklets, gate=gate,
                          adapt_subject=adapt_subject)
     labelled, extra = labelled_points(trial, labels)
-    write_labelled_c3d(out_path, marker_names=model.marker_model.markers, labelled=labelled, extra=extra,
-                       rate=trial.rate, source=None, vertical_axis=vertical_axis)
+    write_labelled(out_path, marker_names=model.marker_model.markers, labelled=labelled, extra=extra,
+                   rate=trial.rate, source=None, vertical_axis=vertical_axis, confidence=labels.confidence)
     return labels

@@ -170,6 +170,44 @@ def _as_frames(name: str, arr: object, n: int | None) -> np.ndarray:
     return a
 
 
+def residual_from_confidence(confidence: np.ndarray) -> np.ndarray:
+    """POINT residual carrying a label's confidence: 1 + 100 (1 - c), in whole steps of 0.01 of confidence.
+
+    Lower is better, as for a camera residual, so Nexus/Mokka users read it the usual way; it is never 0,
+    which readers (py-c3d, Vicon) take for a modelled or interpolated point. Range 1 (certain) .. 101."""
+    c = np.clip(np.nan_to_num(np.asarray(confidence, dtype=np.float64), nan=0.0), 0.0, 1.0)
+    return 1.0 + np.rint(100.0 * (1.0 - c))
+
+
+def confidence_from_residual(residual: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`residual_from_confidence`; NaN where the residual marks no label (< 1)."""
+    r = np.asarray(residual, dtype=np.float64)
+    return np.where(r >= 1.0, 1.0 - (r - 1.0) / 100.0, np.nan)
+
+
+# what MOCAPLABEL:RESIDUAL says, for whoever opens the file (a CHAR parameter: at most 255 characters)
+RESIDUAL_RULE = (
+    "residual of a labelled marker (low byte of word 4, as the C3D spec, Vicon, Mokka and py-c3d read it)"
+    " = 1 + 100*(1 - confidence): 1 certain .. 101 none; -1 unlabelled. ezc3d reads this byte as camera_masks"
+)
+
+
+def _mocaplabel_group(names: list[str], labelled: np.ndarray, confidence: np.ndarray) -> dict[str, Any]:
+    """The MOCAPLABEL parameter group: which channels are labels, how to read their residuals, and each
+    marker's coverage and mean confidence over the trial (what a clinician checks first)."""
+    from .. import __version__
+
+    seen = np.isfinite(labelled).all(axis=2)
+    mean = [float(confidence[seen[:, j], j].mean()) if seen[:, j].any() else 0.0 for j in range(len(names))]
+    return {
+        "MARKERS": names,
+        "COVERAGE": [float(v) for v in seen.mean(axis=0)],
+        "MEAN_CONFIDENCE": mean,
+        "RESIDUAL": [RESIDUAL_RULE],
+        "VERSION": [f"mocaplabel {__version__}"],
+    }
+
+
 def write_labelled_c3d(
     out_path: Path | str,
     *,
@@ -179,6 +217,7 @@ def write_labelled_c3d(
     rate: float,
     source: Path | str | None = None,
     vertical_axis: int = 2,
+    confidence: np.ndarray | None = None,
     timeout: float = 60.0,
 ) -> Path:
     """Write a labelled trial as C3D, atomically, and return the path written.
@@ -191,8 +230,13 @@ def write_labelled_c3d(
         forces, moments, powers, modelled markers) appended after the new channels under their own names;
         ``rate`` and T must then match the source. With no source or a TRC one, a fresh C3D at ``rate``
         with POINT:X_SCREEN/Y_SCREEN set from ``vertical_axis``.
-    POINT:UNITS is 'mm'. Raises ValueError for inconsistent arguments and TrialFormatError when the
-    source cannot be read or the file cannot be written; a failure never leaves a partial file.
+    confidence: (T, n) in [0, 1], each label's confidence. It goes into the labelled channels' residuals
+        (:func:`residual_from_confidence`, so desktop tools show it per sample) and, with each marker's
+        coverage and mean confidence, into the parameter group MOCAPLABEL (MARKERS, COVERAGE,
+        MEAN_CONFIDENCE, RESIDUAL: the rule, VERSION). None: residual 0, no MOCAPLABEL group.
+    POINT:UNITS is 'mm' and POINT:SCALE -1, as the float data and its header say. Raises ValueError for
+    inconsistent arguments and TrialFormatError when the source cannot be read or the file cannot be
+    written; a failure never leaves a partial file.
     """
     names = [str(n) for n in marker_names]
     if len(set(names)) != len(names) or any(not n.strip() or n.startswith("*") for n in names):
@@ -207,6 +251,13 @@ def write_labelled_c3d(
         raise ValueError(f"rate must be a positive number of frames per second, got {rate!r}")
     if vertical_axis not in (0, 1, 2):
         raise ValueError(f"vertical_axis must be 0, 1 or 2, got {vertical_axis!r}")
+    if confidence is None:
+        residuals, group = np.zeros(lab.shape[:2]), {}
+    else:
+        conf = np.asarray(confidence, dtype=np.float64)
+        if conf.shape != lab.shape[:2]:
+            raise ValueError(f"confidence must be (T, n) = {lab.shape[:2]}, got {conf.shape}")
+        residuals, group = residual_from_confidence(conf), _mocaplabel_group(names, lab, conf)
 
     src: str | None = None
     if source is not None and sniff(Path(source)) == "c3d":
@@ -221,7 +272,7 @@ def write_labelled_c3d(
     tmp_c3d = out.parent / f".{out.name}.{uuid.uuid4().hex}.tmp.c3d"
     with tempfile.TemporaryDirectory(prefix="mocaplabel-c3d-") as tmp:
         arrays = os.path.join(tmp, "arrays.npz")
-        np.savez(arrays, labelled=lab, extra=ext)
+        np.savez(arrays, labelled=lab, extra=ext, residuals=residuals)
         req = {
             "op": "write",
             "arrays": arrays,
@@ -230,6 +281,7 @@ def write_labelled_c3d(
             "marker_names": names,
             "rate": float(rate),
             "vertical_axis": int(vertical_axis),
+            "group": group,
             "memory_budget": _worker.memory_budget(src, arrays),
         }
         try:

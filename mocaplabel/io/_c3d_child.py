@@ -18,7 +18,9 @@ Requests:
   {"op": "read", "path": P, "out": NPZ}  -> NPZ holds points (T, N, 3) float64 in file units and
       residuals (T, N) float64; the reply carries the POINT parameters and a few header facts.
   {"op": "write", "arrays": NPZ, "out": C3D, "source": P|null, "marker_names": [...], "rate": R,
-      "vertical_axis": 0|1|2}  -> C3D written and read back once to check it.
+      "vertical_axis": 0|1|2, "group": {NAME: value, ...}}  -> C3D written and read back once to check
+      it. NPZ holds labelled (T, n, 3), extra (T, k, 3) and residuals (T, n) for the labelled channels;
+      "group" becomes the parameter group MOCAPLABEL (replacing one the source carries).
 Replies: {"ok": true, ...} or {"ok": false, "kind": "format"|"value", "error": "one line"}.
 """
 
@@ -39,6 +41,7 @@ import numpy as np
 # Parameters of POINT that list model outputs (angles, forces...) rather than markers. Vicon also names
 # its own lists in POINT:TYPE_GROUPS (pairs: plural list name, singular type name).
 MODEL_OUTPUT_LISTS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "MODELED_MARKERS")
+GROUP = "MOCAPLABEL"  # the parameter group the writer fills (see _c3d.py for its parameters)
 
 
 def _load_units() -> Any:
@@ -141,6 +144,32 @@ def _set(group: dict, name: str, value: Any) -> None:
         }
 
 
+def _residual_bytes(res_byte: np.ndarray, n_channels: int) -> np.ndarray:
+    """(7, n_channels, T) camera_masks that put ``res_byte`` (new channels first) into the residual byte.
+
+    The C3D specification keeps the residual in the low byte of a point's fourth word and the camera
+    mask in the high byte, which is where py-c3d, BTK/Mokka and Vicon read them; ezc3d 1.7 swaps the two
+    (its "residual" is written to the high byte, its camera mask to the low one). So the residual a
+    spec reader must see goes in through ezc3d's camera mask, and ezc3d's residual stays 0, i.e. no
+    cameras: the point was labelled from the cloud, not measured again. 7 bits: 0..127."""
+    out = np.zeros((7, n_channels, res_byte.shape[1]), dtype=bool)
+    b = np.clip(res_byte, 0, 127).astype(np.int64)
+    out[:, : b.shape[0]] = np.stack([(b >> k) & 1 for k in range(7)]).astype(bool)
+    return out
+
+
+def _set_group(c: Any, values: dict[str, Any]) -> None:
+    """Fill the parameter group MOCAPLABEL, overwriting the values an earlier labelling left in it."""
+    params = c["parameters"]
+    for name, value in values.items():
+        text = isinstance(value, list) and bool(value) and isinstance(value[0], str)
+        value = list(value) if text else np.asarray(value, dtype=np.float64)
+        if GROUP in params and name in params[GROUP]:
+            params[GROUP][name]["value"] = value
+        else:
+            c.add_parameter(GROUP, name, value)
+
+
 _SCREEN = {0: ("+Y", "+X"), 1: ("+X", "+Y"), 2: ("+X", "+Z")}  # vertical axis -> (X_SCREEN, Y_SCREEN)
 
 
@@ -188,10 +217,13 @@ def do_write(req: dict) -> dict:
     with np.load(req["arrays"], allow_pickle=False) as z:
         labelled = np.asarray(z["labelled"], dtype=np.float64)
         extra = np.asarray(z["extra"], dtype=np.float64)
+        labelled_res = np.asarray(z["residuals"], dtype=np.float64)
     n_frames = labelled.shape[0]
     names = [*req["marker_names"], *(f"*{i}" for i in range(extra.shape[1]))]
     new_xyz = np.concatenate([labelled, extra], axis=1).transpose(2, 1, 0)  # (3, n+k, T)
     new_res = np.where(np.isfinite(new_xyz).all(axis=0), 0.0, -1.0)[None]
+    res_byte = np.zeros(new_res.shape[1:], dtype=np.int64)  # (n+k, T)
+    res_byte[: labelled.shape[1]] = np.where(new_res[0, : labelled.shape[1]] < 0, 0, labelled_res.T)
     new_xyz = np.where(np.isfinite(new_xyz).all(axis=0)[None], new_xyz, np.nan)
 
     if req["source"] is not None:
@@ -239,12 +271,14 @@ def do_write(req: dict) -> dict:
     _set(point, "LABELS", list(all_names))
     _set(point, "DESCRIPTIONS", desc)
     _set(point, "UNITS", ["mm"])
+    # ezc3d writes float data with a header scale of -1; a POINT:SCALE copied from an integer-era
+    # source (walkNorm: -0.229) then contradicts the header and py-c3d refuses the file. For float data
+    # the scale only sizes the residual byte, so -1 (1-unit residual steps) is the consistent value.
+    _set(point, "SCALE", np.array([-1.0]))
+    _set_group(c, req.get("group") or {})
     analogs = np.array(c["data"]["analogs"], dtype=np.float64)
     c["data"]["points"] = np.concatenate([xyz, np.ones((1, *xyz.shape[1:]))], axis=0)
-    c["data"]["meta_points"] = {
-        "residuals": res,
-        "camera_masks": np.zeros((7, *xyz.shape[1:]), dtype=bool),
-    }
+    c["data"]["meta_points"] = {"residuals": res, "camera_masks": _residual_bytes(res_byte, xyz.shape[1])}
     c.write(req["out"])
 
     check = ezc3d.c3d(req["out"])

@@ -1,4 +1,4 @@
-"""TRC (OpenSim / Cortex / Mokka text) reader.
+"""TRC (OpenSim / Cortex / Mokka text) reader and the labelled-TRC writer.
 
 Plain tab-separated text, so it is parsed in-process. The layout: 'PathFileType' line, a row of header
 keys and a row of their values (DataRate, NumFrames, NumMarkers, Units ...), 'Frame#  Time  name1 ...'
@@ -10,6 +10,10 @@ label-free estimate is kept in ``meta['vertical_estimate']`` for callers that wa
 
 from __future__ import annotations
 
+import math
+import os
+import uuid
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -123,3 +127,71 @@ def _all_numbers(row: list[str]) -> bool:
     except ValueError:
         return False
     return True
+
+
+# Rotations (proper, det +1) taking a trial's vertical axis to TRC's Y: OpenSim reads every TRC as Y up.
+_TO_Y_UP = {
+    0: np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]]),  # X up: (y, x, -z)
+    1: np.eye(3),
+    2: np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),  # Z up (Vicon, Qualisys): (x, z, -y)
+}
+TRC_HEADER_KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigDataRate",
+                   "OrigDataStartFrame", "OrigNumFrames")
+
+
+def write_labelled_trc(
+    out_path: Path | str,
+    *,
+    marker_names: Sequence[str],
+    labelled: np.ndarray,
+    rate: float,
+    vertical_axis: int = 2,
+    **_c3d_only: object,
+) -> Path:
+    """Write the labelled markers as a TRC (OpenSim's layout, mm, Y up), atomically; return the path.
+
+    labelled: (T, n, 3) mm, NaN where unlabelled (an empty cell, which OpenSim reads as missing).
+    The points are rotated so ``vertical_axis`` becomes Y, the convention OpenSim and :func:`read_trc`
+    assume. Only the model's markers are written: a TRC has no analogs, residuals or parameters, and
+    OpenSim matches markers by name, so the unlabelled extras and the C3D-only arguments of
+    ``write_labelled_c3d`` (extra, source, confidence) are accepted and not written.
+    """
+    names = [str(n) for n in marker_names]
+    pts = np.asarray(labelled, dtype=np.float64)
+    if pts.ndim != 3 or pts.shape[1:] != (len(names), 3):
+        raise ValueError(f"labelled must be (T, {len(names)}, 3) in mm, got {pts.shape}")
+    if len(set(names)) != len(names) or any(not n.strip() or "\t" in n for n in names):
+        raise ValueError("marker_names must be unique, non-empty and free of tabs")
+    if pts.shape[0] == 0:
+        raise ValueError("labelled has no frames; a TRC needs at least one")
+    if not (isinstance(rate, (int, float, np.floating)) and math.isfinite(rate) and rate > 0):
+        raise ValueError(f"rate must be a positive number of frames per second, got {rate!r}")
+    if vertical_axis not in _TO_Y_UP:
+        raise ValueError(f"vertical_axis must be 0, 1 or 2, got {vertical_axis!r}")
+    out = Path(out_path)
+    if not out.parent.is_dir():
+        raise TrialFormatError(one_line(out, "cannot be written: its folder does not exist"))
+
+    pts = pts @ _TO_Y_UP[vertical_axis].T
+    n_frames, n = pts.shape[:2]
+    values = (f"{rate:g}", f"{rate:g}", str(n_frames), str(n), "mm", f"{rate:g}", "1", str(n_frames))
+    lines = [
+        f"{TRC_TAG.decode()}\t4\t(X/Y/Z)\t{out.name}",
+        "\t".join(TRC_HEADER_KEYS),
+        "\t".join(values),
+        "\t".join(["Frame#", "Time", *(f"{name}\t\t" for name in names)]).rstrip("\t"),
+        "\t".join(["", "", *(f"{a}{j + 1}" for j in range(n) for a in "XYZ")]),
+        "",
+    ]
+    for t in range(n_frames):
+        cells = ["" if not np.isfinite(v) else f"{v:.5f}" for v in pts[t].ravel()]
+        lines.append("\t".join([str(t + 1), f"{t / rate:.6f}", *cells]))
+    tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.tmp"
+    try:
+        tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise TrialFormatError(one_line(out, f"cannot be written: {exc.strerror or exc}")) from None
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out

@@ -45,6 +45,12 @@ def test_public_surface() -> None:
         "read_trc",
         "write_labelled_c3d",
         "shutdown_parsers",
+        "write_labelled",
+        "write_labelled_trc",
+        "output_format",
+        "OUTPUT_FORMATS",
+        "residual_from_confidence",
+        "confidence_from_residual",
     }
     assert mio.kind_of(b"\x02\x50" + bytes(510)) == "c3d"
     assert mio.kind_of(b"\xef\xbb\xbfPathFileType\t4") == "trc"
