@@ -185,7 +185,9 @@ def write_labelled_trc(
     ]
     for t in range(n_frames):
         cells = ["" if not np.isfinite(v) else f"{v:.5f}" for v in pts[t].ravel()]
-        lines.append("\t".join([str(t + 1), f"{t / rate:.6f}", *cells]))
+        # every row ends in a tab: OpenSim's tokenizer drops one trailing empty cell, so without it a row
+        # whose last marker is missing would come out a column short (and be refused)
+        lines.append("\t".join([str(t + 1), f"{t / rate:.6f}", *cells, ""]))
     tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.tmp"
     try:
         tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
