@@ -1,4 +1,5 @@
-"""``mocaplabel label``: label an anonymous C3D/TRC with a model file and write the labelled C3D."""
+"""``mocaplabel label``: label an anonymous C3D/TRC with a model file and write the labelled C3D or TRC;
+several files or a folder go through :mod:`apps.cli.batch` (one output each, and a summary table)."""
 
 from __future__ import annotations
 
@@ -9,18 +10,23 @@ import click
 from tqdm import tqdm
 
 from mocaplabel.errors import MocapError
+from mocaplabel.io import OUTPUT_FORMATS, output_format
 
-from . import main
+from . import batch, main
 
 
 @main.command()
-@click.argument("input_file", type=click.Path(dir_okay=False))
+@click.argument("inputs", nargs=-1, required=True, type=click.Path())
 @click.option("--model", "model_path", type=click.Path(dir_okay=False), help="Model file.")
 @click.option("--motion", help="Use this motion's model from the store instead of a file.")
 @click.option("--version", "version_ref", default="production", show_default=True,
               help="With --motion: a version number or alias.")
 @click.option("--store", "store_url", envvar="MOCAPLABEL_DATABASE_URL", help="Model store URL.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="Labelled C3D to write.")
+@click.option("-o", "--output", type=click.Path(), required=True,
+              help="Labelled file to write (.trc: TRC for OpenSim, else C3D); with several inputs or a "
+              "folder, the folder to write them into (created), with summary.csv.")
+@click.option("--format", "fmt", type=click.Choice(OUTPUT_FORMATS),
+              help="Output format [default: from -o's suffix; c3d for a folder].")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write assignments as JSON.")
 @click.option("--calibration", type=click.Path(dir_okay=False),
               help="INPUT_FILE holds 2D blob frames (.json/.npz); triangulate with this calibration first.")
@@ -37,17 +43,26 @@ from . import main
               "chains, or channels when they are continuous in time.")
 @click.option("--gate", type=click.FloatRange(min=0, min_open=True),
               help="With --temporal: tracklet gate in mm (default: 20 mm at 300 Hz, scaled by the rate).")
-def label(input_file: str, model_path: str | None, motion: str | None, version_ref: str,
-          store_url: str | None, output: str, json_path: str | None, calibration: str | None,
+def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, version_ref: str,
+          store_url: str | None, output: str, fmt: str | None, json_path: str | None, calibration: str | None,
           vertical_axis: str, adapt_subject: bool | None, temporal: bool, tracklets: str,
           gate: float | None) -> None:
-    """Label INPUT_FILE (C3D or TRC, or 2D frames with --calibration): its points are anonymous candidates."""
+    """Label INPUTS (C3D or TRC files or folders of them, or 2D frames with --calibration): their points are
+    anonymous candidates."""
     from mocaplabel import model_io
     from mocaplabel.pipeline import label_2d_file, label_file
 
     if not model_path and not motion:
         raise MocapError("no model given: pass --model FILE or --motion MOTION (its production version)")
-    if not Path(input_file).is_file():
+    pairs = None
+    if batch.is_batch(inputs, output):
+        if json_path or calibration:
+            raise MocapError("--json and --calibration take one input file; label those one at a time")
+        pairs = batch.plan(inputs, output, fmt)
+    input_file = inputs[0]
+    if pairs is None and fmt and output_format(output) != fmt:
+        raise MocapError(f"-o {output} does not end in .{fmt}, which --format {fmt} asks for")
+    if pairs is None and not Path(input_file).is_file():
         raise MocapError(f"no such file: {input_file}")
     for target in (output, json_path):
         if target and not Path(target).resolve().parent.is_dir():
@@ -61,12 +76,15 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
     if adapt_subject and (not model.rules.occlusion_search or model.subject_prior is None):
         raise MocapError("--adapt-subject needs an occlusion-search model with a subject prior "
                          "(mocaplabel train --occlusion-search, from 2 or more subjects)")
+    opts = {"temporal": temporal, "tracklets": tracklets, "gate": gate, "adapt_subject": adapt_subject}
+    if pairs is not None:
+        batch.label_many(pairs, lambda src, out: label_file(src, out, model, **opts))
+        return
     with tqdm(total=100, desc="labelling", unit="%") as bar:
         def progress(frac: float, _msg: str) -> None:
             bar.n = round(100 * frac)
             bar.refresh()
 
-        opts = {"temporal": temporal, "tracklets": tracklets, "gate": gate, "adapt_subject": adapt_subject}
         if calibration:
             up = "xyz".index(vertical_axis)
             labels = label_2d_file(input_file, calibration, output, model, up, progress, **opts)

@@ -1,0 +1,170 @@
+"""``mocaplabel label`` over a session: many files or folders in, one labelled file each, one table out.
+
+A clinic labels a whole session at once and wants to see at a glance which trials need a look: the
+table gives each trial's coverage and, where it is low, the likeliest reason, read from the input
+itself (markers absent from the capture, extra points, too many points) and from the labels (which
+markers the model left out). One bad file does not stop the session: its row says why, and the
+command ends with exit code 2 after the others are written.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import click
+import numpy as np
+
+from mocaplabel.errors import MocapError
+from mocaplabel.io import OUTPUT_FORMATS, read_trial
+from mocaplabel.pipeline import TrialLabels
+from mocaplabel.trial import MAX_CANDIDATES, Trial
+
+TRIAL_SUFFIXES = (".c3d", ".trc")
+LOW_COVERAGE = 0.9  # below this a trial's row says why
+SUMMARY_NAME = "summary.csv"
+
+
+@dataclass(frozen=True)
+class Row:
+    """One trial of the summary; ``error`` set when it could not be labelled."""
+
+    source: Path
+    output: Path
+    frames: int = 0
+    coverage: float = 0.0
+    full_frames: float = 0.0
+    mean_confidence: float | None = None
+    why: str = ""
+    error: str | None = None
+
+
+def is_batch(inputs: Sequence[str], output: str) -> bool:
+    """Several inputs, a folder, or an ``-o`` that is a folder: the batch path, which writes into it."""
+    return len(inputs) > 1 or Path(inputs[0]).is_dir() or Path(output).is_dir()
+
+
+def plan(inputs: Sequence[str], out_dir: str, fmt: str | None) -> list[tuple[Path, Path]]:
+    """(input, output) per trial, in order; a folder contributes its C3D/TRC files (not its subfolders).
+
+    Refused before any labelling starts: a missing input, a folder with no trial, two inputs that would
+    write the same output, an output that would overwrite an input, an ``-o`` that is a file."""
+    fmt = fmt or "c3d"
+    if fmt not in OUTPUT_FORMATS:
+        raise MocapError(f"unknown --format {fmt!r}; choose one of {', '.join(OUTPUT_FORMATS)}")
+    sources: list[Path] = []
+    for item in inputs:
+        path = Path(item)
+        if path.is_dir():
+            found = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in TRIAL_SUFFIXES)
+            if not found:
+                raise MocapError(f"no C3D or TRC files in folder {item}")
+            sources.extend(found)
+        elif path.is_file():
+            sources.append(path)
+        else:
+            raise MocapError(f"no such file or folder: {item}")
+    target = Path(out_dir)
+    if target.exists() and not target.is_dir():
+        raise MocapError(f"with several inputs -o names a folder, and {out_dir} is a file")
+    if not target.resolve().parent.is_dir():
+        raise MocapError(f"cannot write into {out_dir}: its parent folder does not exist")
+    pairs = [(src, target / f"{src.stem}.{fmt}") for src in sources]
+    seen: dict[Path, Path] = {}
+    inputs_resolved = {src.resolve() for src in sources}
+    for src, out in pairs:
+        key = out.resolve()
+        if key in inputs_resolved:
+            raise MocapError(f"writing {out} would overwrite an input; choose another -o folder")
+        if key in seen:
+            raise MocapError(f"{seen[key]} and {src} would both be written to {out}; label them separately")
+        seen[key] = src
+    return pairs
+
+
+def why_low(trial: Trial, labels: TrialLabels) -> str:
+    """The likeliest reasons, most telling first, for a trial whose coverage is low ('' when it is not)."""
+    cov = labels.coverage
+    if not len(cov) or cov.mean() >= LOW_COVERAGE:
+        return ""
+    n = len(labels.markers)
+    present = np.isfinite(trial.points).all(axis=2).sum(axis=1)  # points per frame
+    reasons: list[str] = []
+    crowded = float((present > MAX_CANDIDATES).mean())
+    if crowded > 0:
+        reasons.append(f"{crowded:.0%} of frames hold over {MAX_CANDIDATES} points (not a body: skipped)")
+    short = float((present < n).mean())
+    if short > 0.05:
+        reasons.append(f"{short:.0%} of frames hold fewer points than the model's {n} markers")
+    surplus = int(np.median(present)) - n
+    if surplus > 0:
+        reasons.append(f"{surplus} points beyond the model's markers in a typical frame (ghosts, others)")
+    worst = np.argsort(cov)[:3]
+    reasons.append("least covered " + ", ".join(f"{labels.markers[j]} {cov[j]:.0%}" for j in worst))
+    return "; ".join(reasons)
+
+
+def label_many(
+    pairs: Sequence[tuple[Path, Path]],
+    label_one: Callable[[Path, Path], TrialLabels],
+    echo: Callable[[str], None] = click.echo,
+) -> list[Row]:
+    """Label each pair with ``label_one(input, output)``, print the table, write summary.csv beside the
+    outputs; raise MocapError at the end when any trial failed."""
+    rows: list[Row] = []
+    out_dir = pairs[0][1].parent
+    out_dir.mkdir(exist_ok=True)
+    with click.progressbar(pairs, label="labelling trials", file=click.get_text_stream("stderr"),
+                           item_show_func=lambda p: p[0].name if p else None) as bar:
+        for src, out in bar:
+            try:
+                labels = label_one(src, out)
+                trial = read_trial(src)
+            except MocapError as exc:
+                rows.append(Row(src, out, error=str(exc)))
+                continue
+            seen = labels.assignment >= 0
+            conf = labels.confidence[seen]
+            rows.append(Row(src, out, frames=int(seen.shape[0]), coverage=float(labels.coverage.mean()),
+                            full_frames=float(seen.all(axis=1).mean()) if seen.size else 0.0,
+                            mean_confidence=float(conf.mean()) if conf.size else None,
+                            why=why_low(trial, labels)))
+    for line in table(rows):
+        echo(line)
+    write_summary(rows, out_dir / SUMMARY_NAME)
+    echo(f"wrote {sum(r.error is None for r in rows)} labelled trials and {out_dir / SUMMARY_NAME}")
+    failed = [r for r in rows if r.error is not None]
+    if failed:
+        raise MocapError(f"{len(failed)} of {len(rows)} trials could not be labelled (see the table)")
+    return rows
+
+
+_HEAD = ("trial", "frames", "coverage", "full frames", "confidence", "why low")
+
+
+def _cells(r: Row) -> tuple[str, ...]:
+    if r.error is not None:
+        return (r.source.name, "-", "-", "-", "-", f"FAILED: {r.error}")
+    conf = "-" if r.mean_confidence is None else f"{r.mean_confidence:.2f}"
+    return (r.source.name, str(r.frames), f"{r.coverage:.1%}", f"{r.full_frames:.1%}", conf, r.why)
+
+
+def table(rows: Sequence[Row]) -> list[str]:
+    """The summary as aligned text lines: one header, one line per trial."""
+    cells = [_HEAD, *(_cells(r) for r in rows)]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(_HEAD) - 1)]
+    return ["  ".join([*(c[i].ljust(widths[i]) for i in range(len(widths))), c[-1]]).rstrip() for c in cells]
+
+
+def write_summary(rows: Sequence[Row], path: Path) -> None:
+    """The same table as CSV (numbers unformatted), for a spreadsheet or a lab's own scripts."""
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["trial", "output", "frames", "coverage", "full_frames", "mean_confidence", "why_low",
+                    "error"])
+        for r in rows:
+            conf = "" if r.mean_confidence is None else round(r.mean_confidence, 4)
+            w.writerow([str(r.source), str(r.output) if r.error is None else "", r.frames,
+                        round(r.coverage, 4), round(r.full_frames, 4), conf, r.why, r.error or ""])
