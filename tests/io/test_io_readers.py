@@ -15,7 +15,8 @@ import pytest
 from mocaplabel.io import read_trc, read_trial, residual_from_confidence, write_labelled
 from mocaplabel.pipeline import label_file, labelled_points
 from services.api.demo import DEFAULT_SAMPLE
-from tests.conftest import HELD_OUT_TRIALS, data_path
+from tests.conftest import data_path
+from tests.support.trials import anonymous_walknorm
 
 c3d = pytest.importorskip("c3d")  # py-c3d
 ktk = pytest.importorskip("kineticstoolkit")
@@ -30,18 +31,6 @@ def _input(which: str) -> Path:
     if which == "sample":
         return DEFAULT_SAMPLE
     return data_path("c3d-corpus", which)
-
-
-def _anonymous_walknorm(tmp_path: Path, markers: list[str]) -> Path:
-    """A held-out walkNorm trial as a capture would arrive: its model's markers as anonymous channels,
-    everything else of the file (analogs, force plates, events, its other groups) kept."""
-    src = data_path("gait-walknorm", HELD_OUT_TRIALS[0])
-    trial = read_trial(src)
-    points = trial.points[:, [trial.labels.index(m) for m in markers]]
-    out = tmp_path / "anonymous.c3d"
-    write_labelled(out, marker_names=[], labelled=points[:, :0], extra=points, rate=trial.rate, source=src,
-                   vertical_axis=trial.vertical_axis)
-    return out
 
 
 def _pyc3d(path: Path) -> tuple[list[str], np.ndarray, int, object]:
@@ -129,7 +118,7 @@ def _check_opensim(out: Path, markers: list[str], expected: np.ndarray, rate: fl
 @pytest.mark.parametrize("which", ["sample", "walknorm"])
 def test_labelled_outputs_open_in_every_reader(which: str, small_model, tmp_path: Path) -> None:
     markers = list(small_model.marker_model.markers)
-    src = _input(which) if which == "sample" else _anonymous_walknorm(tmp_path, markers)
+    src = _input(which) if which == "sample" else anonymous_walknorm(tmp_path, markers)
     out = tmp_path / "labelled.c3d"
     labels = label_file(src, out, small_model)
     trial = read_trial(src)

@@ -1,0 +1,113 @@
+"""`mocaplabel label` over a session: several files and a folder, C3D or TRC out, one summary table."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import ezc3d
+import numpy as np
+
+from mocaplabel.io import read_trc
+from services.api.demo import DEFAULT_SAMPLE
+from tests.conftest import HELD_OUT_TRIALS
+from tests.support.trials import anonymous_walknorm
+
+MARKERS = "LASI RASI SACR LTHI RTHI LKNE RKNE LTIB RTIB LANK RANK LHEE RHEE LTOE RTOE".split()  # noqa: SIM905
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "apps.cli", *args], capture_output=True, text=True,
+                          timeout=600)
+
+
+def _session(tmp_path: Path) -> Path:
+    """A session folder: the bundled sample, two anonymous walkNorm trials and a file that is no C3D."""
+    session = tmp_path / "session"
+    session.mkdir()
+    shutil.copy(DEFAULT_SAMPLE, session / DEFAULT_SAMPLE.name)
+    for name in HELD_OUT_TRIALS:
+        anonymous_walknorm(session, MARKERS, name)
+    (session / "notes.c3d").write_text("not a capture\n")
+    (session / "README.txt").write_text("ignored: not a trial file\n")
+    return session
+
+
+def test_label_a_session_folder_to_c3d_with_a_summary(small_model_path: Path, tmp_path: Path) -> None:
+    session = _session(tmp_path)
+    out = tmp_path / "labelled"
+    res = run("label", str(session), "--model", str(small_model_path), "-o", str(out))
+    # one bad file: the others are written, its row says why, and the command says so with exit 2
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().splitlines()[-1] == (
+        "mocaplabel: error: 1 of 4 trials could not be labelled (see the table)")
+    assert "Traceback" not in res.stderr
+    lines = res.stdout.splitlines()
+    assert lines[0].split()[:2] == ["trial", "frames"]
+    rows = {line.split()[0]: line for line in lines[1:5]}
+    assert set(rows) == {DEFAULT_SAMPLE.name, *HELD_OUT_TRIALS, "notes.c3d"}
+    assert "FAILED" in rows["notes.c3d"] and "neither a C3D" in rows["notes.c3d"]
+
+    with (out / "summary.csv").open() as fh:
+        summary = {Path(r["trial"]).name: r for r in csv.DictReader(fh)}
+    for name in (DEFAULT_SAMPLE.name, *HELD_OUT_TRIALS):
+        written = out / name
+        assert summary[name]["output"] == str(written) and not summary[name]["error"]
+        c = ezc3d.c3d(str(written))
+        assert [s.strip() for s in c["parameters"]["POINT"]["LABELS"]["value"]][:15] == MARKERS
+        # the table's coverage is the file's: the mean of MOCAPLABEL:COVERAGE, i.e. of its labelled samples
+        coverage = float(np.mean(c["parameters"]["MOCAPLABEL"]["COVERAGE"]["value"]))
+        labelled = np.isfinite(c["data"]["points"][:3, :15]).all(axis=0).mean()
+        assert abs(coverage - labelled) < 1e-9
+        assert abs(float(summary[name]["coverage"]) - coverage) < 1e-4
+        assert f"{coverage:.1%}" in rows[name]
+        assert int(summary[name]["frames"]) == c["data"]["points"].shape[2]
+        if coverage < 0.9:
+            assert "least covered" in summary[name]["why_low"]
+        else:
+            assert summary[name]["why_low"] == ""
+    assert not (out / "README.c3d").exists() and not (out / "notes.c3d").exists()
+
+
+def test_label_several_files_to_trc(small_model_path: Path, tmp_path: Path) -> None:
+    walk = anonymous_walknorm(tmp_path, MARKERS)
+    out = tmp_path / "trc"
+    res = run("label", str(DEFAULT_SAMPLE), str(walk), "--model", str(small_model_path), "-o", str(out),
+              "--format", "trc")
+    assert res.returncode == 0, res.stderr
+    for src in (DEFAULT_SAMPLE, walk):
+        trc = read_trc(out / f"{src.stem}.trc")
+        assert list(trc.labels) == MARKERS
+        assert np.isfinite(trc.points).all(axis=2).mean() > 0.5
+    assert "wrote 2 labelled trials" in res.stdout
+
+
+def test_batch_refusals_are_one_line_exit_2(small_model_path: Path, tmp_path: Path) -> None:
+    model = str(small_model_path)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    shutil.copy(DEFAULT_SAMPLE, a / "t.c3d")
+    shutil.copy(DEFAULT_SAMPLE, b / "t.c3d")
+    cases = [
+        (["label", str(empty), "--model", model, "-o", str(tmp_path / "o")], "no C3D or TRC files"),
+        (["label", str(a / "t.c3d"), str(b / "t.c3d"), "--model", model, "-o", str(tmp_path / "o")],
+         "would both be written"),
+        (["label", str(a), "--model", model, "-o", str(a)], "would overwrite an input"),
+        (["label", str(a), str(tmp_path / "missing.c3d"), "--model", model, "-o", str(tmp_path / "o")],
+         "no such file or folder"),
+        (["label", str(a), "--model", model, "-o", str(tmp_path / "o"), "--json", "x.json"],
+         "take one input file"),
+        (["label", str(a / "t.c3d"), "--model", model, "-o", str(tmp_path / "x.c3d"), "--format", "trc"],
+         "does not end in .trc"),
+    ]
+    for args, message in cases:
+        res = run(*args)
+        assert res.returncode == 2, (args, res.stderr)
+        assert len(res.stderr.strip().splitlines()) == 1 and message in res.stderr, res.stderr
+    assert not (tmp_path / "o").exists()
