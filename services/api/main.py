@@ -7,6 +7,7 @@ and results back. ``uvicorn services.api.main:app`` or ``mocaplabel serve`` runs
 from __future__ import annotations
 
 from fastapi import FastAPI
+from fastapi_offline import FastAPIOffline
 
 from mocaplabel import __version__
 
@@ -17,12 +18,17 @@ from .limits import BodyLimitMiddleware
 from .routes import health, jobs, label, models, trials
 
 UPLOAD_PATHS = ("/v1/trials",)
+DOCS_ASSETS = "/docs-assets"
 
 
 def create_app(settings: ApiSettings | None = None, backend: Backend | None = None) -> FastAPI:
     """The app; ``backend`` defaults to the store and queue the environment configures."""
     settings = settings or get_settings()
-    app = FastAPI(
+    # /docs and /redoc from the Swagger UI and ReDoc files fastapi-offline ships, under DOCS_ASSETS: a
+    # clinic network often has no internet, and the stock pages load theirs from a CDN
+    app = FastAPIOffline(
+        static_url=DOCS_ASSETS,
+        swagger_ui_parameters={"validatorUrl": None},  # no badge fetched from the Swagger validator
         title="mocaplabel",
         version=__version__,
         summary="Label optical motion-capture trials: upload a C3D or TRC, get it labelled with a QA report.",
