@@ -6,8 +6,10 @@ kombu's SQLAlchemy transport on SQLite, both under ``MOCAPLABEL_HOME`` (default
 Set ``MOCAPLABEL_DATABASE_URL`` (PostgreSQL) and ``MOCAPLABEL_BROKER_URL`` (Redis) for production, or use
 docker-compose.yml, which runs each part as its own container.
 
-``--demo`` then labels the bundled sample trial over HTTP, exactly as a client would, and prints the
-summary and the report's URL; the server keeps running so the report can be opened.
+``--demo`` then labels the bundled sample trial over HTTP, exactly as a client would, and prints a short
+summary (no access log) and the report's URL; the server keeps running so the report can be opened (with
+``--exit-after-demo`` the report is saved beside the labelled C3D instead). Its files go to
+``MOCAPLABEL_HOME/demo``. Serve refuses to start on a home or a port another process holds.
 """
 
 from __future__ import annotations
@@ -121,22 +123,33 @@ def serve(
     """Serve the REST API (and a worker, and gRPC) until Ctrl-C."""
     import uvicorn
 
+    from models_store.settings import get_settings as store_settings
     from models_store.store import open_store
     from services.api import create_app
     from services.api.config import get_settings
 
+    from .serve_guard import check_port, claim_home
+
+    check_port(host, port, "REST API", "--port")
+    start_rpc = bool(rpc_port) and rpc_available()
+    if start_rpc:
+        check_port(host, rpc_port, "gRPC server", "--rpc-port (0: none)")
+    home_lock = claim_home(store_settings().home)  # held until this process ends
     store = open_store()  # migrate + install the shipped gait model before anything else uses the store
     click.echo(f"mocaplabel: store {store.url}", err=True)
     click.echo(f"mocaplabel: broker {_redact(store.settings.broker_url)}", err=True)
     children: list[subprocess.Popen] = []
     if n_workers > 0:
         store.settings.home.mkdir(parents=True, exist_ok=True)
-        children.append(_child(worker_argv(store.settings, n_workers), "worker"))
-    if rpc_port and rpc_available():
+        argv = worker_argv(store.settings, n_workers)
+        children.append(_child([*argv[:-1], "WARNING"] if demo else argv, "worker"))
+    if start_rpc:
         # Hook for services/rpc: the gRPC server runs as its own process on the same store.
         children.append(_child(["-c", _CLI, "rpc", "--host", host, "--port", str(rpc_port)], "gRPC server"))
     app = create_app(get_settings())
-    config = uvicorn.Config(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=10)
+    # the demo's polling would print hundreds of access-log lines around its summary
+    config = uvicorn.Config(app, host=host, port=port, log_level="warning" if demo else "info",
+                            access_log=not demo, timeout_graceful_shutdown=10)
     server = uvicorn.Server(config)
     outcome: dict[str, object] = {}
     if demo:
@@ -148,6 +161,7 @@ def serve(
         server.run()
     finally:
         _stop(children)
+        home_lock.close()
     if demo and exit_after_demo and not outcome.get("ok"):
         raise click.ClickException(f"the demo did not complete: {outcome.get('error', 'server stopped')}")
 
@@ -169,7 +183,10 @@ def _demo_thread(server, base: str, sample: Path | None, store, exit_after: bool
         time.sleep(0.05)
     try:
         _record, key = store.api_keys.create("demo")
-        run_demo(base, key, sample, echo=click.echo)
+        # outside the checkout (and whatever folder serve was started in): the server's own home
+        out_dir = store.settings.home / "demo"
+        out_dir.mkdir(parents=True, exist_ok=True)
+        run_demo(base, key, sample, echo=click.echo, out_dir=out_dir, link_report=not exit_after)
         outcome["ok"] = True
         if not exit_after:
             click.echo("mocaplabel: the server keeps running; press Ctrl-C to stop it.")

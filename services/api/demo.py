@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -49,11 +50,14 @@ def run_demo(
     sample: Path | None = None,
     echo: Callable[[str], None] = print,
     out_dir: Path | None = None,
+    link_report: bool = True,
 ) -> dict:
     """Label ``sample`` (default: the bundled gait trial) on the server at ``base``; print what a user
-    needs to see; return the JSON report."""
+    needs to see; return the JSON report. The labelled C3D goes to ``out_dir`` (default: a new temporary
+    folder, never the current one, which may be a checkout). ``link_report``: print the report's URL (the
+    server stays up); else save the report page beside the C3D, since the URL dies with the server."""
     sample = sample or DEFAULT_SAMPLE
-    out_dir = out_dir or Path.cwd()
+    out_dir = out_dir or Path(tempfile.mkdtemp(prefix="mocaplabel-demo-"))
     with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {key}"}, timeout=60) as client:
         echo(f"demo: uploading {sample.name} to {base}/v1/trials …")
         t0 = time.perf_counter()
@@ -62,6 +66,10 @@ def run_demo(
         out = out_dir / f"{sample.stem}.labelled.c3d"
         out.write_bytes(labelled)
         report = client.get(job["links"]["report"]).json()
+        page = None
+        if not link_report:
+            page = out_dir / f"{sample.stem}.report.html"
+            page.write_text(client.get(job["links"]["report_html"]).text, encoding="utf-8")
     ov = report["overall"]
     echo(f"demo: labelled in {elapsed:.2f} s by model {report.get('motion')} v{report.get('model_version')}")
     echo(
@@ -75,5 +83,8 @@ def run_demo(
         + ", ".join(f"{m['marker']} {100 * m['coverage']:.0f}%" for m in worst)
     )
     echo(f"demo: labelled C3D written to {out}")
-    echo(f"demo: report: {base}{job['links']['report_html']}")
+    if page is None:
+        echo(f"demo: report: {base}{job['links']['report_html']}")
+    else:
+        echo(f"demo: report saved to {page}")
     return report
