@@ -33,8 +33,15 @@ def test_serve_demo_on_embedded_defaults(tmp_path):
     assert f"broker sqlite:///{tmp_path / 'home' / 'broker.db'}" in out
     summary = re.search(r"demo: 300 frames at 150 Hz, 15 markers, coverage ([\d.]+)%", out)
     assert summary and float(summary.group(1)) > 90, out[-4000:]
-    assert re.search(rf"demo: report: http://127\.0\.0\.1:{port}/v1/trials/[0-9a-f-]{{36}}/report\.html", out)
-    labelled = tmp_path / "gait-sample.labelled.c3d"
+    assert "demo: report: http" not in out  # --exit-after-demo: a URL would be dead when it is read
+    # a short summary: no access-log line from the demo's polling, no worker chatter
+    assert len(out.splitlines()) < 20 and '"GET /v1/' not in out, out[-4000:]
+    # written under the home, not into the folder serve was started in; the report saved, as its URL dies
+    demo = tmp_path / "home" / "demo"
+    assert not list(tmp_path.glob("*.c3d"))
+    assert f"demo: report saved to {demo / 'gait-sample.report.html'}" in out
+    assert "<html" in (demo / "gait-sample.report.html").read_text().lower()
+    labelled = demo / "gait-sample.labelled.c3d"
     src, dst = ezc3d.c3d(str(DEFAULT_SAMPLE)), ezc3d.c3d(str(labelled))
     assert dst["parameters"]["POINT"]["LABELS"]["value"][:3] == ["LASI", "RASI", "SACR"]
     np.testing.assert_array_equal(src["data"]["analogs"], dst["data"]["analogs"])
