@@ -121,7 +121,7 @@ def label_many(
         for src, out in bar:
             try:
                 labels = label_one(src, out)
-                trial = read_trial(src)
+                trial = read_trial(src)  # the input's point counts explain a low coverage (~0.1 s again)
             except MocapError as exc:
                 rows.append(Row(src, out, error=str(exc)))
                 continue

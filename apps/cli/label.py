@@ -29,7 +29,7 @@ from . import batch, main
               help="Output format [default: from -o's suffix; c3d for a folder].")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write assignments as JSON.")
 @click.option("--calibration", type=click.Path(dir_okay=False),
-              help="INPUT_FILE holds 2D blob frames (.json/.npz); triangulate with this calibration first.")
+              help="The input holds 2D blob frames (.json/.npz); triangulate with this calibration first.")
 @click.option("--vertical-axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
               help="With --calibration: the world axis that points up.")
 @click.option("--adapt-subject/--no-adapt-subject", default=None,
