@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import shutil
 import subprocess
 import sys
@@ -111,3 +112,32 @@ def test_batch_refusals_are_one_line_exit_2(small_model_path: Path, tmp_path: Pa
         assert res.returncode == 2, (args, res.stderr)
         assert len(res.stderr.strip().splitlines()) == 1 and message in res.stderr, res.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_why_low_names_missing_markers_extra_points_and_the_least_covered(tmp_path: Path) -> None:
+    """On a real trial: hide two markers in 40 % of frames and add ghosts; the explanation says so."""
+    from apps.cli.batch import why_low
+    from mocaplabel.io import read_trial
+    from mocaplabel.pipeline import TrialLabels
+
+    trial = read_trial(anonymous_walknorm(tmp_path, MARKERS))
+    t_count = trial.n_frames
+    points = trial.points.copy()
+    hidden = np.arange(t_count) < int(0.4 * t_count)
+    points[hidden, 9:11] = np.nan  # LANK, RANK missing from the capture
+    assignment = np.tile(np.arange(15), (t_count, 1))
+    assignment[hidden, 9:11] = -1
+    assignment[: int(0.9 * t_count), 13] = -1  # LTOE left out by the model in 90 % of the frames
+    labels = TrialLabels(markers=tuple(MARKERS), assignment=assignment, confidence=np.ones((t_count, 15)))
+    short = dataclasses.replace(trial, points=points)
+    # fully present points: coverage high, nothing to explain
+    full = TrialLabels(markers=tuple(MARKERS), assignment=np.tile(np.arange(15), (t_count, 1)),
+                       confidence=np.ones((t_count, 15)))
+    assert why_low(trial, full) == ""
+    text = why_low(short, labels)
+    assert text.startswith(f"{hidden.mean():.0%} of frames hold fewer points than the model's 15 markers")
+    cov = (assignment >= 0).mean(axis=0)
+    assert f"least covered LTOE {cov[13]:.0%}, LANK {cov[9]:.0%}, RANK {cov[10]:.0%}" in text
+    ghosts = np.concatenate([points, points[:, :3] + 300.0], axis=1)
+    crowded = dataclasses.replace(trial, labels=(*trial.labels, "*g0", "*g1", "*g2"), points=ghosts)
+    assert "points beyond the model's markers in a typical frame" in why_low(crowded, labels)
