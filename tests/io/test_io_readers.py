@@ -5,6 +5,9 @@ model, and c3d-corpus files from four vendors written with their own named chann
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -12,8 +15,14 @@ import ezc3d
 import numpy as np
 import pytest
 
-from mocaplabel.io import read_trc, read_trial, residual_from_confidence, write_labelled
-from mocaplabel.pipeline import label_file, labelled_points
+from mocaplabel.io import (
+    confidence_from_residual,
+    read_trc,
+    read_trial,
+    residual_from_confidence,
+    write_labelled,
+)
+from mocaplabel.pipeline import TrialLabels, labelled_points
 from services.api.demo import DEFAULT_SAMPLE
 from tests.conftest import data_path
 from tests.support.trials import anonymous_walknorm
@@ -24,6 +33,7 @@ ktk = pytest.importorskip("kineticstoolkit")
 # OpenSim's frame from a trial's: its vertical axis becomes Y by a proper rotation (Z up: x, z, -y)
 Y_UP = {0: lambda p: p[..., [1, 0, 2]] * [1, 1, -1], 1: lambda p: p,
         2: lambda p: p[..., [0, 2, 1]] * [1, 1, -1]}
+HH15 = "LASI RASI SACR LTHI RTHI LKNE RKNE LTIB RTIB LANK RANK LHEE RHEE LTOE RTOE".split()  # noqa: SIM905
 CORPUS = ("Vicon.c3d", "Qualisys.c3d", "sample_02__dec_int.c3d", "sample_26__Walking_Hybrid_2.c3d")
 
 
@@ -43,8 +53,10 @@ def _pyc3d(path: Path) -> tuple[list[str], np.ndarray, int, object]:
 
 
 def _check_c3d_readers(out: Path, src: Path, markers: list[str], expected: np.ndarray,
-                       confidence: np.ndarray, rate: float) -> None:
-    """expected: (T, n, 3) mm, NaN where unlabelled; confidence (T, n)."""
+                       confidence: np.ndarray, rate: float, rounded: bool = False) -> None:
+    """expected: (T, n, 3) mm, NaN where unlabelled; confidence (T, n), to 4 decimals when ``rounded``
+    (as the CLI's JSON gives it; the file was written from the unrounded values)."""
+    tol = 1e-4 if rounded else 1e-6
     seen = np.isfinite(expected).all(axis=2)
     n = len(markers)
 
@@ -59,7 +71,7 @@ def _check_c3d_readers(out: Path, src: Path, markers: list[str], expected: np.nd
     assert [s.strip() for s in group["MARKERS"]["value"]] == markers
     np.testing.assert_allclose(group["COVERAGE"]["value"], seen.mean(axis=0), atol=1e-6)
     mean = [confidence[seen[:, j], j].mean() if seen[:, j].any() else 0.0 for j in range(n)]
-    np.testing.assert_allclose(group["MEAN_CONFIDENCE"]["value"], mean, atol=1e-6)
+    np.testing.assert_allclose(group["MEAN_CONFIDENCE"]["value"], mean, atol=tol)
 
     # py-c3d: the file opens (header scale = POINT:SCALE), and the residual carries the confidence
     labels, frames, n_analog, reader = _pyc3d(out)
@@ -68,7 +80,10 @@ def _check_c3d_readers(out: Path, src: Path, markers: list[str], expected: np.nd
     assert frames.shape[0] == expected.shape[0]
     np.testing.assert_allclose(frames[:, :n, :3][seen], expected[seen], atol=1e-3)
     residual = frames[:, :n, 3]
-    np.testing.assert_array_equal(residual[seen], residual_from_confidence(confidence)[seen])
+    if rounded:  # the residual holds the confidence in hundredths
+        assert np.abs(confidence_from_residual(residual[seen]) - confidence[seen]).max() <= 0.005 + tol
+    else:
+        np.testing.assert_array_equal(residual[seen], residual_from_confidence(confidence)[seen])
     assert (residual[~seen] == -1).all()
     assert (residual[seen] >= 1).all()  # never 0, which readers take for an interpolated point
     src_analogs = int(np.asarray(ezc3d.c3d(str(src))["data"]["analogs"]).shape[1])
@@ -87,7 +102,7 @@ def _check_c3d_readers(out: Path, src: Path, markers: list[str], expected: np.nd
         np.testing.assert_allclose(mm[seen[:, j]], expected[seen[:, j], j], atol=1e-3)
         assert np.isnan(mm[~seen[:, j]]).all()
     np.testing.assert_allclose(np.diff(pts.time), 1.0 / rate, rtol=1e-6)
-    np.testing.assert_allclose(got["C3DParameters"]["MOCAPLABEL"]["MEAN_CONFIDENCE"], mean, atol=1e-6)
+    np.testing.assert_allclose(got["C3DParameters"]["MOCAPLABEL"]["MEAN_CONFIDENCE"], mean, atol=tol)
 
 
 def _check_opensim(out: Path, markers: list[str], expected: np.ndarray, rate: float, vertical: int,
@@ -115,19 +130,31 @@ def _check_opensim(out: Path, markers: list[str], expected: np.ndarray, rate: fl
         assert back.meta["vertical_estimate"] == 1
 
 
+def _label_cli(src: Path, out: Path, model: Path) -> TrialLabels:
+    """``mocaplabel label SRC --model MODEL -o OUT --json``, as a user runs it; the labels from its JSON."""
+    doc = out.with_suffix(".json")
+    res = subprocess.run([sys.executable, "-m", "apps.cli", "label", str(src), "--model", str(model), "-o",
+                          str(out), "--json", str(doc)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    got = json.loads(doc.read_text())
+    return TrialLabels(markers=tuple(got["markers"]), assignment=np.array(got["assignment"], dtype=np.int64),
+                       confidence=np.array(got["confidence"], dtype=np.float64))
+
+
 @pytest.mark.parametrize("which", ["sample", "walknorm"])
-def test_labelled_outputs_open_in_every_reader(which: str, small_model, tmp_path: Path) -> None:
-    markers = list(small_model.marker_model.markers)
+def test_labelled_outputs_open_in_every_reader(which: str, small_model_path: Path, tmp_path: Path) -> None:
+    markers = HH15
     src = _input(which) if which == "sample" else anonymous_walknorm(tmp_path, markers)
     out = tmp_path / "labelled.c3d"
-    labels = label_file(src, out, small_model)
+    labels = _label_cli(src, out, small_model_path)
+    assert list(labels.markers) == markers
     trial = read_trial(src)
     expected, _extra = labelled_points(trial, labels)
     assert labels.coverage.mean() > 0.5  # a real labelling, not an empty file that trivially matches
-    _check_c3d_readers(out, src, markers, expected, labels.confidence, trial.rate)
+    _check_c3d_readers(out, src, markers, expected, labels.confidence, trial.rate, rounded=True)
 
     trc = tmp_path / "labelled.trc"
-    again = label_file(src, trc, small_model)
+    again = _label_cli(src, trc, small_model_path)
     np.testing.assert_array_equal(again.assignment, labels.assignment)
     _check_opensim(trc, markers, expected, trial.rate, trial.vertical_axis, body=True)
 
