@@ -30,10 +30,17 @@ from . import main
 _CLI = "from apps.cli import main; main()"
 
 
-def _child(argv: list[str], name: str) -> subprocess.Popen:
+def _child(argv: list[str], name: str, log_dir: Path | None = None) -> subprocess.Popen:
+    """Start a child; with ``log_dir`` (the demo) its output goes to ``log_dir/<name>.log``, not the
+    terminal, so the demo's summary is not lost among a worker's banner and log lines."""
     shown = ["mocaplabel", *argv[2:]] if argv[:2] == ["-c", _CLI] else argv[1:]
-    click.echo(f"mocaplabel: starting {name}: {' '.join(shown)}", err=True)
-    return subprocess.Popen([sys.executable, *argv])
+    if log_dir is None:
+        click.echo(f"mocaplabel: starting {name}: {' '.join(shown)}", err=True)
+        return subprocess.Popen([sys.executable, *argv])
+    log = log_dir / f"{name.replace(' ', '-')}.log"
+    click.echo(f"mocaplabel: starting {name} (log: {log})", err=True)
+    with log.open("ab") as fh:
+        return subprocess.Popen([sys.executable, *argv], stdout=fh, stderr=subprocess.STDOUT)
 
 
 def worker_argv(settings, concurrency: int) -> list[str]:
@@ -139,13 +146,16 @@ def serve(
     click.echo(f"mocaplabel: store {store.url}", err=True)
     click.echo(f"mocaplabel: broker {_redact(store.settings.broker_url)}", err=True)
     children: list[subprocess.Popen] = []
+    logs = store.settings.home / "demo" if demo else None
+    if logs is not None:
+        logs.mkdir(parents=True, exist_ok=True)
     if n_workers > 0:
         store.settings.home.mkdir(parents=True, exist_ok=True)
-        argv = worker_argv(store.settings, n_workers)
-        children.append(_child([*argv[:-1], "WARNING"] if demo else argv, "worker"))
+        children.append(_child(worker_argv(store.settings, n_workers), "worker", logs))
     if start_rpc:
         # Hook for services/rpc: the gRPC server runs as its own process on the same store.
-        children.append(_child(["-c", _CLI, "rpc", "--host", host, "--port", str(rpc_port)], "gRPC server"))
+        argv = ["-c", _CLI, "rpc", "--host", host, "--port", str(rpc_port)]
+        children.append(_child(argv, "gRPC server", logs))
     app = create_app(get_settings())
     # the demo's polling would print hundreds of access-log lines around its summary
     config = uvicorn.Config(app, host=host, port=port, log_level="warning" if demo else "info",
