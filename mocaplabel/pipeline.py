@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .cameras import ReconstructionSettings, read_calibration, read_frames2d, reconstruct
-from .io import read_trial, write_labelled_c3d
+from .io import read_trial, write_labelled
 from .labelling import Labeller, TrialLabels
 from .labelling.labeller import Progress
 from .trial import Trial
@@ -37,13 +37,13 @@ def labelled_points(trial: Trial, labels: TrialLabels) -> tuple[np.ndarray, np.n
 def label_file(in_path: str | Path, out_path: str | Path, labeller: Labeller,
                progress: Progress | None = None) -> TrialLabels:
     """Read a C3D/TRC (parsed in a child process), label it (``Labeller.label_trial``), write the
-    labelled C3D atomically."""
+    labelled C3D (or TRC, by ``out_path``'s suffix) atomically, with each label's confidence."""
     trial = read_trial(in_path)
     labels = labeller.label_trial(trial, progress)
     labelled, extra = labelled_points(trial, labels)
-    write_labelled_c3d(
+    write_labelled(
         out_path, marker_names=labeller.markers, labelled=labelled, extra=extra,
-        rate=trial.rate, source=in_path, vertical_axis=trial.vertical_axis,
+        rate=trial.rate, source=in_path, vertical_axis=trial.vertical_axis, confidence=labels.confidence,
     )
     return labels
 
@@ -68,6 +68,6 @@ def label_2d_file(frames2d_path: str | Path, calibration_path: str | Path, out_p
     trial = reconstructed_trial(frames2d_path, calibration_path, vertical_axis)
     labels = labeller.label_trial(trial, progress)
     labelled, extra = labelled_points(trial, labels)
-    write_labelled_c3d(out_path, marker_names=labeller.markers, labelled=labelled, extra=extra,
-                       rate=trial.rate, source=None, vertical_axis=vertical_axis)
+    write_labelled(out_path, marker_names=labeller.markers, labelled=labelled, extra=extra,
+                   rate=trial.rate, source=None, vertical_axis=vertical_axis, confidence=labels.confidence)
     return labels

@@ -6,8 +6,10 @@ kombu's SQLAlchemy transport on SQLite, both under ``MOCAPLABEL_HOME`` (default
 Set ``MOCAPLABEL_DATABASE_URL`` (PostgreSQL) and ``MOCAPLABEL_BROKER_URL`` (Redis) for production, or use
 docker-compose.yml, which runs each part as its own container.
 
-``--demo`` then labels the bundled sample trial over HTTP, exactly as a client would, and prints the
-summary and the report's URL; the server keeps running so the report can be opened.
+``--demo`` then labels the bundled sample trial over HTTP, exactly as a client would, and prints a short
+summary (no access log) and the report's URL; the server keeps running so the report can be opened (with
+``--exit-after-demo`` the report is saved beside the labelled C3D instead). Its files go to
+``MOCAPLABEL_HOME/demo``. Serve refuses to start on a home or a port another process holds.
 """
 
 from __future__ import annotations
@@ -44,10 +46,19 @@ def _die_with_parent() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
 
 
-def _child(argv: list[str], name: str) -> subprocess.Popen:
+def _child(argv: list[str], name: str, log_dir: Path | None = None) -> subprocess.Popen:
+    """Start a child in its own process group that dies with `serve`; with ``log_dir`` (the demo) its
+    output goes to ``log_dir/<name>.log``, not the terminal, so the demo's summary is not lost among a
+    worker's banner and log lines."""
     shown = ["mocaplabel", *argv[2:]] if argv[:2] == ["-c", _CLI] else argv[1:]
-    click.echo(f"mocaplabel: starting {name}: {' '.join(shown)}", err=True)
-    return subprocess.Popen([sys.executable, *argv], preexec_fn=_die_with_parent)
+    if log_dir is None:
+        click.echo(f"mocaplabel: starting {name}: {' '.join(shown)}", err=True)
+        return subprocess.Popen([sys.executable, *argv], preexec_fn=_die_with_parent)
+    log = log_dir / f"{name.replace(' ', '-')}.log"
+    click.echo(f"mocaplabel: starting {name} (log: {log})", err=True)
+    with log.open("ab") as fh:
+        return subprocess.Popen([sys.executable, *argv], stdout=fh, stderr=subprocess.STDOUT,
+                                preexec_fn=_die_with_parent)
 
 
 def worker_argv(settings, concurrency: int, role: str = "label") -> list[str]:
@@ -168,27 +179,40 @@ def serve(
     """Serve the REST API (and a worker, and gRPC) until Ctrl-C."""
     import uvicorn
 
+    from models_store.settings import get_settings as store_settings
     from models_store.store import open_store
     from services.api import create_app
     from services.api.config import get_settings
 
+    from .serve_guard import check_port, claim_home
+
+    check_port(host, port, "REST API", "--port")
+    start_rpc = bool(rpc_port) and rpc_available()
+    if start_rpc:
+        check_port(host, rpc_port, "gRPC server", "--rpc-port (0: none)")
+    home_lock = claim_home(store_settings().home)  # held until this process ends
     store = open_store()  # migrate + install the shipped gait model before anything else uses the store
     click.echo(f"mocaplabel: store {store.url}", err=True)
     click.echo(f"mocaplabel: broker {_redact(store.settings.broker_url)}", err=True)
     children: list[subprocess.Popen] = []
     server_class = _server_class()
     server: uvicorn.Server | None = None
+    logs = store.settings.home / "demo" if demo else None
+    if logs is not None:
+        logs.mkdir(parents=True, exist_ok=True)
     try:
         if n_workers > 0:
             store.settings.home.mkdir(parents=True, exist_ok=True)
-            children.append(_child(worker_argv(store.settings, n_workers, "label"), "labelling worker"))
-            children.append(_child(worker_argv(store.settings, 1, "train"), "training worker"))
-        if rpc_port and rpc_available():
+            children.append(_child(worker_argv(store.settings, n_workers, "label"), "labelling worker", logs))
+            children.append(_child(worker_argv(store.settings, 1, "train"), "training worker", logs))
+        if start_rpc:
             # Hook for services/rpc: the gRPC server runs as its own process on the same store.
             rpc_argv = ["-c", _CLI, "rpc", "--host", host, "--port", str(rpc_port)]
-            children.append(_child(rpc_argv, "gRPC server"))
+            children.append(_child(rpc_argv, "gRPC server", logs))
         app = create_app(get_settings())
-        config = uvicorn.Config(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=5)
+        # the demo's polling would print hundreds of access-log lines around its summary
+        config = uvicorn.Config(app, host=host, port=port, log_level="warning" if demo else "info",
+                                access_log=not demo, timeout_graceful_shutdown=5)
         server = server_class(config, children)
         outcome: dict[str, object] = {}
         if demo:
@@ -207,6 +231,7 @@ def serve(
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(0)
+        home_lock.close()
     if demo and exit_after_demo and not outcome.get("ok"):
         raise click.ClickException(f"the demo did not complete: {outcome.get('error', 'server stopped')}")
 
@@ -227,8 +252,11 @@ def _demo_thread(server, base: str, sample: Path | None, store, exit_after: bool
             return
         time.sleep(0.05)
     try:
-        _record, key = store.api_keys.create("demo", clinic="demo")
-        run_demo(base, key, sample, echo=click.echo)
+        _record, key = store.api_keys.create("demo")
+        # outside the checkout (and whatever folder serve was started in): the server's own home
+        out_dir = store.settings.home / "demo"
+        out_dir.mkdir(parents=True, exist_ok=True)
+        run_demo(base, key, sample, echo=click.echo, out_dir=out_dir, link_report=not exit_after)
         outcome["ok"] = True
         if not exit_after:
             click.echo("mocaplabel: the server keeps running; press Ctrl-C to stop it.")
