@@ -109,6 +109,10 @@ class TrialRepository:
         """The labelled C3D, or None while the trial is not labelled yet."""
         return self._bytes(trial_id, trials.c.labelled_c3d)
 
+    def corrected_bytes(self, trial_id: str) -> bytes | None:
+        """The clinic's corrected C3D, or None when the trial has no correction."""
+        return self._bytes(trial_id, trials.c.corrected_c3d)
+
     def ground_truth_bytes(self, trial_id: str) -> bytes | None:
         """What retraining learns from: the clinic's corrected C3D if any, else the confirmed labelled one."""
         corrected = self._bytes(trial_id, trials.c.corrected_c3d)
@@ -173,6 +177,15 @@ class TrialRepository:
 
         run_with_retry(self.engine, work)
         return self.get(trial_id)
+
+    def set_corrected(self, trial_id: str, corrected_c3d: bytes | None, report: dict) -> None:
+        """Store the clinic's corrections before (or after) verification: the corrected C3D retraining reads,
+        and the report holding the list of corrections; None with an empty list reverts to the labelled."""
+        values = {"corrected_c3d": None if corrected_c3d is None else bytes(corrected_c3d),
+                  "corrected": corrected_c3d is not None, "report": report}
+        with self.engine.begin() as conn:
+            if conn.execute(trials.update().where(trials.c.id == trial_id).values(**values)).rowcount == 0:
+                raise NotFoundError(f"no trial {trial_id}")
 
     def list(
         self, motion: str | None = None, *, verified: bool | None = None, limit: int = 1000

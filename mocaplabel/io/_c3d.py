@@ -115,6 +115,7 @@ def trial_from_raw(path: Path, points: np.ndarray, residuals: np.ndarray, info: 
         "groups": info.get("groups", []),
         "analog_rate": info.get("analog_rate"),
         "n_analog_channels": info.get("n_analog_channels"),
+        "subjects": info.get("subjects", []),
     }
     return Trial(
         labels=tuple(labels[i] for i in keep),

@@ -110,6 +110,7 @@ def do_read(req: dict) -> dict:
     params = c["parameters"]
     point = {k: _jsonable(v["value"]) for k, v in params["POINT"].items() if k != "__METADATA__"}
     header = c["header"]
+    subjects = params.get("SUBJECTS", {})
     analog_rate = np.asarray(params.get("ANALOG", {}).get("RATE", {}).get("value", []), dtype=float).ravel()
     return {
         "point": point,
@@ -119,6 +120,8 @@ def do_read(req: dict) -> dict:
         "groups": [g for g in params if not g.startswith("__")],
         "analog_rate": float(analog_rate[0]) if analog_rate.size else 0.0,
         "n_analog_channels": int(np.asarray(data["analogs"]).shape[1]),
+        # who was captured (Vicon, Qualisys and Motion Analysis write SUBJECTS:NAMES): shown to clinicians
+        "subjects": [n for n in (str(v).strip() for v in concat_param(subjects, "NAMES")) if n],
     }
 
 

@@ -27,6 +27,7 @@ from models_store.store import Store, open_store
 from .config import ApiSettings
 from .problems import ApiProblem
 from .schemas import JobOut, ModelVersionOut, MotionOut, TrialOut
+from .trial_meta import upload_meta
 from .uploads import StoredUpload
 
 _ALIAS_TTL = 2.0  # seconds a resolved alias is trusted by the synchronous labeller
@@ -145,7 +146,7 @@ class Backend:
             raise ApiProblem(404, "trial-not-found", f"no trial {trial_id}")
         return dict(row._mapping)
 
-    def _require_labelled(self, trial: dict) -> None:
+    def require_labelled(self, trial: dict) -> None:
         if trial["status"] != "labelled":
             state = "failed" if trial["status"] == "failed" else "not labelled yet"
             raise ApiProblem(
@@ -157,7 +158,7 @@ class Backend:
 
     def labelled_c3d(self, trial_id: str) -> bytes:
         trial = self.trial(trial_id)
-        self._require_labelled(trial)
+        self.require_labelled(trial)
         with self.engine.connect() as conn:
             data = conn.execute(sa.select(trials.c.labelled_c3d).where(trials.c.id == trial_id)).scalar()
         if data is None:
@@ -181,9 +182,9 @@ class Backend:
         from . import report as report_mod
 
         trial = self.trial(trial_id)
-        self._require_labelled(trial)
+        self.require_labelled(trial)
         stored = trial.get("report") or {}
-        labels = _labels_from_stored(stored)
+        labels = labels_from_stored(stored)
         about = {
             "trial_id": trial_id,
             "motion": trial["motion"],
@@ -236,7 +237,8 @@ class Backend:
         trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
         now = store_db.utcnow()
         params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind,
-                  "temporal": bool(temporal), "adapt_subject": adapt_subject}
+                  "temporal": bool(temporal), "adapt_subject": adapt_subject,
+                  "meta": upload_meta(upload.path, upload.fields)}  # subject, session: the trial list
         # The worker picks the reader from the name's suffix: make it agree with the sniffed content.
         name = upload.original_name or f"upload.{upload.kind}"
         if not name.lower().endswith("." + upload.kind):
@@ -306,7 +308,7 @@ class Backend:
     def verify(self, trial_id: str, corrected: bytes | None) -> dict:
         trial = self.trial(trial_id)
         if corrected is None:
-            self._require_labelled(trial)
+            self.require_labelled(trial)
         self.store.trials.verify(trial_id, corrected)
         return self.trial(trial_id)
 
@@ -469,7 +471,7 @@ def _s(value: object) -> str | None:
     return None if value is None else str(value)
 
 
-def _labels_from_stored(stored: dict) -> dict:
+def labels_from_stored(stored: dict) -> dict:
     """The per-frame labelling the worker stored with the trial, as arrays."""
     try:
         markers = list(stored["markers"])

@@ -14,7 +14,8 @@ from . import problems
 from .backend import Backend
 from .config import ApiSettings, get_settings
 from .limits import BodyLimitMiddleware
-from .routes import health, jobs, label, models, trials
+from .review import Review
+from .routes import health, jobs, label, models, review, trials, webapp
 
 UPLOAD_PATHS = ("/v1/trials",)
 
@@ -34,6 +35,7 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
     )
     app.state.settings = settings
     app.state.backend = backend or Backend(settings)
+    app.state.review = Review(app.state.backend)
     problems.install(app)
 
     def cap_for(path: str) -> int:
@@ -43,7 +45,7 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
         return settings.max_json_bytes
 
     app.add_middleware(BodyLimitMiddleware, cap_for=cap_for)
-    for module in (health, trials, jobs, label, models):
+    for module in (health, review, trials, jobs, label, models, webapp):
         app.include_router(module.router)
     return app
 

@@ -131,3 +131,27 @@ class TrainRequest(BaseModel):
 class Health(BaseModel):
     status: Literal["ok", "unavailable"]
     checks: dict[str, str] = Field(default_factory=dict)
+
+
+class CorrectionIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    op: Literal["swap", "assign", "clear"] = Field(
+        description="swap: `marker` and `other` exchange their points; assign: `marker` takes the point of "
+        "`other` (a marker or an unlabelled channel `*k`); clear: `marker` becomes unlabelled"
+    )
+    marker: str = Field(min_length=1, max_length=64, description="a marker of the trial's model")
+    other: str | None = Field(None, min_length=1, max_length=64, description="marker or `*k` channel")
+    frames: tuple[int, int] = Field(description="first and last frame, 0-based indices, inclusive")
+
+
+class CorrectionsIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    corrections: list[CorrectionIn] = Field(default_factory=list, max_length=1000)
+    base: int | None = Field(
+        None, ge=0, description="how many corrections the client saw; 409 if another landed since"
+    )
+
+
+class CorrectionsOut(BaseModel):
+    corrections: int = Field(description="corrections now stored with the trial")
+    verified: bool

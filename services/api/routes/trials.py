@@ -8,11 +8,12 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
+from pydantic import ValidationError
 
 from .. import report as report_mod
 from ..deps import BackendDep, KeyDep, SettingsDep
 from ..problems import PROBLEM_RESPONSES, ApiProblem
-from ..schemas import JobOut, TrialOut
+from ..schemas import CorrectionsIn, JobOut, TrialOut
 from ..uploads import MIPS, c3d_processor, header_counts, receive_trial_upload
 
 router = APIRouter(prefix="/v1/trials", tags=["trials"])
@@ -195,6 +196,7 @@ def report_html(trial_id: TrialId, request: Request, backend: BackendDep) -> HTM
 _VERIFY_BODY = {
     "required": False,
     "content": {
+        "application/json": {"schema": {"$ref": "#/components/schemas/CorrectionsIn"}},
         "multipart/form-data": {
             "schema": {
                 "type": "object",
@@ -215,7 +217,9 @@ _VERIFY_BODY = {
     "/{trial_id}/verify",
     response_model=TrialOut,
     summary="Mark a trial as ground truth",
-    description="The trial, as labelled or with a corrected C3D, joins its motion's retraining set.",
+    description="The trial joins its motion's retraining set: as labelled (no body; with the corrections "
+    "already stored, if any), with corrections (JSON, as `POST /corrections`, applied then verified in one "
+    "step) or with a corrected C3D (multipart).",
     openapi_extra={"requestBody": _VERIFY_BODY},
     responses=_responses(401, 404, 409, 413, 415, 422),
 )
@@ -223,7 +227,17 @@ async def verify(
     trial_id: TrialId, request: Request, backend: BackendDep, settings: SettingsDep, _key: KeyDep
 ) -> TrialOut:
     corrected: bytes | None = None
-    if request.headers.get("content-type", "").startswith("multipart/"):
+    content_type = request.headers.get("content-type", "")
+    if content_type.startswith("application/json"):
+        try:
+            body = CorrectionsIn.model_validate_json(await request.body())
+        except ValidationError as exc:
+            raise ApiProblem(422, "correction-invalid", f"the corrections are malformed: {exc}") from None
+        new = [c.model_dump() for c in body.corrections]
+        review = request.app.state.review
+        await run_in_threadpool(lambda: review.correct(trial_id, new, body.base, verify=True))
+        return backend.trial_out(backend.trial(trial_id), request)
+    if content_type.startswith("multipart/"):
         upload = await receive_trial_upload(request, settings.upload_dir, settings.max_upload_bytes)
         try:
             if upload.kind != "c3d":
