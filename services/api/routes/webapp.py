@@ -24,7 +24,8 @@ _APP_CACHE = {"Cache-Control": "no-cache"}
 _STATIC_FILES = {"app.js": "text/javascript", "view3d.js": "text/javascript", "app.css": "text/css",
                  "favicon.svg": "image/svg+xml"}
 _THREE_FILES = {
-    "three.module.min.js": THREE / "build" / "three.module.min.js",
+    "three.module.js": THREE / "build" / "three.module.js",
+    "three.core.js": THREE / "build" / "three.core.js",
     "OrbitControls.js": THREE / "examples" / "jsm" / "controls" / "OrbitControls.js",
 }
 

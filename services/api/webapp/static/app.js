@@ -265,12 +265,17 @@ async function openReview(id) {
   state.review = r;
   const frame = state.view ? Math.min(state.view.frame, r.n_frames - 1) : 0;
   if (state.view && state.view.trialId === id) state.view.setData(r);
-  else { state.view = new View3D($("view3d"), r); state.view.trialId = id; window.mocaplabelView = state.view; }
+  else {
+    state.view = new View3D($("view3d"), r);
+    state.view.trialId = id;
+    state.view.follow = $("follow").checked;
+    window.mocaplabelView = state.view;
+  }
   renderReviewText(r);
   $("scrub").max = String(r.n_frames - 1);
   setFrame(frame);
-  renderTimeline(r);
   document.body.dataset.reviewReady = id;
+  requestAnimationFrame(() => renderTimeline(r));
 }
 
 function renderReviewText(r) {
@@ -369,6 +374,7 @@ function stopPlaying() {
   if (state.review) updateHere(state.view.frame);
 }
 
+$("follow").addEventListener("change", (ev) => { if (state.view) { state.view.follow = ev.target.checked; state.view.setFrame(state.view.frame); } });
 $("play").addEventListener("click", () => (state.playing ? stopPlaying() : play()));
 $("scrub").addEventListener("input", (ev) => { stopPlaying(); setFrame(Number(ev.target.value)); });
 $("step-back").addEventListener("click", () => { stopPlaying(); setFrame(state.view.frame - 1); });
@@ -404,8 +410,22 @@ function channelIndex(name) {
 // -- timeline (plotly.js): confidence per marker and frame, grey where unlabelled -----------------------
 const TL_MARGIN = { l: 64, r: 16, t: 8, b: 34 };
 
-function renderTimeline(r) {
-  if (!window.Plotly) { setTimeout(() => renderTimeline(r), 100); return; }
+// plotly.js is large (4.6 MB): fetched once the 3D view is up, so it never delays the first picture
+let plotlyLoading = null;
+function loadPlotly() {
+  if (window.Plotly) return Promise.resolve();
+  plotlyLoading = plotlyLoading || new Promise((resolve, reject) => {
+    const s = document.createElement("script");
+    s.src = "/app/vendor/plotly.min.js";
+    s.onload = resolve;
+    s.onerror = () => { plotlyLoading = null; reject(new Error("plotly.js did not load")); };
+    document.head.appendChild(s);
+  });
+  return plotlyLoading;
+}
+
+async function renderTimeline(r) {
+  try { await loadPlotly(); } catch (e) { toast(e.message, "bad"); return; }
   const n = r.markers.length;
   const T = r.n_frames;
   const z = r.markers.map((_, i) => {
@@ -426,6 +446,7 @@ function renderTimeline(r) {
     yaxis: { autorange: "reversed", tickfont: { size: 10, family: "ui-monospace, monospace" }, fixedrange: true, dtick: 1 },
     font: { family: "system-ui, sans-serif", size: 11 },
   }, { displayModeBar: false, responsive: true }).then(() => {
+    document.body.dataset.timelineReady = state.trialId;
     if (!el.dataset.bound) {
       el.on("plotly_click", (d) => { if (d.points.length) { stopPlaying(); setFrame(d.points[0].x); } });
       el.dataset.bound = "1";

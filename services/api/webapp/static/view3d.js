@@ -35,14 +35,18 @@ export class View3D {
     this.camera = new THREE.PerspectiveCamera(35, canvas.width / canvas.height, 10, 1e6);
     this.camera.up.set(up[0], up[1], up[2]);
     const side = this._sideDirection(up);
-    const dist = Math.max(size, 1500) * 1.9;
+    // follow the subject (as Nexus does): the camera keeps its offset from the body's centre
+    this.follow = true;
+    const body = this._frameCentre(0) || centre;
+    this._followed = body.clone();
+    const dist = Math.max(size, 1000) * 2.4;
     this.camera.position.set(
-      centre.x + side[0] * dist + up[0] * dist * 0.35,
-      centre.y + side[1] * dist + up[1] * dist * 0.35,
-      centre.z + side[2] * dist + up[2] * dist * 0.35,
+      body.x + side[0] * dist + up[0] * dist * 0.3,
+      body.y + side[1] * dist + up[1] * dist * 0.3,
+      body.z + side[2] * dist + up[2] * dist * 0.3,
     );
     this.controls = new OrbitControls(this.camera, canvas);
-    this.controls.target.copy(centre);
+    this.controls.target.copy(body);
     this.controls.enableDamping = false;
     this.controls.update();
     this.controls.addEventListener("change", () => this.render());
@@ -67,8 +71,19 @@ export class View3D {
     this.hi = hi;
     const centre = new THREE.Vector3((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2);
     const v = this.data.vertical_axis;
-    const span = Math.max(...[0, 1, 2].filter((a) => a !== v).map((a) => hi[a] - lo[a]));
-    return { centre, size: Math.max(hi[v] - lo[v], Math.min(span, 3000)) };
+    return { centre, size: hi[v] - lo[v] };
+  }
+
+  /** Mean of the labelled markers of frame t (the body's centre), or null when none is labelled. */
+  _frameCentre(t) {
+    const { points: P, n_channels: C, markers } = this.data;
+    let x = 0, y = 0, z = 0, k = 0;
+    for (let i = 0; i < markers.length; i++) {
+      const o = (t * C + i) * 3;
+      if (!Number.isFinite(P[o])) continue;
+      x += P[o]; y += P[o + 1]; z += P[o + 2]; k++;
+    }
+    return k ? new THREE.Vector3(x / k, y / k, z / k) : null;
   }
 
   _sideDirection(up) {
@@ -129,6 +144,13 @@ export class View3D {
 
   setFrame(t) {
     this.frame = Math.max(0, Math.min(this.data.n_frames - 1, t | 0));
+    const c = this.follow ? this._frameCentre(this.frame) : null;
+    if (c) {
+      const d = c.clone().sub(this._followed);
+      this._followed.copy(c);
+      this.camera.position.add(d);
+      this.controls.target.add(d);
+    }
     this.render();
   }
 

@@ -1,0 +1,211 @@
+"""The web app in real headless Chromium (Debian's, driven by Playwright) against a real API stack.
+
+A clinician's day in one test: sign in with an API key, drop a session of three real walkNorm captures,
+watch them labelled, open a review, see the 3D view draw the markers (checked on the screenshot's
+pixels), swap two markers' labels over a frame range, mark the trial verified and find the swap in the
+downloaded C3D, the same bytes the store keeps as the trial's ground truth. No request may leave the
+server while the app loads. Screenshots are kept under tests/artifacts/webapp/.
+"""
+
+from __future__ import annotations
+
+import base64
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import ROOT, data_path
+from tests.support.api_stack import ApiStack, unlabelled_capture
+
+pytestmark = pytest.mark.services
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+]
+ARTIFACTS = ROOT / "tests" / "artifacts" / "webapp"
+SESSION = ("walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d", "walkNorm_NP1003a09.c3d")
+SUBJECTS = ("NP1001a", "NP1002a", "NP1003a")
+N_FRAMES = 240
+SWAP = ("LKNE", "RKNE", 40, 119)  # the clinician's correction: these frames had the knees swapped
+
+
+def browser_context(playwright, user_data: Path):
+    """Debian's Chromium, headless, a fresh profile, nothing fetched in the background."""
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} is missing: apt-get install chromium (never `playwright install`)")
+    return playwright.chromium.launch_persistent_context(
+        str(user_data), executable_path=CHROMIUM, args=ARGS, headless=True,
+        viewport={"width": 1480, "height": 1000}, accept_downloads=True,
+    )
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    if shutil.which("redis-cli") is None:
+        pytest.skip("redis not installed")
+    s = ApiStack(tmp_path_factory.mktemp("webapp"), worker_concurrency=2)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+@pytest.fixture(scope="module")
+def session_files(tmp_path_factory) -> list[Path]:
+    folder = tmp_path_factory.mktemp("session")
+    return [unlabelled_capture(data_path("gait-walknorm", name), folder / name, n_frames=N_FRAMES, seed=i)
+            for i, name in enumerate(SESSION)]
+
+
+def _drop(page, files: list[Path]) -> None:
+    """Drag and drop the files onto the drop zone, as a browser delivers them (a DataTransfer of Files)."""
+    payload = [{"name": p.name, "data": base64.b64encode(p.read_bytes()).decode()} for p in files]
+    transfer = page.evaluate_handle(
+        """(files) => { const dt = new DataTransfer();
+             for (const f of files) {
+               const bin = atob(f.data); const b = new Uint8Array(bin.length);
+               for (let i = 0; i < bin.length; i++) b[i] = bin.charCodeAt(i);
+               dt.items.add(new File([b], f.name, {type: "application/octet-stream"})); }
+             return dt; }""",
+        payload,
+    )
+    page.dispatch_event("#drop-zone", "dragover", {"dataTransfer": transfer})
+    page.dispatch_event("#drop-zone", "drop", {"dataTransfer": transfer})
+
+
+def marker_pixels(png: bytes) -> int:
+    """Pixels of the screenshot in a marker's colour: saturated, mid-lightness (the grid, sticks, text and
+    background are grey or near white)."""
+    import io
+
+    from PIL import Image
+
+    hsv = np.asarray(Image.open(io.BytesIO(png)).convert("RGB").convert("HSV"), dtype=np.int32)
+    return int(((hsv[..., 1] > 110) & (hsv[..., 2] > 60) & (hsv[..., 2] < 235)).sum())
+
+
+def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
+    from playwright.sync_api import expect, sync_playwright
+
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    server = stack.base
+    with sync_playwright() as pw:
+        ctx = browser_context(pw, tmp_path / "profile")
+        try:
+            requests: list[str] = []
+            ctx.on("request", lambda r: requests.append(r.url))
+            page = ctx.new_page()
+            page.set_default_timeout(120_000)  # 2 shared cores under the load of several test runs
+            page.goto(server + "/app/")
+            expect(page.locator("#page-signin")).to_be_visible()
+            page.fill("#api-key", "not-a-key")
+            page.click("#signin-form button[type=submit]")
+            expect(page.locator("#signin-error")).to_contain_text("unknown or revoked")
+            page.fill("#api-key", stack.key)
+            page.click("#signin-form button[type=submit]")
+            expect(page.locator("#page-trials")).to_be_visible()
+            assert page.evaluate("sessionStorage.getItem('mocaplabel.apiKey')") == stack.key
+            page.wait_for_load_state("networkidle")
+            # everything the app loaded came from the server itself
+            foreign = [u for u in requests if not (u.startswith(server) or u.startswith(("blob:", "data:")))]
+            assert not foreign, f"requests to other hosts while the app loaded: {foreign}"
+            assert any(u.endswith("/app/vendor/three/three.module.js") for u in requests)
+
+            # a whole session, dropped at once, uploaded with a progress bar per file
+            _drop(page, session_files)
+            expect(page.locator("#upload-list li")).to_have_count(3)
+            page.fill("#session-name", "gait lab 2026-12-21")
+            page.click("#upload-button")
+            rows = page.locator("#upload-list li")
+            deadline = time.monotonic() + 300
+            while time.monotonic() < deadline:
+                states = rows.locator(".state").all_inner_texts()
+                if all(s.startswith(("labelled", "labelling failed", "refused")) for s in states):
+                    break
+                time.sleep(0.5)
+            assert all(s.startswith("labelled") for s in states), f"{states}\n{stack.log('worker')}"
+            assert all(v == "1" for v in rows.locator("progress").evaluate_all("e => e.map(x => x.value)"))
+            page.wait_for_timeout(2500)  # the list refreshes every 2 s
+            table = page.locator("#trials tbody tr")
+            expect(table).to_have_count(3)
+            text = page.locator("#trials").inner_text()
+            for name, subject in zip(SESSION, SUBJECTS, strict=True):
+                assert name in text and subject in text
+            assert text.count("gait lab 2026-12-21") == 3
+            page.fill("#filter-subject", SUBJECTS[1])
+            expect(table).to_have_count(1)
+            expect(table.first).to_contain_text(SESSION[1])
+            page.screenshot(path=str(ARTIFACTS / "trials.png"), full_page=True)
+
+            # the review page: the 3D view draws the markers
+            table.first.click()
+            page.wait_for_function("document.body.dataset.reviewReady")
+            trial_id = page.evaluate("location.hash").rsplit("/", 1)[-1]
+            page.wait_for_function(f"document.body.dataset.timelineReady === '{trial_id}'")
+            assert any(u.endswith("/app/vendor/plotly.min.js") for u in requests)
+            canvas = page.locator("#view3d")
+            assert marker_pixels(canvas.screenshot()) > 1500
+            page.screenshot(path=str(ARTIFACTS / "review.png"), full_page=True)
+            # rotating the view redraws it from another side (OrbitControls on the canvas)
+            before = canvas.screenshot()
+            box = canvas.bounding_box()
+            page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+            page.mouse.down()
+            page.mouse.move(box["x"] + box["width"] / 2 + 180, box["y"] + box["height"] / 2, steps=6)
+            page.mouse.up()
+            after = canvas.screenshot()
+            assert before != after and marker_pixels(after) > 1500
+            # scrub to a frame and play
+            page.locator("#scrub").fill("100")
+            expect(page.locator("#frame-label")).to_contain_text("frame 100 /")
+            page.click("#play")
+            page.wait_for_timeout(600)
+            page.click("#play")
+            assert page.evaluate("window.mocaplabelPlayback.frames") > 3
+
+            # the correction: swap the knees over a frame range, then verify
+            a, b, first, last = SWAP
+            page.check("input[name=op][value=swap]")
+            page.select_option("#c-marker", a)
+            page.select_option("#c-other", b)
+            page.fill("#c-first", str(first))
+            page.fill("#c-last", str(last))
+            page.click("#c-apply")
+            expect(page.locator("#corrections li")).to_have_count(1)
+            expect(page.locator("#corrections li").first).to_contain_text(f"frames {first}–{last}")
+            page.click("#verify")
+            expect(page.locator("#review-status")).to_have_text("verified")
+            page.locator("#scrub").fill(str(first + 10))
+            page.screenshot(path=str(ARTIFACTS / "review-corrected.png"), full_page=True)
+            with page.expect_download() as dl:
+                page.click("#dl-c3d")
+            corrected = tmp_path / "corrected.c3d"
+            dl.value.save_as(corrected)
+            assert dl.value.suggested_filename.endswith(".corrected.c3d")
+            foreign = [u for u in requests if not (u.startswith(server) or u.startswith(("blob:", "data:")))]
+            assert not foreign, f"requests to other hosts: {foreign}"
+        finally:
+            ctx.close()
+
+    # the swap is in the downloaded C3D, over exactly those frames, and it is the stored ground truth
+    from mocaplabel.io import read_c3d
+
+    labelled = tmp_path / "labelled.c3d"
+    labelled.write_bytes(stack.client.get(f"/v1/trials/{trial_id}/labelled.c3d").content)
+    lab, cor = read_c3d(labelled), read_c3d(corrected)
+    la, lb, ca, cb = lab.channel(a), lab.channel(b), cor.channel(a), cor.channel(b)
+    inside = slice(first, last + 1)
+    np.testing.assert_allclose(ca[inside], lb[inside], atol=0.01, equal_nan=True)
+    np.testing.assert_allclose(cb[inside], la[inside], atol=0.01, equal_nan=True)
+    for sl in (slice(0, first), slice(last + 1, None)):
+        np.testing.assert_allclose(ca[sl], la[sl], atol=0.01, equal_nan=True)
+        np.testing.assert_allclose(cb[sl], lb[sl], atol=0.01, equal_nan=True)
+    assert np.isfinite(la[inside]).any() and not np.allclose(la[inside], lb[inside], equal_nan=True)
+    trial = stack.store.trials.get(trial_id)
+    assert trial.verified and trial.corrected
+    assert stack.store.trials.ground_truth_bytes(trial_id) == corrected.read_bytes()
