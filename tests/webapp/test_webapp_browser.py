@@ -10,15 +10,14 @@ server while the app loads. Screenshots are kept under tests/artifacts/webapp/.
 from __future__ import annotations
 
 import base64
-import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.conftest import ROOT, data_path
-from tests.support.api_stack import ApiStack, unlabelled_capture
+from tests.conftest import ROOT
+from tests.webapp.conftest import SESSION, SUBJECTS
 
 pytestmark = pytest.mark.services
 
@@ -28,9 +27,6 @@ ARGS = [
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
 ]
 ARTIFACTS = ROOT / "tests" / "artifacts" / "webapp"
-SESSION = ("walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d", "walkNorm_NP1003a09.c3d")
-SUBJECTS = ("NP1001a", "NP1002a", "NP1003a")
-N_FRAMES = 240
 SWAP = ("LKNE", "RKNE", 40, 119)  # the clinician's correction: these frames had the knees swapped
 
 
@@ -42,24 +38,6 @@ def browser_context(playwright, user_data: Path):
         str(user_data), executable_path=CHROMIUM, args=ARGS, headless=True,
         viewport={"width": 1480, "height": 1000}, accept_downloads=True,
     )
-
-
-@pytest.fixture(scope="module")
-def stack(tmp_path_factory):
-    if shutil.which("redis-cli") is None:
-        pytest.skip("redis not installed")
-    s = ApiStack(tmp_path_factory.mktemp("webapp"), worker_concurrency=2)
-    try:
-        yield s
-    finally:
-        s.close()
-
-
-@pytest.fixture(scope="module")
-def session_files(tmp_path_factory) -> list[Path]:
-    folder = tmp_path_factory.mktemp("session")
-    return [unlabelled_capture(data_path("gait-walknorm", name), folder / name, n_frames=N_FRAMES, seed=i)
-            for i, name in enumerate(SESSION)]
 
 
 def _drop(page, files: list[Path]) -> None:
@@ -129,7 +107,7 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
                     break
                 time.sleep(0.5)
             assert all(s.startswith("labelled") for s in states), f"{states}\n{stack.log('worker')}"
-            assert all(v == "1" for v in rows.locator("progress").evaluate_all("e => e.map(x => x.value)"))
+            assert rows.locator("progress").evaluate_all("e => e.map(x => x.value)") == [1, 1, 1]
             page.wait_for_timeout(2500)  # the list refreshes every 2 s
             table = page.locator("#trials tbody tr")
             expect(table).to_have_count(3)
