@@ -232,7 +232,9 @@ async def verify(
         try:
             body = CorrectionsIn.model_validate_json(await request.body())
         except ValidationError as exc:
-            raise ApiProblem(422, "correction-invalid", f"the corrections are malformed: {exc}") from None
+            errs = exc.errors()[:3]
+            where = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'body'}: {e['msg']}" for e in errs)
+            raise ApiProblem(422, "correction-invalid", f"the corrections are malformed ({where})") from None
         new = [c.model_dump() for c in body.corrections]
         review = request.app.state.review
         await run_in_threadpool(lambda: review.correct(trial_id, new, body.base, verify=True))

@@ -275,6 +275,7 @@ async function openReview(id) {
   $("scrub").max = String(r.n_frames - 1);
   setFrame(frame);
   document.body.dataset.reviewReady = id;
+  document.body.dataset.reviewReadyMs = performance.now().toFixed(1);  // since navigation start
   requestAnimationFrame(() => renderTimeline(r));
 }
 
