@@ -10,6 +10,7 @@ labelled one) that ``verify`` keeps and that retraining reads as the trial's gro
 from __future__ import annotations
 
 import base64
+import json
 import re
 import tempfile
 import threading
@@ -64,6 +65,7 @@ class Review:
         self._parsed: OrderedDict[str, tuple[LabelledState, dict[str, Any]]] = OrderedDict()
         self._lock = threading.Lock()
         self._writing: dict[str, threading.Lock] = {}
+        self._documents: OrderedDict[str, tuple[tuple, bytes]] = OrderedDict()
 
     # -- list -------------------------------------------------------------------------------------
     def list(
@@ -178,6 +180,24 @@ class Review:
         base, facts, stored = self._base(trial_id)
         history = [Correction.from_dict(c) for c in stored.get("corrections") or []]
         return replay(base, history), facts, stored, history
+
+    def review_json(self, trial_id: str, request: Any) -> bytes:
+        """``review`` as JSON bytes, kept per trial until its corrections or verification change: a trial
+        reopened (or a second reviewer) costs no parse and no replay."""
+        trial = self.backend.trial(trial_id)
+        stored = trial.get("report") or {}
+        key = (len(stored.get("corrections") or []), bool(trial.get("verified")),
+               bool(trial.get("corrected")))
+        with self._lock:
+            hit = self._documents.get(trial_id)
+        if hit is not None and hit[0] == key:
+            return hit[1]
+        data = json.dumps(self.review(trial_id, request), separators=(",", ":")).encode()
+        with self._lock:
+            self._documents[trial_id] = (key, data)
+            while len(self._documents) > _MAX_PARSED:
+                self._documents.popitem(last=False)
+        return data
 
     def review(self, trial_id: str, request: Any) -> dict[str, Any]:
         """Everything the review page draws, in one document; frames as base64 little-endian arrays."""

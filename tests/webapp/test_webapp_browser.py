@@ -92,7 +92,7 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
             # everything the app loaded came from the server itself
             foreign = [u for u in requests if not (u.startswith(server) or u.startswith(("blob:", "data:")))]
             assert not foreign, f"requests to other hosts while the app loaded: {foreign}"
-            assert any(u.endswith("/app/vendor/three/three.module.js") for u in requests)
+            assert any(u.endswith("/app/vendor/three/three.core.min.js") for u in requests)
 
             # a whole session, dropped at once, uploaded with a progress bar per file
             _drop(page, session_files)
@@ -108,7 +108,7 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
                 time.sleep(0.5)
             assert all(s.startswith("labelled") for s in states), f"{states}\n{stack.log('worker')}"
             assert rows.locator("progress").evaluate_all("e => e.map(x => x.value)") == [1, 1, 1]
-            page.wait_for_timeout(2500)  # the list refreshes every 2 s
+            page.fill("#filter-session", "gait lab 2026-12-21")  # other tests share the stack
             table = page.locator("#trials tbody tr")
             expect(table).to_have_count(3)
             text = page.locator("#trials").inner_text()

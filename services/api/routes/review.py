@@ -55,8 +55,9 @@ def list_trials(
     "point), confidence (T, markers), what a clinician corrected, sticks, coverage timeline.",
     responses=_responses(401, 404, 409),
 )
-async def trial_review(trial_id: TrialId, request: Request, review: ReviewDep, _key: KeyDep) -> dict:
-    return await run_in_threadpool(review.review, trial_id, request)
+async def trial_review(trial_id: TrialId, request: Request, review: ReviewDep, _key: KeyDep) -> Response:
+    data = await run_in_threadpool(review.review_json, trial_id, request)
+    return Response(data, media_type="application/json")
 
 
 @router.post(

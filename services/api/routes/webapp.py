@@ -24,8 +24,8 @@ _APP_CACHE = {"Cache-Control": "no-cache"}
 _STATIC_FILES = {"app.js": "text/javascript", "view3d.js": "text/javascript", "app.css": "text/css",
                  "favicon.svg": "image/svg+xml"}
 _THREE_FILES = {
-    "three.module.js": THREE / "build" / "three.module.js",
-    "three.core.js": THREE / "build" / "three.core.js",
+    # the core holds all the app uses (camera, projection, vectors, the Controls base of OrbitControls)
+    "three.core.min.js": THREE / "build" / "three.core.min.js",
     "OrbitControls.js": THREE / "examples" / "jsm" / "controls" / "OrbitControls.js",
 }
 

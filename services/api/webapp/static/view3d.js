@@ -254,6 +254,14 @@ export class View3D {
       ctx.fillStyle = "#1f2933";
       ctx.fillText(data.markers[i], x + 8, y - 6);
     }
+    // markers with no point in this frame cannot be drawn: name them
+    const missing = [];
+    for (let i = 0; i < n; i++) if (!Number.isFinite(P[base + i * 3])) missing.push(data.markers[i]);
+    if (missing.length) {
+      ctx.font = "600 12px system-ui, sans-serif";
+      ctx.fillStyle = "#c92a2a";
+      ctx.fillText(`not labelled in this frame: ${missing.join(", ")}`, 12, this.h - 12);
+    }
     this.stats.rendered++;
   }
 
