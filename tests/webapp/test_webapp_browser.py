@@ -56,15 +56,26 @@ def _drop(page, files: list[Path]) -> None:
     page.dispatch_event("#drop-zone", "drop", {"dataTransfer": transfer})
 
 
-def marker_pixels(png: bytes) -> int:
-    """Pixels of the screenshot in a marker's colour: saturated, mid-lightness (the grid, sticks, text and
-    background are grey or near white)."""
+def marker_pixels(png: bytes, n_markers: int) -> list[int]:
+    """Per marker, the pixels of the screenshot in that marker's own colour (the app's
+    ``hsl(i * 137.508, 70%, 42%)``): a marker drawn is a dot of about 90 such pixels."""
+    import colorsys
     import io
 
     from PIL import Image
 
-    hsv = np.asarray(Image.open(io.BytesIO(png)).convert("RGB").convert("HSV"), dtype=np.int32)
-    return int(((hsv[..., 1] > 110) & (hsv[..., 2] > 60) & (hsv[..., 2] < 235)).sum())
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int32)
+    counts = []
+    for i in range(n_markers):
+        r, g, b = colorsys.hls_to_rgb((i * 137.508 % 360) / 360, 0.42, 0.70)
+        want = np.array([r, g, b]) * 255
+        counts.append(int((np.abs(rgb - want).max(axis=2) <= 14).sum()))
+    return counts
+
+
+def markers_visible(png: bytes, n_markers: int = 15) -> int:
+    """How many of the markers show as a dot of their colour (>= 30 pixels) on the screenshot."""
+    return sum(c >= 30 for c in marker_pixels(png, n_markers))
 
 
 def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
@@ -127,7 +138,7 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
             page.wait_for_function(f"document.body.dataset.timelineReady === '{trial_id}'")
             assert any(u.endswith("/app/vendor/plotly.min.js") for u in requests)
             canvas = page.locator("#view3d")
-            assert marker_pixels(canvas.screenshot()) > 1500
+            assert markers_visible(canvas.screenshot()) >= 12  # a few may hide behind others
             page.screenshot(path=str(ARTIFACTS / "review.png"), full_page=True)
             # rotating the view redraws it from another side (OrbitControls on the canvas)
             before = canvas.screenshot()
@@ -137,7 +148,7 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
             page.mouse.move(box["x"] + box["width"] / 2 + 180, box["y"] + box["height"] / 2, steps=6)
             page.mouse.up()
             after = canvas.screenshot()
-            assert before != after and marker_pixels(after) > 1500
+            assert before != after and markers_visible(after) >= 12
             # scrub to a frame and play
             page.locator("#scrub").fill("100")
             expect(page.locator("#frame-label")).to_contain_text("frame 100 /")

@@ -269,6 +269,7 @@ async function openReview(id) {
     state.view = new View3D($("view3d"), r);
     state.view.trialId = id;
     state.view.follow = $("follow").checked;
+    $("names").checked = state.view.names;
     window.mocaplabelView = state.view;
   }
   renderReviewText(r);
@@ -283,7 +284,7 @@ function renderReviewText(r) {
   $("review-title").textContent = r.file || r.trial.id;
   const dur = r.rate ? `${(r.n_frames / r.rate).toFixed(2)} s at ${r.rate} Hz` : "";
   const facts = [r.subject && `subject ${r.subject}`, `${r.n_frames} frames`, dur, `${r.markers.length} markers`,
-    `coverage ${(100 * r.overall.coverage).toFixed(1)}%`, `model ${r.trial.motion} v${r.trial.model_version}`].filter(Boolean);
+    `coverage ${(100 * r.overall.coverage).toFixed(1)}%`, r.trial.model_version && `model ${r.trial.motion} v${r.trial.model_version}`].filter(Boolean);
   $("review-facts").textContent = facts.join(" · ");
   const st = $("review-status");
   st.textContent = r.trial.verified ? "verified" : r.corrections.length ? "corrected, not verified" : "to review";
@@ -375,6 +376,7 @@ function stopPlaying() {
   if (state.review) updateHere(state.view.frame);
 }
 
+$("names").addEventListener("change", (ev) => { if (state.view) { state.view.names = ev.target.checked; state.view.render(); } });
 $("follow").addEventListener("change", (ev) => { if (state.view) { state.view.follow = ev.target.checked; state.view.setFrame(state.view.frame); } });
 $("play").addEventListener("click", () => (state.playing ? stopPlaying() : play()));
 $("scrub").addEventListener("input", (ev) => { stopPlaying(); setFrame(Number(ev.target.value)); });
@@ -435,7 +437,7 @@ async function renderTimeline(r) {
     return row;
   });
   const el = $("timeline");
-  const h = Math.max(180, 14 * n + TL_MARGIN.t + TL_MARGIN.b);
+  const h = Math.max(180, Math.min(14 * n, 560) + TL_MARGIN.t + TL_MARGIN.b);
   el.style.height = `${h}px`;
   Plotly.react(el, [{
     type: "heatmap", z, y: r.markers, zmin: 0, zmax: 1, colorscale: "Viridis", hoverongaps: false,
@@ -444,7 +446,7 @@ async function renderTimeline(r) {
   }], {
     margin: TL_MARGIN, height: h, plot_bgcolor: "#f4d6d6", paper_bgcolor: "rgba(0,0,0,0)",
     xaxis: { title: { text: "frame (pink: not labelled)", standoff: 4 }, range: [-0.5, T - 0.5], fixedrange: true },
-    yaxis: { autorange: "reversed", tickfont: { size: 10, family: "ui-monospace, monospace" }, fixedrange: true, dtick: 1 },
+    yaxis: { autorange: "reversed", tickfont: { size: 10, family: "ui-monospace, monospace" }, fixedrange: true, dtick: n <= 40 ? 1 : undefined },
     font: { family: "system-ui, sans-serif", size: 11 },
   }, { displayModeBar: false, responsive: true }).then(() => {
     document.body.dataset.timelineReady = state.trialId;

@@ -24,6 +24,7 @@ export class View3D {
     this.data = data;
     this.frame = 0;
     this.selected = new Set();
+    this.names = data.markers.length <= 40;  // a full-body set's names would hide the body
     this.colours = data.markers.map((_, i) => markerColour(i, data.markers.length));
     this.stats = { rendered: 0 };
     this._v = new THREE.Vector3();
@@ -39,7 +40,7 @@ export class View3D {
     this.follow = true;
     const body = this._frameCentre(0) || centre;
     this._followed = body.clone();
-    const dist = Math.max(size, 1000) * 2.4;
+    const dist = Math.max(size, 1000) * 2.1;
     this.camera.position.set(
       body.x + side[0] * dist + up[0] * dist * 0.3,
       body.y + side[1] * dist + up[1] * dist * 0.3,
@@ -250,9 +251,12 @@ export class View3D {
       ctx.fill();
       if (man[k]) this._ring(x, y, 9, MANUAL, 2);
       else if (conf[k] < low) this._ring(x, y, 9, LOW, 2.5);
-      if (this.selected.has(i)) this._ring(x, y, 12.5, "#1c7ed6", 2.5);
-      ctx.fillStyle = "#1f2933";
-      ctx.fillText(data.markers[i], x + 8, y - 6);
+      const picked = this.selected.has(i);
+      if (picked) this._ring(x, y, 12.5, "#1c7ed6", 2.5);
+      if (this.names || picked || man[k] || conf[k] < low) {
+        ctx.fillStyle = "#1f2933";
+        ctx.fillText(data.markers[i], x + 8, y - 6);
+      }
     }
     // markers with no point in this frame cannot be drawn: name them
     const missing = [];
