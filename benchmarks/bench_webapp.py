@@ -73,7 +73,7 @@ def main() -> None:
         t = stack.store.trials.create("gait", "NP1005a05-full-body.c3d", data)
         stack.store.trials.set_labelled(t.id, data, report, None)
         size = len(stack.client.get(f"/v1/trials/{t.id}/review").content)
-        opens, fps_loop, fps_drawn = [], [], []
+        opens, fps_loop, fps_drawn, phases = [], [], [], []
         with sync_playwright() as pw:
             ctx = browser_context(pw, tmp / "profile")
             ctx.add_init_script(f"sessionStorage.setItem('mocaplabel.apiKey', {json.dumps(stack.key)})")
@@ -84,18 +84,22 @@ def main() -> None:
                     page.goto(f"{stack.base}/app/#/trial/{t.id}")
                     page.wait_for_function("document.body.dataset.reviewReadyMs")
                     opens.append(float(page.evaluate("document.body.dataset.reviewReadyMs")))
+                    phases.append(page.evaluate("mocaplabelTimings"))
                     if i == args.tabs - 1:
                         page.wait_for_function("document.body.dataset.timelineReady")
-                        drawn0 = page.evaluate("window.mocaplabelView.stats.rendered")
+                        drawn0, ms0 = page.evaluate(
+                            "[mocaplabelView.stats.rendered, mocaplabelView.stats.drawMs]"
+                        )
                         page.click("#play")
                         page.wait_for_timeout(args.play_seconds * 1000)
                         stats = page.evaluate(
                             "[mocaplabelPlayback.frames, mocaplabelPlayback.elapsed,"
-                            " mocaplabelView.stats.rendered]"
+                            " mocaplabelView.stats.rendered, mocaplabelView.stats.drawMs]"
                         )
                         page.click("#play")
                         fps_loop.append(stats[0] / stats[1] * 1000)
                         fps_drawn.append((stats[2] - drawn0) / stats[1] * 1000)
+                        draw_ms = (stats[3] - ms0) / max(1, stats[2] - drawn0)
                         ARTIFACTS.mkdir(parents=True, exist_ok=True)
                         page.screenshot(path=str(ARTIFACTS / "bench-review.png"))
                     page.close()
@@ -106,7 +110,13 @@ def main() -> None:
               f"channels; review document {size / 1e6:.2f} MB")
         print(f"open (ms, navigation start -> 3D view drawn): cold {opens[0]:.0f}, warm "
               f"{', '.join(f'{x:.0f}' for x in opens[1:])} (median {np.median(opens[1:]):.0f})")
-        print(f"play: {fps_loop[0]:.1f} frames/s (rAF loop), {fps_drawn[0]:.1f} draws/s of the 3D view")
+        for name, a, b in (("module graph (page, app.js, three.js)", None, "appStart"),
+                           ("review request (server + transfer)", "fetchStart", "fetched"),
+                           ("decode (base64 -> Float32Array)", "fetched", "decoded")):
+            vals = [p[b] - (p[a] if a else 0) for p in phases[1:]]
+            print(f"  warm {name}: median {np.median(vals):.0f} ms")
+        print(f"play: {fps_loop[0]:.1f} frames/s (rAF loop), {fps_drawn[0]:.1f} draws/s of the 3D view; "
+              f"one draw takes {draw_ms:.2f} ms of the page's time ({1000 / draw_ms:.0f} draws/s of budget)")
 
 
 if __name__ == "__main__":

@@ -248,11 +248,26 @@ function decode(b64, Type) {
   return new Type(bytes.buffer);
 }
 
+// where the time to the first picture goes (read by benchmarks/bench_webapp.py)
+const timings = (window.mocaplabelTimings = { appStart: performance.now() });
+
 async function fetchReview(id) {
-  const r = await api(`/v1/trials/${id}/review`);
+  timings.fetchStart = performance.now();
+  const pre = window.mocaplabelPrefetch;
+  window.mocaplabelPrefetch = null;
+  let r;
+  const early = pre && pre.id === id ? await pre.response.catch(() => null) : null;
+  if (early && early.ok) {
+    timings.prefetched = true;
+    r = await early.json();
+  } else {
+    r = await api(`/v1/trials/${id}/review`);
+  }
+  timings.fetched = performance.now();
   r.points = decode(r.points, Float32Array);
   r.confidence = decode(r.confidence, Float32Array);
   r.manual = decode(r.manual, Uint8Array);
+  timings.decoded = performance.now();
   return r;
 }
 

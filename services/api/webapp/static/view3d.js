@@ -26,7 +26,7 @@ export class View3D {
     this.selected = new Set();
     this.names = data.markers.length <= 40;  // a full-body set's names would hide the body
     this.colours = data.markers.map((_, i) => markerColour(i, data.markers.length));
-    this.stats = { rendered: 0 };
+    this.stats = { rendered: 0, drawMs: 0 };  // draws and the time they took (benchmarks read them)
     this._v = new THREE.Vector3();
     const { centre, size } = this._bounds();
     this.centre = centre;
@@ -178,6 +178,7 @@ export class View3D {
   }
 
   render() {
+    const started = performance.now();
     const { ctx, data } = this;
     const n = data.markers.length;
     const C = data.n_channels;
@@ -267,6 +268,7 @@ export class View3D {
       ctx.fillText(`not labelled in this frame: ${missing.join(", ")}`, 12, this.h - 12);
     }
     this.stats.rendered++;
+    this.stats.drawMs += performance.now() - started;
   }
 
   _ring(x, y, r, colour, width) {
