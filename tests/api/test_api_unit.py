@@ -110,7 +110,7 @@ def test_every_write_operation_needs_a_key(client):
     """Every POST in the published OpenAPI answers 401 without a key, before looking at the body."""
     spec = client.get("/openapi.json").json()
     posts = [path for path, ops in spec["paths"].items() if "post" in ops]
-    assert len(posts) == 8
+    assert len(posts) == 9  # + POST /v1/trials/{trial_id}/corrections (web app)
     for path in posts:
         url = path.replace("{trial_id}", "00000000-0000-0000-0000-000000000000").replace("{motion}", "gait")
         r = client.post(url, headers={"Authorization": ""}, json={})
