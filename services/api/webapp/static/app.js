@@ -305,6 +305,7 @@ function renderReviewText(r) {
   st.textContent = r.trial.verified ? "verified" : r.corrections.length ? "corrected, not verified" : "to review";
   st.className = `badge ${r.trial.verified ? "ok" : r.corrections.length ? "warn" : "todo"}`;
   $("verify").textContent = r.trial.verified ? "Verified ✓" : "Mark verified";
+  $("dl-c3d").textContent = r.links.corrected_c3d ? "Download corrected C3D" : "Download labelled C3D";
   const ex = r.explanation;
   $("explanation").hidden = !ex;
   if (ex) $("explanation").textContent = typeof ex === "string" ? ex : JSON.stringify(ex);
