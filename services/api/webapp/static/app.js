@@ -319,6 +319,7 @@ function renderReviewText(r) {
   $("c-other").innerHTML = channelOptions(true);
   if (keep[0]) $("c-marker").value = keep[0];
   if (keep[1]) $("c-other").value = keep[1];
+  else if (r.markers.length > 1) $("c-other").value = r.markers[1];
   $("c-first").max = $("c-last").max = String(r.n_frames - 1);
   $("corrections").innerHTML = r.corrections.map((c) => `<li>${describe(c)}</li>`).join("");
   $("c-count").textContent = r.corrections.length ? `(${r.corrections.length})` : "(none)";
@@ -330,6 +331,14 @@ function renderReviewText(r) {
       <td class="here mono"></td></tr>`).join("");
   onOpChange();
 }
+
+$("markers").addEventListener("click", (ev) => {
+  const tr = ev.target.closest("tr[data-i]");
+  if (!tr || !state.review) return;
+  $("c-marker").value = state.review.markers[Number(tr.dataset.i)];
+  state.view.selected = new Set([$("c-marker").value, $("c-other").value].map((v) => channelIndex(v)));
+  state.view.render();
+});
 
 function describe(c) {
   const range = `frames ${c.frames[0]}–${c.frames[1]}`;
