@@ -32,6 +32,7 @@ from models_store.store import Store, open_store
 from .config import ApiSettings
 from .problems import ApiProblem, scrub_paths
 from .schemas import JobOut, ModelVersionOut, MotionOut, TrialOut
+from .trial_meta import upload_meta
 from .uploads import StoredUpload
 
 _ALIAS_TTL = 2.0  # seconds a resolved alias is trusted by the synchronous labeller
@@ -152,7 +153,7 @@ class Backend:
             raise NotFoundError(f"no trial {trial_id}")
         return dict(row._mapping)
 
-    def _require_labelled(self, trial: dict) -> None:
+    def require_labelled(self, trial: dict) -> None:
         if trial["status"] != "labelled":
             state = "failed" if trial["status"] == "failed" else "not labelled yet"
             raise ApiProblem(
@@ -164,7 +165,7 @@ class Backend:
 
     def labelled_c3d(self, trial_id: str, who: Principal) -> bytes:
         trial = self.trial(trial_id, who)
-        self._require_labelled(trial)
+        self.require_labelled(trial)
         with self.engine.connect() as conn:
             data = conn.execute(sa.select(trials.c.labelled_c3d).where(trials.c.id == trial_id)).scalar()
         if data is None:
@@ -187,9 +188,9 @@ class Backend:
         from . import report as report_mod
 
         trial = self.trial(trial_id, who)
-        self._require_labelled(trial)
+        self.require_labelled(trial)
         stored = trial.get("report") or {}
-        labels = _labels_from_stored(stored)
+        labels = labels_from_stored(stored)
         about = {
             "trial_id": trial_id,
             "motion": trial["motion"],
@@ -256,7 +257,8 @@ class Backend:
         data = upload.path.read_bytes()
         now = store_db.utcnow()
         params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind,
-                  "temporal": bool(temporal), "adapt_subject": adapt_subject}
+                  "temporal": bool(temporal), "adapt_subject": adapt_subject,
+                  "meta": upload_meta(upload.path, upload.fields)}  # subject, session: the trial list
         # The worker picks the reader from the name's suffix: make it agree with the sniffed content.
         name = upload.original_name or f"upload.{upload.kind}"
         if not name.lower().endswith("." + upload.kind):
@@ -374,7 +376,7 @@ class Backend:
             raise ApiProblem(403, "clinic-required",
                              f"only the clinic that uploaded trial {trial_id} may verify it")
         if corrected is None:
-            self._require_labelled(trial)
+            self.require_labelled(trial)
         self.store.trials.verify(trial_id, corrected)
         self.store.audit.record(who, "trial.verify", trial_id, {"corrected": corrected is not None})
         return self.trial(trial_id, who)
@@ -602,7 +604,7 @@ def _s(value: object) -> str | None:
     return None if value is None else str(value)
 
 
-def _labels_from_stored(stored: dict) -> dict:
+def labels_from_stored(stored: dict) -> dict:
     """The per-frame labelling the worker stored with the trial, as arrays."""
     try:
         markers = list(stored["markers"])

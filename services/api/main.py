@@ -15,7 +15,8 @@ from . import problems
 from .backend import Backend
 from .config import ApiSettings, get_settings
 from .limits import BodyLimitMiddleware
-from .routes import audit, health, jobs, label, models, trials
+from .review import Review
+from .routes import audit, health, jobs, label, models, review, trials, webapp
 from .uploads import Spool
 
 UPLOAD_PATHS = ("/v1/trials",)
@@ -45,6 +46,7 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
     app.state.settings = settings
     app.state.backend = backend or Backend(settings)
     app.state.spool = Spool(settings.spool_dir)  # and the folders of API processes that died, removed
+    app.state.review = Review(app.state.backend)
     problems.install(app)
 
     def cap_for(path: str) -> int:
@@ -54,7 +56,7 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
         return settings.max_json_bytes
 
     app.add_middleware(BodyLimitMiddleware, cap_for=cap_for)
-    for module in (health, trials, jobs, label, models, audit):
+    for module in (health, review, trials, jobs, label, models, audit, webapp):
         app.include_router(module.router)
     return app
 

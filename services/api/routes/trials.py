@@ -10,13 +10,14 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Path, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
+from pydantic import ValidationError
 
 from mocaplabel.io import C3D_MIPS
 
 from .. import report as report_mod
 from ..deps import BackendDep, PrincipalDep, SettingsDep, require_principal
 from ..problems import PROBLEM_RESPONSES, ApiProblem
-from ..schemas import JobOut, TrialOut
+from ..schemas import CorrectionsIn, JobOut, TrialOut
 from ..uploads import c3d_processor, header_counts, receive_trial_upload
 
 router = APIRouter(prefix="/v1/trials", tags=["trials"], dependencies=[Depends(require_principal)])
@@ -241,6 +242,7 @@ def report_html(trial_id: TrialId, request: Request, backend: BackendDep, who: P
 _VERIFY_BODY = {
     "required": False,
     "content": {
+        "application/json": {"schema": {"$ref": "#/components/schemas/CorrectionsIn"}},
         "multipart/form-data": {
             "schema": {
                 "type": "object",
@@ -261,7 +263,9 @@ _VERIFY_BODY = {
     "/{trial_id}/verify",
     response_model=TrialOut,
     summary="Mark a trial as ground truth",
-    description="The trial, as labelled or with a corrected C3D, joins its motion's retraining set.",
+    description="The trial joins its motion's retraining set: as labelled (no body; with the corrections "
+    "already stored, if any), with corrections (JSON, as `POST /corrections`, applied then verified in one "
+    "step) or with a corrected C3D (multipart).",
     openapi_extra={"requestBody": _VERIFY_BODY},
     responses=_responses(401, 403, 404, 409, 413, 415, 422),
 )
@@ -270,7 +274,19 @@ async def verify(
 ) -> TrialOut:
     corrected: bytes | None = None
     await run_in_threadpool(backend.trial, trial_id, who)  # 404 before reading another clinic's upload
-    if request.headers.get("content-type", "").startswith("multipart/"):
+    content_type = request.headers.get("content-type", "")
+    if content_type.startswith("application/json"):
+        try:
+            body = CorrectionsIn.model_validate_json(await request.body())
+        except ValidationError as exc:
+            errs = exc.errors()[:3]
+            where = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'body'}: {e['msg']}" for e in errs)
+            raise ApiProblem(422, "correction-invalid", f"the corrections are malformed ({where})") from None
+        new = [c.model_dump() for c in body.corrections]
+        review = request.app.state.review
+        await run_in_threadpool(lambda: review.correct(trial_id, new, body.base, who, verify=True))
+        return backend.trial_out(backend.trial(trial_id, who), request)
+    if content_type.startswith("multipart/"):
         upload = await _receive(request, settings)
         try:
             if upload.kind != "c3d":
