@@ -182,7 +182,7 @@ def test_job_errors_name_no_server_path(stack, clinic_a, capture):
 
 def test_readyz_tells_an_anonymous_caller_no_internals(stack, anonymous):
     body = anonymous.get("/readyz").json()
-    assert set(body["checks"]) == {"database", "broker", "model"}
+    assert set(body["checks"]) == {"database", "broker", "model", "storage"}
     for value in body["checks"].values():
         assert "/" not in value and "@" not in value and "postgres" not in value.lower(), value
 
