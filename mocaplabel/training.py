@@ -42,6 +42,8 @@ class TrainConfig:
     # pair classifiers + occlusion mining on the training frames, rules stored with the model
     occlusion_search: bool = False
     occlusion_mining: dict = field(default_factory=dict)  # keyword arguments of mine_occluded
+    # synthetic people placed as other labs place (mocaplabel.variation settings); empty: off
+    variation: dict = field(default_factory=dict)
 
     @classmethod
     def fast(cls, **kw: object) -> TrainConfig:
@@ -121,6 +123,10 @@ def train(
     report = progress or (lambda _f, _m: None)
     started = time.time()
     frames, groups = labelled_frames(trials, marker_model, config.step)
+    if config.variation:
+        from .variation import vary
+
+        frames, groups = vary(frames, groups, marker_model.markers, config.variation, config.seed)
     report(0.02, f"{len(frames)} frames of {len(set(groups))} subjects")
     n_solvers = 1 + len(config.partial_subsets)
     rng = np.random.default_rng(config.seed)

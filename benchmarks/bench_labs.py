@@ -1,0 +1,228 @@
+"""Models that carry across labs: what differs per lab, and leave-one-lab-out with and without variation.
+
+Labs and their files: :data:`mocaplabel.labs.LABS` (``EXCLUDED`` says why the other walking files are
+not used). Three parts, each writing JSON under ``artifacts/labs/`` and printing markdown tables:
+
+    python benchmarks/bench_labs.py measure            # per lab: placement, lengths, scale, noise
+    python benchmarks/bench_labs.py lolo [--labs A B]  # leave-one-lab-out, variation off and on
+    python benchmarks/bench_labs.py walknorm           # subject-held-out walkNorm, variation off and on
+
+leave-one-lab-out: for each held-out lab, train on every other lab (``--step``-th frames, fast solver
+settings, occlusion search, short occlusion mining: a first figure, not the shipped settings), the
+variation's ranges measured on the training labs only (the held-out lab's placement never enters).
+Then every trial of the held-out lab is labelled whole, as a clinic uploads it, with the best
+configuration (occlusion search + subject adaptation, ``mocaplabel.subject.label_subject``, the model's
+own rules): at 4 hidden + 2 ghosts per frame (``evaluation.trial_clouds``, seed 0) and on clean frames
+(nothing hidden, no ghost). FA / FO as in ``mocaplabel.evaluation``, pooled over the lab's frames.
+
+walknorm: the 12 / 6 subject split of ``bench_subject.py`` (first 12 sorted subject ids train), the
+same fast settings, ranges from every lab; the 6 held-out subjects' trials at 4 + 2 and clean.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this tree's mocaplabel, not an installed one
+DATA = Path(os.environ.get("MOCAPLABEL_DATA", ROOT.parent / "shared" / "data"))
+OUT = ROOT / "artifacts" / "labs"
+MM_PER_RAD = ("thigh_wand_angle", "shank_wand_angle")
+
+
+def measure_labs() -> dict:
+    """Per lab and per trial: the medians of every placement quantity and the trial's capture noise."""
+    from mocaplabel import placement as pl
+    from mocaplabel.dataset import labelled_frames
+    from mocaplabel.labs import LABS
+
+    out = {}
+    np.seterr(invalid="ignore")  # frames with a missing marker give NaN quantities, skipped by the medians
+    for lab in LABS:
+        mm = lab.marker_model()
+        trials = lab.trials(DATA)
+        rows = []
+        for t in trials:
+            frames, _ = labelled_frames([t], mm, 1)
+            rows.append({"file": Path(t.source).name, "frames": len(frames), "rate": t.rate,
+                         **pl.medians(pl.measure(frames, mm.markers)), "noise": pl.jitter(frames, mm.markers)})
+        frames, _ = labelled_frames(trials, mm, 1)
+        out[lab.name] = {"trials": rows, "lab": {**pl.medians(pl.measure(frames, mm.markers)),
+                                                 "noise": float(np.median([r["noise"] for r in rows]))},
+                         "frames": len(frames), "files": list(lab.files)}
+    return out
+
+
+def variation_settings(measured: dict, labs: list[str], variants: int) -> dict:
+    """Variation settings from the trials of ``labs`` only: every quantity's [min, max] over their
+    trial medians, the noise's [min, max] over their trials, the data's own noise their median."""
+    from mocaplabel.variation import ranges_from
+
+    rows = [r for name in labs for r in measured[name]["trials"]]
+    noise = [r["noise"] for r in rows if np.isfinite(r["noise"])]
+    return {"variants": variants, "ranges": ranges_from(rows), "noise": [min(noise), max(noise)],
+            "base_noise": float(np.median(noise)), "from_labs": labs}
+
+
+def train_config(args, variation: dict | None):
+    from mocaplabel.training import TrainConfig
+
+    fast = TrainConfig.fast(occlusion_search=True, variation=variation or {},
+                            occlusion_mining={"rounds": args.mining_rounds, "n_frames": args.mining_frames})
+    return dataclasses.replace(fast, step=args.step, hit_rate_frames=args.hit_rate_frames)
+
+
+def label_lab(model, trials, mm, *, occlusions: int, ghosts: int, step: int = 1) -> dict:
+    """The lab's trials labelled whole with subject adaptation; pooled rates and counts."""
+    from mocaplabel.evaluation import score, trial_clouds
+    from mocaplabel.subject import label_subject
+
+    rules = dataclasses.replace(model.rules, adapt_subject=True)
+    got, truth = [], []
+    for i, trial in enumerate(trials):
+        cl = trial_clouds(trial, mm, i, occlusions=occlusions, ghosts=ghosts, seed=0, step=step)
+        a, _, _ = label_subject(model, cl.points, cl.offsets, rules)
+        got.append(a)
+        truth.append(cl.truth)
+    r = score(np.concatenate(got), np.concatenate(truth))
+    return {**r["rates"], **{k: r["total"][k] for k in ("wrong", "assigned", "false_occlusions", "unassigned")},
+            "frames": int(sum(len(t) for t in truth))}
+
+
+def trained(name: str, trials, mm, config, fresh: bool):
+    """A cached model under ``artifacts/labs/models`` (training is what costs), and its training time."""
+    from mocaplabel import model_io
+    from mocaplabel.training import train
+
+    path = OUT / "models" / f"{name}.model"
+    if path.exists() and not fresh:
+        model = model_io.load(path)
+        return model, model.meta["training"].get("seconds_total")
+    t = time.process_time()
+    w = time.time()
+    model = train(trials, mm, config)
+    model.meta["training"]["seconds_total"] = {"cpu": round(time.process_time() - t, 1),
+                                               "wall": round(time.time() - w, 1)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model_io.save(model, path)
+    return model, model.meta["training"]["seconds_total"]
+
+
+def cells(model, trials, mm, step: int) -> dict:
+    return {"4+2": label_lab(model, trials, mm, occlusions=4, ghosts=2, step=step),
+            "clean": label_lab(model, trials, mm, occlusions=0, ghosts=0, step=step)}
+
+
+def lolo(args, measured: dict) -> None:
+    """One JSON per held-out lab (``lolo-<lab>.json``), so held-out labs can run in parallel processes."""
+    from mocaplabel.labs import LABS, get_lab, marker_model_for
+
+    settings_used = {k: getattr(args, k) for k in ("step", "variants", "mining_rounds", "mining_frames",
+                                                    "hit_rate_frames")}
+    for held in args.labs or [lab.name for lab in LABS]:
+        path = OUT / f"lolo-{held}.json"
+        row = json.loads(path.read_text()) if path.exists() else {}
+        row["settings"] = settings_used
+        held_lab = get_lab(held)
+        train_labs = [lab for lab in LABS if lab.name != held]
+        mm = marker_model_for(train_labs)
+        trials = [t for lab in train_labs for t in lab.trials(DATA)]
+        test = held_lab.trials(DATA)
+        test_mm = held_lab.marker_model()
+        for var in args.variation:
+            settings = (variation_settings(measured, [lab.name for lab in train_labs], args.variants)
+                        if var == "on" else None)
+            model, secs = trained(f"lolo-{held}-{var}", trials, mm, train_config(args, settings), args.fresh)
+            t = time.time()
+            row[var] = {"training_seconds": secs, "training_frames": model.meta["training"]["frames"],
+                        **cells(model, test, test_mm, args.label_step if held == "walknorm" else 1),
+                        "labelling_seconds": round(time.time() - t, 1), "load_average": os.getloadavg()}
+            path.write_text(json.dumps(row, indent=1))
+            c = row[var]
+            print(f"{held} variation {var}: 4+2 FA {c['4+2']['fa']:.3%} FO {c['4+2']['fo']:.1%} | clean FA "
+                  f"{c['clean']['fa']:.3%} FO {c['clean']['fo']:.1%} | trained {secs}", flush=True)
+
+
+def walknorm(args, measured: dict) -> dict:
+    from mocaplabel.dataset import subject_id
+    from mocaplabel.labs import LABS, get_lab
+
+    lab = get_lab("walknorm")
+    trials = lab.trials(DATA)
+    subjects = sorted({subject_id(t) for t in trials})
+    train_s = subjects[:12]
+    train = [t for t in trials if subject_id(t) in train_s]
+    test = [t for t in trials if subject_id(t) not in train_s]
+    mm = lab.marker_model()
+    report = {"train_subjects": train_s, "test_subjects": subjects[12:]}
+    for var in args.variation:
+        settings = (variation_settings(measured, [x.name for x in LABS], args.variants) if var == "on" else None)
+        model, secs = trained(f"walknorm12-{var}", train, mm, train_config(args, settings), args.fresh)
+        report[var] = {"training_seconds": secs, **cells(model, test, mm, args.label_step)}
+        c = report[var]
+        print(f"walkNorm subject-held-out, variation {var}: 4+2 FA {c['4+2']['fa']:.3%} FO {c['4+2']['fo']:.1%}"
+              f" | clean FA {c['clean']['fa']:.3%} FO {c['clean']['fo']:.1%} | trained {secs}", flush=True)
+        (OUT / "walknorm.json").write_text(json.dumps(report, indent=1))
+    return report
+
+
+def measure_table(measured: dict) -> str:
+    """Markdown: one row per lab, lab medians (angles in degrees), noise in mm per coordinate."""
+    from mocaplabel.placement import QUANTITIES
+
+    cols = [q for q in QUANTITIES]
+    head = "| lab | trials | frames | " + " | ".join(c.replace("_", " ") for c in cols) + " | noise |"
+    lines = [head, "|---" * (len(cols) + 4) + "|"]
+    for name, m in measured.items():
+        v = m["lab"]
+        vals = [f"{np.degrees(v[c]):.0f}°" if c in MM_PER_RAD else f"{v[c]:.0f}" for c in cols]
+        lines.append(f"| {name} | {len(m['trials'])} | {m['frames']} | " + " | ".join(vals)
+                     + f" | {v['noise']:.2f} |")
+    lo = {c: min(m["lab"][c] for m in measured.values()) for c in cols}
+    hi = {c: max(m["lab"][c] for m in measured.values()) for c in cols}
+    fmt = lambda c, x: f"{np.degrees(x):.0f}°" if c in MM_PER_RAD else f"{x:.0f}"  # noqa: E731
+    lines.append("| range over labs | | | " + " | ".join(f"{fmt(c, lo[c])}–{fmt(c, hi[c])}" for c in cols)
+                 + f" | {min(m['lab']['noise'] for m in measured.values()):.2f}–"
+                   f"{max(m['lab']['noise'] for m in measured.values()):.2f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("part", choices=("measure", "lolo", "walknorm"))
+    ap.add_argument("--labs", nargs="*", help="held-out labs (default: every lab)")
+    ap.add_argument("--variation", nargs="*", default=["off", "on"], choices=("off", "on"))
+    ap.add_argument("--variants", type=int, default=1, help="synthetic people per real subject")
+    ap.add_argument("--step", type=int, default=12, help="training frame step")
+    ap.add_argument("--label-step", type=int, default=3, help="frame step of held-out walkNorm trials")
+    ap.add_argument("--mining-rounds", type=int, default=2)
+    ap.add_argument("--mining-frames", type=int, default=300)
+    ap.add_argument("--hit-rate-frames", type=int, default=200)
+    ap.add_argument("--fresh", action="store_true", help="retrain cached models")
+    args = ap.parse_args()
+    OUT.mkdir(parents=True, exist_ok=True)
+    mpath = OUT / "measure.json"
+    if args.part == "measure" or not mpath.exists():
+        measured = measure_labs()
+        mpath.write_text(json.dumps(measured, indent=1))
+        print(measure_table(measured))
+    measured = json.loads(mpath.read_text())
+    if args.part == "lolo":
+        lolo(args, measured)
+    elif args.part == "walknorm":
+        walknorm(args, measured)
+
+
+if __name__ == "__main__":
+    main()
