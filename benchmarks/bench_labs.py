@@ -38,6 +38,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # this tree's mocaplabel, not an installed one
 DATA = Path(os.environ.get("MOCAPLABEL_DATA", ROOT.parent / "shared" / "data"))
 OUT = ROOT / "artifacts" / "labs"
+SETTINGS = ("step", "variants", "solver_rounds", "negatives", "mining_rounds", "mining_frames",
+            "hit_rate_frames")
 MM_PER_RAD = ("thigh_wand_angle", "shank_wand_angle")
 
 
@@ -56,7 +58,8 @@ def measure_labs() -> dict:
         for t in trials:
             frames, _ = labelled_frames([t], mm, 1)
             rows.append({"file": Path(t.source).name, "frames": len(frames), "rate": t.rate,
-                         **pl.medians(pl.measure(frames, mm.markers)), "noise": pl.jitter(frames, mm.markers)})
+                         **pl.medians(pl.measure(frames, mm.markers)),
+                         "noise": pl.jitter(frames, mm.markers)})
         frames, _ = labelled_frames(trials, mm, 1)
         out[lab.name] = {"trials": rows, "lab": {**pl.medians(pl.measure(frames, mm.markers)),
                                                  "noise": float(np.median([r["noise"] for r in rows]))},
@@ -80,7 +83,8 @@ def train_config(args, variation: dict | None):
 
     fast = TrainConfig.fast(occlusion_search=True, variation=variation or {},
                             occlusion_mining={"rounds": args.mining_rounds, "n_frames": args.mining_frames})
-    return dataclasses.replace(fast, step=args.step, hit_rate_frames=args.hit_rate_frames)
+    solver = {**fast.solver, "mining_rounds": args.solver_rounds, "n_negatives": args.negatives}
+    return dataclasses.replace(fast, step=args.step, hit_rate_frames=args.hit_rate_frames, solver=solver)
 
 
 def label_lab(model, trials, mm, *, occlusions: int, ghosts: int, step: int = 1) -> dict:
@@ -96,7 +100,8 @@ def label_lab(model, trials, mm, *, occlusions: int, ghosts: int, step: int = 1)
         got.append(a)
         truth.append(cl.truth)
     r = score(np.concatenate(got), np.concatenate(truth))
-    return {**r["rates"], **{k: r["total"][k] for k in ("wrong", "assigned", "false_occlusions", "unassigned")},
+    counts = ("wrong", "assigned", "false_occlusions", "unassigned")
+    return {**r["rates"], **{k: r["total"][k] for k in counts},
             "frames": int(sum(len(t) for t in truth))}
 
 
@@ -124,12 +129,22 @@ def cells(model, trials, mm, step: int) -> dict:
             "clean": label_lab(model, trials, mm, occlusions=0, ghosts=0, step=step)}
 
 
+def outside_ranges(measured: dict, lab, trials, train_labs: list[str]) -> dict:
+    """Share of the held-out lab's frames outside the training labs' measured ranges, per quantity."""
+    from mocaplabel import placement as pl
+    from mocaplabel.labs import lab_frames
+
+    frames, _ = lab_frames(lab, DATA, 1, trials)
+    ranges = variation_settings(measured, train_labs, 0)["ranges"]
+    with np.errstate(invalid="ignore"):
+        return pl.outside_share(pl.measure(frames, lab.marker_model().markers), ranges)
+
+
 def lolo(args, measured: dict) -> None:
     """One JSON per held-out lab (``lolo-<lab>.json``), so held-out labs can run in parallel processes."""
     from mocaplabel.labs import LABS, get_lab, marker_model_for
 
-    settings_used = {k: getattr(args, k) for k in ("step", "variants", "mining_rounds", "mining_frames",
-                                                    "hit_rate_frames")}
+    settings_used = {k: getattr(args, k) for k in SETTINGS}
     for held in args.labs or [lab.name for lab in LABS]:
         path = OUT / f"lolo-{held}.json"
         row = json.loads(path.read_text()) if path.exists() else {}
@@ -140,6 +155,8 @@ def lolo(args, measured: dict) -> None:
         trials = [t for lab in train_labs for t in lab.trials(DATA)]
         test = held_lab.trials(DATA)
         test_mm = held_lab.marker_model()
+        names = [x.name for x in train_labs]
+        row["outside_training_ranges"] = outside_ranges(measured, held_lab, test, names)
         for var in args.variation:
             settings = (variation_settings(measured, [lab.name for lab in train_labs], args.variants)
                         if var == "on" else None)
@@ -165,13 +182,16 @@ def walknorm(args, measured: dict) -> dict:
     train = [t for t in trials if subject_id(t) in train_s]
     test = [t for t in trials if subject_id(t) not in train_s]
     mm = lab.marker_model()
-    report = {"train_subjects": train_s, "test_subjects": subjects[12:]}
+    report = {"train_subjects": train_s, "test_subjects": subjects[12:],
+              "settings": {k: getattr(args, k) for k in SETTINGS}}
     for var in args.variation:
-        settings = (variation_settings(measured, [x.name for x in LABS], args.variants) if var == "on" else None)
+        settings = (variation_settings(measured, [x.name for x in LABS], args.variants)
+                    if var == "on" else None)
         model, secs = trained(f"walknorm12-{var}", train, mm, train_config(args, settings), args.fresh)
         report[var] = {"training_seconds": secs, **cells(model, test, mm, args.label_step)}
         c = report[var]
-        print(f"walkNorm subject-held-out, variation {var}: 4+2 FA {c['4+2']['fa']:.3%} FO {c['4+2']['fo']:.1%}"
+        print(f"walkNorm subject-held-out, variation {var}: 4+2 FA {c['4+2']['fa']:.3%} "
+              f"FO {c['4+2']['fo']:.1%}"
               f" | clean FA {c['clean']['fa']:.3%} FO {c['clean']['fo']:.1%} | trained {secs}", flush=True)
         (OUT / "walknorm.json").write_text(json.dumps(report, indent=1))
     return report
@@ -204,11 +224,13 @@ def main() -> None:
     ap.add_argument("--labs", nargs="*", help="held-out labs (default: every lab)")
     ap.add_argument("--variation", nargs="*", default=["off", "on"], choices=("off", "on"))
     ap.add_argument("--variants", type=int, default=1, help="synthetic people per real subject")
-    ap.add_argument("--step", type=int, default=12, help="training frame step")
+    ap.add_argument("--step", type=int, default=16, help="training frame step")
     ap.add_argument("--label-step", type=int, default=3, help="frame step of held-out walkNorm trials")
-    ap.add_argument("--mining-rounds", type=int, default=2)
-    ap.add_argument("--mining-frames", type=int, default=300)
-    ap.add_argument("--hit-rate-frames", type=int, default=200)
+    ap.add_argument("--solver-rounds", type=int, default=4, help="full-solver mining rounds")
+    ap.add_argument("--negatives", type=int, default=2000, help="full-solver negatives")
+    ap.add_argument("--mining-rounds", type=int, default=1, help="occlusion-mining rounds")
+    ap.add_argument("--mining-frames", type=int, default=200)
+    ap.add_argument("--hit-rate-frames", type=int, default=150)
     ap.add_argument("--fresh", action="store_true", help="retrain cached models")
     args = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)

@@ -77,12 +77,14 @@ def measure(frames: np.ndarray, markers: Sequence[str]) -> dict[str, np.ndarray]
     }
     legs = []
     for s in SIDES:
-        asi, thi, kne, tib, ank, hee, toe = (P(s + m) for m in ("ASI", "THI", "KNE", "TIB", "ANK", "HEE", "TOE"))
+        asi, thi, kne, tib, ank, hee, toe = (P(s + m) for m in
+                                             ("ASI", "THI", "KNE", "TIB", "ANK", "HEE", "TOE"))
         out[f"{s}_thigh_length"] = np.linalg.norm(kne - asi, axis=1)
         out[f"{s}_shank_length"] = np.linalg.norm(ank - kne, axis=1)
         for seg, marker, origin, top in (("thigh", thi, kne, asi), ("shank", tib, ank, kne)):
-            h, r, a = wand_coordinates(marker, origin, top, left, s)
-            out[f"{s}_{seg}_wand_height"], out[f"{s}_{seg}_wand_offset"], out[f"{s}_{seg}_wand_angle"] = h, r, a
+            coords = wand_coordinates(marker, origin, top, left, s)
+            for name, value in zip(("height", "offset", "angle"), coords, strict=True):
+                out[f"{s}_{seg}_wand_{name}"] = value
         out[f"{s}_heel_offset"] = np.linalg.norm(hee - ank, axis=1)
         out[f"{s}_toe_offset"] = np.linalg.norm(toe - ank, axis=1)
         legs.append(out[f"{s}_thigh_length"] + out[f"{s}_shank_length"])
@@ -117,3 +119,16 @@ def jitter(frames: np.ndarray, markers: Sequence[str]) -> float:
         if len(dd) >= 10:
             per_pair.append(1.4826 * np.median(np.abs(dd)) / np.sqrt(6.0) / np.sqrt(2.0))
     return float(np.median(per_pair)) if per_pair else float("nan")
+
+
+def outside_share(values: dict[str, np.ndarray], ranges: dict[str, Sequence[float]]) -> dict[str, float]:
+    """Per quantity, the share of frames (both sides pooled) whose value lies outside ``ranges``
+    (``{quantity: [lo, hi]}``, e.g. what a model's training labs span): how far a new lab's placement
+    sits from what the model has seen, so a clinic knows when to calibrate."""
+    out = {}
+    for q, (lo, hi) in ranges.items():
+        v = values[q] if q in BODY_QUANTITIES else np.concatenate([values[f"{s}_{q}"] for s in SIDES])
+        v = v[np.isfinite(v)]
+        if len(v):
+            out[q] = float(((v < lo) | (v > hi)).mean())
+    return out

@@ -15,7 +15,7 @@ from mocaplabel.errors import MocapError
 # Sub-command modules; each defines commands with @main.command(). Add yours here.
 _COMMAND_MODULES: tuple[str, ...] = (
     "train", "label", "rpc", "triangulate", "serve", "apikeys", "models", "worker", "evaluate", "mine",
-    "capturability",
+    "capturability", "calibrate",
 )
 
 

@@ -147,3 +147,14 @@ def test_variation_needs_the_helen_hayes_markers(walknorm_frames) -> None:
         vary(frames, groups, markers, {"variants": 1, "ranges": {}})
     same, g = vary(frames, groups, markers, {"variants": 0})
     assert same is frames and g is groups
+
+
+def test_outside_share_says_how_far_a_lab_sits_from_the_training_ranges(walknorm_frames, pycgm2) -> None:
+    frames, groups = walknorm_frames
+    markers = load_marker_model("helen-hayes-15").markers
+    per_subject = [pl.medians(pl.measure(frames[groups == s], markers)) for s in set(groups.tolist())]
+    ranges = ranges_from(per_subject)
+    own = pl.outside_share(pl.measure(frames, markers), ranges)
+    other = pl.outside_share(pl.measure(*pycgm2), ranges)
+    assert set(own) == set(pl.QUANTITIES)
+    assert own["shank_wand_height"] < 0.6 and other["shank_wand_height"] > 0.95

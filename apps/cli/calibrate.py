@@ -1,0 +1,94 @@
+"""``mocaplabel calibrate``: a candidate model for one lab from the shared model and 1-3 of its trials."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import click
+
+from mocaplabel.errors import MocapError
+
+from . import main
+
+MAX_LAB_TRIALS = 3
+
+
+def shared_trial_paths(model, data_dir: Path) -> list[Path]:
+    """The base model's training files ("<folder>/<file>" in its meta) under ``data_dir``."""
+    names = [n for n in model.meta.get("training", {}).get("trials") or [] if n]
+    if not names:
+        raise MocapError("the base model does not list its training trials; calibrate from a model "
+                         "trained by 'mocaplabel train'")
+    paths = [data_dir / n for n in names]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise MocapError(f"{len(missing)} of the base model's training trials are not under {data_dir} "
+                         f"(first: {missing[0]}); point --data at the shared data folder")
+    return paths
+
+
+@main.command()
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--motion", default="gait", show_default=True, help="Motion type the model is for.")
+@click.option("--markers", "marker_model", default="helen-hayes-15", show_default=True,
+              help="Built-in marker model name or a marker-model JSON file.")
+@click.option("--model", "base_path", required=True, type=click.Path(dir_okay=False),
+              help="The shared model to calibrate (a model file).")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False),
+              help="Folder holding the shared model's training trials "
+                   "[MOCAPLABEL_DATA, else ../shared/data].")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write the candidate model here.")
+@click.option("--register/--no-register", default=None,
+              help="Register the candidate as the next version of MOTION (default: yes unless -o); it is "
+                   "not promoted: promotion goes through the evaluation gate.")
+@click.option("--store", "store_url", envvar="MOCAPLABEL_DATABASE_URL", help="Model store URL.")
+@click.option("--variants", default=2, show_default=True, help="Synthetic people per real subject.")
+@click.option("--fast", is_flag=True, help="Small training settings (tests): seconds, not minutes.")
+def calibrate(files: tuple[str, ...], motion: str, marker_model: str, base_path: str, data_dir: str | None,
+              output: str | None, register: bool | None, store_url: str | None, variants: int,
+              fast: bool) -> None:
+    """Build a candidate model for a lab from the shared model plus 1-3 of the lab's labelled or verified
+    trials FILES: retrained on the shared trials and FILES, the variation narrowed to the lab's placement."""
+    import dataclasses
+
+    from mocaplabel import model_io
+    from mocaplabel.io import read_trial
+    from mocaplabel.lab_calibration import base_config
+    from mocaplabel.lab_calibration import calibrate as build
+    from mocaplabel.markers import load_marker_model
+    from mocaplabel.training import TrainConfig
+
+    if len(files) > MAX_LAB_TRIALS:
+        raise MocapError(f"{len(files)} lab trials given; a calibration takes 1 to {MAX_LAB_TRIALS} "
+                         "(train a lab model with 'mocaplabel train' for more)")
+    for f in (*files, base_path):
+        if not Path(f).is_file():
+            raise MocapError(f"no such file: {f}")
+    if output and not Path(output).resolve().parent.is_dir():
+        raise MocapError(f"cannot write {output}: its folder does not exist")
+    mm = load_marker_model(marker_model)
+    base = model_io.load(base_path)
+    root = Path(data_dir or os.environ.get("MOCAPLABEL_DATA") or Path.cwd().parent / "shared" / "data")
+    shared_paths = shared_trial_paths(base, root)
+    lab = [read_trial(f) for f in files]
+    for t in lab:
+        mm.extract(t)  # fail early, naming the file, when a marker cannot be found
+    shared = [read_trial(p) for p in shared_paths]
+    config = base_config(base)
+    if fast:
+        config = dataclasses.replace(TrainConfig.fast(), occlusion_search=config.occlusion_search)
+    model = build(base, shared, lab, mm, variants=variants, config=config, motion=motion)
+    what = (f"{len(shared)} shared + {len(lab)} lab trial(s), {model.meta['training']['frames']} frames, "
+            f"{model.meta['training']['seconds']} s")
+    if output:
+        model_io.save(model, output)
+        click.echo(f"wrote candidate {output}: {what}")
+    if register if register is not None else not output:
+        from .models import register_in_store
+
+        version = register_in_store(model, motion=motion, marker_model=mm.name,
+                                    files=[*map(str, shared_paths), *files],
+                                    params={"lab_calibration": True, "variants": variants, "fast": fast},
+                                    store_url=store_url)
+        click.echo(f"registered candidate {motion} version {version.version} (not promoted): {what}")
