@@ -118,9 +118,7 @@ def vary_subject(frames: np.ndarray, markers: Sequence[str], settings: Mapping, 
             target = t[seg + "_length"]
             if target is None:
                 continue
-            d = X[:, ix[s + b]] - X[:, ix[s + a]]
-            length = np.linalg.norm(d, axis=1, keepdims=True)
-            shift = d / length * length * (target / have[f"{s}_{seg}_length"] - 1.0)
+            shift = (X[:, ix[s + b]] - X[:, ix[s + a]]) * (target / have[f"{s}_{seg}_length"] - 1.0)
             for m in moved:
                 X[:, ix[s + m]] += shift
     have = _side_medians(X, markers)
