@@ -188,7 +188,8 @@ def walknorm(args, measured: dict) -> dict:
         settings = (variation_settings(measured, [x.name for x in LABS], args.variants)
                     if var == "on" else None)
         model, secs = trained(f"walknorm12-{var}", train, mm, train_config(args, settings), args.fresh)
-        report[var] = {"training_seconds": secs, **cells(model, test, mm, args.label_step)}
+        report[var] = {"training_seconds": secs, "training_frames": model.meta["training"]["frames"],
+                       **cells(model, test, mm, args.label_step)}
         c = report[var]
         print(f"walkNorm subject-held-out, variation {var}: 4+2 FA {c['4+2']['fa']:.3%} "
               f"FO {c['4+2']['fo']:.1%}"
@@ -218,16 +219,40 @@ def measure_table(measured: dict) -> str:
     return "\n".join(lines)
 
 
+def results_table() -> str:
+    """Markdown of every ``lolo-<lab>.json`` and ``walknorm.json`` written so far."""
+    from mocaplabel.labs import LABS
+
+    def cell(c: dict) -> str:
+        return f"{c['fa']:.3%} / {c['fo']:.1%} ({c['wrong']} / {c['assigned']})"
+
+    lines = ["| held-out lab | variation | 4 + 2: FA / FO (wrong / assigned) | clean: FA / FO "
+             "(wrong / assigned) | training frames | training s (CPU, wall) |", "|---|---|---|---|---|---|"]
+    reports = [(lab.name, OUT / f"lolo-{lab.name}.json") for lab in LABS]
+    reports.append(("walkNorm 6 subjects (12 train)", OUT / "walknorm.json"))
+    for name, path in reports:
+        if not path.exists():
+            continue
+        row = json.loads(path.read_text())
+        for var in ("off", "on"):
+            if var in row:
+                c = row[var]
+                secs = c.get("training_seconds") or {}
+                lines.append(f"| {name} | {var} | {cell(c['4+2'])} | {cell(c['clean'])} | "
+                             f"{c.get('training_frames', '')} | {secs.get('cpu')}, {secs.get('wall')} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("part", choices=("measure", "lolo", "walknorm"))
+    ap.add_argument("part", choices=("measure", "lolo", "walknorm", "table"))
     ap.add_argument("--labs", nargs="*", help="held-out labs (default: every lab)")
     ap.add_argument("--variation", nargs="*", default=["off", "on"], choices=("off", "on"))
     ap.add_argument("--variants", type=int, default=1, help="synthetic people per real subject")
     ap.add_argument("--step", type=int, default=16, help="training frame step")
     ap.add_argument("--label-step", type=int, default=3, help="frame step of held-out walkNorm trials")
-    ap.add_argument("--solver-rounds", type=int, default=4, help="full-solver mining rounds")
-    ap.add_argument("--negatives", type=int, default=2000, help="full-solver negatives")
+    ap.add_argument("--solver-rounds", type=int, default=8, help="full-solver mining rounds")
+    ap.add_argument("--negatives", type=int, default=4000, help="full-solver negatives")
     ap.add_argument("--mining-rounds", type=int, default=1, help="occlusion-mining rounds")
     ap.add_argument("--mining-frames", type=int, default=200)
     ap.add_argument("--hit-rate-frames", type=int, default=150)
@@ -240,7 +265,9 @@ def main() -> None:
         mpath.write_text(json.dumps(measured, indent=1))
         print(measure_table(measured))
     measured = json.loads(mpath.read_text())
-    if args.part == "lolo":
+    if args.part == "table":
+        print(results_table())
+    elif args.part == "lolo":
         lolo(args, measured)
     elif args.part == "walknorm":
         walknorm(args, measured)
