@@ -146,21 +146,24 @@ def lolo(args, measured: dict) -> None:
 
     settings_used = {k: getattr(args, k) for k in SETTINGS}
     for held in args.labs or [lab.name for lab in LABS]:
-        path = OUT / f"lolo-{held}.json"
+        path = OUT / f"lolo-{held}{args.tag}.json"
         row = json.loads(path.read_text()) if path.exists() else {}
-        row["settings"] = settings_used
         held_lab = get_lab(held)
-        train_labs = [lab for lab in LABS if lab.name != held]
+        train_labs = [x for x in LABS if x.name != held and x.name not in args.leave_out]
+        row["settings"] = {**settings_used, "train_labs": [x.name for x in train_labs]}
         mm = marker_model_for(train_labs)
         trials = [t for lab in train_labs for t in lab.trials(DATA)]
         test = held_lab.trials(DATA)
         test_mm = held_lab.marker_model()
         names = [x.name for x in train_labs]
+        if args.ranges_from_all:  # every measured lab but the held-out one, trained on or not
+            names = [x.name for x in LABS if x.name != held]
+        row["settings"]["ranges_from"] = names
         row["outside_training_ranges"] = outside_ranges(measured, held_lab, test, names)
         for var in args.variation:
-            settings = (variation_settings(measured, [lab.name for lab in train_labs], args.variants)
-                        if var == "on" else None)
-            model, secs = trained(f"lolo-{held}-{var}", trials, mm, train_config(args, settings), args.fresh)
+            settings = variation_settings(measured, names, args.variants) if var == "on" else None
+            model, secs = trained(f"lolo-{held}{args.tag}-{var}", trials, mm, train_config(args, settings),
+                                  args.fresh)
             t = time.time()
             row[var] = {"training_seconds": secs, "training_frames": model.meta["training"]["frames"],
                         **cells(model, test, test_mm, args.label_step if held == "walknorm" else 1),
@@ -221,14 +224,16 @@ def measure_table(measured: dict) -> str:
 
 def results_table() -> str:
     """Markdown of every ``lolo-<lab>.json`` and ``walknorm.json`` written so far."""
-    from mocaplabel.labs import LABS
 
     def cell(c: dict) -> str:
-        return f"{c['fa']:.3%} / {c['fo']:.1%} ({c['wrong']} / {c['assigned']})"
+        return f"{c['fa']:.3%} / {c['fo']:.1%} / {c['missed']:.1%} ({c['wrong']} / {c['assigned']})"
 
-    lines = ["| held-out lab | variation | 4 + 2: FA / FO (wrong / assigned) | clean: FA / FO "
-             "(wrong / assigned) | training frames | training s (CPU, wall) |", "|---|---|---|---|---|---|"]
-    reports = [(lab.name, OUT / f"lolo-{lab.name}.json") for lab in LABS]
+    # on clean frames almost nothing is truly hidden, so FO is 100 % as soon as one marker is left out:
+    # "missed" (present markers left unassigned / present) is the figure that says how much is labelled
+    lines = ["| held-out lab | variation | 4 + 2: FA / FO / missed (wrong / assigned) | clean: FA / FO / "
+             "missed (wrong / assigned) | training frames | training s (CPU, wall) |",
+             "|---|---|---|---|---|---|"]
+    reports = [(p.stem[5:], p) for p in sorted(OUT.glob("lolo-*.json"))]
     reports.append(("walkNorm 6 subjects (12 train)", OUT / "walknorm.json"))
     for name, path in reports:
         if not path.exists():
@@ -247,6 +252,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("part", choices=("measure", "lolo", "walknorm", "table"))
     ap.add_argument("--labs", nargs="*", help="held-out labs (default: every lab)")
+    ap.add_argument("--leave-out", nargs="*", default=[], help="labs never trained on (nor held out)")
     ap.add_argument("--variation", nargs="*", default=["off", "on"], choices=("off", "on"))
     ap.add_argument("--variants", type=int, default=1, help="synthetic people per real subject")
     ap.add_argument("--step", type=int, default=16, help="training frame step")
@@ -256,6 +262,9 @@ def main() -> None:
     ap.add_argument("--mining-rounds", type=int, default=1, help="occlusion-mining rounds")
     ap.add_argument("--mining-frames", type=int, default=200)
     ap.add_argument("--hit-rate-frames", type=int, default=150)
+    ap.add_argument("--ranges-from-all", action="store_true",
+                    help="variation ranges from every lab but the held-out one, not only the trained-on ones")
+    ap.add_argument("--tag", default="", help="suffix of the JSON and model names (e.g. -lateral)")
     ap.add_argument("--fresh", action="store_true", help="retrain cached models")
     args = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
