@@ -157,7 +157,7 @@ def lolo(args, measured: dict) -> None:
         test_mm = held_lab.marker_model()
         names = [x.name for x in train_labs]
         if args.ranges_from_all:  # every measured lab but the held-out one, trained on or not
-            names = [x.name for x in LABS if x.name != held]
+            names = [x.name for x in LABS if x.name != held and x.name not in args.ranges_exclude]
         row["settings"]["ranges_from"] = names
         row["outside_training_ranges"] = outside_ranges(measured, held_lab, test, names)
         for var in args.variation:
@@ -188,16 +188,17 @@ def walknorm(args, measured: dict) -> dict:
     report = {"train_subjects": train_s, "test_subjects": subjects[12:],
               "settings": {k: getattr(args, k) for k in SETTINGS}}
     for var in args.variation:
-        settings = (variation_settings(measured, [x.name for x in LABS], args.variants)
-                    if var == "on" else None)
-        model, secs = trained(f"walknorm12-{var}", train, mm, train_config(args, settings), args.fresh)
+        names = [x.name for x in LABS if x.name not in args.ranges_exclude]
+        settings = variation_settings(measured, names, args.variants) if var == "on" else None
+        model, secs = trained(f"walknorm12{args.tag}-{var}", train, mm, train_config(args, settings),
+                              args.fresh)
         report[var] = {"training_seconds": secs, "training_frames": model.meta["training"]["frames"],
                        **cells(model, test, mm, args.label_step)}
         c = report[var]
         print(f"walkNorm subject-held-out, variation {var}: 4+2 FA {c['4+2']['fa']:.3%} "
               f"FO {c['4+2']['fo']:.1%}"
               f" | clean FA {c['clean']['fa']:.3%} FO {c['clean']['fo']:.1%} | trained {secs}", flush=True)
-        (OUT / "walknorm.json").write_text(json.dumps(report, indent=1))
+        (OUT / f"walknorm{args.tag}.json").write_text(json.dumps(report, indent=1))
     return report
 
 
@@ -234,7 +235,8 @@ def results_table() -> str:
              "missed (wrong / assigned) | training frames | training s (CPU, wall) |",
              "|---|---|---|---|---|---|"]
     reports = [(p.stem[5:], p) for p in sorted(OUT.glob("lolo-*.json"))]
-    reports.append(("walkNorm 6 subjects (12 train)", OUT / "walknorm.json"))
+    reports += [(f"walkNorm 6 subjects (12 train){p.stem[8:]}", p)
+                for p in sorted(OUT.glob("walknorm*.json"))]
     for name, path in reports:
         if not path.exists():
             continue
@@ -264,6 +266,7 @@ def main() -> None:
     ap.add_argument("--hit-rate-frames", type=int, default=150)
     ap.add_argument("--ranges-from-all", action="store_true",
                     help="variation ranges from every lab but the held-out one, not only the trained-on ones")
+    ap.add_argument("--ranges-exclude", nargs="*", default=[], help="labs whose ranges never enter")
     ap.add_argument("--tag", default="", help="suffix of the JSON and model names (e.g. -lateral)")
     ap.add_argument("--fresh", action="store_true", help="retrain cached models")
     args = ap.parse_args()
