@@ -51,6 +51,12 @@ def test_public_surface() -> None:
         "OUTPUT_FORMATS",
         "residual_from_confidence",
         "confidence_from_residual",
+        "C3D_DEC",
+        "C3D_INTEL",
+        "C3D_MIPS",
+        "C3DHeader",
+        "parse_c3d_header",
+        "read_c3d_header",
     }
     assert mio.kind_of(b"\x02\x50" + bytes(510)) == "c3d"
     assert mio.kind_of(b"\xef\xbb\xbfPathFileType\t4") == "trc"

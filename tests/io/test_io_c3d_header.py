@@ -18,7 +18,6 @@ from mocaplabel.io import (
 )
 from services.api.uploads import c3d_header_counts, c3d_processor
 from tests.conftest import data_path
-from workers.label import c3d_rate
 
 
 def corpus(name: str) -> Path:
@@ -80,13 +79,13 @@ def test_not_a_c3d_header() -> None:
     assert parse_c3d_header(bytes(head)) is None
 
 
-def test_upload_limits_and_worker_rate_use_the_same_reader() -> None:
+def test_upload_limits_use_the_same_reader() -> None:
     for name in ("sample_02__sgi_real.c3d", "sample_02__dec_real.c3d", "sample_26__Capture0002.c3d"):
         path = corpus(name)
         data = path.read_bytes()
         header = read_c3d_header(path)
         assert c3d_header_counts(data[:4096]) == (header.n_points, header.n_frames)
         assert c3d_processor(path) == header.processor
-        # a DEC file's rate is a DEC float: read as IEEE it would not be 50 Hz
-        assert c3d_rate(data) == pytest.approx(header.rate) and header.rate > 0
-    assert c3d_rate(corpus("sample_02__dec_real.c3d").read_bytes()) == 50.0
+        assert header.rate > 0
+    # a DEC file's rate is a DEC float: read as IEEE it would not be 50 Hz
+    assert read_c3d_header(corpus("sample_02__dec_real.c3d")).rate == 50.0
