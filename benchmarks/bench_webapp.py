@@ -10,7 +10,9 @@ then its review page (``/app/#/trial/ID``) is opened in fresh tabs:
   ``performance.now()`` when it sets ``data-review-ready``): page, script, three.js, the trial's frames as
   one base64 float32 array, decode, first draw. The first tab is cold (nothing cached), the others warm;
 - play: the page plays the trial for 5 s; frames drawn per second counted by the page's
-  requestAnimationFrame loop (each draws one trial frame in place) and by the 3D view's draw counter.
+  requestAnimationFrame loop (each draws one trial frame in place) and by the 3D view's draw counter,
+  with the time one draw takes; then, as a control, the requestAnimationFrame rate of an empty tab
+  (the ceiling this machine gives any page at that moment).
 
 Chromium runs as in the tests: --headless --no-sandbox --disable-gpu (software everything), a fresh
 profile. The machine is the project's 2-core box, shared with other jobs: the load average is printed.
@@ -103,6 +105,16 @@ def main() -> None:
                         ARTIFACTS.mkdir(parents=True, exist_ok=True)
                         page.screenshot(path=str(ARTIFACTS / "bench-review.png"))
                     page.close()
+                # control: how many requestAnimationFrame callbacks an empty tab gets on this machine now
+                blank = ctx.new_page()
+                blank_fps = blank.evaluate(
+                    """(ms) => new Promise((done) => { let n = 0; const t0 = performance.now();
+                         const f = (t) => { n++; if (t - t0 < ms) requestAnimationFrame(f);
+                                            else done(n / (t - t0) * 1000); };
+                         requestAnimationFrame(f); })""",
+                    args.play_seconds * 1000,
+                )
+                blank.close()
             finally:
                 ctx.close()
         print(f"machine: {platform.node()} {os.cpu_count()} cores, load average {os.getloadavg()}")
@@ -117,6 +129,7 @@ def main() -> None:
             print(f"  warm {name}: median {np.median(vals):.0f} ms")
         print(f"play: {fps_loop[0]:.1f} frames/s (rAF loop), {fps_drawn[0]:.1f} draws/s of the 3D view; "
               f"one draw takes {draw_ms:.2f} ms of the page's time ({1000 / draw_ms:.0f} draws/s of budget)")
+        print(f"control: an empty tab gets {blank_fps:.1f} requestAnimationFrame callbacks/s right now")
 
 
 if __name__ == "__main__":

@@ -347,15 +347,20 @@ function describe(c) {
   return `clear <b>${esc(c.marker)}</b>, ${range}`;
 }
 
+let controlsAt = 0;
 function setFrame(t) {
   const r = state.review;
   if (!r) return;
   state.view.setFrame(t);
   const f = state.view.frame;
+  moveCursor(f);
+  // while playing, the slider and the frame number (a layout and a repaint each) follow at 10 Hz
+  const now = performance.now();
+  if (state.playing && now - controlsAt < 100) return;
+  controlsAt = now;
   $("scrub").value = String(f);
   const time = r.rate ? ` · ${(f / r.rate).toFixed(2)} s` : "";
   $("frame-label").textContent = `frame ${f} / ${r.n_frames - 1}${time}`;
-  moveCursor(f);
   if (!state.playing) updateHere(f);
 }
 
@@ -398,7 +403,7 @@ function stopPlaying() {
   state.playing = false;
   cancelAnimationFrame(state.raf);
   $("play").textContent = "▶ Play";
-  if (state.review) updateHere(state.view.frame);
+  if (state.review) setFrame(state.view.frame);
 }
 
 $("names").addEventListener("change", (ev) => { if (state.view) { state.view.names = ev.target.checked; state.view.render(); } });
@@ -490,7 +495,7 @@ function moveCursor(f) {
   if (!r || !el._fullLayout) return;
   const xa = el._fullLayout.xaxis;
   const cur = $("timeline-cursor");
-  cur.style.left = `${xa._offset + xa.l2p(f)}px`;
+  cur.style.transform = `translateX(${(xa._offset + xa.l2p(f)).toFixed(1)}px)`;  // compositor only
   cur.style.top = `${TL_MARGIN.t}px`;
   cur.style.height = `${el._fullLayout.height - TL_MARGIN.t - TL_MARGIN.b}px`;
 }

@@ -20,12 +20,24 @@ export class View3D {
    *  manual, segments, vertical_axis, low_confidence}. */
   constructor(canvas, data) {
     this.canvas = canvas;
-    this.ctx = canvas.getContext("2d");
+    // opaque and desynchronized: the cheapest canvas to composite when there is no GPU
+    this.ctx = canvas.getContext("2d", { alpha: false, desynchronized: true });
     this.data = data;
     this.frame = 0;
     this.selected = new Set();
     this.names = data.markers.length <= 40;  // a full-body set's names would hide the body
     this.colours = data.markers.map((_, i) => markerColour(i, data.markers.length));
+    // each marker's dot drawn once: copying a bitmap is far cheaper than filling an arc (no GPU)
+    this._dots = this.colours.map((c) => {
+      const dot = document.createElement("canvas");
+      dot.width = dot.height = 14;
+      const g = dot.getContext("2d");
+      g.fillStyle = c;
+      g.beginPath();
+      g.arc(7, 7, 5.5, 0, 2 * Math.PI);
+      g.fill();
+      return dot;
+    });
     this.stats = { rendered: 0, drawMs: 0 };  // draws and the time they took (benchmarks read them)
     this._v = new THREE.Vector3();
     const { centre, size } = this._bounds();
@@ -127,8 +139,8 @@ export class View3D {
     const dpr = Math.min(window.devicePixelRatio || 1, 2);
     const w = Math.max(320, Math.round(r.width || this.canvas.width));
     const h = Math.max(240, Math.round(r.height || this.canvas.height));
-    this.canvas.width = w * dpr;
-    this.canvas.height = h * dpr;
+    this.canvas.width = Math.round(w * dpr);
+    this.canvas.height = Math.round(h * dpr);
     this.ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     this.w = w;
     this.h = h;
@@ -246,10 +258,7 @@ export class View3D {
       if (!Number.isFinite(x)) continue;
       const y = pr[i * 3 + 1];
       const k = t * n + i;
-      ctx.fillStyle = this.colours[i];
-      ctx.beginPath();
-      ctx.arc(x, y, 5.5, 0, 2 * Math.PI);
-      ctx.fill();
+      ctx.drawImage(this._dots[i], x - 7, y - 7);
       if (man[k]) this._ring(x, y, 9, MANUAL, 2);
       else if (conf[k] < low) this._ring(x, y, 9, LOW, 2.5);
       const picked = this.selected.has(i);
