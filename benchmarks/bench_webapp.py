@@ -62,10 +62,34 @@ def full_body_labelled(tmp: Path) -> tuple[bytes, dict]:
     return out.read_bytes(), report
 
 
+_STEPS = (
+    ("without the timeline", "document.getElementById('timeline').style.display = 'none'"),
+    ("and without slider and frame number",
+     "for (const id of ['scrub', 'frame-label']) document.getElementById(id).style.display = 'none'"),
+    ("and a half-height 3D view",
+     "document.getElementById('view3d').style.height = '280px'; mocaplabelView.resize()"),
+    ("and no drawing at all", "mocaplabelView.render = () => {}"),
+)
+
+
+def decompose(page, seconds: float) -> None:
+    """Play again after each step of ``_STEPS`` (they accumulate) and print the frames/s."""
+    for label, script in _STEPS:
+        page.evaluate(script)
+        page.click("#play")
+        page.wait_for_timeout(seconds * 1000)
+        frames, elapsed = page.evaluate("[mocaplabelPlayback.frames, mocaplabelPlayback.elapsed]")
+        page.click("#play")
+        print(f"  play {label}: {frames / elapsed * 1000:.1f} frames/s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--tabs", type=int, default=5, help="review pages opened (the first is cold)")
     ap.add_argument("--play-seconds", type=float, default=5.0)
+    ap.add_argument("--decompose", action="store_true",
+                    help="then play again without the timeline, without the slider and frame number, with a "
+                    "half-height 3D view and without drawing, to show where a frame's time goes")
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
 
@@ -104,6 +128,8 @@ def main() -> None:
                         draw_ms = (stats[3] - ms0) / max(1, stats[2] - drawn0)
                         ARTIFACTS.mkdir(parents=True, exist_ok=True)
                         page.screenshot(path=str(ARTIFACTS / "bench-review.png"))
+                        if args.decompose:
+                            decompose(page, args.play_seconds)
                     page.close()
                 # control: how many requestAnimationFrame callbacks an empty tab gets on this machine now
                 blank = ctx.new_page()
