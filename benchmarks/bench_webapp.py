@@ -96,7 +96,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp_name, ApiStack(Path(tmp_name), embedded=True) as stack:
         tmp = Path(tmp_name)
         data, report = full_body_labelled(tmp)
-        t = stack.store.trials.create("gait", "NP1005a05-full-body.c3d", data)
+        # stored for the clinic of the stack's key where keys are clinic-scoped
+        clinic = getattr(stack, "CLINIC", None)
+        t = stack.store.trials.create("gait", "NP1005a05-full-body.c3d", data,
+                                      **({"clinic": clinic} if clinic else {}))
         stack.store.trials.set_labelled(t.id, data, report, None)
         size = len(stack.client.get(f"/v1/trials/{t.id}/review").content)
         opens, fps_loop, fps_drawn, phases = [], [], [], []
