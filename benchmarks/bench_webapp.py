@@ -10,7 +10,9 @@ then its review page (``/app/#/trial/ID``) is opened in fresh tabs:
   ``performance.now()`` when it sets ``data-review-ready``): page, script, three.js, the trial's frames as
   one base64 float32 array, decode, first draw. The first tab is cold (nothing cached), the others warm;
 - play: the page plays the trial for 5 s; frames drawn per second counted by the page's
-  requestAnimationFrame loop (each draws one trial frame in place) and by the 3D view's draw counter.
+  requestAnimationFrame loop (each draws one trial frame in place) and by the 3D view's draw counter,
+  with the time one draw takes; then, as a control, the requestAnimationFrame rate of an empty tab
+  (the ceiling this machine gives any page at that moment).
 
 Chromium runs as in the tests: --headless --no-sandbox --disable-gpu (software everything), a fresh
 profile. The machine is the project's 2-core box, shared with other jobs: the load average is printed.
@@ -60,17 +62,44 @@ def full_body_labelled(tmp: Path) -> tuple[bytes, dict]:
     return out.read_bytes(), report
 
 
+_STEPS = (
+    ("without the timeline", "document.getElementById('timeline').style.display = 'none'"),
+    ("and without slider and frame number",
+     "for (const id of ['scrub', 'frame-label']) document.getElementById(id).style.display = 'none'"),
+    ("and a half-height 3D view",
+     "document.getElementById('view3d').style.height = '280px'; mocaplabelView.resize()"),
+    ("and no drawing at all", "mocaplabelView.render = () => {}"),
+)
+
+
+def decompose(page, seconds: float) -> None:
+    """Play again after each step of ``_STEPS`` (they accumulate) and print the frames/s."""
+    for label, script in _STEPS:
+        page.evaluate(script)
+        page.click("#play")
+        page.wait_for_timeout(seconds * 1000)
+        frames, elapsed = page.evaluate("[mocaplabelPlayback.frames, mocaplabelPlayback.elapsed]")
+        page.click("#play")
+        print(f"  play {label}: {frames / elapsed * 1000:.1f} frames/s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--tabs", type=int, default=5, help="review pages opened (the first is cold)")
     ap.add_argument("--play-seconds", type=float, default=5.0)
+    ap.add_argument("--decompose", action="store_true",
+                    help="then play again without the timeline, without the slider and frame number, with a "
+                    "half-height 3D view and without drawing, to show where a frame's time goes")
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
 
     with tempfile.TemporaryDirectory() as tmp_name, ApiStack(Path(tmp_name), embedded=True) as stack:
         tmp = Path(tmp_name)
         data, report = full_body_labelled(tmp)
-        t = stack.store.trials.create("gait", "NP1005a05-full-body.c3d", data)
+        # stored for the clinic of the stack's key where keys are clinic-scoped
+        clinic = getattr(stack, "CLINIC", None)
+        t = stack.store.trials.create("gait", "NP1005a05-full-body.c3d", data,
+                                      **({"clinic": clinic} if clinic else {}))
         stack.store.trials.set_labelled(t.id, data, report, None)
         size = len(stack.client.get(f"/v1/trials/{t.id}/review").content)
         opens, fps_loop, fps_drawn, phases = [], [], [], []
@@ -102,7 +131,19 @@ def main() -> None:
                         draw_ms = (stats[3] - ms0) / max(1, stats[2] - drawn0)
                         ARTIFACTS.mkdir(parents=True, exist_ok=True)
                         page.screenshot(path=str(ARTIFACTS / "bench-review.png"))
+                        if args.decompose:
+                            decompose(page, args.play_seconds)
                     page.close()
+                # control: how many requestAnimationFrame callbacks an empty tab gets on this machine now
+                blank = ctx.new_page()
+                blank_fps = blank.evaluate(
+                    """(ms) => new Promise((done) => { let n = 0; const t0 = performance.now();
+                         const f = (t) => { n++; if (t - t0 < ms) requestAnimationFrame(f);
+                                            else done(n / (t - t0) * 1000); };
+                         requestAnimationFrame(f); })""",
+                    args.play_seconds * 1000,
+                )
+                blank.close()
             finally:
                 ctx.close()
         print(f"machine: {platform.node()} {os.cpu_count()} cores, load average {os.getloadavg()}")
@@ -117,6 +158,7 @@ def main() -> None:
             print(f"  warm {name}: median {np.median(vals):.0f} ms")
         print(f"play: {fps_loop[0]:.1f} frames/s (rAF loop), {fps_drawn[0]:.1f} draws/s of the 3D view; "
               f"one draw takes {draw_ms:.2f} ms of the page's time ({1000 / draw_ms:.0f} draws/s of budget)")
+        print(f"control: an empty tab gets {blank_fps:.1f} requestAnimationFrame callbacks/s right now")
 
 
 if __name__ == "__main__":
