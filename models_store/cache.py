@@ -1,11 +1,11 @@
-"""The one cache of loaded models (and their Labellers) of a process: the API, the workers and gRPC use it.
+"""The one cache of loaded models of a process: the API, the workers and gRPC all use it.
 
 Loading a model parses megabytes of JSON and compiles nothing, but labelling its first frame compiles
 (or loads from numba's cache) the search kernels; both belong to start-up, not to a request. Models are
 kept by a key that names their content (the artifact's sha256 for the store, the file's path, size and
 modification time for a folder), so a key can never stand for two different models, whichever store or
-folder it came from. A Labeller is kept per model and options: options are checked once, when it is
-built, and a Labeller is stateless afterwards, so every thread may share it.
+folder it came from. A caller builds its Labeller from the cached model (cheap: options are checked,
+nothing is copied).
 """
 
 from __future__ import annotations
@@ -36,12 +36,11 @@ def warm(model: LabellingModel) -> None:
 
 
 class ModelCache:
-    """Thread-safe LRU of loaded (and warmed) models by content key, with their Labellers."""
+    """Thread-safe LRU of loaded (and warmed) models by content key."""
 
     def __init__(self, size: int = _SIZE) -> None:
         self._size = size
         self._models: OrderedDict[Hashable, LabellingModel] = OrderedDict()
-        self._labellers: dict[tuple[Hashable, LabellingOptions], Labeller] = {}
         self._lock = threading.Lock()
         self._loading: dict[Hashable, threading.Lock] = {}
 
@@ -53,8 +52,11 @@ class ModelCache:
                 self._models.move_to_end(key)
             return model
 
-    def model(self, key: Hashable, load: Callable[[], LabellingModel]) -> LabellingModel:
-        """The model of ``key``, loaded (and warmed) by ``load()`` once, however many threads ask."""
+    def model(self, key: Hashable, load: Callable[[], LabellingModel], *, warmed: bool = True,
+              ) -> LabellingModel:
+        """The model of ``key``, loaded by ``load()`` once, however many threads ask; ``warmed``: and its
+        kernels compiled before it is returned (a process that labels frames soon; the API, which mostly
+        checks options and queues jobs, does not pay for it)."""
         model = self.peek(key)
         if model is not None:
             return model
@@ -64,45 +66,28 @@ class ModelCache:
             model = self.peek(key)
             if model is None:
                 model = load()
-                warm(model)
+                if warmed:
+                    warm(model)
                 with self._lock:
                     self._models[key] = model
                     while len(self._models) > self._size:
-                        old, _ = self._models.popitem(last=False)
-                        self._labellers = {k: v for k, v in self._labellers.items() if k[0] != old}
+                        self._models.popitem(last=False)
             with self._lock:
                 self._loading.pop(key, None)
         return model
 
-    def labeller(self, key: Hashable, load: Callable[[], LabellingModel],
-                 options: LabellingOptions | None = None) -> Labeller:
-        """A Labeller of the model of ``key`` with ``options`` (raises ``OptionsError`` for options the
-        model cannot honour; nothing is cached then)."""
-        options = options or LabellingOptions()
-        model = self.model(key, load)
-        with self._lock:
-            hit = self._labellers.get((key, options))
-        if hit is not None and hit.model is model:
-            return hit
-        labeller = Labeller(model, options)
-        with self._lock:
-            if len(self._labellers) > 16 * self._size:
-                self._labellers.clear()
-            self._labellers[(key, options)] = labeller
-        return labeller
-
     def clear(self) -> None:
         with self._lock:
             self._models.clear()
-            self._labellers.clear()
 
 
 MODELS = ModelCache()  # the process's cache: every transport of this process shares it
 
 
-def store_model(store: Store, motion: str, ref: int | str = PRODUCTION,
+def store_model(store: Store, motion: str, ref: int | str = PRODUCTION, *, warmed: bool = True,
                 ) -> tuple[ModelVersion, LabellingModel]:
     """(version, model) that ``ref`` (a number or an alias) names in ``store``, through :data:`MODELS`:
     the alias is resolved on every call (one query), the model loaded once per artifact."""
     mv = store.models.resolve(motion, ref)
-    return mv, MODELS.model(("sha256", mv.artifact_sha256), lambda: store.models.load(motion, mv.version)[1])
+    return mv, MODELS.model(("sha256", mv.artifact_sha256), lambda: store.models.load(motion, mv.version)[1],
+                            warmed=warmed)

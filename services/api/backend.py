@@ -343,7 +343,7 @@ class Backend:
         ref = version or "production"
         if not _REF.match(ref):
             raise ApiProblem(422, "model-version", f"model_version {ref!r} is neither a number nor an alias")
-        mv, model = store_model(self.store, motion, ref)
+        mv, model = store_model(self.store, motion, ref, warmed=False)  # compiled on first use, as before
         self._refs[(motion, ref)] = (mv.version, time.monotonic())
         self._shas[(motion, mv.version)] = mv.artifact_sha256
         return mv.version, model

@@ -177,14 +177,13 @@ def _reference_deviations(verifier: Verifier, solver, pts: np.ndarray, assignmen
     """The plain numpy definition of ``marker_deviations`` (the compiled kernel is checked against it):
     features from ``evaluate_pool``, the factors' posterior by matrix slicing, Woodbury for the rest."""
     from mocaplabel.pool import FeaturePool, evaluate_pool
-    from mocaplabel.verify import _reads
 
     n_model = len(assignment)
     out = np.full(n_model, np.nan)
     on = assignment >= 0
     if on.sum() < 3:
         return out
-    reads = _reads(solver)
+    reads = solver.reads_
     labelled = np.full((1, n_model, 3), np.nan)
     labelled[0, on] = pts[assignment[on]]
     v = evaluate_pool(FeaturePool(solver.kinds_, solver.idx_), labelled)[0].astype(np.float64)
