@@ -101,8 +101,7 @@ def main() -> None:
                     help="also time one frame a call (Labeller.label_frame) on the first N clouds (a gRPC "
                          "client's path), --runs times")
     args = ap.parse_args()
-    if args.tree:
-        sys.path.insert(0, str(args.tree.resolve()))
+    sys.path.insert(0, str((args.tree or ROOT).resolve()))  # this checkout's mocaplabel unless --tree
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from bench_ensemble import load
 
