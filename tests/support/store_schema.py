@@ -43,7 +43,7 @@ def postgres_schema(base: str = POSTGRES_URL, prefix: str = "t") -> Iterator[str
     try:
         yield schema_url(base, schema)
     finally:
-        from .db import dispose_all
+        from models_store.db import dispose_all
 
         dispose_all()
         with admin.connect() as conn:
