@@ -22,12 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels import feature_value  # noqa: F401  (re-exported: the compiled g_k)
+from .kernels import FeatureKind, feature_value  # noqa: F401  (feature_value re-exported: the compiled g_k)
 
-N_POINTS = np.array([0, 3, 2, 4, 2, 3, 4, 2, 3, 3], dtype=np.int64)  # by kind 1..9
-SCALE_FREE = np.array([False, True, False, True, False, True, True, True, False, False])
-KIND_NAMES = ("", "Angle", "Dist", "SegRatio", "HeightDiff", "DistRatio", "SegAngle", "VertAngle",
-              "TriArea", "TriNormalZ")
+N_POINTS = np.array([0, 3, 2, 4, 2, 3, 4, 2, 3, 3], dtype=np.int64)  # indexed by FeatureKind (0 unused)
+SCALE_FREE = np.array([False, True, False, True, False, True, True, True, False, False])  # by FeatureKind
 
 
 def to_canonical(points: np.ndarray, vertical_axis: int) -> np.ndarray:
@@ -67,29 +65,29 @@ def _angle(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 def feature_values(kind: int, pts: tuple[np.ndarray, ...]) -> np.ndarray:
     """Vectorised g_kind over any leading shape; ``pts`` holds the A, B, (C, D) arrays (..., 3)."""
     a = pts[0]
-    if kind == 1:
+    if kind == FeatureKind.ANGLE:
         return _angle(pts[1] - a, pts[2] - a)
-    if kind == 2:
+    if kind == FeatureKind.DIST:
         return np.linalg.norm(pts[1] - a, axis=-1)
-    if kind == 3:
+    if kind == FeatureKind.SEG_RATIO:
         ab = np.linalg.norm(pts[1] - a, axis=-1)
         cd = np.linalg.norm(pts[3] - pts[2], axis=-1)
         with np.errstate(invalid="ignore", divide="ignore"):
             return 2.0 * (ab - cd) / (ab + cd)
-    if kind == 4:
+    if kind == FeatureKind.HEIGHT_DIFF:
         return a[..., 2] - pts[1][..., 2]
-    if kind == 5:
+    if kind == FeatureKind.DIST_RATIO:
         den = np.linalg.norm(pts[2] - a, axis=-1)
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(den > 0, np.linalg.norm(pts[1] - a, axis=-1) / den, np.nan)
-    if kind == 6:
+    if kind == FeatureKind.SEG_ANGLE:
         return _angle(pts[1] - a, pts[3] - pts[2])
-    if kind == 7:
+    if kind == FeatureKind.VERT_ANGLE:
         d = pts[1] - a
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.arccos(np.clip(d[..., 2] / np.linalg.norm(d, axis=-1), -1.0, 1.0))
-    if kind == 8:
+    if kind == FeatureKind.TRI_AREA:
         return 0.5 * np.linalg.norm(np.cross(pts[1] - a, pts[2] - a), axis=-1)
-    if kind == 9:
+    if kind == FeatureKind.TRI_NORMAL_Z:
         return np.cross(pts[1] - a, pts[2] - a)[..., 2]
     raise ValueError(f"unknown geometric function g{kind}")

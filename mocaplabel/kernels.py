@@ -11,6 +11,8 @@ at most once.
 
 from __future__ import annotations
 
+from enum import IntEnum
+
 import numpy as np
 from numba import njit, types
 from numba.cpython.unsafe.numbers import trailing_zeros
@@ -22,6 +24,25 @@ def _norm3(x: float, y: float, z: float) -> float:
     return (x * x + y * y + z * z) ** 0.5
 
 
+class FeatureKind(IntEnum):
+    """The geometric functions g1..g9 of thesis Table 4.1 (see ``mocaplabel.geometry`` for the values).
+
+    Arrays and model files store the plain numbers; the compiled kernels below branch on those numbers
+    (``if kind == 2`` is ``FeatureKind.DIST``) because numba folds an int literal, not an enum member."""
+
+    ANGLE = 1  # g1: angle at A between AB and AC
+    DIST = 2  # g2: |AB|
+    SEG_RATIO = 3  # g3: 2(|AB|-|CD|)/(|AB|+|CD|)
+    HEIGHT_DIFF = 4  # g4: A_z - B_z
+    DIST_RATIO = 5  # g5: |AB| / |AC|
+    SEG_ANGLE = 6  # g6: angle between AB and CD
+    VERT_ANGLE = 7  # g7: angle between AB and the vertical
+    TRI_AREA = 8  # g8: area of ABC
+    TRI_NORMAL_Z = 9  # g9: vertical component of AB x AC
+
+
+ANGLE_KINDS = (FeatureKind.ANGLE, FeatureKind.SEG_ANGLE, FeatureKind.VERT_ANGLE)
+PAIR_KINDS = (FeatureKind.DIST, FeatureKind.HEIGHT_DIFF, FeatureKind.VERT_ANGLE)  # read two markers
 COSINE_KIND_OFFSET = 10  # kind 11, 16, 17: the cosine of g1, g6, g7 (search plans avoid arccos)
 
 
@@ -32,7 +53,7 @@ def cosine_plan(
     lo < angle < hi  <=>  cos(hi) < cos(angle) < cos(lo), and the hot loop skips an arccos per check."""
     kinds = kinds.copy()
     lo2, hi2 = lo.copy(), hi.copy()
-    ang = np.isin(kinds, (1, 6, 7))
+    ang = np.isin(kinds, ANGLE_KINDS)
     kinds[ang] += COSINE_KIND_OFFSET
     a_lo, a_hi = lo[ang], hi[ang]
     lo2[ang] = np.where(a_hi >= np.pi, -2.0, np.cos(np.clip(a_hi, 0.0, np.pi)))

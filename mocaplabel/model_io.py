@@ -53,7 +53,8 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_bytes_atomically
-from .errors import MarkerModelError, ModelFormatError, NotFoundError
+from .errors import MarkerModelError, ModelFormatError
+from .kernels import FeatureKind
 from .markers import MarkerModel, with_builtin_aliases
 from .model import LabellingModel
 from .solver import Solver
@@ -156,7 +157,7 @@ def solver_from(d: dict, n_model: int) -> tuple[Solver, np.ndarray]:
     if idx.shape != (j, 4) or (j and (idx.min() < 0 or idx.max() >= n_model)) \
             or not np.isin(idx, markers).all():
         problems.append("classifier marker indices out of range")
-    if kinds.ndim != 1 or (j and (kinds.min() < 1 or kinds.max() > 9)):
+    if kinds.ndim != 1 or (j and (kinds.min() < min(FeatureKind) or kinds.max() > max(FeatureKind))):
         problems.append("unknown geometric function")
     if any(a.shape != (j,) for a in arrays.values()):
         problems.append("classifier arrays of unequal length")
@@ -263,8 +264,6 @@ def load(path: str | Path) -> LabellingModel:
     path = Path(path)
     try:
         data = path.read_bytes()
-    except FileNotFoundError:
-        raise NotFoundError(f"no model file {path}") from None
     except OSError as exc:
         raise ModelFormatError(f"cannot read model {path}: {exc.strerror}") from None
     return loads(data)

@@ -1,6 +1,6 @@
 """The pool of candidate features: every geometric function applied to every marker subset it fits.
 
-A feature is (kind, indices): ``kind`` in 1..9 (thesis Table 4.1), ``indices`` (4,) model-marker
+A feature is (kind, indices): ``kind`` a ``FeatureKind`` (thesis Table 4.1), ``indices`` (4,) model-marker
 indices, unused slots repeating the first so the solver can read them without a branch.
 """
 
@@ -12,8 +12,12 @@ from itertools import combinations
 import numpy as np
 
 from .geometry import N_POINTS, feature_values
+from .kernels import PAIR_KINDS, FeatureKind
 
-ALL_KINDS = (1, 2, 3, 4, 5, 6, 7, 8, 9)
+ALL_KINDS = tuple(FeatureKind)
+_TRIANGLE_KINDS = (FeatureKind.TRI_AREA, FeatureKind.TRI_NORMAL_Z)
+_VERTEX_KINDS = (FeatureKind.ANGLE, FeatureKind.DIST_RATIO)  # vertex A, unordered {B, C}
+_SEGMENT_PAIR_KINDS = (FeatureKind.SEG_RATIO, FeatureKind.SEG_ANGLE)  # two distinct segments
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,13 +36,13 @@ class FeaturePool:
 
 def _tuples(kind: int, markers: list[int]) -> list[tuple[int, ...]]:
     pairs = list(combinations(markers, 2))
-    if kind in (2, 4, 7):
+    if kind in PAIR_KINDS:
         return pairs
-    if kind in (8, 9):
+    if kind in _TRIANGLE_KINDS:
         return list(combinations(markers, 3))
-    if kind in (1, 5):  # vertex A, unordered {B, C}
+    if kind in _VERTEX_KINDS:
         return [(a, b, c) for a in markers for b, c in combinations([x for x in markers if x != a], 2)]
-    if kind in (3, 6):  # two distinct segments
+    if kind in _SEGMENT_PAIR_KINDS:
         return [p + q for p, q in combinations(pairs, 2)]
     raise ValueError(f"unknown geometric function g{kind}")
 

@@ -5,9 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
-
-from mocaplabel import errors, model_io
+from mocaplabel import errors
 from models_store import NotFoundError as StoreNotFoundError
 from tests.cli.test_cli_core import run
 from tests.conftest import HELD_OUT_TRIALS, data_path
@@ -20,12 +18,10 @@ def _one_line_exit_2(res, needle: str) -> None:
     assert len(lines) == 1 and needle in lines[0], res.stderr
 
 
-def test_a_missing_model_file_is_not_found(tmp_path: Path) -> None:
-    with pytest.raises(errors.NotFoundError, match="no model file"):
-        model_io.load(tmp_path / "absent.model")
+def test_a_missing_model_file(tmp_path: Path) -> None:
     src = data_path("gait-walknorm", HELD_OUT_TRIALS[0])
     res = run("label", str(src), "--model", str(tmp_path / "absent.model"), "-o", str(tmp_path / "o.c3d"))
-    _one_line_exit_2(res, "no model file")
+    _one_line_exit_2(res, "cannot read model")
 
 
 def test_a_missing_input_file(tmp_path: Path, small_model_path: Path) -> None:

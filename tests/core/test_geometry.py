@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from mocaplabel.geometry import feature_value, feature_values, from_canonical, to_canonical
+from mocaplabel.geometry import N_POINTS, feature_value, feature_values, from_canonical, to_canonical
+from mocaplabel.kernels import ANGLE_KINDS, PAIR_KINDS, cosine_plan
+from mocaplabel.kernels import FeatureKind as K
 from mocaplabel.pool import build_pool, evaluate_pool
 from tests.conftest import data_path
 
@@ -15,18 +17,18 @@ from tests.conftest import data_path
 A, B, C, D = (0.0, 0.0, 0.0), (3.0, 0.0, 0.0), (0.0, 4.0, 0.0), (0.0, 0.0, 2.0)
 CLOUD = np.array([A, B, C, D])
 HAND = {
-    (1, (0, 1, 2, 0)): math.pi / 2,          # angle at A between AB and AC
-    (2, (0, 1, 0, 0)): 3.0,                  # |AB|
-    (2, (1, 2, 1, 1)): 5.0,                  # |BC| (3-4-5)
-    (3, (0, 1, 0, 2)): 2 * (3 - 4) / (3 + 4),  # |AB| vs |AC|
-    (4, (3, 0, 3, 3)): 2.0,                  # D is 2 above A
-    (5, (0, 1, 2, 0)): 3.0 / 4.0,            # |AB| / |AC|
-    (6, (0, 1, 0, 3)): math.pi / 2,          # AB is horizontal, AD vertical
-    (7, (0, 3, 0, 0)): 0.0,                  # AD is vertical
-    (7, (0, 1, 0, 0)): math.pi / 2,          # AB is horizontal
-    (8, (0, 1, 2, 0)): 6.0,                  # area 1/2 * 3 * 4
-    (9, (0, 1, 2, 0)): 12.0,                 # (AB x AC)_z = 3*4, counter-clockwise seen from above
-    (9, (0, 2, 1, 0)): -12.0,                # clockwise
+    (K.ANGLE, (0, 1, 2, 0)): math.pi / 2,        # angle at A between AB and AC
+    (K.DIST, (0, 1, 0, 0)): 3.0,                 # |AB|
+    (K.DIST, (1, 2, 1, 1)): 5.0,                 # |BC| (3-4-5)
+    (K.SEG_RATIO, (0, 1, 0, 2)): 2 * (3 - 4) / (3 + 4),  # |AB| vs |AC|
+    (K.HEIGHT_DIFF, (3, 0, 3, 3)): 2.0,          # D is 2 above A
+    (K.DIST_RATIO, (0, 1, 2, 0)): 3.0 / 4.0,     # |AB| / |AC|
+    (K.SEG_ANGLE, (0, 1, 0, 3)): math.pi / 2,    # AB is horizontal, AD vertical
+    (K.VERT_ANGLE, (0, 3, 0, 0)): 0.0,           # AD is vertical
+    (K.VERT_ANGLE, (0, 1, 0, 0)): math.pi / 2,   # AB is horizontal
+    (K.TRI_AREA, (0, 1, 2, 0)): 6.0,             # area 1/2 * 3 * 4
+    (K.TRI_NORMAL_Z, (0, 1, 2, 0)): 12.0,        # (AB x AC)_z = 3*4, counter-clockwise seen from above
+    (K.TRI_NORMAL_Z, (0, 2, 1, 0)): -12.0,       # clockwise
 }
 
 
@@ -104,3 +106,35 @@ def test_degenerate_geometry_is_nan_in_both_implementations() -> None:
         assert np.isnan(v), kind
         if kind < 10:
             assert np.isnan(feature_values(kind, tuple(cloud[None, i] for i in idx))[0]), kind
+
+
+def test_feature_kinds_have_names_that_fit_their_pool() -> None:
+    """Each named kind fills the marker slots N_POINTS says (the rest repeat A), the pair kinds read two,
+    and only the angle kinds are rewritten as cosines by the search plan."""
+    pool = build_pool(range(15), max_per_kind=300)
+    assert set(pool.kinds.tolist()) == {int(k) for k in K}
+    for kind in K:
+        rows = pool.idx[pool.kinds == kind]
+        n = N_POINTS[kind]
+        assert len(rows) and np.all(rows[:, n:] == rows[:, :1]), kind.name  # unused slots repeat A
+        assert np.all(rows[:, 0] != rows[:, 1]), kind.name
+        assert (N_POINTS[kind] == 2) == (kind in PAIR_KINDS), kind.name
+    kinds = np.array(list(K), dtype=np.int64)
+    rewritten, _lo, _hi = cosine_plan(kinds, np.zeros(len(kinds)), np.ones(len(kinds)))
+    assert set(kinds[rewritten != kinds].tolist()) == {int(k) for k in ANGLE_KINDS}
+
+
+def test_named_kinds_on_a_real_frame() -> None:
+    """g2 and g4 by name on a walkNorm frame: the ASIS width and the sacrum-to-ankle height."""
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+
+    trial = read_trial(data_path("gait-walknorm", "walkNorm_NP1001a16.c3d"))
+    markers = load_marker_model("helen-hayes-15")
+    pts, vertical = markers.extract(trial)
+    frame = to_canonical(pts[0], vertical)
+    lasi, rasi, sacr, lank = (markers.markers.index(m) for m in ("LASI", "RASI", "SACR", "LANK"))
+    assert feature_value(K.DIST, frame, lasi, rasi, lasi, lasi) == pytest.approx(
+        np.linalg.norm(frame[lasi] - frame[rasi]))
+    height = feature_value(K.HEIGHT_DIFF, frame, sacr, lank, sacr, sacr)
+    assert height == pytest.approx(frame[sacr, 2] - frame[lank, 2]) and 400 < height < 1200  # mm, upright

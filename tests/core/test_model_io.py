@@ -44,7 +44,7 @@ def test_new_settings_round_trip_and_older_files_behave_as_before(small_model_pa
     del doc["payload"]["solvers"][0]["fallback_widen"]  # as written before the wide tier existed
     del doc["payload"]["solvers"][0]["score_precision"]  # ... and before the covariance score
     old = model_io.load(_resign(doc, tmp_path / "old.model"))
-    assert old.solvers[0].fallback_widen == 1.0 and old.solvers[0]._fallback_plan is None
+    assert old.solvers[0].fallback_widen == 1.0 and old.solvers[0].fallback_plan_ is None
     assert old.solvers[0].score_precision_ is None
     cloud = np.random.default_rng(1).uniform(-500, 500, size=(15, 3))
     sols = np.array([np.arange(15), np.roll(np.arange(15), 1)])
