@@ -45,6 +45,12 @@ def test_public_surface() -> None:
         "read_trc",
         "write_labelled_c3d",
         "shutdown_parsers",
+        "C3DHeader",  # the one C3D header reader, and its processor types
+        "read_c3d_header",
+        "parse_c3d_header",
+        "C3D_INTEL",
+        "C3D_DEC",
+        "C3D_MIPS",
     }
     assert mio.kind_of(b"\x02\x50" + bytes(510)) == "c3d"
     assert mio.kind_of(b"\xef\xbb\xbfPathFileType\t4") == "trc"
