@@ -100,7 +100,7 @@ def mine(args: argparse.Namespace, mm, full, train_trials: list, train_s: list[s
     model_io.save(model, OUT / "ensemble.model")
     print(f"assembled in {time.time() - t:.0f} s")
 
-    mined.update({"evaluations": ga._budget.evaluations, "mining_seconds_this_run": round(mining_s, 1),
+    mined.update({"evaluations": ga.evaluations, "mining_seconds_this_run": round(mining_s, 1),
                   "partial_solvers": [list(r.markers) for r in chosen]})
     return model
 

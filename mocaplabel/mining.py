@@ -542,6 +542,11 @@ class GeneticSearch:
         """Every candidate evaluated so far."""
         return dict(self._budget.cache)
 
+    @property
+    def evaluations(self) -> int:
+        """Candidates evaluated so far, across resumed runs (what ``max_evaluations`` counts)."""
+        return self._budget.evaluations
+
     # ---------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
         """JSON-serialisable state: parameters, generator state, population, archive, every result."""
