@@ -1,8 +1,8 @@
 """Streaming multipart upload of one trial file, written straight to storage under a server-chosen name.
 
 Nothing here parses the trial: the API process only checks the format's magic bytes and the C3D header's
-fixed fields (point and frame counts) with ``struct``. The real reader runs in a worker, because one file
-of the c3d.org corpus makes ezc3d kill the process that reads it.
+fixed fields (point and frame counts) with the core's header reader (``struct``, no C++). The real reader
+runs in a worker, because one file of the c3d.org corpus makes ezc3d kill the process that reads it.
 """
 
 from __future__ import annotations
