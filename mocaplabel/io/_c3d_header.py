@@ -46,8 +46,8 @@ class C3DHeader:
 
     @property
     def float_data(self) -> bool:
-        """Whether samples are 4-byte floats (negative scale) rather than 2-byte integers."""
-        return self.scale < 0
+        """Whether samples are 4-byte floats (negative scale, its sign bit) rather than 2-byte integers."""
+        return math.copysign(1.0, self.scale) < 0
 
     @property
     def frame_bytes(self) -> int:
