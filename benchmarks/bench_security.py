@@ -66,7 +66,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=300)
     ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--parts", default="keys,ids,gate,retention", help="comma-separated subset to run")
     args = ap.parse_args()
+    parts = set(args.parts.split(","))
     import sqlalchemy as sa
 
     from models_store import retention
@@ -80,56 +82,63 @@ def main() -> None:
         a = stack.clinic_client("clinic-a")
         b = stack.clinic_client("clinic-b")
         anon = stack.client_for(None)
-        out["healthz_no_key"] = _ms(_time(lambda: anon.get("/healthz"), args.n))
-        out["models_clinic_key_cached"] = _ms(_time(lambda: a.get("/v1/models"), args.n))
+        if "keys" in parts:
+            out["healthz_no_key"] = _ms(_time(lambda: anon.get("/healthz"), args.n))
+            out["models_clinic_key_cached"] = _ms(_time(lambda: a.get("/v1/models"), args.n))
 
-        def fresh_key():
-            _r, key = stack.store.api_keys.create("bench", clinic="clinic-a")
-            return anon.get("/v1/models", headers={"Authorization": f"Bearer {key}"})
+            def fresh_key():
+                _r, key = stack.store.api_keys.create("bench", clinic="clinic-a")
+                return anon.get("/v1/models", headers={"Authorization": f"Bearer {key}"})
 
-        out["models_new_key_each_call"] = _ms(_time(fresh_key, max(20, args.n // 10)))
+            out["models_new_key_each_call"] = _ms(_time(fresh_key, max(20, args.n // 10)))
+        if "ids" in parts:
+            r = stack.upload(DEFAULT_SAMPLE, client=a)
+            tid = stack.wait(r.headers["Location"], client=a)["result"]["trial_id"]
+            # interleaved, so a change in the machine's load hits both alike
+            other, random_id = [], []
+            for _ in range(args.n):
+                other += _time(lambda: b.get(f"/v1/trials/{tid}"), 1)
+                random_id += _time(lambda: b.get(f"/v1/trials/{uuid.uuid4()}"), 1)
+            out["trial_other_clinic_404"] = _ms(other)
+            out["trial_random_id_404"] = _ms(random_id)
+            out["trial_owner_200"] = _ms(_time(lambda: a.get(f"/v1/trials/{tid}"), args.n))
 
-        r = stack.upload(DEFAULT_SAMPLE, client=a)
-        job = stack.wait(r.headers["Location"], client=a)
-        tid = job["result"]["trial_id"]
-        out["trial_other_clinic_404"] = _ms(_time(lambda: b.get(f"/v1/trials/{tid}"), args.n))
-        out["trial_random_id_404"] = _ms(_time(lambda: b.get(f"/v1/trials/{uuid.uuid4()}"), args.n))
-        out["trial_owner_200"] = _ms(_time(lambda: a.get(f"/v1/trials/{tid}"), args.n))
+        if "gate" in parts:
+            prod = stack.store.models.resolve("gait", "production").version
+            second = stack.store.models.register("gait", default_model_files("gait")[0].read_bytes(),
+                                                 marker_model="helen-hayes-15").version
+            gate_same, gate_two = [], []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                stack.admin.post("/v1/models/gait/promote", json={"version": str(prod)}).raise_for_status()
+                gate_same.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                stack.admin.post("/v1/models/gait/promote", json={"version": str(second)}).raise_for_status()
+                gate_two.append(time.perf_counter() - t0)
+                stack.admin.post("/v1/models/gait/promote", json={"version": str(prod)}).raise_for_status()
+            out["gate_promote_one_model_s"] = [round(x, 2) for x in gate_same]
+            out["gate_promote_two_models_s"] = [round(x, 2) for x in gate_two]
 
-        prod = stack.store.models.resolve("gait", "production").version
-        other = stack.store.models.register("gait", default_model_files("gait")[0].read_bytes(),
-                                            marker_model="helen-hayes-15").version
-        gate_same, gate_two = [], []
-        for _ in range(3):
-            t0 = time.perf_counter()
-            stack.admin.post("/v1/models/gait/promote", json={"version": str(prod)}).raise_for_status()
-            gate_same.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            stack.admin.post("/v1/models/gait/promote", json={"version": str(other)}).raise_for_status()
-            gate_two.append(time.perf_counter() - t0)
-            stack.admin.post("/v1/models/gait/promote", json={"version": str(prod)}).raise_for_status()
-        out["gate_promote_one_model_s"] = [round(x, 2) for x in gate_same]
-        out["gate_promote_two_models_s"] = [round(x, 2) for x in gate_two]
-
-        cycles = []
-        for _cycle in range(2):
-            before = _sizes(stack)
-            ids = []
-            for _ in range(args.trials):
-                r = stack.upload(DEFAULT_SAMPLE, client=a)
-                ids.append(stack.wait(r.headers["Location"], client=a)["result"]["trial_id"])
-            loaded = _sizes(stack)
-            with stack.store.engine.begin() as conn:
-                conn.execute(trials.update().where(trials.c.id.in_(ids))
-                             .values(created=utcnow() - timedelta(days=40)))
-            t0 = time.perf_counter()
-            res = retention.purge(stack.store, 30)
-            took = time.perf_counter() - t0
-            cycles.append({"erased": res["erased"], "purge_s": round(took, 2), "bytes_before": before,
-                           "bytes_loaded": loaded, "bytes_after_purge": _sizes(stack)})
-        out["retention_cycles"] = cycles
-        with stack.store.engine.connect() as conn:
-            out["trials_left"] = conn.execute(sa.select(sa.func.count()).select_from(trials)).scalar()
+        if "retention" in parts:
+            cycles = []
+            for _cycle in range(2):
+                before = _sizes(stack)
+                ids = []
+                for _ in range(args.trials):
+                    r = stack.upload(DEFAULT_SAMPLE, client=a)
+                    ids.append(stack.wait(r.headers["Location"], client=a)["result"]["trial_id"])
+                loaded = _sizes(stack)
+                with stack.store.engine.begin() as conn:
+                    conn.execute(trials.update().where(trials.c.id.in_(ids))
+                                 .values(created=utcnow() - timedelta(days=40)))
+                t0 = time.perf_counter()
+                res = retention.purge(stack.store, 30)
+                took = time.perf_counter() - t0
+                cycles.append({"erased": res["erased"], "purge_s": round(took, 2), "bytes_before": before,
+                               "bytes_loaded": loaded, "bytes_after_purge": _sizes(stack)})
+            out["retention_cycles"] = cycles
+            with stack.store.engine.connect() as conn:
+                out["trials_left"] = conn.execute(sa.select(sa.func.count()).select_from(trials)).scalar()
     print(json.dumps(out, indent=2))
 
 

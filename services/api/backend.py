@@ -134,19 +134,22 @@ class Backend:
         )
 
     # -- lookups ----------------------------------------------------------------------------------
-    # Another clinic's record answers exactly as a missing one: 404 with the same text, so an id tells
-    # a caller nothing about what other clinics hold.
+    # Another clinic's record answers exactly as a missing one: 404 with the same text, and the same
+    # work (the owner is part of the query, so its row is never read), so neither the answer nor its
+    # timing tells a caller what other clinics hold.
     def job(self, job_id: str, who: Principal) -> dict:
+        q = sa.select(jobs).where(jobs.c.id == job_id)
         with self.engine.connect() as conn:
-            row = conn.execute(sa.select(jobs).where(jobs.c.id == job_id)).first()
-        if row is None or not who.owns(row.clinic):
+            row = conn.execute(q if who.is_admin else q.where(jobs.c.clinic == who.clinic)).first()
+        if row is None:
             raise ApiProblem(404, "job-not-found", f"no job {job_id}")
         return dict(row._mapping)
 
     def trial(self, trial_id: str, who: Principal) -> dict:
+        q = sa.select(*_TRIAL_META).where(trials.c.id == trial_id)
         with self.engine.connect() as conn:
-            row = conn.execute(sa.select(*_TRIAL_META).where(trials.c.id == trial_id)).first()
-        if row is None or not who.owns(row.clinic):
+            row = conn.execute(q if who.is_admin else q.where(trials.c.clinic == who.clinic)).first()
+        if row is None:
             raise ApiProblem(404, "trial-not-found", f"no trial {trial_id}")
         return dict(row._mapping)
 
