@@ -7,7 +7,9 @@ same fixed corruption (``gate_occlusions`` hidden markers and ``gate_ghosts`` gh
 production (:func:`not_worse`), or one trained on a validation trial, is refused; an admin may force it,
 and the forcing is recorded in the evaluation, the alias event and the audit log. Every way into
 production goes through :func:`promote`: the REST and CLI promote, training jobs asking for
-``alias: production``, and scheduled retraining.
+``alias: production``, and scheduled retraining. Two moves do not: the shipped default installed into
+an empty store (there is no production to compare it with), and a rollback, which returns to the version
+production named before (one that already served).
 """
 
 from __future__ import annotations
