@@ -26,8 +26,10 @@ rounds                                      occlusion_mining           0 .. 20
 max_negatives                               occlusion_mining           1 .. 100,000
 max_hidden                                  occlusion_mining           0 .. 10
 population                                  mine                       2 .. 200
-generations                                 mine                       1 .. 200
-max_evaluations                             mine                       1 .. 10,000
+generations                                 mine                       1 .. 10,000
+max_evaluations                             mine                       1 .. 10,000; without it,
+                                                                       population x generations
+                                                                       at most 10,000
 partial_subsets                             config                     at most 64
 ==========================================  =========================  ===============
 
@@ -62,7 +64,7 @@ _OCCLUSION_MINING = {
 _MINING_SETTINGS = {
     "n_frames": (1, 20_000), "occlusions": (0, 10), "ghosts": (0, 10), "mining_occlusions": (0, 10),
 }  # fmt: skip
-_MINE = {"population": (2, 200), "generations": (1, 200), "max_evaluations": (1, 10_000),
+_MINE = {"population": (2, 200), "generations": (1, 10_000), "max_evaluations": (1, 10_000),
          "step": (1, 100), "held_step": (1, 100), "per_marker": (1, 50)}  # fmt: skip
 MAX_PARTIAL_SUBSETS = 64
 
@@ -141,7 +143,14 @@ def check_params(kind: str, params: dict) -> None:
                 if mining is not None and c.known(mining, _mine_occluded_keys(), "config.occlusion_mining."):
                     c.numbers(mining, _OCCLUSION_MINING, "config.occlusion_mining.")
     elif kind == "mine":
+        before = len(c.errors)
         c.numbers(params, _MINE, "")
+        if len(c.errors) == before and params.get("max_evaluations") is None:
+            # the search's cost is its evaluations: generations may be large when max_evaluations ends it
+            population, generations = params.get("population", 12), params.get("generations", 20)
+            if population * generations > _MINE["max_evaluations"][1]:
+                c.fail("max_evaluations", f"population x generations is {population * generations}; give "
+                       f"max_evaluations (at most {_MINE['max_evaluations'][1]}) or fewer generations")
         settings = params.get("settings")
         if settings is not None:
             from mocaplabel.mining import MiningSettings

@@ -40,9 +40,10 @@ def _count_jobs(stack: ApiStack) -> int:
         ("train", {"files": FILES, "config": {"hit_rate_frames": 10**9, "solver": {"no_such_knob": 1}}},
          {"config.hit_rate_frames", "config.solver.no_such_knob"}),
         ("train", {"files": FILES * 30}, {"files"}),
-        ("mine", {"files": FILES, "population": 100_000, "generations": 10_000,
+        ("mine", {"files": FILES, "population": 100_000, "generations": 100_000,
                   "settings": {"n_frames": float("1e12"), "solver": {"mining_rounds": 1000}}},
          {"population", "generations", "settings.n_frames", "settings.solver.mining_rounds"}),
+        ("mine", {"files": FILES, "population": 200, "generations": 10_000}, {"max_evaluations"}),
     ],
 )  # fmt: skip
 def test_oversized_training_and_mining_params_are_422_and_queue_nothing(stack, route, params, locs):
