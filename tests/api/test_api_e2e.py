@@ -75,10 +75,10 @@ def _problem(r: httpx.Response, status: int) -> dict:
     return body
 
 
-def test_readyz_checks_database_broker_and_model(stack):
+def test_readyz_checks_database_broker_model_and_storage(stack):
     r = stack.client.get("/readyz")
     assert r.status_code == 200, r.text
-    assert r.json()["checks"] == {"database": "ok", "broker": "ok", "model": "ok"}
+    assert r.json()["checks"] == {"database": "ok", "broker": "ok", "model": "ok", "storage": "ok"}
 
 
 def test_models_lists_the_shipped_gait_model(stack):

@@ -140,6 +140,7 @@ def test_serve_stops_every_child_within_10_s(tmp_path, sig):
         assert not left, f"left running after {seconds:.1f} s: {left}\n{srv.text()}"
         assert seconds < 10, srv.text()
         assert srv.proc.returncode is not None
+        print(f"\n{signal.Signals(sig).name}: serve and every child gone in {seconds:.1f} s")
     finally:
         srv.kill()
 
@@ -176,5 +177,6 @@ def test_labelling_does_not_wait_behind_training_and_sigterm_still_stops_within_
         seconds, left = _stop_and_measure(srv, signal.SIGTERM)
         assert not left, f"left running after {seconds:.1f} s: {left}\n{srv.text()}"
         assert seconds < 10, srv.text()
+        print(f"SIGTERM during a training: serve and every child gone in {seconds:.1f} s")
     finally:
         srv.kill()
