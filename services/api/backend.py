@@ -358,7 +358,7 @@ class Backend:
         """Cancel a queued or running job: its row says ``cancelled`` at once (a worker that gets its
         message acknowledges it without running; one running it stops at its next heartbeat, writing
         nothing), and the broker is asked to drop the message. 409 when the job had already finished."""
-        job = self.job(job_id)
+        self.job(job_id)  # 404 for an unknown id
         if not self.store.jobs.cancel(job_id, by=f"api:{who}"):
             raise ApiProblem(409, "job-finished", f"job {job_id} is already {self.job(job_id)['status']}")
         try:
@@ -367,7 +367,7 @@ class Backend:
             app.control.revoke(job_id)
         except Exception as exc:  # the database already says cancelled; the worker honours that
             log.warning("could not revoke job %s at the broker: %s", job_id, exc)
-        return {**job, **self.job(job_id)}
+        return self.job(job_id)
 
     def verify(self, trial_id: str, corrected: bytes | None) -> dict:
         trial = self.trial(trial_id)
