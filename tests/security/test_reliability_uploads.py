@@ -208,7 +208,9 @@ def test_kill_9_of_the_api_during_uploads(stack, capture):
     n_answered = len(answered)
     left_by_crash = spool_files(spool)
     with stack.store.engine.connect() as conn:
-        stored_at_crash = conn.execute(sa.select(sa.func.count()).select_from(trials)).scalar()
+        stored_at_crash = conn.execute(
+            sa.select(sa.func.count()).select_from(trials).where(trials.c.original_name == "crash.c3d")
+        ).scalar()
     stack.start_api()
     assert spool_files(spool) == [], "the restarted API did not remove the dead one's spool files"
     replayed = 0
