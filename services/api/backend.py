@@ -359,7 +359,7 @@ class Backend:
         """Cancel a queued or running job: its row says ``cancelled`` at once (a worker that gets its
         message acknowledges it without running; one running it stops at its next heartbeat, writing
         nothing), and the broker is asked to drop the message. 409 when the job had already finished."""
-        job = self.job(job_id, who)  # another clinic's job: 404
+        self.job(job_id, who)  # another clinic's job, or none: 404
         if not self.store.jobs.cancel(job_id, by=f"api:{who.key_name}"):
             status = self.job(job_id, who)["status"]
             raise ApiProblem(409, "job-finished", f"job {job_id} is already {status}")
@@ -370,7 +370,7 @@ class Backend:
         except Exception as exc:  # the database already says cancelled; the worker honours that
             log.warning("could not revoke job %s at the broker: %s", job_id, exc)
         self.store.audit.record(who, "job.cancel", job_id)
-        return {**job, **self.job(job_id, who)}
+        return self.job(job_id, who)
 
     def verify(self, trial_id: str, corrected: bytes | None, who: Principal) -> dict:
         """Only the trial's own clinic makes it ground truth (it then feeds every clinic's retraining)."""
