@@ -22,12 +22,18 @@ from collections.abc import AsyncIterator, Callable
 import grpc
 from google.protobuf.message import DecodeError
 
+from mocaplabel.errors import MocapError
 from models_store.audit import Principal
 
 log = logging.getLogger(__name__)
 
 _KEY_TTL = 5.0  # seconds a checked key is trusted without a lookup (a revocation takes this long)
 CALLER: contextvars.ContextVar[Principal | None] = contextvars.ContextVar("rpc_caller", default=None)
+
+
+class UndecodableRequest(MocapError):
+    """A request in a stream did not decode: raised into the handler, which ends the call
+    INVALID_ARGUMENT itself (aborting from the task that reads the stream would race the handler)."""
 
 
 class Garbage:
@@ -96,10 +102,10 @@ def _safe(deserializer: Callable | None) -> Callable | None:
     return decode
 
 
-async def _checked(requests: AsyncIterator, context) -> AsyncIterator:
+async def _checked(requests: AsyncIterator) -> AsyncIterator:
     async for req in requests:
         if isinstance(req, Garbage):
-            await context.abort(grpc.StatusCode.INVALID_ARGUMENT, _bad_request(req.error))
+            raise UndecodableRequest(_bad_request(req.error))
         yield req
 
 
@@ -110,7 +116,7 @@ def _guard(handler: grpc.RpcMethodHandler, who: Principal) -> grpc.RpcMethodHand
 
         async def stream_stream(requests, context):
             CALLER.set(who)
-            async for resp in inner(_checked(requests, context), context):
+            async for resp in inner(_checked(requests), context):
                 yield resp
 
         return grpc.stream_stream_rpc_method_handler(

@@ -31,7 +31,7 @@ from mocaplabel.errors import (
 )
 from mocaplabel.trial import as_cloud
 
-from .auth import CALLER, AuthInterceptor, KeyChecker
+from .auth import CALLER, AuthInterceptor, KeyChecker, UndecodableRequest
 from .engine import Engine, InlineEngine, LabelFailed, ProcessEngine, ThreadEngine, WorkerLost
 from .lag import LagMonitor
 from .registry import NotFound, NothingPromoted, Registry, Served, SourceUnavailable
@@ -45,6 +45,7 @@ _AXIS = {pb2.AXIS_UNSPECIFIED: 2, pb2.AXIS_X: 0, pb2.AXIS_Y: 1, pb2.AXIS_Z: 2}
 _AXIS_PB = {0: pb2.AXIS_X, 1: pb2.AXIS_Y, 2: pb2.AXIS_Z}
 
 _STATUS: tuple[tuple[type[BaseException], grpc.StatusCode], ...] = (
+    (UndecodableRequest, grpc.StatusCode.INVALID_ARGUMENT),
     (InvalidFrameError, grpc.StatusCode.INVALID_ARGUMENT),
     (CalibrationError, grpc.StatusCode.INVALID_ARGUMENT),
     (TrialFormatError, grpc.StatusCode.INVALID_ARGUMENT),

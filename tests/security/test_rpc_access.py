@@ -144,7 +144,8 @@ def test_garbage_frames_are_invalid_argument_never_internal(server, rig):
         stream = ch.stream_stream(STREAM, request_serializer=None,
                                   response_deserializer=pb2.StreamLabelsResponse.FromString)
         # a valid frame, then bytes no protobuf parser accepts (an unterminated length-delimited field)
-        responses = stream(iter([good.SerializeToString(), b"\x0a\xff\xff\xff\xff\x0f"]), metadata=md)
+        responses = stream(iter([good.SerializeToString(), b"\x0a\xff\xff\xff\xff\x0f"]), metadata=md,
+                           timeout=60)
         got = []
         with pytest.raises(grpc.RpcError) as info:
             for resp in responses:
@@ -153,7 +154,7 @@ def test_garbage_frames_are_invalid_argument_never_internal(server, rig):
         assert "DecodeError" in info.value.details() and len(got) <= 1
         unary = ch.unary_unary(UNARY, request_serializer=None,
                                response_deserializer=pb2.LabelFrameResponse.FromString)
-        code, _details = _code(lambda: unary(b"\x1a\x05\x0a\xff\xff", metadata=md))
+        code, _details = _code(lambda: unary(b"\x1a\x05\x0a\xff\xff", metadata=md, timeout=60))
         assert code == grpc.StatusCode.INVALID_ARGUMENT
 
 
