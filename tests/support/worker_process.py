@@ -189,8 +189,7 @@ class ServiceStack:
     def __enter__(self) -> ServiceStack:
         from models_store import open_store
         from tests.support.store_schema import postgres_schema
-
-        from .app import create_app
+        from workers.app import create_app
 
         self._schema = postgres_schema(prefix="w")
         url = self._schema.__enter__()
