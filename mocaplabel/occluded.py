@@ -24,6 +24,7 @@ import numpy as np
 
 from .geometry import N_POINTS
 from .kernels import (
+    ANGLE_KINDS,
     TRUNCATED_NODES,
     TRUNCATED_SOLUTIONS,
     decide_occluded_many,
@@ -67,7 +68,7 @@ class OccludedResult:
 def solve_occluded(solver: Solver, cloud: np.ndarray, max_hidden: int = 5, max_solutions: int = 16,
                    max_nodes: int = NODE_BUDGET) -> OccludedResult:
     """The maximal labellings of one canonical cloud (m, 3) with at most ``max_hidden`` hidden markers."""
-    kinds, idx, lo, hi, ptr = solver._plan
+    kinds, idx, lo, hi, ptr = solver.plan_
     n = len(solver.order_)
     sols = np.full((max_solutions, n), -1, dtype=np.int64)
     sup = np.zeros((max_solutions, n), dtype=np.int64)
@@ -81,7 +82,7 @@ def solve_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray,
                         max_solutions: int = 16, max_nodes: int = NODE_BUDGET):
     """Batch :func:`solve_occluded`: (solutions (F, S, n), support (F, S, n), n_solutions (F,), best (F,),
     nodes (F,), status (F,)), markers in the solver's order."""
-    kinds, idx, lo, hi, ptr = solver._plan
+    kinds, idx, lo, hi, ptr = solver.plan_
     return search_occluded_many(np.ascontiguousarray(points, dtype=np.float64),
                                 np.ascontiguousarray(offsets, dtype=np.int64), solver.order_, ptr, kinds,
                                 idx, lo, hi, solver.n_model_, max_hidden, max_solutions, max_nodes)
@@ -116,7 +117,7 @@ def typicality_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, sol
     arccos taken from numpy itself (``kernels.labelling_feature_values``, ``kernels.typicality_rows``),
     ``chunk`` frames at a time. Per frame with several labellings, ``typicality`` spends ~0.7-1 ms in numpy
     calls; this ~40-70 us."""
-    angle_cols = np.flatnonzero(np.isin(solver.kinds_, (1, 6, 7))).astype(np.int64)
+    angle_cols = np.flatnonzero(np.isin(solver.kinds_, ANGLE_KINDS)).astype(np.int64)
     points = np.ascontiguousarray(points, dtype=np.float64)
     offsets = np.ascontiguousarray(offsets, dtype=np.int64)
     out = np.empty(int(nsol[frames].sum()))

@@ -315,11 +315,6 @@ class Solver:
             w = self.fallback_widen
             self.fallback_plan_ = self._make_plan(mid - w * half, mid + w * half, by_level, ptr)
 
-    @property
-    def _plan(self) -> tuple:
-        """Old name of ``plan_``, kept only while mocaplabel/occluded.py still reads it (labeller branch)."""
-        return self.plan_
-
     def _make_plan(self, lo: np.ndarray, hi: np.ndarray, by_level: np.ndarray, ptr: np.ndarray) -> tuple:
         plan_kinds, plan_lo, plan_hi = cosine_plan(self.kinds_[by_level], lo[by_level], hi[by_level])
         return plan_kinds, self.idx_[by_level], plan_lo, plan_hi, ptr

@@ -128,12 +128,6 @@ def factor_model(z: np.ndarray, rank: int) -> tuple[np.ndarray, np.ndarray]:
     return loadings, np.maximum(1.0 - (loadings**2).sum(axis=1), 0.02)
 
 
-def _wilson_hilferty(d2: float, k: int) -> float:
-    """chi-squared(k) value -> approximately standard normal deviate (one scale for any k)."""
-    a = 2.0 / (9.0 * k)
-    return float(((max(d2, 0.0) / k) ** (1.0 / 3.0) - (1.0 - a)) / np.sqrt(a))
-
-
 def labelling_row(solver: Solver, pts: np.ndarray, assignment: np.ndarray) -> np.ndarray:
     """(P,) the solver's features on one labelling of cloud ``pts`` (NaN where a marker is unassigned)."""
     assignment = np.ascontiguousarray(assignment, dtype=np.int64)
