@@ -6,6 +6,8 @@ not used). Three parts, each writing JSON under ``artifacts/labs/`` and printing
     python benchmarks/bench_labs.py measure            # per lab: placement, lengths, scale, noise
     python benchmarks/bench_labs.py lolo [--labs A B]  # leave-one-lab-out, variation off and on
     python benchmarks/bench_labs.py walknorm           # subject-held-out walkNorm, variation off and on
+    python benchmarks/bench_labs.py pairs              # why pooled labs break the solver
+    python benchmarks/bench_labs.py table              # the markdown of every result so far
 
 leave-one-lab-out: for each held-out lab, train on every other lab (``--step``-th frames, fast solver
 settings, occlusion search, short occlusion mining: a first figure, not the shipped settings), the
@@ -202,6 +204,36 @@ def walknorm(args, measured: dict) -> dict:
     return report
 
 
+def pairs(args) -> None:
+    """Why pooled labs break the solver: the full solver alone (fast settings) on the first 14 walkNorm
+    trials (every 16th frame) plus one other lab, and how many clean frames of walkNorm NP1014 (the
+    21st and 22nd files, every 5th frame) it solves with exactly one labelling."""
+    from mocaplabel.evaluation import make_clouds
+    from mocaplabel.labs import LABS, get_lab, lab_frames
+    from mocaplabel.solver import Solver
+    from mocaplabel.training import TrainConfig
+
+    wn = get_lab("walknorm")
+    trials = wn.trials(DATA)
+    wf, wg = lab_frames(wn, DATA, 16, trials[:14])
+    test, _ = lab_frames(wn, DATA, 5, trials[20:22])
+    test = test[np.isfinite(test).all(axis=(1, 2))]
+    cl = make_clouds(test, occlusions=0, ghosts=0)
+    out = {}
+    for other in ["none", *[x.name for x in LABS if x.name != "walknorm"]]:
+        f, g = wf, wg.astype(str)
+        if other != "none":
+            of, og = lab_frames(get_lab(other), DATA, 16)
+            f, g = np.concatenate([wf, of]), np.concatenate([g, og.astype(str)])
+        s = Solver(seed=0, **TrainConfig.fast().solver).fit(f, g)
+        _, nsol, _, _ = s.solve_many(cl.points, cl.offsets)
+        out[other] = {"classifiers": len(s.kinds_), "dropped_by_loso": s.pool_screened_out_,
+                      "last_wrong_found": s.mining_log_[-1]["wrong_found"],
+                      "one_solution": float((nsol == 1).mean()), "test_frames": cl.n_frames}
+        print(other, out[other], flush=True)
+        (OUT / "pairs.json").write_text(json.dumps(out, indent=1))
+
+
 def measure_table(measured: dict) -> str:
     """Markdown: one row per lab, lab medians (angles in degrees), noise in mm per coordinate."""
     from mocaplabel.placement import QUANTITIES
@@ -252,7 +284,7 @@ def results_table() -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("part", choices=("measure", "lolo", "walknorm", "table"))
+    ap.add_argument("part", choices=("measure", "lolo", "walknorm", "table", "pairs"))
     ap.add_argument("--labs", nargs="*", help="held-out labs (default: every lab)")
     ap.add_argument("--leave-out", nargs="*", default=[], help="labs never trained on (nor held out)")
     ap.add_argument("--variation", nargs="*", default=["off", "on"], choices=("off", "on"))
@@ -277,7 +309,9 @@ def main() -> None:
         mpath.write_text(json.dumps(measured, indent=1))
         print(measure_table(measured))
     measured = json.loads(mpath.read_text())
-    if args.part == "table":
+    if args.part == "pairs":
+        pairs(args)
+    elif args.part == "table":
         print(results_table())
     elif args.part == "lolo":
         lolo(args, measured)
