@@ -167,7 +167,13 @@ def test_report_page_in_chromium(stack, labelled, tmp_path):
         pytest.skip(msg)
     job, _out = labelled
     url = stack.base + job["links"]["report_html"]
-    assert stack.client.get(url).headers["content-type"].startswith("text/html")
+    page = stack.client.get(url)
+    assert page.headers["content-type"].startswith("text/html")
+    # every read needs a key, which a browser's command line cannot send: Chromium renders the page the
+    # server gave the key holder (its plots are inline SVG, so the file is the whole page)
+    html = tmp_path / "report.html"
+    html.write_bytes(page.content)
+    url = html.as_uri()
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     shot = ARTIFACTS / "api_report.png"
     shot.unlink(missing_ok=True)
