@@ -252,7 +252,7 @@ def _demo_thread(server, base: str, sample: Path | None, store, exit_after: bool
             return
         time.sleep(0.05)
     try:
-        _record, key = store.api_keys.create("demo")
+        _record, key = store.api_keys.create("demo", clinic="demo")
         # outside the checkout (and whatever folder serve was started in): the server's own home
         out_dir = store.settings.home / "demo"
         out_dir.mkdir(parents=True, exist_ok=True)

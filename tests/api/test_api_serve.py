@@ -39,7 +39,9 @@ def test_serve_demo_on_embedded_defaults(tmp_path):
     # written under the home, not into the folder serve was started in; the report saved, as its URL dies
     demo = tmp_path / "home" / "demo"
     assert not list(tmp_path.glob("*.c3d"))
-    assert f"starting worker (log: {demo / 'worker.log'})" in out and (demo / "worker.log").stat().st_size
+    for worker in ("labelling-worker", "training-worker"):  # one worker per queue: labelling never waits
+        log = demo / f"{worker}.log"
+        assert f"starting {worker.replace('-', ' ')} (log: {log})" in out and log.stat().st_size
     assert f"demo: report saved to {demo / 'gait-sample.report.html'}" in out
     assert "<html" in (demo / "gait-sample.report.html").read_text().lower()
     labelled = demo / "gait-sample.labelled.c3d"
