@@ -84,7 +84,10 @@ def run_demo(
     )
     echo(f"demo: labelled C3D written to {out}")
     if page is None:
-        echo(f"demo: report: {base}{job['links']['report_html']}")
+        # every read needs a key: the browser signs in to the web app with the demo's clinic key
+        echo(f"demo: review it in the web app: {base}/app/#/trial/{job['result']['trial_id']} "
+             f"(sign in with the demo key {key})")
+        echo(f"demo: report: {base}{job['links']['report_html']} (send the key: Authorization: Bearer …)")
     else:
         echo(f"demo: report saved to {page}")
     return report

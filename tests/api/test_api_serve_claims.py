@@ -62,7 +62,9 @@ def test_demo_keeps_serving_its_report_and_a_second_serve_is_refused(tmp_path: P
         assert url, "".join(seen)[-4000:]
         time.sleep(1.0)
         assert proc.poll() is None  # still serving after the demo
-        page = httpx.get(url, timeout=30)
+        assert httpx.get(url, timeout=30).status_code == 401  # a patient's report: never without a key
+        key = re.search(r"sign in with the demo key (\S+)\)", "".join(seen)).group(1)
+        page = httpx.get(url, timeout=30, headers={"Authorization": f"Bearer {key}"})
         assert page.status_code == 200 and "coverage" in page.text.lower()
         assert (home / "demo" / "gait-sample.labelled.c3d").is_file()
 
