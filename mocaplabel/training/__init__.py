@@ -23,6 +23,7 @@ from ..model import LabellingModel
 from ..solver import Solver
 from ..subject import fit_subject_prior
 from ..trial import Trial
+from ..variation import vary
 from ..verify import fit_verifier
 from .occlusion import make_occlusion_model
 
@@ -127,8 +128,6 @@ def train(
     started = time.time()
     frames, groups = labelled_frames(trials, marker_model, config.step)
     if config.variation:
-        from .variation import vary
-
         frames, groups = vary(frames, groups, marker_model.markers, config.variation, config.seed)
     report(0.02, f"{len(frames)} frames of {len(set(groups))} subjects")
     n_solvers = 1 + len(config.partial_subsets)

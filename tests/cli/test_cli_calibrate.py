@@ -14,6 +14,7 @@ from mocaplabel import model_io
 from mocaplabel.dataset import labelled_frames
 from mocaplabel.evaluation import make_clouds
 from mocaplabel.io import read_trial
+from mocaplabel.labelling import Labeller
 from mocaplabel.markers import load_marker_model
 from mocaplabel.training import TrainConfig, train
 from tests.conftest import TRAIN_TRIALS, data_path
@@ -34,7 +35,7 @@ def shared_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _labelled_share(model, frames: np.ndarray) -> float:
     cl = make_clouds(frames, occlusions=0, ghosts=0, seed=3)
-    a, _ = model.label_batch(cl.points, cl.offsets)
+    a, _ = Labeller(model).label_frames(cl.points, cl.offsets)  # what eval and production call
     return float((a >= 0).mean())
 
 
