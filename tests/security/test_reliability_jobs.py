@@ -48,7 +48,7 @@ def _count_jobs(stack: ApiStack) -> int:
 )  # fmt: skip
 def test_oversized_training_and_mining_params_are_422_and_queue_nothing(stack, route, params, locs):
     before = _count_jobs(stack)
-    r = stack.client.post(f"/v1/models/gait/{route}", json={"params": params})
+    r = stack.admin.post(f"/v1/models/gait/{route}", json={"params": params})
     assert r.status_code == 422, r.text
     assert r.headers["content-type"] == PROBLEM
     body = r.json()
@@ -58,14 +58,14 @@ def test_oversized_training_and_mining_params_are_422_and_queue_nothing(stack, r
 
 
 def _job(stack: ApiStack, location: str) -> dict:
-    return stack.client.get(location).json()
+    return stack.admin.get(location).json()
 
 
 def test_cancel_a_queued_and_a_running_training(stack, tmp_path):
     versions = len(stack.store.models.list_versions("gait"))
     train = "/v1/models/gait/train"
-    running = stack.client.post(train, json={"params": {"files": FILES, "config": "default"}})
-    queued = stack.client.post(train, json={"params": {"files": FILES, "config": "fast"}})
+    running = stack.admin.post(train, json={"params": {"files": FILES, "config": "default"}})
+    queued = stack.admin.post(train, json={"params": {"files": FILES, "config": "fast"}})
     assert running.status_code == queued.status_code == 202, (running.text, queued.text)
     a, b = running.headers["Location"], queued.headers["Location"]
     deadline = time.monotonic() + 120
@@ -74,14 +74,14 @@ def test_cancel_a_queued_and_a_running_training(stack, tmp_path):
         time.sleep(0.2)
     assert _job(stack, b)["status"] == "queued"  # one worker process: it waits behind the training
 
-    r = stack.client.delete(b)
+    r = stack.admin.delete(b)
     assert r.status_code == 200 and r.json()["status"] == "cancelled", r.text
     t0 = time.monotonic()
-    r = stack.client.delete(a)
+    r = stack.admin.delete(a)
     assert r.status_code == 200 and r.json()["status"] == "cancelled", r.text
-    again = stack.client.delete(a)
+    again = stack.admin.delete(a)
     assert again.status_code == 409 and again.headers["content-type"] == PROBLEM
-    assert stack.client.delete("/v1/jobs/00000000-0000-0000-0000-000000000000").status_code == 404
+    assert stack.admin.delete("/v1/jobs/00000000-0000-0000-0000-000000000000").status_code == 404
 
     # the worker is free again: a labelling job (same single process) runs to the end
     capture = unlabelled_capture(data_path("gait-walknorm", "walkNorm_NP1022a05.c3d"), tmp_path / "c.c3d",
