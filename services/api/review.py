@@ -194,7 +194,7 @@ class Review:
             hit = self._documents.get(trial_id)
         if hit is not None and hit[0] == key:
             return hit[1]
-        data = json.dumps(self.review(trial_id, request), separators=(",", ":")).encode()
+        data = json.dumps(self.review(trial_id, request, who), separators=(",", ":")).encode()
         with self._lock:
             self._documents[trial_id] = (key, data)
             while len(self._documents) > _MAX_PARSED:
