@@ -92,7 +92,8 @@ class Serve:
     def text(self) -> str:
         return self.log.read_text(errors="replace")[-5000:]
 
-    def key(self) -> str:
+    def key(self, admin: bool = False) -> str:
+        """An admin key (model changes) or a clinic key (uploads)."""
         from models_store.settings import Settings
         from models_store.store import open_store
 
@@ -103,7 +104,9 @@ class Serve:
         finally:
             os.environ.clear()
             os.environ.update(old)
-        return store.api_keys.create("lifecycle")[1]
+        if admin:
+            return store.api_keys.create("lifecycle-admin", admin=True)[1]
+        return store.api_keys.create("lifecycle", clinic="lifecycle")[1]
 
     def kill(self) -> None:
         if self.proc.poll() is None:
@@ -149,7 +152,8 @@ def test_labelling_does_not_wait_behind_training_and_sigterm_still_stops_within_
     srv = Serve(tmp_path)
     try:
         srv.wait_ready()
-        auth = {"Authorization": f"Bearer {srv.key()}"}
+        auth = {"Authorization": f"Bearer {srv.key(admin=True)}"}  # training is an admin's
+        clinic = {"Authorization": f"Bearer {srv.key()}"}  # uploads are a clinic's
         files = [f"gait-walknorm/{n}" for n in TRAIN_TRIALS]
         r = httpx.post(srv.base + "/v1/models/gait/train", headers=auth, timeout=30,
                        json={"params": {"files": files, "config": "default"}})  # fmt: skip
@@ -162,10 +166,10 @@ def test_labelling_does_not_wait_behind_training_and_sigterm_still_stops_within_
         sample = data_path("gait-walknorm", "walkNorm_NP1022a05.c3d")
         t0 = time.monotonic()
         with sample.open("rb") as fh:
-            r = httpx.post(srv.base + "/v1/trials", headers=auth, timeout=60,
+            r = httpx.post(srv.base + "/v1/trials", headers=clinic, timeout=60,
                            files={"file": (sample.name, fh)}, data={"motion": "gait"})  # fmt: skip
         assert r.status_code == 202, r.text
-        while (job := httpx.get(srv.base + r.headers["Location"], headers=auth).json())["status"] not in (
+        while (job := httpx.get(srv.base + r.headers["Location"], headers=clinic).json())["status"] not in (
             "succeeded", "failed"
         ):
             assert time.monotonic() - t0 < 120, srv.text()
