@@ -116,8 +116,10 @@ def train(
     progress: Progress | None = None,
     motion: str = "gait",
 ) -> LabellingModel:
-    """Fit a model on labelled ``trials`` (every marker of ``marker_model`` must be findable)."""
+    """Fit a model on labelled ``trials`` (every marker of ``marker_model`` must be findable; an optional
+    one that some trial lacks is left out of the model, :meth:`MarkerModel.trained_on`)."""
     config = config or TrainConfig()
+    marker_model = marker_model.trained_on(trials)
     report = progress or (lambda _f, _m: None)
     started = time.time()
     frames, groups = labelled_frames(trials, marker_model, config.step)

@@ -16,7 +16,8 @@ from . import main
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--motion", default="gait", show_default=True, help="Motion type the model is for.")
 @click.option("--markers", "marker_model", default="helen-hayes-15", show_default=True,
-              help="Built-in marker model name or a marker-model JSON file.")
+              help="Built-in marker model name, a marker-model JSON file, or 'auto': the physical markers "
+                   "every training trial carries.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Also write a stand-alone model file.")
 @click.option("--register/--no-register", default=None,
               help="Register the model as the next version of MOTION in the store (default: yes unless -o).")
@@ -35,13 +36,18 @@ def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | 
     from mocaplabel.training import TrainConfig
     from mocaplabel.training import train as fit
 
-    mm = load_marker_model(marker_model)
+    mm = None if marker_model == "auto" else load_marker_model(marker_model)  # an unknown one fails first
     if output and not Path(output).resolve().parent.is_dir():
         raise MocapError(f"cannot write {output}: its folder does not exist")
     for f in files:
         if not Path(f).is_file():
             raise MocapError(f"no such file: {f}")
     trials = [read_trial(f) for f in tqdm(files, desc="reading", unit="trial", leave=False)]
+    if mm is None:
+        from mocaplabel.markers.auto import auto_marker_model
+
+        mm = auto_marker_model(trials)
+        click.echo(f"marker model {mm.name}: {' '.join(mm.markers)}")
     for t in trials:
         mm.extract(t)  # fail early, naming the file, when a marker cannot be found
     config = TrainConfig.fast(seed=seed) if fast else TrainConfig(seed=seed)

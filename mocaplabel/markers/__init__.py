@@ -7,6 +7,7 @@ File format (JSON, ``format: mocaplabel-marker-model``, ``version: 1``)::
       "name": "helen-hayes-15",
       "description": "free text",
       "markers": ["LASI", "RASI", "SACR", ...],          # order = output channel order
+      "optional": ["RBAK"],                               # a lab may not use these: absent is no error
       "aliases": {"LASI": ["L.ASIS", "L_IAS"], ...},      # other labs' names, case-insensitive
       "derived": {"SACR": {"mean_of": ["LPSI", "RPSI"]}}, # used only when the file lacks the marker
       "vertical": null                                    # null: trust the file; or "x" | "y" | "z"
@@ -14,6 +15,10 @@ File format (JSON, ``format: mocaplabel-marker-model``, ``version: 1``)::
 
 Names are matched case-insensitively after stripping a Vicon ``Subject:`` prefix. The vertical axis is
 never assumed: it comes from the file (C3D ``POINT:Y_SCREEN``, TRC convention) unless the model pins it.
+
+An optional marker missing from a trial is a NaN channel, not an error: training drops an optional marker
+that some training trial lacks (:meth:`MarkerModel.trained_on`), so a model only knows, and only ever
+labels, the markers its training data carried.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ class MarkerModel:
     derived: dict[str, tuple[str, ...]] = field(default_factory=dict)
     vertical: str | None = None
     description: str = ""
+    optional: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.markers) < 2:
@@ -57,6 +63,10 @@ class MarkerModel:
             raise MarkerModelError(f"marker model {self.name!r} repeats a marker name")
         if self.vertical is not None and self.vertical not in _AXES:
             raise MarkerModelError(f"marker model {self.name!r}: vertical must be x, y, z or null")
+        unknown = sorted(set(self.optional) - set(self.markers))
+        if unknown:
+            raise MarkerModelError(f"marker model {self.name!r}: optional markers {', '.join(unknown)} "
+                                   "are not among its markers")
 
     @property
     def n(self) -> int:
@@ -90,7 +100,7 @@ class MarkerModel:
             parts = [self._find(labels, p) for p in self.derived.get(marker, ())]
             if parts and all(p is not None for p in parts):
                 out[:, j] = np.mean([trial.points[:, p] for p in parts], axis=0)
-            else:
+            elif marker not in self.optional:
                 missing.append(marker)
         if missing:
             raise MarkerModelError(
@@ -99,6 +109,30 @@ class MarkerModel:
             )
         vertical = self.vertical_axis_for(trial)
         return orient_up(out, vertical, int(trial.meta.get("vertical_sign", 1))), vertical
+
+    def carried_by(self, trial: Trial, min_share: float = 0.5) -> tuple[str, ...]:
+        """The model's markers ``trial`` carries: found (or derivable) and seen in ``min_share`` of frames."""
+        pts, _ = self.extract(trial)
+        seen = np.isfinite(pts).all(axis=2).mean(axis=0) if len(pts) else np.zeros(self.n)
+        return tuple(m for m, s in zip(self.markers, seen, strict=True) if s >= min_share)
+
+    def trained_on(self, trials: list[Trial] | tuple[Trial, ...]) -> MarkerModel:
+        """This model without the optional markers that some of ``trials`` lack: a solver needs every one
+        of its markers in its training frames, and a marker never trained on can never be labelled."""
+        lacking = {m for t in trials for m in set(self.optional) - set(self.carried_by(t))}
+        return self.without(lacking) if lacking else self
+
+    def without(self, markers: set[str] | frozenset[str]) -> MarkerModel:
+        """The same model with ``markers`` (optional ones only) removed; its name says so."""
+        if not set(markers) <= set(self.optional):
+            raise MarkerModelError(f"only optional markers can be left out, not "
+                                   f"{', '.join(sorted(set(markers) - set(self.optional)))}")
+        keep = tuple(m for m in self.markers if m not in markers)
+        gone = [m for m in self.markers if m in markers]
+        return dataclasses.replace(
+            self, markers=keep, optional=tuple(m for m in self.optional if m in keep),
+            aliases={k: v for k, v in self.aliases.items() if k not in markers},
+            description=f"{self.description} (without {', '.join(gone)}: not in the training trials)".strip())
 
     def vertical_axis_for(self, trial: Trial) -> int:
         """The axis that is up in ``trial``: pinned by the model, else the file's own."""
@@ -111,6 +145,7 @@ class MarkerModel:
             "name": self.name,
             "description": self.description,
             "markers": list(self.markers),
+            "optional": list(self.optional),
             "aliases": {k: list(v) for k, v in self.aliases.items()},
             "derived": {k: {"mean_of": list(v)} for k, v in self.derived.items()},
             "vertical": self.vertical,
@@ -130,6 +165,7 @@ class MarkerModel:
                 derived={str(k): tuple(map(str, v["mean_of"])) for k, v in doc.get("derived", {}).items()},
                 vertical=doc.get("vertical"),
                 description=str(doc.get("description", "")),
+                optional=tuple(str(m) for m in doc.get("optional", ())),
             )
         except (KeyError, TypeError, AttributeError) as exc:
             raise MarkerModelError(f"malformed marker model: missing or wrong field {exc}") from None
@@ -139,9 +175,15 @@ def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files(__package__).iterdir() if p.name.endswith(".json"))
 
 
+# names a built-in had before; model files and scripts that use them keep working
+RENAMED = {"pig-lower-16": "plug-in-gait-lower-16"}
+
+
 def load_marker_model(name_or_path: str | Path) -> MarkerModel:
-    """A built-in by name (``helen-hayes-15``, ``pig-lower-16``) or a JSON file by path."""
+    """A built-in by name (``plug-in-gait-39``, ``plug-in-gait-lower-16``, ``helen-hayes-15``) or a JSON
+    file by path."""
     text: str | None = None
+    name_or_path = RENAMED.get(str(name_or_path), name_or_path)
     path = Path(name_or_path)
     if str(name_or_path) in builtin_names():
         text = resources.files(__package__).joinpath(f"{name_or_path}.json").read_text()
@@ -163,10 +205,11 @@ def with_builtin_aliases(marker_model: MarkerModel) -> MarkerModel:
     """``marker_model`` with the aliases its built-in namesake has gained since (same markers only).
     Aliases are naming, not geometry, so a model file trained before a lab's spelling was known can still
     read that lab's files; the model's own derivation rules and vertical axis are kept."""
-    if marker_model.name not in builtin_names():
+    name = RENAMED.get(marker_model.name, marker_model.name)
+    if name not in builtin_names():
         return marker_model
-    builtin = load_marker_model(marker_model.name)
-    if builtin.markers != marker_model.markers:
+    builtin = load_marker_model(name)
+    if not set(marker_model.markers) <= set(builtin.markers):  # a model trained without optional ones
         return marker_model
     keys = dict.fromkeys((*marker_model.aliases, *builtin.aliases))
     merged = {k: tuple(dict.fromkeys((*marker_model.aliases.get(k, ()), *builtin.aliases.get(k, ()))))

@@ -1,0 +1,31 @@
+"""`mocaplabel train` on real captures: the marker model built from the trials' own markers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tests.cli.test_cli_core import _anonymous_input, run
+from tests.conftest import data_path
+
+
+def test_train_markers_auto_builds_the_marker_model_from_the_trials(tmp_path: Path) -> None:
+    """A Vicon lower-body trial (Subject: prefixes, two unlabelled channels): 16 physical markers."""
+    src = data_path("gait-other-labs", "sample_25__analogfpscale03.c3d")
+    out = tmp_path / "auto.model"
+    res = run("train", "--fast", "--markers", "auto", str(src), "-o", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "marker model auto-16: LASI RASI LPSI RPSI" in res.stdout
+    from mocaplabel import model_io
+
+    model = model_io.load(out)
+    assert model.marker_model.name == "auto-16" and "LFIB" in model.marker_model.markers
+    assert not any(m.startswith("*") for m in model.marker_model.markers)
+
+
+def test_train_markers_auto_refuses_unlabelled_trials(tmp_path: Path) -> None:
+    """An anonymous capture (every channel ``*N``) has no marker to learn: one line, exit 2."""
+    _src, anon = _anonymous_input(tmp_path)
+    res = run("train", "--fast", "--markers", "auto", str(anon), "-o", str(tmp_path / "x.model"))
+    assert res.returncode == 2
+    last = res.stderr.strip().splitlines()[-1]  # above it: the reading progress bar
+    assert "Traceback" not in res.stderr and "shared by" not in last and "0 physical marker(s)" in last
