@@ -7,6 +7,7 @@ identity in the output as an extra channel ``*k``, so anonymous trajectories sta
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +38,7 @@ class TrialLabels:
     tracklets: str | None = None
     removed: np.ndarray | None = None
     subject: dict | None = None
+    explanation: tuple[str, ...] = ()  # why coverage is low, plain sentences (mocaplabel.coverage)
 
     @property
     def coverage(self) -> np.ndarray:
@@ -54,6 +56,7 @@ class TrialLabels:
                 for j in range(len(self.markers))
             ],
         }
+        out["explanation"] = list(self.explanation)
         if self.subject is not None:
             out["subject_adaptation"] = self.subject
         if self.temporal is not None:
@@ -70,7 +73,18 @@ def label_trial(trial: Trial, model: LabellingModel, progress: Progress | None =
     """Label every frame of ``trial`` independently (its channels are the anonymous candidates); with
     ``adapt_subject`` (None: the model's rules say), verify them against the trial's own person
     (:mod:`mocaplabel.subject`); with ``temporal``, then fill gaps from tracklet votes
-    (:func:`consolidate_trial`)."""
+    (:func:`consolidate_trial`). The result says why when coverage is low (:mod:`mocaplabel.coverage`)."""
+    labels = _label_trial(trial, model, progress, temporal=temporal, tracklets=tracklets, gate=gate,
+                          adapt_subject=adapt_subject)
+    from .coverage import explain_coverage
+
+    mm = model.marker_model
+    why = explain_coverage(trial, mm, labels.assignment, mm.vertical_axis_for(trial))
+    return dataclasses.replace(labels, explanation=tuple(why))
+
+
+def _label_trial(trial: Trial, model: LabellingModel, progress: Progress | None, *, temporal: bool,
+                 tracklets: str, gate: float | None, adapt_subject: bool | None) -> TrialLabels:
     n = model.marker_model.n
     t_count = trial.n_frames
     assignment = np.full((t_count, n), -1, dtype=np.int64)
@@ -215,7 +229,8 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
     # same point back is neither
     changed = out != labels.assignment
     removed = (labels.assignment >= 0) & changed
-    return TrialLabels(labels.markers, out, confidence, filled & changed, tracklets, removed, labels.subject)
+    return TrialLabels(labels.markers, out, confidence, filled & changed, tracklets, removed, labels.subject,
+                       labels.explanation)
 
 
 def unique_fills(trial: Trial, model: LabellingModel, own: np.ndarray, out: np.ndarray,

@@ -6,6 +6,7 @@ same way. Progress goes through a callback ``progress(fraction, message)``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -39,14 +40,18 @@ class TrainConfig:
     hit_rate_ghosts: int = 2
     decide_ratio: float = 0.15  # chosen with the covariance score: see BENCHMARKS.md, issue 2
     # occlusion-tolerant full-solver search (mocaplabel.occluded) instead of the partial-solver matrix:
-    # pair classifiers + occlusion mining on the training frames, rules stored with the model
-    occlusion_search: bool = False
+    # pair classifiers + occlusion mining on the training frames, rules stored with the model; with two
+    # subjects or more also the subject prior, and the model labels trials adapted to their person. The
+    # default: the best configuration measured (BENCHMARKS.md, issue 3; benchmarks/results/captures.md)
+    occlusion_search: bool = True
     occlusion_mining: dict = field(default_factory=dict)  # keyword arguments of mine_occluded
 
     @classmethod
     def fast(cls, **kw: object) -> TrainConfig:
-        """Small settings for tests: seconds, not minutes; still a real model."""
+        """Small settings for tests: seconds, not minutes; still a real model (full solver only unless
+        ``occlusion_search=True`` is passed)."""
         solver = {"max_per_kind": 300, "n_negatives": 4000, "mining_rounds": 8, "mining_frames": 400}
+        kw = {"occlusion_search": False, **kw}
         return cls(step=8, solver=solver, partial_solver=dict(solver), hit_rate_frames=300, **kw)
 
 
@@ -84,8 +89,6 @@ def measure_occluded_hit_rates(model: LabellingModel, frames: np.ndarray, rng: n
     the thesis' target hit rate stand on must be measured there, not on complete frames. Measured on the
     frames given (the training subjects', unless a caller holds validation frames), so it is optimistic
     for a new person; ``BENCHMARKS.md`` compares it with the test subjects' rates."""
-    import dataclasses
-
     rules = dataclasses.replace(model.rules or LabellingRules(), occlusion_search=True, min_hit_rate=0.0,
                                 min_confidence=0.0)
     n = frames.shape[1]
@@ -175,6 +178,10 @@ def train(
 
         try:  # needs two subjects or more; without it the adapt_subject rule is refused, nothing else
             model.subject_prior = fit_subject_prior(model.solvers[0], frames, groups)
+            # the measured best: trials checked against their own person, single frames against any
+            # person (README, BENCHMARKS.md "Issue 3, fifth session")
+            model.rules = dataclasses.replace(model.rules, adapt_subject=True, verify_markers=True)
+            model.meta["labelling_rules"] = model.rules.to_dict()
         except TrainingDataError as exc:
             model.meta["subject_prior"] = f"not fitted: {exc}"
         calibrate_occlusion_model(model, frames, rng, n_frames=config.hit_rate_frames)

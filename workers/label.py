@@ -82,6 +82,7 @@ def trial_report(labels, rate: float = 0.0) -> dict:
             "filled": dict(zip(markers, np.asarray(filled).sum(axis=0).astype(int).tolist(), strict=True)),
             "removed": dict(zip(markers, np.asarray(removed).sum(axis=0).astype(int).tolist(), strict=True)),
         }
+    report["explanation"] = list(getattr(labels, "explanation", ()))  # why coverage is low, if it is
     subject = getattr(labels, "subject", None)
     if subject is not None:  # subject adaptation: frames profiled (0: too few, not applied), features
         report["subject_adaptation"] = dict(subject)
@@ -117,7 +118,7 @@ def _label_trial(ctx: JobContext) -> dict:
         "model_version": mv.version,
         "n_frames": report["n_frames"],
         "coverage": float(np.mean(list(report["coverage"].values()))) if report["coverage"] else 0.0,
-        **{key: report[key] for key in ("temporal", "subject_adaptation") if key in report},
+        **{key: report[key] for key in ("temporal", "subject_adaptation", "explanation") if key in report},
     }
     ctx.succeed(
         result,

@@ -94,3 +94,5 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
                   else "; too few labelled frames to adapt to the subject")
     click.echo(f"wrote {output}: {labels.assignment.shape[0]} frames, mean marker coverage {cov.mean():.1%}"
                + extra)
+    for sentence in labels.explanation:  # why coverage is low (mocaplabel.coverage)
+        click.echo(f"  why: {sentence}")

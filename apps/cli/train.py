@@ -22,13 +22,15 @@ from . import main
 @click.option("--register/--no-register", default=None,
               help="Register the model as the next version of MOTION in the store (default: yes unless -o).")
 @click.option("--store", "store_url", envvar="MOCAPLABEL_DATABASE_URL", help="Model store URL.")
-@click.option("--fast", is_flag=True, help="Small settings (tests, trials): seconds instead of minutes.")
+@click.option("--fast", is_flag=True, help="Small settings (tests, trials): seconds instead of minutes; "
+              "a full-solver-only model unless --occlusion-search is given.")
 @click.option("--seed", default=0, show_default=True)
-@click.option("--occlusion-search", is_flag=True,
-              help="Label occluded frames with the occlusion-tolerant full-solver search (adds pair "
-                   "classifiers and occlusion mining) instead of partial solvers.")
+@click.option("--occlusion-search/--no-occlusion-search", default=None,
+              help="Label occluded frames with the occlusion-tolerant full-solver search (pair classifiers, "
+                   "occlusion mining, and from 2+ subjects the subject prior): the default, except with "
+                   "--fast.")
 def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | None, register: bool | None,
-          store_url: str | None, fast: bool, seed: int, occlusion_search: bool) -> None:
+          store_url: str | None, fast: bool, seed: int, occlusion_search: bool | None) -> None:
     """Train a labelling model on labelled C3D/TRC FILES; register it in the store and/or write it."""
     from mocaplabel import model_io
     from mocaplabel.io import read_trial
@@ -51,10 +53,10 @@ def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | 
     for t in trials:
         mm.extract(t)  # fail early, naming the file, when a marker cannot be found
     config = TrainConfig.fast(seed=seed) if fast else TrainConfig(seed=seed)
-    if occlusion_search:
+    if occlusion_search is not None:
         import dataclasses
 
-        config = dataclasses.replace(config, occlusion_search=True)
+        config = dataclasses.replace(config, occlusion_search=occlusion_search)
     with tqdm(total=100, desc="training", unit="%", bar_format="{l_bar}{bar}| {postfix}") as bar:
         def progress(frac: float, msg: str) -> None:
             bar.n = round(100 * frac)
@@ -72,7 +74,8 @@ def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | 
         from .models import register_in_store
 
         version = register_in_store(model, motion=motion, marker_model=mm.name, files=list(files),
-                                    params={"fast": fast, "seed": seed, "occlusion_search": occlusion_search},
+                                    params={"fast": fast, "seed": seed,
+                                            "occlusion_search": config.occlusion_search},
                                     store_url=store_url)
         click.echo(f"registered {motion} version {version.version} in the store "
                    f"(promote it with 'mocaplabel models promote {motion} {version.version}'): {what}")

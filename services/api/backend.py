@@ -195,7 +195,7 @@ class Backend:
             labels["markers"], labels["assignment"], labels["confidence"], labels["rate"], **about
         )
         # temporal consolidation: what it filled and withdrew; subject adaptation: the person's profile
-        for key in ("temporal", "subject_adaptation"):
+        for key in ("temporal", "subject_adaptation", "explanation"):
             if key in stored:
                 data[key] = stored[key]
         base = self._base(request)

@@ -159,6 +159,9 @@ def render_html(report: dict[str, Any], plots: dict[str, str], links: dict[str, 
         ("fully labelled frames", ov["frames_fully_labelled"]),
     ]
     fact_html = "".join(f"<dt>{e(k)}</dt><dd>{e(str(v))}</dd>" for k, v in facts if v is not None)
+    why = report.get("explanation") or []  # why coverage is low (mocaplabel.coverage)
+    why_html = (f'<h2>Why coverage is low</h2><ul id="explanation">{"".join(f"<li>{e(s)}</li>" for s in why)}'
+                "</ul>") if why else ""
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title>
 <style>
@@ -175,6 +178,7 @@ figure {{ margin: 16px 0; }} figure svg {{ max-width: 100%; height: auto; }}
 <h1>{e(title)}</h1>
 <p>{link_html}</p>
 <dl>{fact_html}</dl>
+{why_html}
 <figure id="coverage-plot" class="plot">{plots["coverage"]}<figcaption>Coverage timeline per marker
 </figcaption></figure>
 <figure id="confidence-plot" class="plot">{plots["confidence"]}<figcaption>Confidence per marker

@@ -1,0 +1,48 @@
+"""Low coverage is explained in plain sentences, computed once in the core and carried by the summary."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mocaplabel.coverage import explain_coverage, looks_vertical
+from mocaplabel.io import read_trial
+from mocaplabel.markers import load_marker_model
+from mocaplabel.pipeline import label_trial
+from mocaplabel.trial import Trial
+from tests.conftest import HELD_OUT_TRIALS, data_path
+
+
+def _held_out(frames: int = 60) -> Trial:
+    t = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    return dataclasses.replace(t, points=t.points[:frames])
+
+
+def _model_channels(t: Trial, swap_up: bool = False) -> Trial:
+    mm = load_marker_model("helen-hayes-15")
+    pts = t.points[:, [t.labels.index(m) for m in mm.markers]]
+    return dataclasses.replace(t, labels=mm.markers, points=pts[:, :, [0, 2, 1]] if swap_up else pts)
+
+
+def test_raw_export_says_the_frames_hold_far_more_points_than_the_model_knows(small_model) -> None:
+    """The raw walkNorm export (156 channels: 80 markers, segment points, unnamed ones) through the small
+    15-marker full-solver model: nothing is labelled, and the summary says why."""
+    labels = label_trial(_held_out(), small_model)
+    assert labels.coverage.mean() < 0.2
+    why = labels.summary()["explanation"]
+    assert any("frames hold 156 points while the model knows 15 markers" in s for s in why), why
+    assert not any("vertical" in s for s in why)  # the file's Z is up, and it looks it
+
+
+def test_good_coverage_needs_no_explanation(small_model) -> None:
+    labels = label_trial(_model_channels(_held_out()), small_model)
+    assert labels.coverage.mean() > 0.9 and labels.summary()["explanation"] == []
+
+
+def test_a_capture_with_y_up_read_as_z_up_is_named(small_model) -> None:
+    trial = _model_channels(_held_out(), swap_up=True)
+    assert looks_vertical(trial.points) == 1
+    labels = label_trial(trial, small_model)
+    assert labels.coverage.mean() < 0.2
+    assert "the capture's vertical axis looks like Y, but it is read as Z" in " ".join(labels.explanation)
+    # the same sentences straight from the core function
+    assert list(labels.explanation) == explain_coverage(trial, small_model.marker_model, labels.assignment)
