@@ -22,13 +22,19 @@ def capture_frames(trial: Trial, marker_model: MarkerModel, step: int = 1) -> tu
     trial lacks one) and every other physical marker of the trial (model outputs and ``*N`` left out)."""
     model_pts, vertical = marker_model.extract(trial)
     sign = int(trial.meta.get("vertical_sign", 1))
+    by_name = {_norm(lab): j for j, lab in enumerate(trial.labels)}
+
+    def find(marker: str) -> int | None:
+        return next((by_name[_norm(n)] for n in marker_model.names_for(marker) if _norm(n) in by_name), None)
+
     used = set()
     for marker in marker_model.markers:
-        used.update(_norm(n) for n in marker_model.names_for(marker))
-        for part in marker_model.derived.get(marker, ()):
-            used.update(_norm(n) for n in marker_model.names_for(part))
-    rest = [j for j, lab in enumerate(trial.labels)
-            if lab in set(physical_markers(trial)) and _norm(lab) not in used]
+        j = find(marker)
+        # a derived marker (SACR from both PSIS) uses its parts; otherwise they are other markers
+        parts = [find(p) for p in marker_model.derived.get(marker, ())] if j is None else [j]
+        used.update(x for x in parts if x is not None)
+    physical = set(physical_markers(trial))
+    rest = [j for j, lab in enumerate(trial.labels) if lab in physical and j not in used]
     others = orient_up(trial.points[:, rest], vertical, sign)
     return to_canonical(model_pts[::step], vertical), to_canonical(others[::step], vertical)
 
@@ -70,3 +76,14 @@ def capture_clouds(trial: Trial, marker_model: MarkerModel, index: int, *, occlu
         offsets[f + 1] = offsets[f] + len(cloud)
     points = np.concatenate(chunks) if chunks else np.zeros((0, 3))
     return Clouds(np.ascontiguousarray(points), offsets, truth)
+
+
+def other_markers(trials: list[Trial] | tuple[Trial, ...], marker_model: MarkerModel, step: int = 1,
+                  ) -> np.ndarray:
+    """(F, k, 3) canonical mm, aligned with ``dataset.labelled_frames(trials, marker_model, step)``: each
+    frame's other physical markers (NaN-padded to the trial with the most), what training mines against
+    so a model learns to leave a neighbouring real marker alone."""
+    parts = [capture_frames(t, marker_model, step)[1] for t in trials]
+    k = max((p.shape[1] for p in parts), default=0)
+    out = [np.concatenate([p, np.full((len(p), k - p.shape[1], 3), np.nan)], axis=1) for p in parts]
+    return np.concatenate(out) if out else np.zeros((0, 0, 3))

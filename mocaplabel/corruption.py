@@ -37,10 +37,12 @@ def corrupt(
     n_ghosts: int = 0,
     near_fraction: float = 0.5,
     markers: np.ndarray | None = None,
+    extra: np.ndarray | None = None,
 ) -> Clouds:
     """Anonymous clouds from labelled frames (F, n_model, 3): per frame hide ``n_occluded`` random
     markers (on top of any NaN ones), add ``n_ghosts`` ghosts, shuffle. ``markers`` limits which model
-    markers appear at all (the rest are dropped as if not worn)."""
+    markers appear at all (the rest are dropped as if not worn). ``extra`` (F, k, 3): points that are in
+    the cloud but are none of the model's markers (a capture's other markers; NaN rows are not seen)."""
     n_frames, n_model, _ = frames.shape
     keep_markers = np.arange(n_model) if markers is None else np.asarray(markers)
     chunks = []
@@ -64,6 +66,8 @@ def corrupt(
                 else:
                     ghosts[g] = rng.uniform(box_lo, box_hi)
         cloud = np.concatenate([pts, ghosts[: n_ghosts if len(pts) else 0]])
+        if extra is not None:
+            cloud = np.concatenate([cloud, extra[f][np.isfinite(extra[f]).all(axis=1)]])
         perm = rng.permutation(len(cloud))
         inv = np.argsort(perm)  # position of original row r in the shuffled cloud is inv[r]
         truth[f, present] = inv[: len(present)]

@@ -260,7 +260,8 @@ def mine_occluded(solver: Solver, frames: np.ndarray, groups: np.ndarray, *, rou
                   n_frames: int = 600, occlusions: tuple[int, ...] = (1, 2, 3, 4, 5), ghosts: int = 2,
                   near_fraction: float = 0.5, max_hidden: int = 5, max_nodes: int = 50_000,
                   max_negatives: int = 6000, max_specificity: float | None = 5.0, seed: int = 0,
-                  progress: Callable[[str], None] | None = None) -> list[dict]:
+                  progress: Callable[[str], None] | None = None, extra: np.ndarray | None = None,
+                  ) -> list[dict]:
     """Hard-negative mining for the occlusion search (the counterpart of ``Solver._mine``).
 
     Each round corrupts training frames (a random number of ``occlusions`` hidden, ``ghosts`` added),
@@ -271,9 +272,13 @@ def mine_occluded(solver: Solver, frames: np.ndarray, groups: np.ndarray, *, rou
     whose :func:`subject_specificity` exceeds ``max_specificity`` are not used: without that screen one
     mined shank-marker ratio rejected every frame of a held-out subject (walkNorm NP1026: complete test
     frames accepted 84 % -> 97.6 %, and at 4 occlusions + 2 ghosts FA 0.92 -> 0.74 %, FO 19.5 -> 14.6 %;
-    thresholds 1-5 measured, 3-5 equally best, on the test subjects themselves). Returns a log.
+    thresholds 1-5 measured, 3-5 equally best, on the test subjects themselves). ``extra`` (F, k, 3),
+    aligned with ``frames``: the capture's other markers, kept in every mined cloud, so the classifiers
+    learn to reject a neighbouring real marker (:mod:`mocaplabel.captures`). Returns a log.
     """
     rng = np.random.default_rng(seed)
+    if extra is not None:
+        extra = extra[np.isfinite(frames[:, solver.markers_]).all(axis=(1, 2))]
     frames, groups = _complete(solver, frames, groups)
     pool = build_pool(solver.markers_.tolist(), solver.kinds, solver.max_per_kind, solver.seed)
     sc = _screened_pool(solver, frames, groups, pool, max_specificity)
@@ -282,7 +287,8 @@ def mine_occluded(solver: Solver, frames: np.ndarray, groups: np.ndarray, *, rou
         pick = rng.choice(len(frames), size=min(n_frames, len(frames)), replace=False)
         k = rng.choice(np.asarray(occlusions), size=len(pick))
         chunks = [corrupt(frames[pick[k == x]], rng, n_occluded=int(x), n_ghosts=ghosts,
-                          near_fraction=near_fraction) for x in np.unique(k)]
+                          near_fraction=near_fraction, extra=None if extra is None else extra[pick[k == x]])
+                  for x in np.unique(k)]
         wrong = []
         for cl in chunks:
             sols, _, nsol, _, _, _ = solve_occluded_many(solver, cl.points, cl.offsets, max_hidden, 64,
@@ -426,7 +432,8 @@ def label_occluded(model, pts: np.ndarray, rules):
 
 
 def make_occlusion_model(model, frames: np.ndarray, groups: np.ndarray, *, rules=None,
-                         mining: dict | None = None, progress: Callable[[str], None] | None = None):
+                         mining: dict | None = None, progress: Callable[[str], None] | None = None,
+                         extra: np.ndarray | None = None):
     """Upgrade a trained model in place for the occlusion search: pair classifiers plus
     ``mine_occluded`` rounds on the full solver (on the *training* frames and subjects), and ``rules``
     (default: occlusion search on, typicality ratio 0.1, the best F1 measured) stored in
@@ -438,7 +445,7 @@ def make_occlusion_model(model, frames: np.ndarray, groups: np.ndarray, *, rules
 
     solver = model.solvers[0]
     added = add_pair_classifiers(solver, frames, groups)
-    log = mine_occluded(solver, frames, groups, progress=progress, **(mining or {}))
+    log = mine_occluded(solver, frames, groups, progress=progress, extra=extra, **(mining or {}))
     model.rules = rules or dataclasses.replace(model.rules or LabellingRules(), occlusion_search=True,
                                                occlusion_ratio=0.1)
     model.meta["labelling_rules"] = model.rules.to_dict()

@@ -45,6 +45,9 @@ class TrainConfig:
     # default: the best configuration measured (BENCHMARKS.md, issue 3; benchmarks/results/captures.md)
     occlusion_search: bool = True
     occlusion_mining: dict = field(default_factory=dict)  # keyword arguments of mine_occluded
+    # occlusion mining keeps the training trials' other physical markers in its clouds (and mines
+    # complete frames too), so a model labels its markers inside a whole capture (mocaplabel.captures)
+    capture_mining: bool = True
 
     @classmethod
     def fast(cls, **kw: object) -> TrainConfig:
@@ -164,9 +167,17 @@ def train(
     model = LabellingModel(marker_model, solvers, rates, motion=motion, decide_ratio=config.decide_ratio,
                            meta=meta)
     if config.occlusion_search:
+        from .captures import other_markers
         from .occluded import make_occlusion_model
 
-        make_occlusion_model(model, frames, groups, mining=dict(config.occlusion_mining),
+        extra = other_markers(trials, marker_model, config.step) if config.capture_mining else None
+        mining = dict(config.occlusion_mining)
+        if extra is not None and extra.shape[1]:
+            mining = {"occlusions": (0, 1, 2, 3, 4, 5), **mining}
+            model.meta["training"]["capture_mining"] = f"up to {extra.shape[1]} other markers a frame"
+        else:
+            extra = None
+        make_occlusion_model(model, frames, groups, mining=mining, extra=extra,
                              progress=lambda m: report(0.97, m))
         # the per-marker check's statistics ride along; the rule stays off until asked for
         # (LabellingRules.verify_markers, `mocaplabel eval --max-deviation`)
