@@ -239,8 +239,9 @@ def tracklet_contradictions(track_ids: np.ndarray, assignment: np.ndarray, min_s
     - *rare label*: it carries X in fewer than ``min_share`` of its frames (when it lives at least
       ``min_frames``): a real marker is labelled in most frames it is seen, a ghost the labeller keeps
       declining (ambiguous with the marker itself) only in the frames where the marker is hidden.
-      Only frames the labeller answered count (some marker labelled): in a whole capture many frames get
-      no labelling at all, and counting them withdrew every correct label of a 43-marker trial.
+      A tracklet that carries X in at least ``min_frames`` frames and in ``min_share`` of the frames the
+      labeller answered (some marker labelled) is not rare: in a whole capture many frames get no
+      labelling at all, and counting them withdrew every correct label of a 43-marker trial.
     """
     t_count, n = assignment.shape
     drop = np.zeros((t_count, n), dtype=bool)
@@ -248,8 +249,9 @@ def tracklet_contradictions(track_ids: np.ndarray, assignment: np.ndarray, min_s
     if not present.any():
         return drop
     size = int(track_ids.max()) + 1
+    lives = np.bincount(track_ids[present], minlength=size)
     answered = (assignment >= 0).any(axis=1)
-    lives = np.bincount(track_ids[present & answered[:, None]], minlength=size)
+    lives_answered = np.bincount(track_ids[present & answered[:, None]], minlength=size)
     safe_ids = np.maximum(track_ids, 0)
     for mk in range(n):
         lab = assignment[:, mk]
@@ -270,7 +272,8 @@ def tracklet_contradictions(track_ids: np.ndarray, assignment: np.ndarray, min_s
         bad = (owner >= 0) & lost[np.maximum(owner, 0)]
         kept = (owner >= 0) & ~bad
         count = np.bincount(owner[kept], minlength=size)
-        rare = (lives >= min_frames) & (count < min_share * lives)
+        rare = (lives >= min_frames) & (count < min_share * lives) \
+            & ~((count >= min_frames) & (count >= min_share * lives_answered))
         bad |= kept & rare[np.maximum(owner, 0)]
         drop[:, mk] = bad
     return drop

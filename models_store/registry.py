@@ -320,15 +320,46 @@ class ModelRegistry:
             )
         return self._get(conn, motion, row.version)
 
-    def load_bytes(self, motion: str, ref: int | str = PRODUCTION) -> tuple[ModelVersion, bytes]:
-        """The version and its artifact bytes, checked against the recorded sha256."""
+    def resolve_for(self, motion: str, marker_model: str, ref: int | str = PRODUCTION) -> ModelVersion:
+        """The version of ``motion`` for ``marker_model``: ``ref`` when it is one, else (an alias pointing
+        at another marker model's version) the newest version registered for that marker model. A
+        motion keeps one model per marker model side by side; aliases still move one version."""
         with self.engine.connect() as conn:
+            return self._resolve_for(conn, motion, marker_model, ref)
+
+    def _resolve_for(self, conn: Connection, motion: str, marker_model: str, ref: int | str) -> ModelVersion:
+        try:
             mv = self._resolve(conn, motion, ref)
+        except AliasNotSetError:
+            mv = None
+        if mv is not None and mv.marker_model == marker_model:
+            return mv
+        if isinstance(ref, int) or (isinstance(ref, str) and ref.isdigit()):
+            raise NotFoundError(f"{motion} version {ref} is for marker model "
+                                f"{mv.marker_model if mv else '?'}, not {marker_model}")
+        mv_ = model_versions.c
+        row = conn.execute(
+            sa.select(mv_.version).where(mv_.motion == motion, mv_.marker_model == marker_model)
+            .order_by(mv_.version.desc())
+        ).first()
+        if row is None:
+            raise NotFoundError(f"{motion} has no model for marker model {marker_model!r} (train one: "
+                                f"`mocaplabel train --motion {motion} --markers {marker_model} FILES`)")
+        return self._get(conn, motion, row.version)
+
+    def load_bytes(self, motion: str, ref: int | str = PRODUCTION, marker_model: str | None = None,
+                   ) -> tuple[ModelVersion, bytes]:
+        """The version (for ``marker_model``, when given: :meth:`resolve_for`) and its artifact bytes,
+        checked against the recorded sha256."""
+        with self.engine.connect() as conn:
+            mv = self._resolve_for(conn, motion, marker_model, ref) if marker_model else \
+                self._resolve(conn, motion, ref)
             return mv, self.artifacts.get(conn, mv.artifact_sha256)
 
-    def load(self, motion: str, ref: int | str = PRODUCTION) -> tuple[ModelVersion, LabellingModel]:
+    def load(self, motion: str, ref: int | str = PRODUCTION, marker_model: str | None = None,
+             ) -> tuple[ModelVersion, LabellingModel]:
         """The version and its model, ready to label. Corrupted bytes raise ArtifactCorruptError."""
-        mv, data = self.load_bytes(motion, ref)
+        mv, data = self.load_bytes(motion, ref, marker_model)
         from mocaplabel import model_io
 
         return mv, model_io.loads(data)

@@ -19,6 +19,8 @@ from . import main
 @click.option("--motion", help="Use this motion's model from the store instead of a file.")
 @click.option("--version", "version_ref", default="production", show_default=True,
               help="With --motion: a version number or alias.")
+@click.option("--markers", "marker_model", help="With --motion: the model for this marker model "
+              "(e.g. plug-in-gait-39, helen-hayes-15); default: the motion's production model.")
 @click.option("--store", "store_url", envvar="MOCAPLABEL_DATABASE_URL", help="Model store URL.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="Labelled C3D to write.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write assignments as JSON.")
@@ -38,13 +40,16 @@ from . import main
 @click.option("--gate", type=click.FloatRange(min=0, min_open=True),
               help="With --temporal: tracklet gate in mm (default: 20 mm at 300 Hz, scaled by the rate).")
 def label(input_file: str, model_path: str | None, motion: str | None, version_ref: str,
-          store_url: str | None, output: str, json_path: str | None, calibration: str | None,
+          marker_model: str | None, store_url: str | None, output: str, json_path: str | None,
+          calibration: str | None,
           vertical_axis: str, adapt_subject: bool | None, temporal: bool, tracklets: str,
           gate: float | None) -> None:
     """Label INPUT_FILE (C3D or TRC, or 2D frames with --calibration): its points are anonymous candidates."""
     from mocaplabel import model_io
     from mocaplabel.pipeline import label_2d_file, label_file
 
+    if marker_model and not motion:
+        raise MocapError("--markers picks a model of the store: give it with --motion MOTION")
     if not model_path and not motion:
         raise MocapError("no model given: pass --model FILE or --motion MOTION (its production version)")
     if not Path(input_file).is_file():
@@ -57,7 +62,7 @@ def label(input_file: str, model_path: str | None, motion: str | None, version_r
     else:
         from .models import load_from_store
 
-        _version, model = load_from_store(motion, version_ref, store_url)
+        _version, model = load_from_store(motion, version_ref, store_url, marker_model)
     if adapt_subject and (not model.rules.occlusion_search or model.subject_prior is None):
         raise MocapError("--adapt-subject needs an occlusion-search model with a subject prior "
                          "(mocaplabel train --occlusion-search, from 2 or more subjects)")

@@ -1,0 +1,126 @@
+"""Whole captures (issue 15): a model's markers labelled inside clouds that hold every physical marker.
+
+Subject-held-out walkNorm: models trained on the eight subjects of ``tests/conftest.py`` TRAIN_TRIALS,
+labelled on held-out subjects' trials (default: HELD_OUT_TRIALS, NP1022 and NP1026; ``--all-held-out``:
+every trial of a subject not trained on). Each frame is a full-capture cloud
+(:func:`mocaplabel.captures.capture_clouds`): every physical marker of the trial (62-80; model outputs
+and ``*N`` channels left out), ``--occlusions`` of the model's own markers hidden, ``--ghosts`` ghosts,
+shuffled; seed ``seed * 1000 + trial index``. Two answers per model, pooled over the trials' frames:
+- frame-isolated: ``LabellingModel.label_batch`` (what gRPC ``LabelFrame`` uses), with frames/s;
+- whole trial, adapted to the subject: ``subject.label_subject`` (what ``label``/REST run on an upload).
+FA = wrong / assigned, FO = false occlusions / unassigned (thesis §5.1), model markers only.
+
+    python benchmarks/bench_captures.py --train helen-hayes-15 -o artifacts/captures/hh15.model
+    python benchmarks/bench_captures.py --model artifacts/captures/hh15.model [--plain OTHER.model]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def held_out(all_held_out: bool) -> list[str]:
+    from tests.conftest import DATA, HELD_OUT_TRIALS, TRAIN_TRIALS
+
+    if not all_held_out:
+        return list(HELD_OUT_TRIALS)
+    train_subjects = {n.split("_")[1][:6] for n in TRAIN_TRIALS}
+    return sorted(p.name for p in (DATA / "gait-walknorm").glob("walkNorm_*.c3d")
+                  if p.name.split("_")[1][:6] not in train_subjects)
+
+
+def train_model(marker_model: str, out: Path, fast: bool) -> None:
+    from mocaplabel import model_io
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+    from mocaplabel.training import TrainConfig, train
+    from tests.conftest import TRAIN_TRIALS, data_path
+
+    trials = [read_trial(data_path("gait-walknorm", n)) for n in TRAIN_TRIALS]
+    config = TrainConfig.fast(occlusion_search=True) if fast else TrainConfig()
+    t = time.time()
+    model = train(trials, load_marker_model(marker_model), config)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model_io.save(model, out)
+    print(f"trained {out} on {len(trials)} trials in {time.time() - t:.0f} s "
+          f"({len(model.solvers[0].kinds_)} classifiers, {model.marker_model.n} markers)")
+
+
+def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, seed: int, step: int) -> dict:
+    from mocaplabel import model_io
+    from mocaplabel.captures import capture_clouds
+    from mocaplabel.evaluation import score
+    from mocaplabel.io import read_trial
+    from mocaplabel.subject import label_subject
+    from tests.conftest import data_path
+
+    model = model_io.load(model_path)
+    iso, whole, truth, points = [], [], [], []
+    t_iso = t_whole = 0.0
+    for i, name in enumerate(trials):
+        cl = capture_clouds(read_trial(data_path("gait-walknorm", name)), model.marker_model, i,
+                            occlusions=occlusions, ghosts=ghosts, seed=seed, step=step)
+        t = time.perf_counter()
+        a, _ = model.label_batch(cl.points, cl.offsets)
+        t_iso += time.perf_counter() - t
+        iso.append(a)
+        if model.subject_prior is not None:
+            t = time.perf_counter()
+            whole.append(label_subject(model, cl.points, cl.offsets, model.rules)[0])
+            t_whole += time.perf_counter() - t
+        truth.append(cl.truth)
+        points.append(np.diff(cl.offsets))
+    tr = np.concatenate(truth)
+    frames = len(tr)
+    pts = np.concatenate(points)
+    out = {"model": str(model_path), "markers": model.marker_model.n, "trials": trials, "frames": frames,
+           "points_per_frame": [int(pts.min()), int(np.median(pts)), int(pts.max())],
+           "occlusions": occlusions, "ghosts": ghosts, "seed": seed, "step": step,
+           "load_average": os.getloadavg(),
+           "frame_isolated": {**score(np.concatenate(iso), tr)["rates"],
+                              "frames_per_s": round(frames / t_iso)}}
+    if whole:
+        out["whole_trial_adapted"] = {**score(np.concatenate(whole), tr)["rates"],
+                                      "frames_per_s": round(frames / t_whole)}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--train", metavar="MARKER_MODEL", help="train a model on TRAIN_TRIALS first")
+    ap.add_argument("--fast", action="store_true", help="with --train: TrainConfig.fast + occlusion search")
+    ap.add_argument("-o", "--output", type=Path, help="with --train: where to write the model")
+    ap.add_argument("--model", type=Path, action="append", default=[], help="model(s) to measure")
+    ap.add_argument("--all-held-out", action="store_true")
+    ap.add_argument("--occlusions", type=int, default=4)
+    ap.add_argument("--ghosts", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--step", type=int, default=1, help="every step-th frame of each trial")
+    ap.add_argument("--json", type=Path, help="append the results here")
+    args = ap.parse_args()
+    if args.train:
+        train_model(args.train, args.output, args.fast)
+    trials = held_out(args.all_held_out)
+    for path in args.model:
+        res = measure(path, trials, args.occlusions, args.ghosts, args.seed, args.step)
+        print(json.dumps(res))
+        if args.json:
+            with args.json.open("a") as fh:
+                fh.write(json.dumps(res) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,39 @@
+"""Whole captures: the model's markers inside clouds that hold every physical marker of the lab."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mocaplabel.captures import capture_clouds, capture_frames, other_markers
+from mocaplabel.dataset import labelled_frames
+from mocaplabel.io import read_trial
+from mocaplabel.markers import load_marker_model
+from mocaplabel.markers.auto import physical_markers
+from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, data_path
+
+
+def test_capture_clouds_keep_every_physical_marker_and_hide_only_model_markers() -> None:
+    trial = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    mm = load_marker_model("helen-hayes-15")
+    model_pts, others = capture_frames(trial, mm)
+    n_phys = len(physical_markers(trial))
+    assert others.shape[1] == n_phys - mm.n  # SACR is in the file: both PSIS are other markers here
+    cl = capture_clouds(trial, mm, 0, occlusions=4, ghosts=2, first=50)
+    seen_model = np.isfinite(model_pts[:50]).all(axis=2).sum(axis=1)
+    seen_other = np.isfinite(others[:50]).all(axis=2).sum(axis=1)
+    assert (np.diff(cl.offsets) == seen_model - 4 + seen_other + 2).all()
+    assert ((cl.truth >= 0).sum(axis=1) == seen_model - 4).all()
+    for f in range(cl.n_frames):  # truth points are the model markers' own positions
+        on = cl.truth[f] >= 0
+        assert np.allclose(cl.frame(f)[cl.truth[f, on]], model_pts[f, on])
+
+
+def test_other_markers_align_with_the_training_frames() -> None:
+    trials = [read_trial(data_path("gait-walknorm", n)) for n in TRAIN_TRIALS[:2]]
+    mm = load_marker_model("helen-hayes-15")
+    frames, _ = labelled_frames(trials, mm, 8)
+    extra = other_markers(trials, mm, 8)
+    assert extra.shape[:2] == (len(frames), 80 - 15)  # NP1001: 80 physical markers, the most
+    # a real neighbouring marker sits where the file says, never on a model marker
+    d = np.linalg.norm(extra[:, :, None] - frames[:, None], axis=3)
+    assert np.nanmin(d) > 5.0
