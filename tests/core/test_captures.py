@@ -37,3 +37,26 @@ def test_other_markers_align_with_the_training_frames() -> None:
     # a real neighbouring marker sits where the file says, never on a model marker
     d = np.linalg.norm(extra[:, :, None] - frames[:, None], axis=3)
     assert np.nanmin(d) > 5.0
+
+
+
+def test_mined_clouds_carry_the_other_markers() -> None:
+    """What capture mining corrupts: the model's markers hidden and ghosted as before, the trial's other
+    markers added as candidates no marker owns."""
+    from mocaplabel.corruption import corrupt
+
+    trials = [read_trial(data_path("gait-walknorm", TRAIN_TRIALS[1]))]
+    mm = load_marker_model("helen-hayes-15")
+    frames, _ = labelled_frames(trials, mm, 20)
+    extra = other_markers(trials, mm, 20)
+    keep = np.isfinite(frames).all(axis=(1, 2))
+    frames, extra = frames[keep], extra[keep]
+    cl = corrupt(frames, np.random.default_rng(0), n_occluded=2, n_ghosts=1, extra=extra)
+    n_extra = np.isfinite(extra).all(axis=2).sum(axis=1)
+    assert (np.diff(cl.offsets) == 15 - 2 + 1 + n_extra).all() and n_extra.min() >= 40
+    for f in range(cl.n_frames):
+        pts = cl.frame(f)
+        on = cl.truth[f] >= 0
+        assert np.allclose(pts[cl.truth[f, on]], frames[f, on])
+        seen = extra[f][np.isfinite(extra[f]).all(axis=1)]
+        assert np.isclose(np.linalg.norm(pts[:, None] - seen[None], axis=2).min(axis=0), 0).all()
