@@ -59,7 +59,8 @@ def train_model(marker_model: str, out: Path, fast: bool) -> None:
           f"({len(model.solvers[0].kinds_)} classifiers, {model.marker_model.n} markers)")
 
 
-def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, seed: int, step: int) -> dict:
+def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, seed: int, step: int,
+            rules: dict | None = None) -> dict:
     from mocaplabel import model_io
     from mocaplabel.captures import capture_clouds
     from mocaplabel.evaluation import score
@@ -68,6 +69,10 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
     from tests.conftest import data_path
 
     model = model_io.load(model_path)
+    if rules:  # a diagnostic: the model's rules with these fields changed
+        import dataclasses
+
+        model.rules = dataclasses.replace(model.rules, **rules)
     iso, whole, truth, points = [], [], [], []
     t_iso = t_whole = 0.0
     for i, name in enumerate(trials):
@@ -86,7 +91,8 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
     tr = np.concatenate(truth)
     frames = len(tr)
     pts = np.concatenate(points)
-    out = {"model": str(model_path), "markers": model.marker_model.n, "trials": trials, "frames": frames,
+    out = {"model": str(model_path), "rules_changed": rules or {}, "markers": model.marker_model.n,
+           "trials": trials, "frames": frames,
            "points_per_frame": [int(pts.min()), int(np.median(pts)), int(pts.max())],
            "occlusions": occlusions, "ghosts": ghosts, "seed": seed, "step": step,
            "load_average": os.getloadavg(),
@@ -110,12 +116,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--step", type=int, default=1, help="every step-th frame of each trial")
     ap.add_argument("--json", type=Path, help="append the results here")
+    ap.add_argument("--rules", type=json.loads, default=None,
+                    help="diagnostic: JSON of labelling rules to change, e.g. "
+                         "'{\"occlusion_labellings\": 32768}'")
     args = ap.parse_args()
     if args.train:
         train_model(args.train, args.output, args.fast)
     trials = held_out(args.all_held_out)
     for path in args.model:
-        res = measure(path, trials, args.occlusions, args.ghosts, args.seed, args.step)
+        res = measure(path, trials, args.occlusions, args.ghosts, args.seed, args.step, args.rules)
         print(json.dumps(res))
         if args.json:
             with args.json.open("a") as fh:
