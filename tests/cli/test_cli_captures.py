@@ -29,3 +29,22 @@ def test_train_markers_auto_refuses_unlabelled_trials(tmp_path: Path) -> None:
     assert res.returncode == 2
     last = res.stderr.strip().splitlines()[-1]  # above it: the reading progress bar
     assert "Traceback" not in res.stderr and "shared by" not in last and "0 physical marker(s)" in last
+
+
+def test_label_markers_needs_a_motion_of_the_store(tmp_path: Path) -> None:
+    src = data_path("gait-other-labs", "sample_25__analogfpscale03.c3d")
+    res = run("label", str(src), "--model", "x.model", "--markers", "plug-in-gait-39", "-o",
+              str(tmp_path / "o.c3d"))
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    (line,) = res.stderr.strip().splitlines()
+    assert "give it with --motion" in line
+
+
+def test_label_markers_without_a_model_for_them_says_how_to_train_one(tmp_path: Path) -> None:
+    """A fresh store ships a Helen Hayes gait model only: asking for Plug-in Gait is a clear refusal."""
+    src = data_path("gait-other-labs", "sample_25__analogfpscale03.c3d")
+    store = f"sqlite:///{tmp_path / 'store.db'}"
+    res = run("label", str(src), "--motion", "gait", "--markers", "plug-in-gait-39", "--store", store,
+              "-o", str(tmp_path / "o.c3d"))
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "no model for marker model 'plug-in-gait-39'" in res.stderr.strip().splitlines()[-1]
