@@ -163,7 +163,8 @@ def check_params(kind: str, params: dict) -> None:
 
 
 def _mine_occluded_keys() -> set[str]:
-    from mocaplabel.occluded import mine_occluded
+    from mocaplabel.training.occlusion import mine_occluded
 
     params = inspect.signature(mine_occluded).parameters
-    return {n for n, p in params.items() if p.kind is inspect.Parameter.KEYWORD_ONLY and n != "progress"}
+    return {n for n, p in params.items()
+            if p.kind is inspect.Parameter.KEYWORD_ONLY and n not in ("progress", "extra")}

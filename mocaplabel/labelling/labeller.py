@@ -11,9 +11,11 @@ temporal consolidation (:mod:`.consolidate`) over a trial.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
+from ..coverage import explain_coverage
 from ..geometry import orient_up, to_canonical
 from ..model import LabellingModel, LabellingRules
 from ..trial import MAX_CANDIDATES, FrameLabels, Trial, as_cloud
@@ -116,7 +118,8 @@ class Labeller:
     def label_trial(self, trial: Trial, progress: Progress | None = None) -> TrialLabels:
         """Every frame of ``trial`` (its channels are the anonymous candidates; a frame with none, or
         with more than a body can have, stays unlabelled) through :meth:`label_sequence`, then temporal
-        consolidation when asked. Assignments are the trial's channel indices."""
+        consolidation when asked. Assignments are the trial's channel indices; when coverage is low the
+        result says why (:func:`~mocaplabel.coverage.explain_coverage`, on the final labels)."""
         vertical = self.model.marker_model.vertical_axis_for(trial)
         points = orient_up(trial.points, vertical, int(trial.meta.get("vertical_sign", 1)))
         seen = np.isfinite(points).all(axis=2)
@@ -131,7 +134,10 @@ class Labeller:
             assignment[t, ok] = c[a[t, ok]]
         labels = TrialLabels(self.markers, assignment, conf, subject=subject, rate=float(trial.rate))
         s = self.settings
-        return consolidate_trial(trial, labels, s.tracklets, s.gate, self.model) if s.temporal else labels
+        if s.temporal:
+            labels = consolidate_trial(trial, labels, s.tracklets, s.gate, self.model)
+        why = explain_coverage(trial, self.model.marker_model, labels.assignment, vertical)
+        return replace(labels, explanation=tuple(why))
 
     # -- streams ----------------------------------------------------------------------------------------
 

@@ -91,6 +91,11 @@ def test_trial_goes_queue_worker_labelled_c3d_store(stack, tmp_path):
     assert done.attempts == 1 and done.progress == 1.0
     assert done.result["model_version"] == 1 and done.result["n_frames"] > 0
     _check_labelled(stack, trial, done, tmp_path)
+    # the raw export holds far more points than the model's 15 markers: the job result and the stored
+    # report say so with the same sentences, computed once by the Labeller
+    why = done.result["explanation"]
+    assert any("points while the model knows 15 markers" in s for s in why), why
+    assert stack.store.trials.get(trial.id).report["explanation"] == why
 
 
 def _wait_mid_job(stack, job_id: str, timeout: float = 120.0):
