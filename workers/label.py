@@ -58,7 +58,8 @@ def _label_trial(ctx: JobContext) -> dict:
         "model_version": mv.version,
         "n_frames": report["n_frames"],
         "coverage": float(labels.coverage.mean()) if len(labels.markers) else 0.0,
-        **{key: report[key] for key in ("temporal", "subject_adaptation") if key in report},
+        **{key: report[key] for key in ("temporal", "subject_adaptation", "explanation")
+           if key in report},
     }
     ctx.succeed(
         result,

@@ -21,6 +21,8 @@ from . import batch, main
 @click.option("--motion", help="Use this motion's model from the store instead of a file.")
 @click.option("--version", "version_ref", default="production", show_default=True,
               help="With --motion: a version number or alias.")
+@click.option("--markers", "marker_model", help="With --motion: the model for this marker model "
+              "(e.g. plug-in-gait-39, helen-hayes-15); default: the motion's production model.")
 @click.option("--store", "store_url", envvar="MOCAPLABEL_DATABASE_URL", help="Model store URL.")
 @click.option("-o", "--output", type=click.Path(), required=True,
               help="Labelled file to write (.trc: TRC for OpenSim, else C3D); with several inputs or a "
@@ -45,7 +47,8 @@ from . import batch, main
 @click.option("--gate", type=click.FloatRange(min=0, min_open=True),
               help="With --temporal: tracklet gate in mm (default: 20 mm at 300 Hz, scaled by the rate).")
 def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, version_ref: str,
-          store_url: str | None, output: str, fmt: str | None, json_path: str | None, calibration: str | None,
+          marker_model: str | None, store_url: str | None, output: str, fmt: str | None,
+          json_path: str | None, calibration: str | None,
           vertical_axis: str, adapt_subject: bool | None, temporal: bool, tracklets: str,
           gate: float | None) -> None:
     """Label INPUTS (C3D or TRC files or folders of them, or 2D frames with --calibration): their points are
@@ -54,6 +57,8 @@ def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, v
     from mocaplabel.labelling import Labeller, LabellingOptions
     from mocaplabel.pipeline import label_2d_file, label_file
 
+    if marker_model and not motion:
+        raise MocapError("--markers picks a model of the store: give it with --motion MOTION")
     if not model_path and not motion:
         raise MocapError("no model given: pass --model FILE or --motion MOTION (its production version)")
     pairs = None
@@ -74,7 +79,7 @@ def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, v
     else:
         from .models import load_from_store
 
-        _version, model = load_from_store(motion, version_ref, store_url)
+        _version, model = load_from_store(motion, version_ref, store_url, marker_model)
     labeller = Labeller(model, LabellingOptions(adapt_subject=adapt_subject, temporal=temporal,
                                                 tracklets=tracklets, gate=gate))
     if pairs is not None:
@@ -103,3 +108,5 @@ def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, v
                   else "; too few labelled frames to adapt to the subject")
     click.echo(f"wrote {output}: {labels.assignment.shape[0]} frames, mean marker coverage {cov.mean():.1%}"
                + extra)
+    for sentence in labels.explanation:  # why coverage is low (mocaplabel.coverage)
+        click.echo(f"  why: {sentence}")

@@ -109,7 +109,7 @@ def consolidate_trial(trial: Trial, labels: TrialLabels, tracklets: str = "auto"
     changed = out != labels.assignment
     removed = (labels.assignment >= 0) & changed
     return TrialLabels(labels.markers, out, confidence, filled & changed, tracklets, removed, labels.subject,
-                       labels.rate)
+                       labels.rate, labels.explanation)
 
 
 def unique_fills(trial: Trial, model: LabellingModel, own: np.ndarray, out: np.ndarray,

@@ -24,7 +24,9 @@ class TrialLabels:
     (None: consolidation was not run); removed (T, n) bool: the frame's own label was lost to
     consolidation, withdrawn because continuity contradicts it (and maybe its marker given to another
     point) (None: not run); tracklets: how tracklets were built ("channels" or "nearest"). subject: the
-    subject adaptation's profile summary (None: not run; ``frames`` 0: too few frames, not applied)."""
+    subject adaptation's profile summary (None: not run; ``frames`` 0: too few frames, not applied).
+    explanation: why coverage is low, in plain sentences (:func:`mocaplabel.coverage.explain_coverage`;
+    empty when it is not), computed once by the Labeller so every surface says the same."""
 
     markers: tuple[str, ...]
     assignment: np.ndarray
@@ -34,6 +36,7 @@ class TrialLabels:
     removed: np.ndarray | None = None
     subject: dict | None = None
     rate: float = 0.0
+    explanation: tuple[str, ...] = ()
 
     @property
     def n_frames(self) -> int:
@@ -56,6 +59,7 @@ class TrialLabels:
             "n_frames": self.n_frames,
             "coverage": {m: round(float(c), 4) for m, c in zip(markers, self.coverage, strict=True)},
             "mean_confidence": {m: round(float(c), 4) for m, c in zip(markers, mean_conf, strict=True)},
+            "explanation": list(self.explanation),
         }
         if self.subject is not None:
             out["subject_adaptation"] = dict(self.subject)

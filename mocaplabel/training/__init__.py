@@ -6,6 +6,7 @@ same way. Progress goes through a callback ``progress(fraction, message)``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from ..captures import other_markers
 from ..corruption import corrupt
 from ..dataset import labelled_frames, subject_id
 from ..errors import TrainingDataError
@@ -45,16 +47,23 @@ class TrainConfig:
     hit_rate_ghosts: int = 2
     decide_ratio: float = 0.15  # chosen with the covariance score: see BENCHMARKS.md, issue 2
     # occlusion-tolerant full-solver search (mocaplabel.occluded) instead of the partial-solver matrix:
-    # pair classifiers + occlusion mining on the training frames, rules stored with the model
-    occlusion_search: bool = False
+    # pair classifiers + occlusion mining on the training frames, rules stored with the model; with two
+    # subjects or more also the subject prior, and the model labels trials adapted to their person. The
+    # default: the best configuration measured (BENCHMARKS.md, issue 3; benchmarks/results/captures.md)
+    occlusion_search: bool = True
     occlusion_mining: dict = field(default_factory=dict)  # keyword arguments of mine_occluded
     # synthetic people placed as other labs place (mocaplabel.variation settings); empty: off
     variation: dict = field(default_factory=dict)
+    # occlusion mining keeps the training trials' other physical markers in its clouds (and mines
+    # complete frames too), so a model labels its markers inside a whole capture (mocaplabel.captures)
+    capture_mining: bool = True
 
     @classmethod
     def fast(cls, **kw: object) -> TrainConfig:
-        """Small settings for tests: seconds, not minutes; still a real model."""
+        """Small settings for tests: seconds, not minutes; still a real model (full solver only unless
+        ``occlusion_search=True`` is passed)."""
         solver = {"max_per_kind": 300, "n_negatives": 4000, "mining_rounds": 8, "mining_frames": 400}
+        kw = {"occlusion_search": False, **kw}
         return cls(step=8, solver=solver, partial_solver=dict(solver), hit_rate_frames=300, **kw)
 
 
@@ -122,8 +131,10 @@ def train(
     progress: Progress | None = None,
     motion: str = "gait",
 ) -> LabellingModel:
-    """Fit a model on labelled ``trials`` (every marker of ``marker_model`` must be findable)."""
+    """Fit a model on labelled ``trials`` (every marker of ``marker_model`` must be findable; an optional
+    one that some trial lacks is left out of the model, :meth:`MarkerModel.trained_on`)."""
     config = config or TrainConfig()
+    marker_model = marker_model.trained_on(trials)
     report = progress or (lambda _f, _m: None)
     started = time.time()
     frames, groups = labelled_frames(trials, marker_model, config.step)
@@ -167,13 +178,24 @@ def train(
     model = LabellingModel(marker_model, solvers, rates, motion=motion, decide_ratio=config.decide_ratio,
                            meta=meta)
     if config.occlusion_search:
-        make_occlusion_model(model, frames, groups, mining=dict(config.occlusion_mining),
+        extra = other_markers(trials, marker_model, config.step) if config.capture_mining else None
+        mining = dict(config.occlusion_mining)
+        if extra is not None and extra.shape[1]:
+            mining = {"occlusions": (0, 1, 2, 3, 4, 5), **mining}
+            model.meta["training"]["capture_mining"] = f"up to {extra.shape[1]} other markers a frame"
+        else:
+            extra = None
+        make_occlusion_model(model, frames, groups, mining=mining, extra=extra,
                              progress=lambda m: report(0.97, m))
         # the per-marker check's statistics ride along; the rule stays off until asked for
         # (LabellingRules.verify_markers, `mocaplabel eval --max-deviation`)
         model.verifier = fit_verifier(model.solvers[0], frames, groups)
         try:  # needs two subjects or more; without it the adapt_subject rule is refused, nothing else
             model.subject_prior = fit_subject_prior(model.solvers[0], frames, groups)
+            # the measured best: trials checked against their own person, single frames against any
+            # person (README, BENCHMARKS.md "Issue 3, fifth session")
+            model.rules = dataclasses.replace(model.rules, adapt_subject=True, verify_markers=True)
+            model.meta["labelling_rules"] = model.rules.to_dict()
         except TrainingDataError as exc:
             model.meta["subject_prior"] = f"not fitted: {exc}"
         calibrate_occlusion_model(model, frames, rng, n_frames=config.hit_rate_frames)
