@@ -185,15 +185,8 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
     async def _adapter(self, served: Served) -> LabellingStream:
         """An adapting stream on this process's copy of the model (from the process's model cache): the
         stream keeps its person's profile, so its frames cannot be spread over the engine's workers."""
-        from .registry import NoSuchMotion, NoSuchVersion
-        from .sources import UnknownMotionError, UnknownVersionError
-
-        try:
-            model = await asyncio.to_thread(self._registry.source.load, served.motion, served.version)
-        except UnknownVersionError as exc:
-            raise NoSuchVersion(str(exc)) from None
-        except UnknownMotionError:
-            raise NoSuchMotion(f"unknown motion {served.motion!r}") from None
+        # a vanished version or motion is the one not-found family: NOT_FOUND at this boundary
+        model = await asyncio.to_thread(self._registry.source.load, served.motion, served.version)
         try:
             return Labeller(model, LabellingOptions(adapt_subject=True)).stream()
         except UnsupportedOptionError as exc:
