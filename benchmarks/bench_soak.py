@@ -7,7 +7,8 @@ labelled C3D downloaded.
 
 Reports p50/p95/max upload-to-download latency (first byte sent -> last byte of the labelled C3D
 received), and how disk and database grow: the database's size (``pg_database_size``), the trials table
-(``pg_total_relation_size``), the spool folder, and Redis's memory, at the start and every 10 uploads.
+(``pg_total_relation_size``), the spool folder, and Redis's memory, at the start, every 10 uploads sent
+and at the end.
 Uploads are unlabelled captures cut from walkNorm_NP1022a05 (150 frames, held-out subject), each with an
 Idempotency-Key.
 
@@ -149,11 +150,13 @@ def main() -> None:
                         break
                     time.sleep(max(0.0, t0 + i / args.rate - time.monotonic()))
                     futures.append(pool.submit(one, stack, data, time.monotonic()))
-                for i, f in enumerate(futures, 1):
+                    if len(futures) % 10 == 0:  # sampled while the run goes on, not after it
+                        growth.append({"after": len(futures), "t_s": round(time.monotonic() - t0, 1),
+                                       **sizes(stack)})  # fmt: skip
+                for f in futures:
                     res = f.result()
                     (latencies if isinstance(res, float) else failures).append(res)
-                    if i % 10 == 0 or i == len(futures):
-                        growth.append({"after": i, "t_s": round(time.monotonic() - t0, 1), **sizes(stack)})
+                growth.append({"after": len(futures), "t_s": round(time.monotonic() - t0, 1), **sizes(stack)})
             done.set()
             sampler.join()
             wall = time.monotonic() - t0
