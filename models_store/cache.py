@@ -17,6 +17,7 @@ from collections.abc import Callable, Hashable
 
 import numpy as np
 
+from mocaplabel.errors import MocapError
 from mocaplabel.labelling import Labeller, LabellingOptions
 from mocaplabel.model import LabellingModel
 
@@ -31,7 +32,9 @@ def warm(model: LabellingModel) -> None:
     rng = np.random.default_rng(0)
     n = model.marker_model.n
     cloud = rng.normal(scale=(150.0, 150.0, 400.0), size=(n + 2, 3)) + np.array([0.0, 0.0, 900.0])
-    with contextlib.suppress(Exception):  # a made-up cloud may be refused; compiling was the point
+    # a made-up cloud may be refused (compiling was the point); anything else, such as a job's time limit
+    # raised while the kernels compile, must reach the caller
+    with contextlib.suppress(MocapError, ValueError):
         Labeller(model, LabellingOptions(adapt_subject=False)).label_frame(cloud)
 
 
