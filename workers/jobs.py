@@ -174,18 +174,22 @@ class Heartbeat:
             ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(self._target), None)
 
 
+BUSY_RECHECKS = 3  # looks at a job that seems to run elsewhere, job_stale_after apart
+
+
 def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict:
     store = get_store()
     s = worker_settings()
     try:
         job = store.jobs.start(job_id, worker=worker_name(task), stale_after=s.job_stale_after)
     except JobBusyError as exc:
-        # A duplicate message while a live worker runs the job: look again once the job would have
-        # gone stale, so the job still runs if that worker dies without its message coming back.
-        # A duplicate message while a live worker runs the job: acknowledge it. Should that worker die,
-        # its heartbeat stops and the recovery sweep sends the job again within job_stale_after +
-        # recover_interval, so the duplicate need not be kept (re-sending it every job_stale_after made
-        # one message loop for as long as a training ran).
+        # A duplicate message while the job's row still looks alive. When only the worker's pool process
+        # was killed, its message comes back at once while the row's heartbeat is still fresh: look again
+        # once the job would have gone stale, a few times (not for as long as a training runs, which
+        # made one message loop); past that, the recovery sweep re-sends the job should its worker die.
+        if task.request.retries < BUSY_RECHECKS:
+            log.info("%s; looking again in %.0f s", exc, s.job_stale_after)
+            raise task.retry(countdown=s.job_stale_after, max_retries=BUSY_RECHECKS) from None
         log.info("%s; dropping the duplicate message", exc)
         return {"status": "running elsewhere"}
     if job is None:
