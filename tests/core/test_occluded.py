@@ -156,7 +156,10 @@ def test_train_cli_builds_an_occlusion_model(tmp_path: Path, held_out) -> None:
     assert model.rules.occlusion_search and model.rules.occlusion_ratio == 0.1
     mining = model.meta["occlusion_mining"]
     assert mining["pair_classifiers"] > 50 and mining["rounds"]
-    assert model.verifier is not None and not model.rules.verify_markers  # fitted, off until asked for
+    # fitted; on by default once a subject prior fits too (the best measured configuration: trials against
+    # their own person, single frames against any person)
+    assert model.verifier is not None
+    assert model.rules.verify_markers == model.rules.adapt_subject == (model.subject_prior is not None)
     # the full solver's hit rates are the occlusion search's own, measured with markers hidden and ghosts
     assert "occlusion search" in model.meta["training"]["hit_rates"]
     assert np.isfinite(model.hit_rates[0]).all() and (model.hit_rates[0] < 1).all()
