@@ -184,6 +184,8 @@ def _drop_spill_over(group: dict) -> None:
 
 
 _ANALOG_PER_CHANNEL = ("LABELS", "DESCRIPTIONS", "UNITS", "SCALE", "OFFSET")
+# lists ezc3d indexes per channel without a bounds check, and what a missing entry becomes
+_PADDED = {"LABELS": lambda i: f"A{i + 1}", "SCALE": lambda i: 1.0, "OFFSET": lambda i: 0}
 
 
 def _fit_analog_channels(c: Any) -> None:
@@ -191,7 +193,9 @@ def _fit_analog_channels(c: Any) -> None:
 
     Files often list more channels than ANALOG:USED (sample_01: 32 labels, 16 channels); the surplus
     describes nothing and is cut. A channel with SCALE 0 (always 0) gets SCALE 1: ezc3d divides by the
-    scale when writing, and 0/0 would turn its zeros into NaN.
+    scale when writing, and 0/0 would turn its zeros into NaN. A SCALE or OFFSET shorter than the channels
+    (sample_11, EVaRT: 24 scales for 28 channels) is padded with 1 and 0: ezc3d reads past the end of the
+    list for the others, so without the padding the written file held whatever memory followed it.
     """
     analog = c["parameters"].get("ANALOG")
     if analog is None:
@@ -202,11 +206,11 @@ def _fit_analog_channels(c: Any) -> None:
             continue
         spill = [k for k in analog if k != name and k.startswith(name) and k[len(name) :].isdigit()]
         values = concat_param(analog, name)
-        if not spill and (len(values) == n or (len(values) < n and name != "LABELS")):
+        if not spill and (len(values) == n or (len(values) < n and name not in _PADDED)):
             continue
         values = values[:n]
-        if name == "LABELS":
-            values += [f"A{i + 1}" for i in range(len(values), n)]
+        if name in _PADDED:
+            values += [_PADDED[name](i) for i in range(len(values), n)]
         for key in spill:
             del analog[key]
         analog[name]["value"] = list(values) if analog[name]["type"] == -1 else np.asarray(values)

@@ -28,5 +28,16 @@ def test_evart_sample_round_trips(tmp_path: Path) -> None:
     before, after = ezc3d.c3d(str(src)), ezc3d.c3d(str(out))
     # C3D stores float32: denormal source values (channel 24 holds ~1e-323) read back as 0
     tiny = float(np.finfo(np.float32).tiny)
-    np.testing.assert_allclose(after["data"]["analogs"], before["data"]["analogs"], rtol=1e-6, atol=tiny)
+    # the source lists 24 SCALEs for 28 channels: ezc3d reads the last 4 with whatever memory follows the
+    # list (denormals here, -0.0146 in another process), so only the 24 defined channels are compared, and
+    # the written file defines all 28 (scale 1) so that it reads the same in every process
+    n_scaled = len(before["parameters"]["ANALOG"]["SCALE"]["value"])
+    assert n_scaled == 24 and after["data"]["analogs"].shape == before["data"]["analogs"].shape
+    np.testing.assert_allclose(after["data"]["analogs"][:, :n_scaled], before["data"]["analogs"][:, :n_scaled],
+                               rtol=1e-6, atol=tiny)  # fmt: skip
+    scale = np.ravel(after["parameters"]["ANALOG"]["SCALE"]["value"])
+    assert scale.shape == (28,) and (scale[n_scaled:] == 1.0).all()
+    assert np.ravel(after["parameters"]["ANALOG"]["OFFSET"]["value"]).shape == (28,)
+    again = ezc3d.c3d(str(out))["data"]["analogs"]
+    np.testing.assert_array_equal(again, after["data"]["analogs"])
     assert float(after["parameters"]["ANALOG"]["RATE"]["value"][0]) == 960.0  # 16 samples x 60 Hz
