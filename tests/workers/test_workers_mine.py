@@ -1,7 +1,7 @@
 """GA ensemble mining through the queue: candidate evaluations fan out as a Celery group to real worker
 processes, the search checkpoints each generation, and a SIGKILL of every worker mid-search is survived:
-after restart the job resumes from its checkpoint and completes once, with the result an uninterrupted
-run gives."""
+after restart the beat's sweep sends the silent job again, it resumes from its checkpoint and completes
+once, with the result an uninterrupted run gives."""
 
 from __future__ import annotations
 
@@ -99,7 +99,9 @@ def test_sigkill_mid_mining_resumes_from_checkpoint_and_completes_once(stack, tm
     from workers.submit import submit_job
 
     orchestrator = WorkerProcess(stack.env, "train", log_dir=tmp_path).start()
-    evaluators = WorkerProcess(stack.env, "label", concurrency=1, log_dir=tmp_path).start()
+    # the mining message is acknowledged on receipt (workers.app): after the kill it is the beat's job
+    # sweep that sends the job again, as in a deployment, so the beat runs here too
+    evaluators = WorkerProcess(stack.env, "label", concurrency=1, log_dir=tmp_path, beat=True).start()
     try:
         job = submit_job(stack.store, "mine", PARAMS, motion="gait", app=stack.app)
         deadline = time.monotonic() + 300
