@@ -1,14 +1,16 @@
 """The audit log: who (key name, clinic) did what (action) to which model or trial, and when.
 
-Append-only from the application's side; admins read it (``GET /v1/audit``). Actions are dotted names
-(``trial.upload``, ``trial.delete``, ``model.promote``, ``model.promote.forced`` …); ``detail`` holds
-what an auditor needs to understand the action (never patient data or key material).
+Append-only from the application's side, except that the retention sweep deletes entries older than
+``Settings.audit_retention_days`` (6 years by default), so it is bounded too. Admins read it
+(``GET /v1/audit``). Actions are dotted names (``trial.upload``, ``trial.delete``, ``model.promote``,
+``model.promote.forced`` …); ``detail`` holds what an auditor needs to understand the action (never
+patient data or key material).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import datetime, timedelta
 
 import sqlalchemy as sa
 from sqlalchemy.engine import Connection, Engine
@@ -88,6 +90,14 @@ class AuditLog:
         else:
             with self.engine.begin() as c:
                 c.execute(stmt)
+
+    def purge(self, older_than_days: float) -> int:
+        """Delete the entries older than ``older_than_days`` days (0: none); how many went."""
+        if older_than_days <= 0:
+            return 0
+        cutoff = utcnow() - timedelta(days=older_than_days)
+        with self.engine.begin() as conn:
+            return conn.execute(sa.delete(audit_log).where(audit_log.c.created < cutoff)).rowcount or 0
 
     def list(
         self,

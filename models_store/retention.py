@@ -23,10 +23,16 @@ log = logging.getLogger(__name__)
 BATCH = 200
 
 
-def purge(store, older_than_days: float, *, batch: int = BATCH, compact: bool = True) -> dict:
-    """Erase every trial created more than ``older_than_days`` days ago; {"erased", "compacted"}."""
+def purge(
+    store, older_than_days: float, *, batch: int = BATCH, compact: bool = True, audit_days: float = 0.0
+) -> dict:
+    """Erase every trial created more than ``older_than_days`` days ago and the audit entries older
+    than ``audit_days`` days (0: neither); {"erased", "audit_deleted", "compacted"}."""
+    audit_deleted = store.audit.purge(audit_days)
+    if audit_deleted:
+        log.info("retention: deleted %d audit entries older than %s days", audit_deleted, audit_days)
     if older_than_days <= 0:
-        return {"erased": 0, "compacted": False}
+        return {"erased": 0, "audit_deleted": audit_deleted, "compacted": False}
     cutoff = utcnow() - timedelta(days=older_than_days)
     erased = 0
     while True:
@@ -50,7 +56,7 @@ def purge(store, older_than_days: float, *, batch: int = BATCH, compact: bool = 
     done = compact and erased > 0 and _compact(store.engine)
     if erased:
         log.info("retention: erased %d trials older than %s days", erased, older_than_days)
-    return {"erased": erased, "compacted": bool(done)}
+    return {"erased": erased, "audit_deleted": audit_deleted, "compacted": bool(done)}
 
 
 def _compact(engine: sa.Engine) -> bool:

@@ -97,6 +97,18 @@ class Settings(BaseSettings):
         0.0, ge=0, description="trials older than this are erased with their jobs (0: keep for ever)"
     )
     retention_interval: float = Field(3600.0, gt=0, description="seconds between two retention sweeps (beat)")
+    audit_retention_days: float = Field(
+        6 * 365.0,
+        ge=0,
+        description="audit entries older than this are deleted by the retention sweep (0: keep for ever); "
+        "6 years by default, the longest record-keeping period clinics are commonly held to (HIPAA)",
+    )
+    broker_compact_interval: float = Field(
+        3600.0,
+        gt=0,
+        description="seconds between two compactions of the embedded SQL broker (delivered messages are "
+        "kept by kombu's SQLAlchemy transport for ever otherwise: the 10 s job sweep alone adds 8,640 a day)",
+    )
 
     @model_validator(mode="after")
     def _derive(self) -> Settings:

@@ -37,6 +37,7 @@ ROUTES = {
     "mocaplabel.retrain": "train",
     "mocaplabel.recover_jobs": "label",
     "mocaplabel.purge_trials": "label",  # short batches of deletes
+    "mocaplabel.compact_broker": "label",
 }
 
 
@@ -94,7 +95,13 @@ def retrain_schedule(settings: Settings) -> dict:
             "options": {"queue": settings.label_queue, "expires": settings.recover_interval},
         }
     }
-    if settings.retention_days > 0:
+    if settings.broker_url.startswith("sqla+"):
+        schedule["compact-broker"] = {
+            "task": "mocaplabel.compact_broker",
+            "schedule": settings.broker_compact_interval,
+            "options": {"queue": settings.label_queue, "expires": settings.broker_compact_interval},
+        }
+    if settings.retention_days > 0 or settings.audit_retention_days > 0:
         schedule["purge-trials"] = {
             "task": "mocaplabel.purge_trials",
             "schedule": settings.retention_interval,

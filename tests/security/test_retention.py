@@ -54,10 +54,36 @@ def _store_bytes(stack) -> int:
 def test_the_beat_schedules_the_sweep_only_with_a_retention_period(stack):
     from workers.app import retrain_schedule
 
-    assert "purge-trials" not in retrain_schedule(stack.settings)  # retention_days = 0: keep for ever
-    on = stack.settings.model_copy(update={"retention_days": 30.0, "retention_interval": 600.0})
-    entry = retrain_schedule(on)["purge-trials"]
-    assert entry["task"] == "mocaplabel.purge_trials" and entry["schedule"] == 600.0
+    keep_all = stack.settings.model_copy(update={"retention_days": 0.0, "audit_retention_days": 0.0})
+    assert "purge-trials" not in retrain_schedule(keep_all)  # both periods 0: keep for ever
+    assert stack.settings.audit_retention_days == 6 * 365.0  # the audit log is bounded by default
+    for update in ({"retention_days": 30.0}, {"retention_days": 0.0, "audit_retention_days": 400.0}):
+        on = stack.settings.model_copy(update={**update, "retention_interval": 600.0})
+        entry = retrain_schedule(on)["purge-trials"]
+        assert entry["task"] == "mocaplabel.purge_trials" and entry["schedule"] == 600.0
+
+
+def test_audit_entries_older_than_their_period_are_deleted_by_the_sweep(stack, clinic_a, capture):
+    from models_store.schema import audit_log
+
+    tid = upload_and_wait(stack, clinic_a, capture)["result"]["trial_id"]
+    with stack.store.engine.begin() as conn:
+        ids = conn.execute(sa.select(audit_log.c.id).where(audit_log.c.target == tid)).scalars().all()
+        assert ids, "the upload was audit-logged"
+        conn.execute(audit_log.update().where(audit_log.c.id.in_(ids))
+                     .values(created=utcnow() - timedelta(days=800)))
+    from models_store import retention
+    from models_store.audit import SYSTEM_PRINCIPAL
+
+    stack.store.audit.record(SYSTEM_PRINCIPAL, "trial.checked", tid)  # a recent entry on the same trial
+    done = retention.purge(stack.store, 0, audit_days=730)
+    assert done["audit_deleted"] >= len(ids) and done["erased"] == 0
+    with stack.store.engine.connect() as conn:
+        assert conn.execute(sa.select(sa.func.count()).where(audit_log.c.id.in_(ids))).scalar() == 0
+        left = conn.execute(sa.select(audit_log.c.action).where(audit_log.c.target == tid)).scalars().all()
+    assert left == ["trial.checked"]
+    assert clinic_a.get(f"/v1/trials/{tid}").status_code == 200  # the trial itself is kept
+    assert retention.purge(stack.store, 0, audit_days=0)["audit_deleted"] == 0  # 0: keep for ever
 
 
 def test_expired_trials_are_erased_audited_and_the_database_stays_bounded(stack, clinic_a, capture):

@@ -87,3 +87,47 @@ def test_embedded_broker_job_survives_a_sigkilled_worker(tmp_path):
     finally:
         worker.stop()
         app.close()
+
+
+def test_the_embedded_broker_is_compacted_of_delivered_messages_only(tmp_path):
+    """kombu's SQLAlchemy transport keeps every delivered message (invisible) for ever; the compaction the
+    beat runs deletes those and leaves a message nobody has taken yet."""
+    from datetime import timedelta
+
+    import sqlalchemy as sa
+
+    from workers.app import create_app, retrain_schedule
+    from workers.retention import compact_sql_broker
+    from workers.submit import submit_job
+
+    env = {
+        "MOCAPLABEL_HOME": str(tmp_path / "home"),
+        "MOCAPLABEL_INSTALL_DEFAULT_MODEL": "false",
+        "MOCAPLABEL_RETRAIN_MOTIONS": "[]",
+    }
+    settings = settings_from_env(env)
+    assert retrain_schedule(settings)["compact-broker"]["task"] == "mocaplabel.compact_broker"
+    store = open_store(settings=settings, install_default=False)
+    app = create_app(settings)
+    with WorkerProcess(env, "label,train", log_dir=tmp_path) as worker:
+        jobs = [submit_job(store, "retrain", {"motion": "gait"}, motion="gait", app=app) for _ in range(3)]
+        deadline = time.monotonic() + 90
+        while any(store.jobs.get(j.id).status != "succeeded" for j in jobs):
+            assert time.monotonic() < deadline, worker.log_tail()
+            time.sleep(0.3)
+    app.send_task("mocaplabel.recover_jobs", queue="nobody-listens")  # stays pending
+    app.close()
+    broker = sa.create_engine(settings.broker_url.removeprefix("sqla+"))
+
+    def counts() -> dict:
+        with broker.connect() as conn:
+            rows = conn.exec_driver_sql("SELECT visible, count(*) FROM kombu_message GROUP BY visible").all()
+        return {bool(v): n for v, n in rows}
+
+    before = counts()
+    assert before[False] >= 3 and before[True] == 1, before
+    assert compact_sql_broker(settings.broker_url)["deleted"] == 0  # younger than an hour: kept
+    done = compact_sql_broker(settings.broker_url, kept=timedelta(0))
+    assert done == {"deleted": before[False], "vacuumed": True}
+    assert counts() == {True: 1}
+    broker.dispose()

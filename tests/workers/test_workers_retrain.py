@@ -97,7 +97,8 @@ def test_a_second_retraining_of_a_motion_does_not_run_alongside(stack, tmp_path)
 def test_the_beat_schedules_a_retraining_per_motion(stack, tmp_path):
     from workers.app import retrain_schedule
 
-    assert set(retrain_schedule(stack.settings)) == {"recover-jobs", "retrain-gait"}
+    # (the audit log's retention sweep is on by default; the Redis broker needs no compaction)
+    assert set(retrain_schedule(stack.settings)) == {"recover-jobs", "purge-trials", "retrain-gait"}
     env = {**WorkerProcess(stack.env, "train").env}
     beat = subprocess.Popen(
         [
