@@ -7,7 +7,10 @@ every trial of a subject not trained on). Each frame is a full-capture cloud
 and ``*N`` channels left out), ``--occlusions`` of the model's own markers hidden, ``--ghosts`` ghosts,
 shuffled; seed ``seed * 1000 + trial index``. Two answers per model, pooled over the trials' frames:
 - frame-isolated: ``LabellingModel.label_batch`` (what gRPC ``LabelFrame`` uses), with frames/s;
-- whole trial, adapted to the subject: ``subject.label_subject`` (what ``label``/REST run on an upload).
+- whole trial, adapted to the subject, frames re-shuffled (no channel identity): ``label_sequence``;
+- whole trial as a C3D upload carries it (each point keeps its ``*N`` channel across frames, a hidden
+  marker is a gap): ``label_sequence(channels=...)``, what ``label_trial`` (``label``/REST/jobs) runs,
+  i.e. trajectory voting (:mod:`mocaplabel.labelling.trajectories`) on full captures.
 FA = wrong / assigned, FO = false occlusions / unassigned (thesis §5.1), model markers only.
 
     python benchmarks/bench_captures.py --train helen-hayes-15 -o artifacts/captures/hh15.model
@@ -60,7 +63,8 @@ def train_model(marker_model: str, out: Path, fast: bool) -> None:
 
 
 def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, seed: int, step: int,
-            rules: dict | None = None) -> dict:
+            rules: dict | None = None, answers: tuple[str, ...] = ("isolated", "shuffled", "trajectories"),
+            ) -> dict:
     from mocaplabel import model_io
     from mocaplabel.captures import capture_clouds
     from mocaplabel.evaluation import score
@@ -75,19 +79,26 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
         model.rules = dataclasses.replace(model.rules, **rules)
     isolated = Labeller(model, LabellingOptions(adapt_subject=False))
     adapted = None if model.subject_prior is None else Labeller(model, LabellingOptions(adapt_subject=True))
-    iso, whole, truth, points = [], [], [], []
-    t_iso = t_whole = 0.0
+    iso, whole, traj, truth, points, votes = [], [], [], [], [], []
+    t_iso = t_whole = t_traj = 0.0
     for i, name in enumerate(trials):
         cl = capture_clouds(read_trial(data_path("gait-walknorm", name)), model.marker_model, i,
                             occlusions=occlusions, ghosts=ghosts, seed=seed, step=step)
-        t = time.perf_counter()
-        a, _ = isolated.label_frames(cl.points, cl.offsets)
-        t_iso += time.perf_counter() - t
-        iso.append(a)
-        if adapted is not None:
+        if "isolated" in answers:
+            t = time.perf_counter()
+            a, _ = isolated.label_frames(cl.points, cl.offsets)
+            t_iso += time.perf_counter() - t
+            iso.append(a)
+        if adapted is not None and "shuffled" in answers:
             t = time.perf_counter()
             whole.append(adapted.label_sequence(cl.points, cl.offsets)[0])
             t_whole += time.perf_counter() - t
+        if adapted is not None and "trajectories" in answers:
+            t = time.perf_counter()
+            a, _, summary = adapted.label_sequence(cl.points, cl.offsets, channels=cl.channels)
+            t_traj += time.perf_counter() - t
+            traj.append(a)
+            votes.append({k: summary.get(k) for k in ("vote_frames", "mapped_markers", "frames")})
         truth.append(cl.truth)
         points.append(np.diff(cl.offsets))
     tr = np.concatenate(truth)
@@ -97,12 +108,18 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
            "trials": trials, "frames": frames,
            "points_per_frame": [int(pts.min()), int(np.median(pts)), int(pts.max())],
            "occlusions": occlusions, "ghosts": ghosts, "seed": seed, "step": step,
-           "load_average": os.getloadavg(),
-           "frame_isolated": {**score(np.concatenate(iso), tr)["rates"],
-                              "frames_per_s": round(frames / t_iso)}}
+           "load_average": os.getloadavg()}
+    if iso:
+        out["frame_isolated"] = {**score(np.concatenate(iso), tr)["rates"],
+                                 "frames_per_s": round(frames / t_iso)}
     if whole:
         out["whole_trial_adapted"] = {**score(np.concatenate(whole), tr)["rates"],
                                       "frames_per_s": round(frames / t_whole)}
+    if traj:
+        sc = score(np.concatenate(traj), tr)
+        out["whole_trial_trajectories"] = {**sc["rates"], **sc["total"],
+                                           "frames_per_s": round(frames / t_traj),
+                                           "seconds": round(t_traj, 2), "per_trial": votes}
     return out
 
 
@@ -113,6 +130,9 @@ def main() -> None:
     ap.add_argument("-o", "--output", type=Path, help="with --train: where to write the model")
     ap.add_argument("--model", type=Path, action="append", default=[], help="model(s) to measure")
     ap.add_argument("--all-held-out", action="store_true")
+    ap.add_argument("--trial", action="append", help="these trials instead (e.g. a validation subject's)")
+    ap.add_argument("--answers", default="isolated,shuffled,trajectories",
+                    help="comma-separated answers to measure (default all three)")
     ap.add_argument("--occlusions", type=int, default=4)
     ap.add_argument("--ghosts", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
@@ -124,9 +144,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.train:
         train_model(args.train, args.output, args.fast)
-    trials = held_out(args.all_held_out)
+    trials = args.trial or held_out(args.all_held_out)
     for path in args.model:
-        res = measure(path, trials, args.occlusions, args.ghosts, args.seed, args.step, args.rules)
+        res = measure(path, trials, args.occlusions, args.ghosts, args.seed, args.step, args.rules,
+                      tuple(args.answers.split(",")))
         print(json.dumps(res))
         if args.json:
             with args.json.open("a") as fh:

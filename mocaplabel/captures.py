@@ -46,14 +46,18 @@ def capture_clouds(trial: Trial, marker_model: MarkerModel, index: int, *, occlu
     (seed ``seed * 1000 + index``): ``occlusions`` of the model's markers hidden, ``ghosts`` ghosts (half
     40-200 mm from a model marker, half anywhere in the body's box), every other physical marker kept,
     candidates shuffled. ``truth`` covers the model's markers only; the other markers are the points a
-    labeller must leave alone."""
+    labeller must leave alone. ``channels`` keeps each point's trajectory, as a C3D upload's ``*N``
+    channels do: the model's markers 0..n-1, the others n.., each ghost a channel of its own (a stray
+    blob seldom lasts); a hidden marker is a gap in its channel."""
     model_pts, others = capture_frames(trial, marker_model, step)
     model_pts, others = model_pts[:first], others[:first]
     rng = np.random.default_rng(seed * 1000 + index)
     n_frames, n = model_pts.shape[:2]
     truth = np.full((n_frames, n), -1, dtype=np.int64)
     offsets = np.zeros(n_frames + 1, dtype=np.int64)
-    chunks = []
+    chunks, chan_chunks = [], []
+    others_seen = np.isfinite(others).all(axis=2)
+    first_ghost = n + others.shape[1]
     for f in range(n_frames):
         present = np.flatnonzero(np.isfinite(model_pts[f]).all(axis=1))
         if occlusions and len(present):
@@ -70,12 +74,16 @@ def capture_clouds(trial: Trial, marker_model: MarkerModel, index: int, *, occlu
             else:
                 ghost[g] = rng.uniform(body.min(axis=0) - 100.0, body.max(axis=0) + 100.0)
         cloud = np.concatenate([body, ghost])
+        chans = np.concatenate([present, n + np.flatnonzero(others_seen[f]),
+                                first_ghost + f * ghosts + np.arange(len(ghost))])
         perm = rng.permutation(len(cloud))
         truth[f, present] = np.argsort(perm)[: len(present)]
         chunks.append(cloud[perm])
+        chan_chunks.append(chans[perm])
         offsets[f + 1] = offsets[f] + len(cloud)
     points = np.concatenate(chunks) if chunks else np.zeros((0, 3))
-    return Clouds(np.ascontiguousarray(points), offsets, truth)
+    channels = np.concatenate(chan_chunks).astype(np.int64) if chan_chunks else np.zeros(0, dtype=np.int64)
+    return Clouds(np.ascontiguousarray(points), offsets, truth, channels)
 
 
 def other_markers(trials: list[Trial] | tuple[Trial, ...], marker_model: MarkerModel, step: int = 1,

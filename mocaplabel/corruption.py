@@ -15,11 +15,14 @@ import numpy as np
 @dataclass(frozen=True, eq=False)
 class Clouds:
     """A batch of anonymous clouds. Frame f is points[offsets[f]:offsets[f+1]] (canonical, mm);
-    truth (F, n_model) is the candidate index of each marker within its frame, -1 where hidden."""
+    truth (F, n_model) is the candidate index of each marker within its frame, -1 where hidden.
+    channels (len(points),) or None: each point's trajectory (the anonymous ``*N`` channel a capture
+    system keeps a marker in across frames); None where clouds are independent frames."""
 
     points: np.ndarray
     offsets: np.ndarray
     truth: np.ndarray
+    channels: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:

@@ -25,6 +25,7 @@ from .occlusion import occlusion_labels
 from .options import LabellingOptions, Resolved, resolve
 from .result import TrialLabels
 from .subject import StreamAdapter, label_subject
+from .trajectories import label_trajectories, voting_pays
 
 Progress = Callable[[float, str], None]
 
@@ -90,13 +91,22 @@ class Labeller:
     # -- one person -------------------------------------------------------------------------------------
 
     def label_sequence(self, points: np.ndarray, offsets: np.ndarray, progress: Progress | None = None,
-                       ) -> tuple[np.ndarray, np.ndarray, dict | None]:
+                       channels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict | None]:
         """Canonical clouds of *one* person (a trial's frames, in any order): :meth:`label_frames`, then,
-        when the Labeller adapts, checked against the person the clouds show. Returns (assignment,
-        confidence, subject summary or None when not adapted; ``frames`` 0: too few frames)."""
+        when the Labeller adapts, checked against the person the clouds show. ``channels``
+        (len(points),): each point's trajectory, as a trial's channels keep it; with them, clouds that
+        hold far more points than the model has markers (a whole capture) are labelled by trajectory
+        voting (:mod:`.trajectories`). Returns (assignment, confidence, subject summary or None when not
+        adapted; ``frames`` 0: too few frames)."""
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         offsets = np.ascontiguousarray(offsets, dtype=np.int64)
         s = self.settings
+        if s.adapt_subject and channels is not None and voting_pays(self.model, offsets, s.rules):
+            a, c, profile, votes = label_trajectories(self.model, points, offsets, channels, s.rules,
+                                                      s.node_budget, progress)
+            summary = profile.summary() if profile is not None else \
+                {"frames": 0, "features": len(self.model.solvers[0].kinds_), "profiled": 0.0}
+            return a, c, {**summary, **votes}
         if s.adapt_subject:
             a, c, profile = label_subject(self.model, points, offsets, s.rules, s.node_budget, progress)
             summary = profile.summary() if profile is not None else \
@@ -127,7 +137,8 @@ class Labeller:
                  for row in seen]
         clouds = [to_canonical(points[t, c], vertical) for t, c in enumerate(chans)]
         cloud = np.concatenate(clouds) if clouds else np.zeros((0, 3))
-        a, conf, subject = self.label_sequence(cloud, _offsets([len(c) for c in chans]), progress)
+        channels = np.concatenate(chans) if chans else np.zeros(0, dtype=np.int64)
+        a, conf, subject = self.label_sequence(cloud, _offsets([len(c) for c in chans]), progress, channels)
         assignment = np.full_like(a, -1)
         for t, c in enumerate(chans):
             ok = a[t] >= 0

@@ -1,0 +1,176 @@
+"""Trajectory voting: which anonymous channel of a whole capture is which model marker, decided by the trial.
+
+Inside a full capture (75-78 points a frame, 60+ of them markers the model does not know) one frame cannot
+tell a model marker from the cluster or foot-model marker 30-50 mm beside it on a new person: a median
+12,000 complete labellings pass every weak classifier (``benchmarks/results/captures.md``). A capture
+system keeps each point in its own ``*N`` channel across frames, and a channel is one physical marker for
+as long as it lasts, so the trial decides what the frame cannot:
+
+1. *Votes.* A few frames spread over the trial are searched exhaustively (every maximal labelling, within
+   a bounded count and node budget); each frame's most typical labellings (the covariance score,
+   :func:`mocaplabel.occluded.typicality_many`) vote, by rank, for the channel each marker takes.
+2. *The channel map.* A marker is given the channel that carries it in at least ``min_share`` of the
+   vote frames in which that channel is seen, when no other channel comes close (``min_lead``) and the
+   channel votes for no other marker more. A neighbouring real marker stands in for a hidden model
+   marker only in the frames where the model marker is hidden, so its channel's share stays low.
+3. *Frames.* Every frame is then labelled by subject adaptation (:func:`.subject.label_subject`) on the
+   cloud of the mapped channels alone, and a marker keeps a label only on its own mapped channel: the
+   geometry, the cross-subject verifier and the person's own profile still check each frame.
+
+Memory is bounded by ``_VOTE_FRAMES`` x ``_VOTE_LABELLINGS`` x n; the vote searches are most of the time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model import LabellingModel, LabellingRules
+from ..occluded import TRUNCATED_NODES, solve_occluded_many, typicality_many
+from ..subject import SubjectProfile
+from .subject import label_subject
+
+# vote frames per trial, labellings kept per vote frame, search nodes per vote frame, voters per frame
+_VOTE_FRAMES = 24
+_VOTE_LABELLINGS = 32768
+_VOTE_NODES = 2_000_000
+_VOTERS = 20
+# clouds of more than this many times the model's markers are whole captures (see voting_pays)
+_CAPTURE_RATIO = 1.5
+
+
+@dataclass(frozen=True, eq=False)
+class ChannelVotes:
+    """The vote of one trial: ``channels`` (C,) the channel ids voted on; ``votes`` (n, C) each
+    marker's rank-weighted share of the vote frames that gave it each channel; ``seen`` (C,) vote frames
+    in which each channel is present; ``frames`` the vote frames used."""
+
+    channels: np.ndarray
+    votes: np.ndarray
+    seen: np.ndarray
+    frames: int
+
+    def channel_map(self, min_share: float, min_lead: float) -> np.ndarray:
+        """(n,) the channel id each marker is given, -1 for none (see the module docstring)."""
+        n = self.votes.shape[0]
+        out = np.full(n, -1, dtype=np.int64)
+        if not self.frames or not len(self.channels):
+            return out
+        share = self.votes / np.maximum(self.seen, 1)[None, :]
+        for m in range(n):
+            order = np.argsort(-share[m])
+            best = order[0]
+            second = share[m, order[1]] if len(order) > 1 else 0.0
+            if share[m, best] < min_share or share[m, best] - second < min_lead:
+                continue
+            if np.argmax(share[:, best]) != m:
+                continue
+            out[m] = self.channels[best]
+        return out
+
+
+def voting_pays(model: LabellingModel, offsets: np.ndarray, rules: LabellingRules) -> bool:
+    """Whether a trial goes to trajectory voting: an occlusion-search model, at least
+    ``rules.adapt_min_frames`` frames, and clouds (median) of more than ``_CAPTURE_RATIO`` x the model's
+    markers. Clouds near the model's size (its markers plus a few ghosts) are what the per-frame search
+    and subject adaptation already label well (walkNorm 4 hidden + 2 ghosts: FA 0.04 %, FO 3.8 %)."""
+    sizes = np.diff(np.asarray(offsets))
+    n = model.solvers[0].n_model_
+    return bool(rules.occlusion_search and len(sizes) >= max(rules.adapt_min_frames, 1)
+                and np.median(sizes) > _CAPTURE_RATIO * n)
+
+
+def _vote_frames(offsets: np.ndarray, n: int, count: int) -> np.ndarray:
+    """Up to ``count`` frames evenly spread over the trial among those with at least n points."""
+    sizes = np.diff(offsets)
+    usable = np.flatnonzero(sizes >= n)
+    if len(usable) <= count:
+        return usable
+    return usable[np.linspace(0, len(usable) - 1, count).round().astype(np.int64)]
+
+
+def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                  rules: LabellingRules, *, vote_frames: int = _VOTE_FRAMES,
+                  labellings: int = _VOTE_LABELLINGS, nodes: int = _VOTE_NODES,
+                  voters: int = _VOTERS) -> ChannelVotes:
+    """The vote of the trial's clouds (frame f = points[offsets[f]:offsets[f+1]], channel of each point
+    ``channels``): ``voters`` most typical maximal labellings of each vote frame, rank-weighted
+    (weight voters - rank, a frame's weights summing to 1). A vote frame whose search ran out of nodes
+    does not vote: what it kept is the start of a depth-first order, not a sample."""
+    solver = model.solvers[0]
+    n = solver.n_model_
+    ids, inverse = np.unique(channels, return_inverse=True)
+    votes = np.zeros((n, len(ids)))
+    seen = np.zeros(len(ids))
+    used = 0
+    for f in _vote_frames(offsets, n, vote_frames):
+        lo, hi = int(offsets[f]), int(offsets[f + 1])
+        cloud = points[lo:hi]
+        one = np.array([0, hi - lo], dtype=np.int64)
+        sols, _sup, nsol, _best, _nodes, status = solve_occluded_many(solver, cloud, one, rules.max_hidden,
+                                                                     labellings, nodes)
+        k = int(nsol[0])
+        if k == 0 or status[0] & TRUNCATED_NODES:
+            continue
+        scores = typicality_many(solver, cloud, one, sols, nsol, np.array([0], dtype=np.int64))
+        top = np.argsort(scores, kind="stable")[:voters]
+        weight = (len(top) - np.arange(len(top))).astype(np.float64)
+        weight /= weight.sum()
+        chan = inverse[lo:hi]
+        for w, r in zip(weight, top, strict=True):
+            lab = np.full(n, -1, dtype=np.int64)
+            lab[solver.order_] = sols[0, r]
+            on = np.flatnonzero(lab >= 0)
+            votes[on, chan[lab[on]]] += w
+        seen[np.unique(chan)] += 1
+        used += 1
+    return ChannelVotes(ids, votes, seen, used)
+
+
+def label_by_channels(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                      channel_map: np.ndarray, rules: LabellingRules, node_budget: int,
+                      progress: Callable[[float, str], None] | None = None,
+                      ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None]:
+    """(assignment (F, n) candidate index in each original frame, confidence, profile): every frame
+    labelled with subject adaptation on the cloud of its mapped channels only; a marker keeps its label
+    only where it lands on its own mapped channel."""
+    n_frames = len(offsets) - 1
+    mapped = channel_map[channel_map >= 0]
+    keep = np.isin(channels, mapped)
+    back = np.flatnonzero(keep)
+    frame_of = np.repeat(np.arange(n_frames), np.diff(offsets))
+    red_offsets = np.r_[0, np.cumsum(np.bincount(frame_of[keep], minlength=n_frames))].astype(np.int64)
+    red_points = np.ascontiguousarray(points[keep])
+    a, conf, profile = label_subject(model, red_points, red_offsets, rules, node_budget, progress)
+    assignment = np.full(a.shape, -1, dtype=np.int64)
+    on = a >= 0
+    rows, cols = np.nonzero(on)
+    original = back[red_offsets[rows] + a[rows, cols]]
+    ok = channels[original] == channel_map[cols]
+    assignment[rows[ok], cols[ok]] = original[ok] - offsets[rows[ok]]
+    return assignment, np.where(assignment >= 0, conf, 0.0), profile
+
+
+def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                       rules: LabellingRules, node_budget: int,
+                       progress: Callable[[float, str], None] | None = None, *,
+                       min_share: float = 0.6, min_lead: float = 0.3,
+                       ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict]:
+    """Label one person's canonical clouds whose points keep their channels (a trial): the channel map
+    from the vote, then every frame on its mapped channels (module docstring). Returns (assignment,
+    confidence, profile, summary of the vote)."""
+    offsets = np.asarray(offsets, dtype=np.int64)
+    channels = np.asarray(channels, dtype=np.int64)
+    votes = channel_votes(model, points, offsets, channels, rules)
+    if progress:
+        progress(0.3, f"voted on the trial's channels in {votes.frames} frames")
+    cmap = votes.channel_map(min_share, min_lead)
+    summary = {"vote_frames": votes.frames, "mapped_markers": int((cmap >= 0).sum())}
+    if not (cmap >= 0).any():
+        n = model.solvers[0].n_model_
+        empty = np.full((len(offsets) - 1, n), -1, dtype=np.int64)
+        return empty, np.zeros(empty.shape), None, summary
+    a, c, profile = label_by_channels(model, points, offsets, channels, cmap, rules, node_budget, progress)
+    return a, c, profile, summary
