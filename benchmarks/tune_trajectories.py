@@ -76,8 +76,7 @@ def main() -> None:
         for ms, ml in args.label:
             cmap = votes.channel_map(ms, ml)
             t = time.perf_counter()
-            a, _, profile = label_by_channels(model, cl.points, cl.offsets, cl.channels, cmap, rules,
-                                              100_000)
+            a, _, profile = label_by_channels(model, cl.points, cl.offsets, cl.channels, cmap, rules)
             t_lab = time.perf_counter() - t
             print(f"  label {ms}/{ml}: {json.dumps(score(a, cl.truth)['rates'])} "
                   f"({t_lab:.1f} s, profile {profile.frames if profile else 0})")

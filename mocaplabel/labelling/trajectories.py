@@ -29,14 +29,20 @@ import numpy as np
 
 from ..model import LabellingModel, LabellingRules
 from ..occluded import TRUNCATED_NODES, solve_occluded_many, typicality_many
-from ..subject import SubjectProfile
-from .subject import label_subject
+from ..pool import FeaturePool, evaluate_pool
+from ..solver import Solver
+from ..subject import SubjectProfile, adapted_deviations, fit_profile
+from ..verify import cross_deviations
+from .matrix import trusted_rates
+from .subject import SubjectPasses
 
 # vote frames per trial, labellings kept per vote frame, search nodes per vote frame, voters per frame
 _VOTE_FRAMES = 24
 _VOTE_LABELLINGS = 32768
 _VOTE_NODES = 2_000_000
 _VOTERS = 20
+# a channel is mapped only when seen in at least this share of the vote frames
+_MIN_SEEN = 0.25
 # clouds of more than this many times the model's markers are whole captures (see voting_pays)
 _CAPTURE_RATIO = 1.5
 
@@ -58,7 +64,9 @@ class ChannelVotes:
         out = np.full(n, -1, dtype=np.int64)
         if not self.frames or not len(self.channels):
             return out
-        share = self.votes / np.maximum(self.seen, 1)[None, :]
+        # a channel seen in few vote frames (a ghost, a short tracklet) has no share worth the name
+        share = np.where(self.seen >= max(2, _MIN_SEEN * self.frames), self.votes / np.maximum(self.seen, 1),
+                         0.0)
         for m in range(n):
             order = np.argsort(-share[m])
             best = order[0]
@@ -129,28 +137,72 @@ def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray
     return ChannelVotes(ids, votes, seen, used)
 
 
+def mapped_assignment(offsets: np.ndarray, channels: np.ndarray, channel_map: np.ndarray) -> np.ndarray:
+    """(F, n) each marker's candidate index in each frame: the point of its mapped channel, -1 where
+    the channel is not in the frame (a gap) or the marker has no channel."""
+    n_frames = len(offsets) - 1
+    out = np.full((n_frames, len(channel_map)), -1, dtype=np.int64)
+    frame_of = np.repeat(np.arange(n_frames), np.diff(offsets))
+    for m, c in enumerate(channel_map):
+        if c < 0:
+            continue
+        at = np.flatnonzero(channels == c)
+        out[frame_of[at], m] = at - offsets[frame_of[at]]
+    return out
+
+
+def classifier_check(solver: Solver, points: np.ndarray, offsets: np.ndarray, assignment: np.ndarray) -> None:
+    """In place: in each frame, unassign markers until every weak classifier whose markers are all
+    assigned accepts the labelling, the marker in most failing classifiers first (one wrong point
+    breaks every classifier it is in)."""
+    pool = FeaturePool(solver.kinds_, solver.idx_)
+    todo = np.arange(len(assignment))
+    while len(todo):
+        labelled = np.full((len(todo), solver.n_model_, 3), np.nan)
+        for i, f in enumerate(todo):
+            on = assignment[f] >= 0
+            labelled[i, on] = points[offsets[f] + assignment[f, on]]
+        vals = evaluate_pool(pool, labelled)
+        on = assignment[todo] >= 0
+        complete = on[:, solver.idx_].all(axis=2)
+        failing = complete & ~((vals > solver.lo_) & (vals < solver.hi_))
+        bad = failing.any(axis=1)
+        for i in np.flatnonzero(bad):
+            blame = np.zeros(solver.n_model_)
+            for row in solver.idx_[failing[i]]:
+                blame[np.unique(row)] += 1.0
+            blame[~on[i]] = -np.inf
+            assignment[todo[i], int(np.argmax(blame))] = -1
+        todo = todo[bad]
+
+
 def label_by_channels(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
-                      channel_map: np.ndarray, rules: LabellingRules, node_budget: int,
+                      channel_map: np.ndarray, rules: LabellingRules,
                       progress: Callable[[float, str], None] | None = None,
                       ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None]:
-    """(assignment (F, n) candidate index in each original frame, confidence, profile): every frame
-    labelled with subject adaptation on the cloud of its mapped channels only; a marker keeps its label
-    only where it lands on its own mapped channel."""
-    n_frames = len(offsets) - 1
-    mapped = channel_map[channel_map >= 0]
-    keep = np.isin(channels, mapped)
-    back = np.flatnonzero(keep)
-    frame_of = np.repeat(np.arange(n_frames), np.diff(offsets))
-    red_offsets = np.r_[0, np.cumsum(np.bincount(frame_of[keep], minlength=n_frames))].astype(np.int64)
-    red_points = np.ascontiguousarray(points[keep])
-    a, conf, profile = label_subject(model, red_points, red_offsets, rules, node_budget, progress)
-    assignment = np.full(a.shape, -1, dtype=np.int64)
-    on = a >= 0
-    rows, cols = np.nonzero(on)
-    original = back[red_offsets[rows] + a[rows, cols]]
-    ok = channels[original] == channel_map[cols]
-    assignment[rows[ok], cols[ok]] = original[ok] - offsets[rows[ok]]
-    return assignment, np.where(assignment >= 0, conf, 0.0), profile
+    """(assignment (F, n) candidate index in each frame, confidence, profile): each marker on its mapped
+    channel's point, kept where the frame's weak classifiers accept it and it fits the person (subject
+    adaptation's two passes: the cross-subject verifier, then the person profiled from the frames it
+    passes, as :func:`.subject.subject_passes`)."""
+    solver = model.solvers[0]
+    raw = mapped_assignment(offsets, channels, channel_map)
+    classifier_check(solver, points, offsets, raw)
+    reads = solver.reads_
+    cross = cross_deviations(model.verifier, solver, points, offsets, raw, reads)
+    first = np.where(cross > rules.max_deviation, -1, raw)
+    profile = None
+    if model.subject_prior is not None and int((first >= 0).any(axis=1).sum()) >= rules.adapt_min_frames:
+        profile = fit_profile(model.subject_prior, solver, points, offsets, first, rules.adapt_feature_frames)
+        if progress:
+            progress(0.8, f"profiled the subject from {profile.frames} frames")
+    if profile is None:
+        passes = SubjectPasses(raw, cross, None, None, None)
+    else:
+        dev, share = adapted_deviations(model.subject_prior, profile, solver, points, offsets, raw)
+        passes = SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share)
+    assignment = passes.assignment(rules.max_deviation, rules.subject_max_deviation, rules.adapt_min_share)
+    rate = trusted_rates(model, assignment, rules)
+    return assignment, np.where(assignment >= 0, rate, 0.0), profile
 
 
 def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
@@ -172,5 +224,5 @@ def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.nd
         n = model.solvers[0].n_model_
         empty = np.full((len(offsets) - 1, n), -1, dtype=np.int64)
         return empty, np.zeros(empty.shape), None, summary
-    a, c, profile = label_by_channels(model, points, offsets, channels, cmap, rules, node_budget, progress)
+    a, c, profile = label_by_channels(model, points, offsets, channels, cmap, rules, progress)
     return a, c, profile, summary

@@ -1,0 +1,92 @@
+"""Trajectory voting (issue 15): the 15-marker model labels its markers inside a whole capture.
+
+A held-out subject's walkNorm trial with every physical marker anonymised (75-78 points a frame, 60+ of
+them markers the model does not know) goes through the one Labeller's trial method as an upload does;
+the model is the small test model with a verifier and a subject prior (as tests/core/test_subject.py
+builds it). Per frame such clouds hold thousands of complete labellings; the trial's channels decide."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mocaplabel import model_io
+from mocaplabel.captures import capture_clouds
+from mocaplabel.evaluation import score
+from mocaplabel.io import read_trial
+from mocaplabel.labelling import Labeller, LabellingOptions
+from mocaplabel.labelling.trajectories import voting_pays
+from mocaplabel.markers import load_marker_model
+from mocaplabel.markers.auto import physical_markers
+from mocaplabel.model import LabellingRules
+from mocaplabel.subject import fit_subject_prior
+from mocaplabel.training.occlusion import add_pair_classifiers
+from mocaplabel.trial import Trial
+from mocaplabel.verify import fit_verifier
+from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames, data_path
+
+FRAMES = 300
+
+
+@pytest.fixture(scope="module")
+def model(small_model_path: Path):
+    """The small model with pair classifiers, a verifier and a subject prior, the occlusion search on
+    (thresholds of tests/core/test_subject.py)."""
+    m = model_io.load(small_model_path)
+    frames, groups = complete_frames(TRAIN_TRIALS, 4)
+    add_pair_classifiers(m.solvers[0], frames, groups)
+    m.verifier = fit_verifier(m.solvers[0], frames, groups)
+    m.subject_prior = fit_subject_prior(m.solvers[0], frames, groups)
+    m.rules = LabellingRules(occlusion_search=True, occlusion_ratio=0.1, max_deviation=-3.0,
+                             subject_max_deviation=4.0)
+    m.meta["labelling_rules"] = m.rules.to_dict()
+    return m
+
+
+def _anonymous_capture(name: str, frames: int) -> tuple[Trial, np.ndarray]:
+    """(the first ``frames`` of trial ``name`` with every physical marker in a shuffled ``*N`` channel,
+    the channel of each Helen Hayes marker)."""
+    t = read_trial(data_path("gait-walknorm", name))
+    names = list(physical_markers(t))
+    perm = np.random.default_rng(0).permutation(len(names))
+    names = [names[i] for i in perm]
+    idx = np.array([t.labels.index(x) for x in names])
+    anon = Trial(tuple(f"*{k}" for k in range(len(idx))), t.points[:frames, idx], t.rate, t.units,
+                 t.vertical_axis)
+    return anon, np.array([names.index(m) for m in load_marker_model("helen-hayes-15").markers])
+
+
+def test_the_subset_model_labels_its_markers_inside_a_whole_upload(model) -> None:
+    trial, truth = _anonymous_capture(HELD_OUT_TRIALS[0], FRAMES)
+    assert trial.points.shape[1] >= 70  # the whole capture, not the model's 15
+    labels = Labeller(model).label_trial(trial)
+    a = labels.assignment
+    seen = np.isfinite(trial.points[:, truth]).all(axis=2)
+    on = a >= 0
+    assert (a[on] == np.broadcast_to(truth, a.shape)[on]).all()  # no wrong label
+    assert on.sum() >= 0.5 * seen.sum()
+    assert labels.subject is not None and labels.subject["vote_frames"] > 0
+
+
+def test_hidden_markers_and_ghosts_in_kept_channels(model) -> None:
+    """4 of the model's markers hidden a frame (gaps in their channels) and 2 ghosts a frame."""
+    cl = capture_clouds(read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[1])), model.marker_model, 0,
+                        occlusions=4, ghosts=2, first=FRAMES)
+    labeller = Labeller(model)
+    assert voting_pays(model, cl.offsets, labeller.rules)
+    a, _, summary = labeller.label_sequence(cl.points, cl.offsets, channels=cl.channels)
+    counts = score(a, cl.truth)["total"]
+    assert counts["wrong"] == 0
+    assert counts["correct"] >= 0.5 * counts["present"]
+    assert summary["mapped_markers"] >= 10
+
+
+def test_clouds_of_the_models_size_keep_the_per_frame_strategy(model) -> None:
+    """Voting is for whole captures: 15 markers and 2 ghosts a frame stay with the per-frame search."""
+    from mocaplabel.evaluation import make_clouds
+
+    frames, _ = complete_frames(HELD_OUT_TRIALS, 8)
+    cl = make_clouds(frames, occlusions=4, ghosts=2, seed=0)
+    assert not voting_pays(model, cl.offsets, model.rules)
