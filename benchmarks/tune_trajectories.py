@@ -45,6 +45,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--vote-frames", type=int, default=24)
     ap.add_argument("--voters", type=int, default=20)
+    ap.add_argument("--rank-by", default="typicality")
+    ap.add_argument("--rerank", type=int, default=256)
     ap.add_argument("--label", type=json.loads, default=[[0.6, 0.3]],
                     help="JSON list of [min_share, min_lead] to label frames with")
     args = ap.parse_args()
@@ -56,19 +58,20 @@ def main() -> None:
                             occlusions=args.occlusions, ghosts=args.ghosts, seed=args.seed, step=args.step)
         t = time.perf_counter()
         votes = channel_votes(model, cl.points, cl.offsets, cl.channels, rules,
-                              vote_frames=args.vote_frames, voters=args.voters)
+                              vote_frames=args.vote_frames, voters=args.voters, rank_by=args.rank_by,
+                              rerank=args.rerank)
         t_vote = time.perf_counter() - t
         print(f"{name}: {cl.n_frames} frames, {votes.frames} vote frames in {t_vote:.1f} s, "
               f"load {os.getloadavg()[0]:.1f}")
-        share = votes.votes / np.maximum(votes.seen, 1)[None, :]
+        share = votes.shares()
         true_col = {int(c): j for j, c in enumerate(votes.channels) if c < n}
         for m, mk in enumerate(model.marker_model.markers):
             order = np.argsort(-share[m])[:3]
             row = ", ".join(f"{'*' if votes.channels[c] == m else ''}{votes.channels[c]}:{share[m, c]:.2f}"
                             for c in order)
             print(f"  {mk:5s} true {share[m, true_col[m]] if m in true_col else float('nan'):.2f} | {row}")
-        for ms in (0.4, 0.5, 0.6, 0.7, 0.8):
-            for ml in (0.1, 0.2, 0.3, 0.4):
+        for ms in (0.4, 0.5, 0.6, 0.7):
+            for ml in (0.2, 0.3, 0.4):
                 cmap = votes.channel_map(ms, ml)
                 right = int((cmap == np.arange(n)).sum())
                 wrong = int(((cmap >= 0) & (cmap != np.arange(n))).sum())

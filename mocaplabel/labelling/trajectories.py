@@ -28,11 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model import LabellingModel, LabellingRules
-from ..occluded import TRUNCATED_NODES, solve_occluded_many, typicality_many
+from ..occluded import solve_occluded_many, typicality_many
 from ..pool import FeaturePool, evaluate_pool
 from ..solver import Solver
 from ..subject import SubjectProfile, adapted_deviations, fit_profile
-from ..verify import cross_deviations
+from ..verify import cross_deviations, marker_deviations
 from .matrix import trusted_rates
 from .subject import SubjectPasses
 
@@ -41,6 +41,10 @@ _VOTE_FRAMES = 24
 _VOTE_LABELLINGS = 32768
 _VOTE_NODES = 2_000_000
 _VOTERS = 20
+# labellings kept per vote frame (most typical first) for the later rounds' votes
+_KEEP = 4096
+# the most typical labellings of a vote frame re-ranked by the verifier (correlated features)
+_RERANK = 256
 # a channel is mapped only when seen in at least this share of the vote frames
 _MIN_SEEN = 0.25
 # clouds of more than this many times the model's markers are whole captures (see voting_pays)
@@ -49,34 +53,71 @@ _CAPTURE_RATIO = 1.5
 
 @dataclass(frozen=True, eq=False)
 class ChannelVotes:
-    """The vote of one trial: ``channels`` (C,) the channel ids voted on; ``votes`` (n, C) each
-    marker's rank-weighted share of the vote frames that gave it each channel; ``seen`` (C,) vote frames
-    in which each channel is present; ``frames`` the vote frames used."""
+    """The vote frames of one trial: ``channels`` (C,) the trial's channel ids; per vote frame,
+    ``labellings[i]`` (k, n) its maximal labellings as channel columns (index into ``channels``, -1
+    hidden), most typical first, and ``present[i]`` (C,) the channels it holds."""
 
     channels: np.ndarray
-    votes: np.ndarray
-    seen: np.ndarray
-    frames: int
+    labellings: list[np.ndarray]
+    present: np.ndarray
+    voters: int = _VOTERS
+
+    @property
+    def frames(self) -> int:
+        return len(self.labellings)
+
+    def tally(self, fixed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(votes (n, C), seen (C,)): each frame's ``voters`` most typical labellings that give every
+        ``fixed`` marker (column, -1 none) its own channel where the frame holds it vote, by rank
+        (weight voters - rank, a frame's weights summing to 1); ``seen``: voting frames holding each
+        channel. A frame with no such labelling does not vote."""
+        n = self.labellings[0].shape[1] if self.labellings else 0
+        votes = np.zeros((n, len(self.channels)))
+        seen = np.zeros(len(self.channels))
+        for labs, here in zip(self.labellings, self.present, strict=True):
+            if fixed is not None:
+                pin = np.flatnonzero((fixed >= 0) & here[np.maximum(fixed, 0)])
+                labs = labs[(labs[:, pin] == fixed[pin]).all(axis=1)]
+            top = labs[: self.voters]
+            if not len(top):
+                continue
+            weight = (len(top) - np.arange(len(top))).astype(np.float64)
+            weight /= weight.sum()
+            for m in range(n):
+                on = top[:, m] >= 0
+                np.add.at(votes[m], top[on, m], weight[on])
+            seen[here] += 1
+        return votes, seen
+
+    def shares(self, fixed: np.ndarray | None = None) -> np.ndarray:
+        """(n, C) votes / frames seen, 0 for channels seen in fewer than ``_MIN_SEEN`` of the vote frames
+        (a ghost, a short tracklet: no share worth the name)."""
+        votes, seen = self.tally(fixed)
+        return np.where(seen >= max(2.0, _MIN_SEEN * self.frames), votes / np.maximum(seen, 1), 0.0)
 
     def channel_map(self, min_share: float, min_lead: float) -> np.ndarray:
-        """(n,) the channel id each marker is given, -1 for none (see the module docstring)."""
-        n = self.votes.shape[0]
-        out = np.full(n, -1, dtype=np.int64)
-        if not self.frames or not len(self.channels):
-            return out
-        # a channel seen in few vote frames (a ghost, a short tracklet) has no share worth the name
-        share = np.where(self.seen >= max(2, _MIN_SEEN * self.frames), self.votes / np.maximum(self.seen, 1),
-                         0.0)
-        for m in range(n):
-            order = np.argsort(-share[m])
-            best = order[0]
-            second = share[m, order[1]] if len(order) > 1 else 0.0
-            if share[m, best] < min_share or share[m, best] - second < min_lead:
-                continue
-            if np.argmax(share[:, best]) != m:
-                continue
-            out[m] = self.channels[best]
-        return out
+        """(n,) the channel id each marker is given, -1 for none. In rounds: the markers whose channel
+        is clear are fixed, and the rest voted again by the labellings that agree with them (a foot
+        marker's candidates narrow once the shank's markers are known)."""
+        n = self.labellings[0].shape[1] if self.labellings else 0
+        cols = np.full(n, -1, dtype=np.int64)
+        for _ in range(n):
+            share = self.shares(cols)
+            share[:, cols[cols >= 0]] = 0.0
+            new = False
+            for m in np.flatnonzero(cols < 0):
+                order = np.argsort(-share[m])
+                best = order[0]
+                second = share[m, order[1]] if len(order) > 1 else 0.0
+                if share[m, best] < min_share or share[m, best] - second < min_lead:
+                    continue
+                if np.argmax(np.where(cols < 0, share[:, best], -1.0)) != m:
+                    continue
+                cols[m] = best
+                new = True
+            if not new:
+                break
+        return np.where(cols >= 0, self.channels[np.maximum(cols, 0)], -1)
 
 
 def voting_pays(model: LabellingModel, offsets: np.ndarray, rules: LabellingRules) -> bool:
@@ -102,39 +143,43 @@ def _vote_frames(offsets: np.ndarray, n: int, count: int) -> np.ndarray:
 def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
                   rules: LabellingRules, *, vote_frames: int = _VOTE_FRAMES,
                   labellings: int = _VOTE_LABELLINGS, nodes: int = _VOTE_NODES,
-                  voters: int = _VOTERS) -> ChannelVotes:
-    """The vote of the trial's clouds (frame f = points[offsets[f]:offsets[f+1]], channel of each point
-    ``channels``): ``voters`` most typical maximal labellings of each vote frame, rank-weighted
-    (weight voters - rank, a frame's weights summing to 1). A vote frame whose search ran out of nodes
-    does not vote: what it kept is the start of a depth-first order, not a sample."""
+                  voters: int = _VOTERS, keep: int = _KEEP, rerank: int = _RERANK,
+                  rank_by: str = "typicality") -> ChannelVotes:
+    """The vote frames of the trial's clouds (frame f = points[offsets[f]:offsets[f+1]], channel of
+    each point ``channels``): each searched for every maximal labelling, the ``keep`` most typical
+    kept. A vote frame whose search ran out of nodes or of room does not vote: what it kept is the start
+    of a depth-first order, not a sample."""
     solver = model.solvers[0]
     n = solver.n_model_
     ids, inverse = np.unique(channels, return_inverse=True)
-    votes = np.zeros((n, len(ids)))
-    seen = np.zeros(len(ids))
-    used = 0
+    kept, present = [], []
     for f in _vote_frames(offsets, n, vote_frames):
         lo, hi = int(offsets[f]), int(offsets[f + 1])
         cloud = points[lo:hi]
         one = np.array([0, hi - lo], dtype=np.int64)
         sols, _sup, nsol, _best, _nodes, status = solve_occluded_many(solver, cloud, one, rules.max_hidden,
                                                                      labellings, nodes)
-        k = int(nsol[0])
-        if k == 0 or status[0] & TRUNCATED_NODES:
+        if int(nsol[0]) == 0 or status[0]:
             continue
         scores = typicality_many(solver, cloud, one, sols, nsol, np.array([0], dtype=np.int64))
-        top = np.argsort(scores, kind="stable")[:voters]
-        weight = (len(top) - np.arange(len(top))).astype(np.float64)
-        weight /= weight.sum()
+        top = np.argsort(scores, kind="stable")[:keep]
+        if model.verifier is not None and rank_by != "typicality" and rerank > 0:
+            head = top[:rerank]
+            score = np.empty(len(head))
+            for i, r in enumerate(head):
+                lab = np.full(n, -1, dtype=np.int64)
+                lab[solver.order_] = sols[0, r]
+                dev = marker_deviations(model.verifier, solver, cloud, lab, solver.reads_)
+                score[i] = np.nanmax(dev) if rank_by == "verifier-max" else np.nanmean(dev)
+            top = np.r_[head[np.argsort(score, kind="stable")], top[rerank:]]
         chan = inverse[lo:hi]
-        for w, r in zip(weight, top, strict=True):
-            lab = np.full(n, -1, dtype=np.int64)
-            lab[solver.order_] = sols[0, r]
-            on = np.flatnonzero(lab >= 0)
-            votes[on, chan[lab[on]]] += w
-        seen[np.unique(chan)] += 1
-        used += 1
-    return ChannelVotes(ids, votes, seen, used)
+        labs = np.full((len(top), n), -1, dtype=np.int64)
+        labs[:, solver.order_] = np.where(sols[0, top] >= 0, chan[np.maximum(sols[0, top], 0)], -1)
+        kept.append(labs)
+        here = np.zeros(len(ids), dtype=bool)
+        here[chan] = True
+        present.append(here)
+    return ChannelVotes(ids, kept, np.array(present, dtype=bool).reshape(len(present), len(ids)), voters)
 
 
 def mapped_assignment(offsets: np.ndarray, channels: np.ndarray, channel_map: np.ndarray) -> np.ndarray:
@@ -208,7 +253,7 @@ def label_by_channels(model: LabellingModel, points: np.ndarray, offsets: np.nda
 def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
                        rules: LabellingRules, node_budget: int,
                        progress: Callable[[float, str], None] | None = None, *,
-                       min_share: float = 0.6, min_lead: float = 0.3,
+                       min_share: float = 0.5, min_lead: float = 0.3,
                        ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict]:
     """Label one person's canonical clouds whose points keep their channels (a trial): the channel map
     from the vote, then every frame on its mapped channels (module docstring). Returns (assignment,
