@@ -98,7 +98,9 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
             a, _, summary = adapted.label_sequence(cl.points, cl.offsets, channels=cl.channels)
             t_traj += time.perf_counter() - t
             traj.append(a)
-            votes.append({k: summary.get(k) for k in ("vote_frames", "mapped_markers", "frames")})
+            cmap = np.array(summary["channel_map"])  # marker m's own channel is m in these clouds
+            votes.append({**{k: summary.get(k) for k in ("vote_frames", "mapped_markers", "frames")},
+                          "wrong_channels": int(((cmap >= 0) & (cmap != np.arange(len(cmap)))).sum())})
         truth.append(cl.truth)
         points.append(np.diff(cl.offsets))
     tr = np.concatenate(truth)

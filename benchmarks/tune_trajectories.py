@@ -33,7 +33,7 @@ def main() -> None:
     from mocaplabel.evaluation import score
     from mocaplabel.io import read_trial
     from mocaplabel.labelling import Labeller, LabellingOptions
-    from mocaplabel.labelling.trajectories import channel_votes, label_by_channels
+    from mocaplabel.labelling.trajectories import channel_votes, label_audited, mapped_assignment
     from tests.conftest import data_path
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -79,10 +79,15 @@ def main() -> None:
         for ms, ml in args.label:
             cmap = votes.channel_map(ms, ml)
             t = time.perf_counter()
-            a, _, profile = label_by_channels(model, cl.points, cl.offsets, cl.channels, cmap, rules)
+            a, _, profile, kept = label_audited(model, cl.points, cl.offsets, cl.channels, cmap, rules)
             t_lab = time.perf_counter() - t
             print(f"  label {ms}/{ml}: {json.dumps(score(a, cl.truth)['rates'])} "
                   f"({t_lab:.1f} s, profile {profile.frames if profile else 0})")
+            raw = mapped_assignment(cl.offsets, cl.channels, cmap)
+            for m in np.flatnonzero(cmap >= 0):
+                print(f"    {model.marker_model.markers[m]:5s} {'right' if cmap[m] == m else 'WRONG'} "
+                      f"{'' if kept[m] >= 0 else 'withdrawn '}"
+                      f"kept {(a[:, m] >= 0).sum()}/{(raw[:, m] >= 0).sum()}")
 
 
 if __name__ == "__main__":

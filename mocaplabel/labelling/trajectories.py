@@ -47,6 +47,8 @@ _KEEP = 4096
 _RERANK = 256
 # a channel is mapped only when seen in at least this share of the vote frames
 _MIN_SEEN = 0.25
+# a mapped channel must pass its frames' checks in at least this share of the frames it is seen in
+_MIN_KEPT = 0.8
 # clouds of more than this many times the model's markers are whole captures (see voting_pays)
 _CAPTURE_RATIO = 1.5
 
@@ -95,15 +97,18 @@ class ChannelVotes:
         votes, seen = self.tally(fixed)
         return np.where(seen >= max(2.0, _MIN_SEEN * self.frames), votes / np.maximum(seen, 1), 0.0)
 
-    def channel_map(self, min_share: float, min_lead: float) -> np.ndarray:
+    def channel_map(self, min_share: float, min_lead: float, banned: np.ndarray | None = None) -> np.ndarray:
         """(n,) the channel id each marker is given, -1 for none. In rounds: the markers whose channel
         is clear are fixed, and the rest voted again by the labellings that agree with them (a foot
-        marker's candidates narrow once the shank's markers are known)."""
+        marker's candidates narrow once the shank's markers are known). ``banned`` (n, C) bool: pairs
+        never given (the audit's withdrawn ones)."""
         n = self.labellings[0].shape[1] if self.labellings else 0
         cols = np.full(n, -1, dtype=np.int64)
         for _ in range(n):
             share = self.shares(cols)
             share[:, cols[cols >= 0]] = 0.0
+            if banned is not None:
+                share[banned] = 0.0
             new = False
             for m in np.flatnonzero(cols < 0):
                 order = np.argsort(-share[m])
@@ -263,11 +268,43 @@ def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.nd
     votes = channel_votes(model, points, offsets, channels, rules)
     if progress:
         progress(0.3, f"voted on the trial's channels in {votes.frames} frames")
-    cmap = votes.channel_map(min_share, min_lead)
-    summary = {"vote_frames": votes.frames, "mapped_markers": int((cmap >= 0).sum())}
-    if not (cmap >= 0).any():
-        n = model.solvers[0].n_model_
-        empty = np.full((len(offsets) - 1, n), -1, dtype=np.int64)
-        return empty, np.zeros(empty.shape), None, summary
-    a, c, profile = label_by_channels(model, points, offsets, channels, cmap, rules, progress)
+    summary = {"vote_frames": votes.frames}
+    # the audit (label_audited) withdraws a wrong channel; the map is then voted again without it, since
+    # the later rounds' channels were voted by labellings that agreed with the wrong one
+    banned = np.zeros((model.solvers[0].n_model_, len(votes.channels)), dtype=bool)
+    col = {int(c): i for i, c in enumerate(votes.channels)}
+    while True:
+        cmap = votes.channel_map(min_share, min_lead, banned)
+        a, c, profile, kept = label_audited(model, points, offsets, channels, cmap, rules, progress)
+        withdrawn = np.flatnonzero((cmap >= 0) & (kept < 0))
+        if not len(withdrawn):
+            break
+        banned[withdrawn, [col[int(cmap[m])] for m in withdrawn]] = True
+    summary["mapped_markers"] = int((kept >= 0).sum())
+    summary["channel_map"] = [int(x) for x in kept]
     return a, c, profile, summary
+
+
+def label_audited(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                  channel_map: np.ndarray, rules: LabellingRules,
+                  progress: Callable[[float, str], None] | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, np.ndarray]:
+    """:func:`label_by_channels` with the audit: a channel that fails its frames' checks in more than
+    1 - ``_MIN_KEPT`` of the frames it is seen in was the wrong one (a neighbouring marker the geometry
+    preferred, which the correlated verifier and the person's profile reject), so it is withdrawn, the
+    worst first, and the trial labelled again (a wrong marker also spoils the checks of the right
+    ones). Returns (assignment, confidence, profile, the channel map kept)."""
+    cmap = np.array(channel_map, dtype=np.int64)
+    n = model.solvers[0].n_model_
+    a, c, profile = np.full((len(offsets) - 1, n), -1, dtype=np.int64), np.zeros((len(offsets) - 1, n)), None
+    while (cmap >= 0).any():
+        a, c, profile = label_by_channels(model, points, offsets, channels, cmap, rules, progress)
+        seen = (mapped_assignment(offsets, channels, cmap) >= 0).sum(axis=0)
+        kept = np.where(cmap >= 0, (a >= 0).sum(axis=0) / np.maximum(seen, 1), np.inf)
+        worst = int(np.argmin(kept))
+        if kept[worst] >= _MIN_KEPT:
+            break
+        cmap[worst] = -1
+    a[:, cmap < 0] = -1
+    c[:, cmap < 0] = 0.0
+    return a, c, profile, cmap
