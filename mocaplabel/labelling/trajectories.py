@@ -69,13 +69,12 @@ class ChannelVotes:
         return len(self.labellings)
 
     def tally(self, fixed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(votes (n, C), seen (C,)): each frame's ``voters`` most typical labellings that give every
-        ``fixed`` marker (column, -1 none) its own channel where the frame holds it vote, by rank
-        (weight voters - rank, a frame's weights summing to 1); ``seen``: voting frames holding each
-        channel. A frame with no such labelling does not vote."""
+        """(votes (V, n, C), seen (V, C)) per voting frame: each frame's ``voters`` most typical
+        labellings that give every ``fixed`` marker (column, -1 none) its own channel where the frame
+        holds it vote, by rank (weight voters - rank, a frame's weights summing to 1); ``seen``: the
+        channels each voting frame holds. A frame with no such labelling does not vote."""
         n = self.labellings[0].shape[1] if self.labellings else 0
-        votes = np.zeros((n, len(self.channels)))
-        seen = np.zeros(len(self.channels))
+        votes, seen = [], []
         for labs, here in zip(self.labellings, self.present, strict=True):
             if fixed is not None:
                 pin = np.flatnonzero((fixed >= 0) & here[np.maximum(fixed, 0)])
@@ -85,27 +84,38 @@ class ChannelVotes:
                 continue
             weight = (len(top) - np.arange(len(top))).astype(np.float64)
             weight /= weight.sum()
+            v = np.zeros((n, len(self.channels)))
             for m in range(n):
                 on = top[:, m] >= 0
-                np.add.at(votes[m], top[on, m], weight[on])
-            seen[here] += 1
-        return votes, seen
+                np.add.at(v[m], top[on, m], weight[on])
+            votes.append(v)
+            seen.append(here)
+        return (np.array(votes).reshape(len(votes), n, len(self.channels)),
+                np.array(seen, dtype=bool).reshape(len(seen), len(self.channels)))
 
     def shares(self, fixed: np.ndarray | None = None) -> np.ndarray:
         """(n, C) votes / frames seen, 0 for channels seen in fewer than ``_MIN_SEEN`` of the vote frames
         (a ghost, a short tracklet: no share worth the name)."""
         votes, seen = self.tally(fixed)
-        return np.where(seen >= max(2.0, _MIN_SEEN * self.frames), votes / np.maximum(seen, 1), 0.0)
+        count = seen.sum(axis=0)
+        return np.where(count >= max(2.0, _MIN_SEEN * self.frames),
+                        votes.sum(axis=0) / np.maximum(count, 1), 0.0)
 
     def channel_map(self, min_share: float, min_lead: float, banned: np.ndarray | None = None) -> np.ndarray:
         """(n,) the channel id each marker is given, -1 for none. In rounds: the markers whose channel
         is clear are fixed, and the rest voted again by the labellings that agree with them (a foot
-        marker's candidates narrow once the shank's markers are known). ``banned`` (n, C) bool: pairs
-        never given (the audit's withdrawn ones)."""
+        marker's candidates narrow once the shank's markers are known). Clear: a share of at least
+        ``min_share``, the most of any marker for that channel, and a lead of ``min_lead`` over each
+        of the next three channels *in the frames that hold both* (where the marker is hidden, a
+        neighbour stands in for it in every maximal labelling; that is no vote against it).
+        ``banned`` (n, C) bool: pairs never given (the audit's withdrawn ones)."""
         n = self.labellings[0].shape[1] if self.labellings else 0
         cols = np.full(n, -1, dtype=np.int64)
         for _ in range(n):
-            share = self.shares(cols)
+            votes, seen = self.tally(cols)
+            count = seen.sum(axis=0)
+            often = count >= max(2.0, _MIN_SEEN * self.frames)
+            share = np.where(often, votes.sum(axis=0) / np.maximum(count, 1), 0.0)
             share[:, cols[cols >= 0]] = 0.0
             if banned is not None:
                 share[banned] = 0.0
@@ -113,10 +123,16 @@ class ChannelVotes:
             for m in np.flatnonzero(cols < 0):
                 order = np.argsort(-share[m])
                 best = order[0]
-                second = share[m, order[1]] if len(order) > 1 else 0.0
-                if share[m, best] < min_share or share[m, best] - second < min_lead:
+                if share[m, best] < min_share:
                     continue
                 if np.argmax(np.where(cols < 0, share[:, best], -1.0)) != m:
+                    continue
+                clear = True
+                for other in [c for c in order[1:] if often[c]][:3]:
+                    both = seen[:, best] & seen[:, other]
+                    if both.sum() and (votes[both, m, best] - votes[both, m, other]).mean() < min_lead:
+                        clear = False
+                if not clear:
                     continue
                 cols[m] = best
                 new = True
