@@ -274,7 +274,7 @@ def label_by_channels(model: LabellingModel, points: np.ndarray, offsets: np.nda
 def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
                        rules: LabellingRules, node_budget: int,
                        progress: Callable[[float, str], None] | None = None, *,
-                       min_share: float = 0.5, min_lead: float = 0.3,
+                       min_share: float = 0.5, min_lead: float = 0.4,
                        ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict]:
     """Label one person's canonical clouds whose points keep their channels (a trial): the channel map
     from the vote, then every frame on its mapped channels (module docstring). Returns (assignment,
