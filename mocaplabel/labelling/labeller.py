@@ -103,7 +103,7 @@ class Labeller:
         s = self.settings
         if s.adapt_subject and channels is not None and voting_pays(self.model, offsets, s.rules):
             a, c, profile, votes = label_trajectories(self.model, points, offsets, channels, s.rules,
-                                                      s.node_budget, progress)
+                                                      progress)
             summary = profile.summary() if profile is not None else \
                 {"frames": 0, "features": len(self.model.solvers[0].kinds_), "profiled": 0.0}
             return a, c, {**summary, **votes}

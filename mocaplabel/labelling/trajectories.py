@@ -7,17 +7,23 @@ system keeps each point in its own ``*N`` channel across frames, and a channel i
 as long as it lasts, so the trial decides what the frame cannot:
 
 1. *Votes.* A few frames spread over the trial are searched exhaustively (every maximal labelling, within
-   a bounded count and node budget); each frame's most typical labellings (the covariance score,
-   :func:`mocaplabel.occluded.typicality_many`) vote, by rank, for the channel each marker takes.
-2. *The channel map.* A marker is given the channel that carries it in at least ``min_share`` of the
-   vote frames in which that channel is seen, when no other channel comes close (``min_lead``) and the
-   channel votes for no other marker more. A neighbouring real marker stands in for a hidden model
-   marker only in the frames where the model marker is hidden, so its channel's share stays low.
-3. *Frames.* Every frame is then labelled by subject adaptation (:func:`.subject.label_subject`) on the
-   cloud of the mapped channels alone, and a marker keeps a label only on its own mapped channel: the
-   geometry, the cross-subject verifier and the person's own profile still check each frame.
+   a bounded count and node budget; a frame cut short does not vote); each frame's most typical
+   labellings (the covariance score, :func:`mocaplabel.occluded.typicality_many`) vote, by rank, for the
+   channel each marker takes.
+2. *The channel map* (:meth:`ChannelVotes.channel_map`), in rounds: a marker is given the channel that
+   carries it in at least ``min_share`` of the vote frames that hold that channel, when it leads every
+   close rival channel by ``min_lead`` in the frames that hold both (where the model marker is hidden a
+   neighbouring real marker stands in for it in every maximal labelling, which is no vote against it);
+   the markers so fixed narrow the next round's labellings for the rest.
+3. *Frames* (:func:`label_by_channels`): each marker takes its channel's point in every frame that holds
+   it; the frame's weak classifiers, the cross-subject verifier and the person's own profile (subject
+   adaptation's two passes) still check each label.
+4. *The audit* (:func:`label_audited`): a channel that fails those checks in more than 20 % of the frames
+   that hold it was the wrong one; it is withdrawn, that pair banned, and the map voted again.
 
-Memory is bounded by ``_VOTE_FRAMES`` x ``_VOTE_LABELLINGS`` x n; the vote searches are most of the time.
+Tuned on validation subjects (NP1010a15, NP1023a03, NP1025a16; seeds 0-2, 4 hidden + 2 ghosts):
+``min_share`` 0.5, ``min_lead`` 0.4 gave 87 channels right and none wrong before the audit (0.3: 95 and
+10 wrong). Memory is bounded by ``_VOTE_FRAMES`` x ``_KEEP`` x n; the vote searches are most of the time.
 """
 
 from __future__ import annotations
@@ -272,8 +278,7 @@ def label_by_channels(model: LabellingModel, points: np.ndarray, offsets: np.nda
 
 
 def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
-                       rules: LabellingRules, node_budget: int,
-                       progress: Callable[[float, str], None] | None = None, *,
+                       rules: LabellingRules, progress: Callable[[float, str], None] | None = None, *,
                        min_share: float = 0.5, min_lead: float = 0.4,
                        ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict]:
     """Label one person's canonical clouds whose points keep their channels (a trial): the channel map

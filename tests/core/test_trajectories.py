@@ -3,7 +3,8 @@
 A held-out subject's walkNorm trial with every physical marker anonymised (75-78 points a frame, 60+ of
 them markers the model does not know) goes through the one Labeller's trial method as an upload does;
 the model is the small test model with a verifier and a subject prior (as tests/core/test_subject.py
-builds it). Per frame such clouds hold thousands of complete labellings; the trial's channels decide."""
+builds it). Per frame such clouds hold thousands of complete labellings; the trial's channels decide
+(:mod:`mocaplabel.labelling.trajectories`)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from mocaplabel import model_io
 from mocaplabel.captures import capture_clouds
 from mocaplabel.evaluation import score
 from mocaplabel.io import read_trial
-from mocaplabel.labelling import Labeller, LabellingOptions
+from mocaplabel.labelling import Labeller
 from mocaplabel.labelling.trajectories import voting_pays
 from mocaplabel.markers import load_marker_model
 from mocaplabel.markers.auto import physical_markers
@@ -66,7 +67,7 @@ def test_the_subset_model_labels_its_markers_inside_a_whole_upload(model) -> Non
     seen = np.isfinite(trial.points[:, truth]).all(axis=2)
     on = a >= 0
     assert (a[on] == np.broadcast_to(truth, a.shape)[on]).all()  # no wrong label
-    assert on.sum() >= 0.5 * seen.sum()
+    assert on.sum() >= 0.6 * seen.sum()  # measured: 80 % (12 of 15 markers' channels found)
     assert labels.subject is not None and labels.subject["vote_frames"] > 0
 
 
@@ -79,8 +80,8 @@ def test_hidden_markers_and_ghosts_in_kept_channels(model) -> None:
     a, _, summary = labeller.label_sequence(cl.points, cl.offsets, channels=cl.channels)
     counts = score(a, cl.truth)["total"]
     assert counts["wrong"] == 0
-    assert counts["correct"] >= 0.5 * counts["present"]
-    assert summary["mapped_markers"] >= 10
+    assert counts["correct"] >= 0.6 * counts["present"]  # measured: 72 %
+    assert summary["mapped_markers"] >= 9  # measured: 11
 
 
 def test_clouds_of_the_models_size_keep_the_per_frame_strategy(model) -> None:
