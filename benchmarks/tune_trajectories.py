@@ -5,8 +5,8 @@ the channel vote once, then for every (min_share, min_lead) the channel map's ri
 for the chosen ones, FA/FO of the frames labelled on the mapped channels. The channel of model marker m
 is m in these clouds, so a map is checked directly.
 
-    python benchmarks/tune_trajectories.py --model artifacts/captures/hh15-capture.model \
-        --trial walkNorm_NP1010a15.c3d --step 2
+    python benchmarks/tune_trajectories.py --model artifacts/captures/hh15-capture.model --seed S \
+        --trial walkNorm_NP1010a15.c3d --trial walkNorm_NP1023a03.c3d --trial walkNorm_NP1025a16.c3d
 """
 
 from __future__ import annotations
@@ -70,8 +70,8 @@ def main() -> None:
             row = ", ".join(f"{'*' if votes.channels[c] == m else ''}{votes.channels[c]}:{share[m, c]:.2f}"
                             for c in order)
             print(f"  {mk:5s} true {share[m, true_col[m]] if m in true_col else float('nan'):.2f} | {row}")
-        for ms in (0.4, 0.5, 0.6, 0.7):
-            for ml in (0.2, 0.3, 0.4):
+        for ms in (0.4, 0.5, 0.6):
+            for ml in (0.2, 0.3, 0.4, 0.5):
                 cmap = votes.channel_map(ms, ml)
                 right = int((cmap == np.arange(n)).sum())
                 wrong = int(((cmap >= 0) & (cmap != np.arange(n))).sum())
