@@ -279,14 +279,14 @@ def label_by_channels(model: LabellingModel, points: np.ndarray, offsets: np.nda
 
 def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
                        rules: LabellingRules, progress: Callable[[float, str], None] | None = None, *,
-                       min_share: float = 0.5, min_lead: float = 0.4,
-                       ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict]:
+                       min_share: float = 0.5, min_lead: float = 0.4, vote_frames: int = _VOTE_FRAMES,
+                       voters: int = _VOTERS) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict]:
     """Label one person's canonical clouds whose points keep their channels (a trial): the channel map
     from the vote, then every frame on its mapped channels (module docstring). Returns (assignment,
     confidence, profile, summary of the vote)."""
     offsets = np.asarray(offsets, dtype=np.int64)
     channels = np.asarray(channels, dtype=np.int64)
-    votes = channel_votes(model, points, offsets, channels, rules)
+    votes = channel_votes(model, points, offsets, channels, rules, vote_frames=vote_frames, voters=voters)
     if progress:
         progress(0.3, f"voted on the trial's channels in {votes.frames} frames")
     summary = {"vote_frames": votes.frames}
