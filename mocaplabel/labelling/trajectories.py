@@ -49,7 +49,8 @@ _VOTE_NODES = 2_000_000
 _VOTERS = 20
 # labellings kept per vote frame (most typical first) for the later rounds' votes
 _KEEP = 4096
-# the most typical labellings of a vote frame re-ranked by the verifier (correlated features)
+# with rank_by="verifier-mean"/"verifier-max": this many of the most typical labellings re-ranked by the
+# verifier (measured on NP1023a03: no better than typicality, so off by default)
 _RERANK = 256
 # a channel is mapped only when seen in at least this share of the vote frames
 _MIN_SEEN = 0.25
