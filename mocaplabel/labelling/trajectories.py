@@ -1,0 +1,332 @@
+"""Trajectory voting: which anonymous channel of a whole capture is which model marker, decided by the trial.
+
+Inside a full capture (75-78 points a frame, 60+ of them markers the model does not know) one frame cannot
+tell a model marker from the cluster or foot-model marker 30-50 mm beside it on a new person: a median
+12,000 complete labellings pass every weak classifier (``benchmarks/results/captures.md``). A capture
+system keeps each point in its own ``*N`` channel across frames, and a channel is one physical marker for
+as long as it lasts, so the trial decides what the frame cannot:
+
+1. *Votes.* A few frames spread over the trial are searched exhaustively (every maximal labelling, within
+   a bounded count and node budget; a frame cut short does not vote); each frame's most typical
+   labellings (the covariance score, :func:`mocaplabel.occluded.typicality_many`) vote, by rank, for the
+   channel each marker takes.
+2. *The channel map* (:meth:`ChannelVotes.channel_map`), in rounds: a marker is given the channel that
+   carries it in at least ``min_share`` of the vote frames that hold that channel, when it leads every
+   close rival channel by ``min_lead`` in the frames that hold both (where the model marker is hidden a
+   neighbouring real marker stands in for it in every maximal labelling, which is no vote against it);
+   the markers so fixed narrow the next round's labellings for the rest.
+3. *Frames* (:func:`label_by_channels`): each marker takes its channel's point in every frame that holds
+   it; the frame's weak classifiers, the cross-subject verifier and the person's own profile (subject
+   adaptation's two passes) still check each label.
+4. *The audit* (:func:`label_audited`): a channel that fails those checks in more than 20 % of the frames
+   that hold it was the wrong one; it is withdrawn, that pair banned, and the map voted again.
+
+Tuned on validation subjects (NP1010a15, NP1023a03, NP1025a16; seeds 0-2, 4 hidden + 2 ghosts):
+``min_share`` 0.5, ``min_lead`` 0.4 gave 87 channels right and none wrong before the audit (0.3: 95 and
+10 wrong). Memory is bounded by ``_VOTE_FRAMES`` x ``_KEEP`` x n; the vote searches are most of the time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model import LabellingModel, LabellingRules
+from ..occluded import solve_occluded_many, typicality_many
+from ..pool import FeaturePool, evaluate_pool
+from ..solver import Solver
+from ..subject import SubjectProfile, adapted_deviations, fit_profile
+from ..verify import cross_deviations, marker_deviations
+from .matrix import trusted_rates
+from .subject import SubjectPasses
+
+# vote frames per trial, labellings kept per vote frame, search nodes per vote frame, voters per frame
+_VOTE_FRAMES = 24
+_VOTE_LABELLINGS = 32768
+_VOTE_NODES = 2_000_000
+_VOTERS = 20
+# labellings kept per vote frame (most typical first) for the later rounds' votes
+_KEEP = 4096
+# with rank_by="verifier-mean"/"verifier-max": this many of the most typical labellings re-ranked by the
+# verifier (measured on NP1023a03: no better than typicality, so off by default)
+_RERANK = 256
+# a channel is mapped only when seen in at least this share of the vote frames
+_MIN_SEEN = 0.25
+# a mapped channel must pass its frames' checks in at least this share of the frames it is seen in
+_MIN_KEPT = 0.8
+# clouds of more than this many times the model's markers are whole captures (see voting_pays)
+_CAPTURE_RATIO = 1.5
+
+
+@dataclass(frozen=True, eq=False)
+class ChannelVotes:
+    """The vote frames of one trial: ``channels`` (C,) the trial's channel ids; per vote frame,
+    ``labellings[i]`` (k, n) its maximal labellings as channel columns (index into ``channels``, -1
+    hidden), most typical first, and ``present[i]`` (C,) the channels it holds."""
+
+    channels: np.ndarray
+    labellings: list[np.ndarray]
+    present: np.ndarray
+    voters: int = _VOTERS
+
+    @property
+    def frames(self) -> int:
+        return len(self.labellings)
+
+    def tally(self, fixed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(votes (V, n, C), seen (V, C)) per voting frame: each frame's ``voters`` most typical
+        labellings that give every ``fixed`` marker (column, -1 none) its own channel where the frame
+        holds it vote, by rank (weight voters - rank, a frame's weights summing to 1); ``seen``: the
+        channels each voting frame holds. A frame with no such labelling does not vote."""
+        n = self.labellings[0].shape[1] if self.labellings else 0
+        votes, seen = [], []
+        for labs, here in zip(self.labellings, self.present, strict=True):
+            if fixed is not None:
+                pin = np.flatnonzero((fixed >= 0) & here[np.maximum(fixed, 0)])
+                labs = labs[(labs[:, pin] == fixed[pin]).all(axis=1)]
+            top = labs[: self.voters]
+            if not len(top):
+                continue
+            weight = (len(top) - np.arange(len(top))).astype(np.float64)
+            weight /= weight.sum()
+            v = np.zeros((n, len(self.channels)))
+            for m in range(n):
+                on = top[:, m] >= 0
+                np.add.at(v[m], top[on, m], weight[on])
+            votes.append(v)
+            seen.append(here)
+        return (np.array(votes).reshape(len(votes), n, len(self.channels)),
+                np.array(seen, dtype=bool).reshape(len(seen), len(self.channels)))
+
+    def shares(self, fixed: np.ndarray | None = None) -> np.ndarray:
+        """(n, C) votes / frames seen, 0 for channels seen in fewer than ``_MIN_SEEN`` of the vote frames
+        (a ghost, a short tracklet: no share worth the name)."""
+        votes, seen = self.tally(fixed)
+        count = seen.sum(axis=0)
+        return np.where(count >= max(2.0, _MIN_SEEN * self.frames),
+                        votes.sum(axis=0) / np.maximum(count, 1), 0.0)
+
+    def channel_map(self, min_share: float, min_lead: float, banned: np.ndarray | None = None) -> np.ndarray:
+        """(n,) the channel id each marker is given, -1 for none. In rounds: the markers whose channel
+        is clear are fixed, and the rest voted again by the labellings that agree with them (a foot
+        marker's candidates narrow once the shank's markers are known). Clear: a share of at least
+        ``min_share``, the most of any marker for that channel, and a lead of ``min_lead`` over each
+        of the next three channels *in the frames that hold both* (where the marker is hidden, a
+        neighbour stands in for it in every maximal labelling; that is no vote against it).
+        ``banned`` (n, C) bool: pairs never given (the audit's withdrawn ones)."""
+        n = self.labellings[0].shape[1] if self.labellings else 0
+        cols = np.full(n, -1, dtype=np.int64)
+        for _ in range(n):
+            votes, seen = self.tally(cols)
+            count = seen.sum(axis=0)
+            often = count >= max(2.0, _MIN_SEEN * self.frames)
+            share = np.where(often, votes.sum(axis=0) / np.maximum(count, 1), 0.0)
+            share[:, cols[cols >= 0]] = 0.0
+            if banned is not None:
+                share[banned] = 0.0
+            new = False
+            for m in np.flatnonzero(cols < 0):
+                order = np.argsort(-share[m])
+                best = order[0]
+                if share[m, best] < min_share:
+                    continue
+                if np.argmax(np.where(cols < 0, share[:, best], -1.0)) != m:
+                    continue
+                clear = True
+                for other in [c for c in order[1:] if often[c]][:3]:
+                    both = seen[:, best] & seen[:, other]
+                    if both.sum() and (votes[both, m, best] - votes[both, m, other]).mean() < min_lead:
+                        clear = False
+                if not clear:
+                    continue
+                cols[m] = best
+                new = True
+            if not new:
+                break
+        return np.where(cols >= 0, self.channels[np.maximum(cols, 0)], -1)
+
+
+def voting_pays(model: LabellingModel, offsets: np.ndarray, rules: LabellingRules) -> bool:
+    """Whether a trial goes to trajectory voting: an occlusion-search model, at least
+    ``rules.adapt_min_frames`` frames, and clouds (median) of more than ``_CAPTURE_RATIO`` x the model's
+    markers. Clouds near the model's size (its markers plus a few ghosts) are what the per-frame search
+    and subject adaptation already label well (walkNorm 4 hidden + 2 ghosts: FA 0.04 %, FO 3.8 %)."""
+    sizes = np.diff(np.asarray(offsets))
+    n = model.solvers[0].n_model_
+    return bool(rules.occlusion_search and len(sizes) >= max(rules.adapt_min_frames, 1)
+                and np.median(sizes) > _CAPTURE_RATIO * n)
+
+
+def _vote_frames(offsets: np.ndarray, n: int, count: int) -> np.ndarray:
+    """Up to ``count`` frames evenly spread over the trial among those with at least n points."""
+    sizes = np.diff(offsets)
+    usable = np.flatnonzero(sizes >= n)
+    if len(usable) <= count:
+        return usable
+    return usable[np.linspace(0, len(usable) - 1, count).round().astype(np.int64)]
+
+
+def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                  rules: LabellingRules, *, vote_frames: int = _VOTE_FRAMES,
+                  labellings: int = _VOTE_LABELLINGS, nodes: int = _VOTE_NODES,
+                  voters: int = _VOTERS, keep: int = _KEEP, rerank: int = _RERANK,
+                  rank_by: str = "typicality") -> ChannelVotes:
+    """The vote frames of the trial's clouds (frame f = points[offsets[f]:offsets[f+1]], channel of
+    each point ``channels``): each searched for every maximal labelling, the ``keep`` most typical
+    kept. A vote frame whose search ran out of nodes or of room does not vote: what it kept is the start
+    of a depth-first order, not a sample."""
+    solver = model.solvers[0]
+    n = solver.n_model_
+    ids, inverse = np.unique(channels, return_inverse=True)
+    kept, present = [], []
+    for f in _vote_frames(offsets, n, vote_frames):
+        lo, hi = int(offsets[f]), int(offsets[f + 1])
+        cloud = points[lo:hi]
+        one = np.array([0, hi - lo], dtype=np.int64)
+        sols, _sup, nsol, _best, _nodes, status = solve_occluded_many(solver, cloud, one, rules.max_hidden,
+                                                                     labellings, nodes)
+        if int(nsol[0]) == 0 or status[0]:
+            continue
+        scores = typicality_many(solver, cloud, one, sols, nsol, np.array([0], dtype=np.int64))
+        top = np.argsort(scores, kind="stable")[:keep]
+        if model.verifier is not None and rank_by != "typicality" and rerank > 0:
+            head = top[:rerank]
+            score = np.empty(len(head))
+            for i, r in enumerate(head):
+                lab = np.full(n, -1, dtype=np.int64)
+                lab[solver.order_] = sols[0, r]
+                dev = marker_deviations(model.verifier, solver, cloud, lab, solver.reads_)
+                score[i] = np.nanmax(dev) if rank_by == "verifier-max" else np.nanmean(dev)
+            top = np.r_[head[np.argsort(score, kind="stable")], top[rerank:]]
+        chan = inverse[lo:hi]
+        labs = np.full((len(top), n), -1, dtype=np.int64)
+        labs[:, solver.order_] = np.where(sols[0, top] >= 0, chan[np.maximum(sols[0, top], 0)], -1)
+        kept.append(labs)
+        here = np.zeros(len(ids), dtype=bool)
+        here[chan] = True
+        present.append(here)
+    return ChannelVotes(ids, kept, np.array(present, dtype=bool).reshape(len(present), len(ids)), voters)
+
+
+def mapped_assignment(offsets: np.ndarray, channels: np.ndarray, channel_map: np.ndarray) -> np.ndarray:
+    """(F, n) each marker's candidate index in each frame: the point of its mapped channel, -1 where
+    the channel is not in the frame (a gap) or the marker has no channel."""
+    n_frames = len(offsets) - 1
+    out = np.full((n_frames, len(channel_map)), -1, dtype=np.int64)
+    frame_of = np.repeat(np.arange(n_frames), np.diff(offsets))
+    for m, c in enumerate(channel_map):
+        if c < 0:
+            continue
+        at = np.flatnonzero(channels == c)
+        out[frame_of[at], m] = at - offsets[frame_of[at]]
+    return out
+
+
+def classifier_check(solver: Solver, points: np.ndarray, offsets: np.ndarray, assignment: np.ndarray) -> None:
+    """In place: in each frame, unassign markers until every weak classifier whose markers are all
+    assigned accepts the labelling, the marker in most failing classifiers first (one wrong point
+    breaks every classifier it is in)."""
+    pool = FeaturePool(solver.kinds_, solver.idx_)
+    todo = np.arange(len(assignment))
+    while len(todo):
+        labelled = np.full((len(todo), solver.n_model_, 3), np.nan)
+        for i, f in enumerate(todo):
+            on = assignment[f] >= 0
+            labelled[i, on] = points[offsets[f] + assignment[f, on]]
+        vals = evaluate_pool(pool, labelled)
+        on = assignment[todo] >= 0
+        complete = on[:, solver.idx_].all(axis=2)
+        failing = complete & ~((vals > solver.lo_) & (vals < solver.hi_))
+        bad = failing.any(axis=1)
+        for i in np.flatnonzero(bad):
+            blame = np.zeros(solver.n_model_)
+            for row in solver.idx_[failing[i]]:
+                blame[np.unique(row)] += 1.0
+            blame[~on[i]] = -np.inf
+            assignment[todo[i], int(np.argmax(blame))] = -1
+        todo = todo[bad]
+
+
+def label_by_channels(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                      channel_map: np.ndarray, rules: LabellingRules,
+                      progress: Callable[[float, str], None] | None = None,
+                      ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None]:
+    """(assignment (F, n) candidate index in each frame, confidence, profile): each marker on its mapped
+    channel's point, kept where the frame's weak classifiers accept it and it fits the person (subject
+    adaptation's two passes: the cross-subject verifier, then the person profiled from the frames it
+    passes, as :func:`.subject.subject_passes`)."""
+    solver = model.solvers[0]
+    raw = mapped_assignment(offsets, channels, channel_map)
+    classifier_check(solver, points, offsets, raw)
+    reads = solver.reads_
+    cross = cross_deviations(model.verifier, solver, points, offsets, raw, reads)
+    first = np.where(cross > rules.max_deviation, -1, raw)
+    profile = None
+    if model.subject_prior is not None and int((first >= 0).any(axis=1).sum()) >= rules.adapt_min_frames:
+        profile = fit_profile(model.subject_prior, solver, points, offsets, first, rules.adapt_feature_frames)
+        if progress:
+            progress(0.8, f"profiled the subject from {profile.frames} frames")
+    if profile is None:
+        passes = SubjectPasses(raw, cross, None, None, None)
+    else:
+        dev, share = adapted_deviations(model.subject_prior, profile, solver, points, offsets, raw)
+        passes = SubjectPasses(raw, cross, profile, np.nan_to_num(dev, nan=-np.inf), share)
+    assignment = passes.assignment(rules.max_deviation, rules.subject_max_deviation, rules.adapt_min_share)
+    rate = trusted_rates(model, assignment, rules)
+    return assignment, np.where(assignment >= 0, rate, 0.0), profile
+
+
+def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                       rules: LabellingRules, progress: Callable[[float, str], None] | None = None, *,
+                       min_share: float = 0.5, min_lead: float = 0.4, vote_frames: int = _VOTE_FRAMES,
+                       voters: int = _VOTERS) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict]:
+    """Label one person's canonical clouds whose points keep their channels (a trial): the channel map
+    from the vote, then every frame on its mapped channels (module docstring). Returns (assignment,
+    confidence, profile, summary of the vote)."""
+    offsets = np.asarray(offsets, dtype=np.int64)
+    channels = np.asarray(channels, dtype=np.int64)
+    votes = channel_votes(model, points, offsets, channels, rules, vote_frames=vote_frames, voters=voters)
+    if progress:
+        progress(0.3, f"voted on the trial's channels in {votes.frames} frames")
+    summary = {"vote_frames": votes.frames}
+    # the audit (label_audited) withdraws a wrong channel; the map is then voted again without it, since
+    # the later rounds' channels were voted by labellings that agreed with the wrong one
+    banned = np.zeros((model.solvers[0].n_model_, len(votes.channels)), dtype=bool)
+    col = {int(c): i for i, c in enumerate(votes.channels)}
+    while True:
+        cmap = votes.channel_map(min_share, min_lead, banned)
+        a, c, profile, kept = label_audited(model, points, offsets, channels, cmap, rules, progress)
+        withdrawn = np.flatnonzero((cmap >= 0) & (kept < 0))
+        if not len(withdrawn):
+            break
+        banned[withdrawn, [col[int(cmap[m])] for m in withdrawn]] = True
+    summary["mapped_markers"] = int((kept >= 0).sum())
+    summary["channel_map"] = [int(x) for x in kept]
+    return a, c, profile, summary
+
+
+def label_audited(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                  channel_map: np.ndarray, rules: LabellingRules,
+                  progress: Callable[[float, str], None] | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, np.ndarray]:
+    """:func:`label_by_channels` with the audit: a channel that fails its frames' checks in more than
+    1 - ``_MIN_KEPT`` of the frames it is seen in was the wrong one (a neighbouring marker the geometry
+    preferred, which the correlated verifier and the person's profile reject), so it is withdrawn, the
+    worst first, and the trial labelled again (a wrong marker also spoils the checks of the right
+    ones). Returns (assignment, confidence, profile, the channel map kept)."""
+    cmap = np.array(channel_map, dtype=np.int64)
+    n = model.solvers[0].n_model_
+    a, c, profile = np.full((len(offsets) - 1, n), -1, dtype=np.int64), np.zeros((len(offsets) - 1, n)), None
+    while (cmap >= 0).any():
+        a, c, profile = label_by_channels(model, points, offsets, channels, cmap, rules, progress)
+        seen = (mapped_assignment(offsets, channels, cmap) >= 0).sum(axis=0)
+        kept = np.where(cmap >= 0, (a >= 0).sum(axis=0) / np.maximum(seen, 1), np.inf)
+        worst = int(np.argmin(kept))
+        if kept[worst] >= _MIN_KEPT:
+            break
+        cmap[worst] = -1
+    a[:, cmap < 0] = -1
+    c[:, cmap < 0] = 0.0
+    return a, c, profile, cmap
