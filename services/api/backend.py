@@ -96,6 +96,7 @@ class Backend:
             links["trial"] = f"{base}/v1/trials/{trial_id}"
             if job["status"] == "succeeded":
                 links["labelled_c3d"] = f"{base}/v1/trials/{trial_id}/labelled.c3d"
+                links["labelled_trc"] = f"{base}/v1/trials/{trial_id}/labelled.trc"
                 links["report"] = f"{base}/v1/trials/{trial_id}/report"
                 links["report_html"] = f"{base}/v1/trials/{trial_id}/report.html"
         if job.get("motion"):
@@ -121,9 +122,13 @@ class Backend:
         if trial["status"] == "labelled":
             links.update(
                 labelled_c3d=f"{base}/v1/trials/{tid}/labelled.c3d",
+                labelled_trc=f"{base}/v1/trials/{tid}/labelled.trc",
                 report=f"{base}/v1/trials/{tid}/report",
                 report_html=f"{base}/v1/trials/{tid}/report.html",
             )
+        if trial.get("corrected"):
+            links.update(corrected_c3d=f"{base}/v1/trials/{tid}/corrected.c3d",
+                         corrected_trc=f"{base}/v1/trials/{tid}/corrected.trc")
         mv = trial.get("model_version")
         return TrialOut(
             id=tid,
@@ -372,16 +377,23 @@ class Backend:
         self.store.audit.record(who, "job.cancel", job_id)
         return self.job(job_id, who)
 
-    def verify(self, trial_id: str, corrected: bytes | None, who: Principal) -> dict:
+    def require_clinic(self, trial: dict, who: Principal) -> None:
         """Only the trial's own clinic makes it ground truth (it then feeds every clinic's retraining)."""
-        trial = self.trial(trial_id, who)
         if who.clinic is None or trial.get("clinic") != who.clinic:
             raise ApiProblem(403, "clinic-required",
-                             f"only the clinic that uploaded trial {trial_id} may verify it")
+                             f"only the clinic that uploaded trial {trial['id']} may verify it")
+
+    def verify(self, trial_id: str, corrected: bytes | None, who: Principal,
+               detail: dict | None = None) -> dict:
+        """Mark the trial verified, with ``corrected`` as its ground truth when given; audit-logged with
+        ``detail`` (what the clinic sent)."""
+        trial = self.trial(trial_id, who)
+        self.require_clinic(trial, who)
         if corrected is None:
             self.require_labelled(trial)
         self.store.trials.verify(trial_id, corrected)
-        self.store.audit.record(who, "trial.verify", trial_id, {"corrected": corrected is not None})
+        self.store.audit.record(who, "trial.verify", trial_id,
+                                {"corrected": corrected is not None, **(detail or {})})
         return self.trial(trial_id, who)
 
     def delete_trial(self, trial_id: str, who: Principal) -> None:

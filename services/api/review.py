@@ -5,11 +5,18 @@ The review data is built from the stored labelled C3D (read through the memory-c
 stored corrections replayed on it (``corrections``); a labelled C3D never changes, so its parse is kept
 for the last few trials opened. Corrections write a corrected C3D (same source, analogs and events as the
 labelled one) that ``verify`` keeps and that retraining reads as the trial's ground truth.
+
+A clinic may also verify with a corrected C3D of its own (edited in Nexus, Mokka…). That file is then the
+trial: the review shows it, the corrected downloads are it, retraining reads it. The corrections made
+before it stay in the report's list, with the file recorded after them (``corrected_files``), so the
+history a reviewer sees is complete; further corrections in the browser are refused, because replaying
+them on the labeller's output would silently drop what the file changed.
 """
 
 from __future__ import annotations
 
 import base64
+import hashlib
 import json
 import re
 import tempfile
@@ -21,6 +28,7 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 
+from mocaplabel.errors import TrialFormatError
 from models_store import db as store_db
 from models_store.audit import Principal
 from models_store.schema import jobs, trials
@@ -146,15 +154,9 @@ class Review:
         return hit[0], hit[1], stored
 
     def _parse(self, trial_id: str, stored: dict, who: Principal) -> tuple[LabelledState, dict[str, Any]]:
-        from mocaplabel.io import read_c3d
-
         labels = labels_from_stored(stored)
         markers = labels["markers"]
-        data = self.backend.labelled_c3d(trial_id, who)
-        with tempfile.TemporaryDirectory(prefix="mocaplabel-review-") as tmp:
-            path = Path(tmp) / "labelled.c3d"
-            path.write_bytes(data)
-            trial = read_c3d(path)
+        trial = _read_c3d_bytes(self.backend.labelled_c3d(trial_id, who))
         index = {name: i for i, name in enumerate(trial.labels)}
         missing = [m for m in markers if m not in index]
         if missing:
@@ -179,17 +181,40 @@ class Review:
 
     def current(self, trial_id: str, who: Principal,
                 ) -> tuple[LabelledState, dict[str, Any], dict, list[Correction]]:
+        """(the trial as it stands, facts, stored report, corrections made in the browser): the labelled
+        trial with the corrections replayed, or the clinic's own corrected C3D once one was verified."""
         base, facts, stored = self._base(trial_id, who)
         history = [Correction.from_dict(c) for c in stored.get("corrections") or []]
-        return replay(base, history), facts, stored, history
+        files = stored.get("corrected_files") or []
+        if not files:
+            return replay(base, history), facts, stored, history
+        return self._uploaded(trial_id, base, files[-1]["sha256"]), facts, stored, history
+
+    def _uploaded(self, trial_id: str, base: LabelledState, sha256: str) -> LabelledState:
+        """The clinic's verified corrected C3D as a state; the parse is kept like the labelled one's."""
+        key = f"{trial_id}:{sha256}"
+        with self._lock:
+            hit = self._parsed.get(key)
+        if hit is not None:
+            return hit[0]
+        data = self.store.trials.corrected_bytes(trial_id)
+        if data is None or hashlib.sha256(data).hexdigest() != sha256:
+            raise ApiProblem(409, "corrected-c3d-changed",
+                             f"trial {trial_id}'s corrected C3D is not the file its report records")
+        state = _state_from_file(base, _read_c3d_bytes(data))
+        with self._lock:
+            self._parsed[key] = (state, {})
+            while len(self._parsed) > _MAX_PARSED:
+                self._parsed.popitem(last=False)
+        return state
 
     def review_json(self, trial_id: str, request: Any, who: Principal) -> bytes:
         """``review`` as JSON bytes, kept per trial until its corrections or verification change: a trial
         reopened (or a second reviewer) costs no parse and no replay."""
         trial = self.backend.trial(trial_id, who)
         stored = trial.get("report") or {}
-        key = (len(stored.get("corrections") or []), bool(trial.get("verified")),
-               bool(trial.get("corrected")))
+        key = (len(stored.get("corrections") or []), len(stored.get("corrected_files") or []),
+               bool(trial.get("verified")), bool(trial.get("corrected")))
         with self._lock:
             hit = self._documents.get(trial_id)
         if hit is not None and hit[0] == key:
@@ -249,15 +274,19 @@ class Review:
             },
             "timeline": {"coverage": labelled.mean(axis=1).round(4).tolist() if t else []},
             "corrections": [c.to_dict() for c in history],
+            # corrected C3D files the clinic verified with, each after the first ``after`` corrections
+            "corrected_files": stored.get("corrected_files") or [],
             "explanation": _explanation(stored),
             "links": {
                 "labelled_c3d": f"/v1/trials/{trial_id}/labelled.c3d",
+                "labelled_trc": f"/v1/trials/{trial_id}/labelled.trc",
                 "report": f"/v1/trials/{trial_id}/report",
                 "report_html": f"/v1/trials/{trial_id}/report.html",
             },
         }
         if trial.get("corrected"):
             out["links"]["corrected_c3d"] = f"/v1/trials/{trial_id}/corrected.c3d"
+            out["links"]["corrected_trc"] = f"/v1/trials/{trial_id}/corrected.trc"
         return out
 
     # -- corrections ------------------------------------------------------------------------------
@@ -271,6 +300,17 @@ class Review:
         with lock:
             base_state, facts, stored = self._base(trial_id, who)
             history = [Correction.from_dict(c) for c in stored.get("corrections") or []]
+            files = stored.get("corrected_files") or []
+            if files and (new or undo):
+                raise ApiProblem(
+                    409, "trial-corrected-by-file",
+                    f"trial {trial_id} was verified with the corrected C3D {files[-1]['file']!r}, which is "
+                    "now its labels; correct that file and verify again with it (POST /verify, multipart)")
+            if files:  # verify again: the clinic's file stays the trial; nothing is replayed over it
+                if verify:
+                    self.backend.verify(trial_id, None, who)
+                return {"corrections": len(history),
+                        "verified": bool(self.backend.trial(trial_id, who).get("verified"))}
             if base is not None and base != len(history):
                 raise ApiProblem(409, "corrections-changed",
                                  f"the trial has {len(history)} corrections, not {base}: reload the review")
@@ -307,10 +347,74 @@ class Review:
         with tempfile.TemporaryDirectory(prefix="mocaplabel-correct-") as tmp:
             src, out = Path(tmp) / f"input{suffix}", Path(tmp) / "corrected.c3d"
             src.write_bytes(self.store.trials.input_bytes(trial_id))
+            # the confidence goes into the residuals as in the labeller's output (a corrected sample: 1),
+            # so Nexus and Mokka show it and never read a residual of 0 as an interpolated point
             write_labelled_c3d(out, marker_names=state.markers, labelled=state.points[:, :n],
                                extra=state.points[:, n:], rate=facts["rate"], source=src,
-                               vertical_axis=facts["vertical_axis"])
+                               vertical_axis=facts["vertical_axis"], confidence=state.confidence)
             return out.read_bytes()
+
+    def verify_file(self, trial_id: str, data: bytes, name: str, who: Principal) -> None:
+        """Verify the trial with the clinic's own corrected C3D. It must be this trial: readable, the
+        labelled trial's frame count, every model marker a channel (422 otherwise). The browser corrections
+        made before it stay listed; the file is recorded after them."""
+        with self._lock:
+            lock = self._writing.setdefault(trial_id, threading.Lock())
+        with lock:
+            trial = self.backend.trial(trial_id, who)
+            self.backend.require_clinic(trial, who)
+            try:
+                got = _read_c3d_bytes(data)
+            except TrialFormatError as exc:
+                raise ApiProblem(422, "corrected-c3d-invalid",
+                                 f"the corrected C3D cannot be read: {str(exc).split(': ', 1)[-1]}") from None
+            stored = trial.get("report") or {}
+            if trial["status"] != "labelled" or not stored:  # nothing to compare with: the file is the trial
+                self.backend.verify(trial_id, data, who, {"file": name})
+                return
+            base_state, _facts, stored = self._base(trial_id, who)
+            if got.points.shape[0] != base_state.n_frames:
+                raise ApiProblem(422, "corrected-c3d-mismatch",
+                                 f"the corrected C3D has {got.points.shape[0]} frames, trial {trial_id} "
+                                 f"{base_state.n_frames}: send the corrected file of this trial")
+            missing = [m for m in base_state.markers if m not in got.labels]
+            if missing:
+                shown = ", ".join(missing[:8]) + (" …" if len(missing) > 8 else "")
+                raise ApiProblem(422, "corrected-c3d-mismatch",
+                                 f"the corrected C3D has no channel for the markers {shown} of the model; "
+                                 "name its channels as the labelled C3D does")
+            sha = hashlib.sha256(data).hexdigest()
+            history = stored.get("corrections") or []
+            entry = {"file": name, "sha256": sha, "after": len(history), "at": store_db.utcnow().isoformat()}
+            report = {**stored, "corrected_files": [*(stored.get("corrected_files") or []), entry]}
+            self.backend.verify(trial_id, data, who, {"file": name, "sha256": sha,
+                                                     "corrections_before": len(history)})
+            self.store.trials.set_corrected(trial_id, data, report)
+
+    def trc(self, trial_id: str, who: Principal, *, corrected: bool) -> tuple[bytes, str]:
+        """(TRC text, file name) of the labelled trial or, ``corrected``, of the trial as the corrected C3D
+        holds it (409 when it has none): the same state the C3D was written from, the model's markers only."""
+        from mocaplabel.io import write_labelled_trc
+
+        trial = self.backend.trial(trial_id, who)
+        self.backend.require_labelled(trial)
+        if corrected and not trial.get("corrected"):
+            raise ApiProblem(409, "trial-not-corrected",
+                             f"trial {trial_id} has no corrections; its labelled TRC is labelled.trc")
+        if corrected:
+            state, facts, _stored, _history = self.current(trial_id, who)
+        else:
+            state, facts, _stored = self._base(trial_id, who)
+        n = len(state.markers)
+        stem = Path(trial.get("original_name") or trial_id).stem or trial_id
+        name = f"{stem}.{'corrected' if corrected else 'labelled'}.trc"
+        with tempfile.TemporaryDirectory(prefix="mocaplabel-trc-") as tmp:
+            out = write_labelled_trc(Path(tmp) / name, marker_names=state.markers,
+                                     labelled=state.points[:, :n], rate=facts["rate"],
+                                     vertical_axis=facts["vertical_axis"])
+            data = out.read_bytes()
+        self.store.audit.record(who, "trial.download", trial_id, {"what": name.rsplit(".", 2)[-2] + ".trc"})
+        return data, name
 
     def corrected_c3d(self, trial_id: str, who: Principal) -> bytes:
         self.backend.trial(trial_id, who)
@@ -340,3 +444,30 @@ def _explanation(stored: dict) -> Any:
         if stored.get(key):
             return stored[key]
     return None
+
+
+def _read_c3d_bytes(data: bytes):
+    """A stored C3D read through the memory-capped reader (it reads files only)."""
+    from mocaplabel.io import read_c3d
+
+    with tempfile.TemporaryDirectory(prefix="mocaplabel-review-") as tmp:
+        path = Path(tmp) / "trial.c3d"
+        path.write_bytes(data)
+        return read_c3d(path)
+
+
+def _state_from_file(base: LabelledState, got: Any) -> LabelledState:
+    """A clinic's corrected C3D as a state over ``base``'s markers: a sample that differs from the labelled
+    one (moved, added or removed) was decided by a person (manual; confidence 1, or 0 when removed); the
+    others keep the labeller's confidence. Every other channel of the file is an unlabelled one."""
+    index = {name: i for i, name in enumerate(got.labels)}
+    n = len(base.markers)
+    markers = got.points[:, [index[m] for m in base.markers]]
+    others = [i for i, name in enumerate(got.labels) if name not in set(base.markers)]
+    points = np.concatenate([markers, got.points[:, others]], axis=1)
+    has = np.isfinite(markers).all(axis=2)
+    had = base.labelled()
+    same = (has == had) & (~has | (np.abs(np.nan_to_num(markers - base.points[:, :n])).max(axis=2) < 0.05))
+    manual = ~same
+    confidence = np.where(manual, has.astype(np.float64), np.where(has, base.confidence, 0.0))
+    return LabelledState(list(base.markers), points, confidence, manual)

@@ -1,11 +1,16 @@
 """The endpoints the web app runs on, over real HTTP on a real stack: the trial list, a trial's review
-data, corrections (refused with problem+json when they do not fit), undo, verify with corrections, and
-the corrected C3D as the ground truth retraining reads."""
+data, corrections (refused with problem+json when they do not fit), undo, verify with corrections, the
+corrected C3D as the ground truth retraining reads, the TRC downloads as OpenSim reads them, and verify
+with a corrected C3D of the clinic's own after corrections in the browser.
+
+The tests run in file order on one trial: each takes up where the one before left it."""
 
 from __future__ import annotations
 
 import base64
+from pathlib import Path
 
+import ezc3d
 import httpx
 import numpy as np
 import pytest
@@ -126,3 +131,172 @@ def test_corrections_undo_verify_and_ground_truth(stack, trial, tmp_path):
     assert cor.meta["n_analog_channels"] == lab.meta["n_analog_channels"] > 0  # analogs kept
     _problem(stack.client.post(f"/v1/trials/{trial}/verify", content=b"{", headers={
         "content-type": "application/json"}), 422)
+
+
+# OpenSim reads every TRC as Y up; the writer turns a Z-up trial (walkNorm) into (x, z, -y)
+Z_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+
+
+def _opensim_points(path: Path) -> tuple[list[str], np.ndarray, object]:
+    """(marker names, (T, n, 3) mm, table) as OpenSim's own TRC reader gives them."""
+    opensim = pytest.importorskip("opensim")
+    table = opensim.TimeSeriesTableVec3(str(path))
+    names = list(table.getColumnLabels())
+    pts = np.array([[[col[t][k] for k in range(3)] for t in range(table.getNumRows())]
+                    for col in (table.getDependentColumn(n) for n in names)]).transpose(1, 0, 2)
+    return names, pts, table
+
+
+def _c3d_markers(path: Path, markers: list[str]) -> np.ndarray:
+    """(T, n, 3) mm of the markers' channels, NaN where unlabelled, as mocaplabel reads the C3D."""
+    from mocaplabel.io import read_c3d
+
+    trial = read_c3d(path)
+    return np.stack([trial.channel(m) for m in markers], axis=1)
+
+
+def test_trc_downloads_open_in_opensim_and_carry_the_corrections(stack, trial, tmp_path):
+    rv = stack.client.get(f"/v1/trials/{trial}/review").json()
+    markers = rv["markers"]
+    assert rv["corrections"] and rv["links"]["corrected_trc"] == f"/v1/trials/{trial}/corrected.trc"
+    other = stack.clinic_client("clinic-other")
+    for what in ("labelled.trc", "corrected.trc"):
+        _problem(httpx.get(f"{stack.base}/v1/trials/{trial}/{what}"), 401)
+        _problem(other.get(f"/v1/trials/{trial}/{what}"), 404)  # another clinic's trial does not exist
+    trial_links = stack.client.get(f"/v1/trials/{trial}").json()["links"]
+    assert trial_links["labelled_trc"].endswith("/labelled.trc")
+    assert trial_links["corrected_trc"].endswith("/corrected.trc")
+
+    files = {}
+    for what in ("labelled", "corrected"):
+        r = stack.client.get(f"/v1/trials/{trial}/{what}.trc")
+        assert r.status_code == 200, r.text
+        assert r.headers["content-disposition"].endswith(f'.{what}.trc"')
+        (tmp_path / f"{what}.trc").write_bytes(r.content)
+        (tmp_path / f"{what}.c3d").write_bytes(stack.client.get(f"/v1/trials/{trial}/{what}.c3d").content)
+        names, pts, table = _opensim_points(tmp_path / f"{what}.trc")
+        assert names == markers and table.getNumRows() == rv["n_frames"] == 150
+        assert table.getTableMetaDataAsString("Units") == "mm"
+        assert float(table.getTableMetaDataAsString("DataRate")) == pytest.approx(150.0)
+        # the TRC holds what the C3D of the same name holds, turned Y up
+        expected = _c3d_markers(tmp_path / f"{what}.c3d", markers) @ Z_TO_Y_UP.T
+        seen = np.isfinite(expected).all(axis=2)
+        assert seen.mean() > 0.9
+        np.testing.assert_allclose(pts[seen], expected[seen], atol=1e-3)
+        assert np.isnan(pts[~seen]).all()
+        files[what] = pts
+    # the corrections (LANK/RANK over 20-59, LHEE/RHEE over 100-109) are in the corrected TRC only
+    lab, cor = files["labelled"], files["corrected"]
+    for a, b, sl in (("LANK", "RANK", slice(20, 60)), ("LHEE", "RHEE", slice(100, 110))):
+        ia, ib = markers.index(a), markers.index(b)
+        assert np.isfinite(lab[sl, ia]).any()
+        np.testing.assert_allclose(cor[sl, ia], lab[sl, ib], atol=1e-3)
+        np.testing.assert_allclose(cor[sl, ib], lab[sl, ia], atol=1e-3)
+        assert not np.allclose(cor[sl, ia], lab[sl, ia], equal_nan=True)
+    untouched = [j for j, m in enumerate(markers) if m not in ("LANK", "RANK", "LHEE", "RHEE")]
+    np.testing.assert_allclose(cor[:, untouched], lab[:, untouched], atol=1e-3)
+
+    # the corrected C3D carries each label's confidence as the labelled one does (MOCAPLABEL group,
+    # residuals 1..101): a corrected sample is certain
+    group = ezc3d.c3d(str(tmp_path / "corrected.c3d"))["parameters"]["MOCAPLABEL"]
+    assert [s.strip() for s in group["MARKERS"]["value"]] == markers
+    c = pytest.importorskip("c3d")  # py-c3d reads the residual word as the C3D specification has it
+    with (tmp_path / "corrected.c3d").open("rb") as fh:
+        frames = np.stack([p for _i, p, _a in c.Reader(fh).read_frames()])
+    ia = markers.index("LANK")
+    assert (frames[20:60, ia, 3] == 1).all()  # confidence 1
+    residual = frames[:, : len(markers), 3]
+    assert (residual[np.isfinite(cor).all(axis=2)] >= 1).all()  # never 0 (read as interpolated)
+
+
+def _clinic_file(stack, trial: str, src: Path, out: Path, markers: list[str], swap: tuple[str, str, slice],
+                 n_frames: int | None = None, drop: str | None = None) -> Path:
+    """The clinic's corrected C3D as a desktop tool leaves it: ``src``'s channels with one more swap (or
+    cut to ``n_frames``, or without the marker ``drop``), written over the uploaded input."""
+    from mocaplabel.io import read_c3d, write_labelled_c3d
+
+    got = read_c3d(src)
+    pts = _c3d_markers(src, markers)
+    a, b, sl = swap
+    ia, ib = markers.index(a), markers.index(b)
+    pts[sl, [ia, ib]] = pts[sl, [ib, ia]]
+    extras = [got.channel(n) for n in got.labels if n.startswith("*")]
+    extra = np.stack(extras, axis=1) if extras else np.zeros((pts.shape[0], 0, 3))
+    names = list(markers)
+    if drop:
+        keep = [j for j, m in enumerate(markers) if m != drop]
+        pts, names = pts[:, keep], [markers[j] for j in keep]
+    source = out.with_name("input.c3d")
+    source.write_bytes(stack.store.trials.input_bytes(trial))
+    if n_frames is not None:
+        pts, extra, source = pts[:n_frames], extra[:n_frames], None
+    return write_labelled_c3d(out, marker_names=names, labelled=pts, extra=extra, rate=got.rate,
+                              source=source, vertical_axis=2)
+
+
+def test_verify_with_a_corrected_c3d_after_browser_corrections(stack, trial, tmp_path):
+    rv = stack.client.get(f"/v1/trials/{trial}/review").json()
+    markers, before = rv["markers"], rv["corrections"]
+    assert len(before) == 2 and rv["trial"]["verified"]  # as the tests above left it
+    corrected = tmp_path / "corrected.c3d"
+    corrected.write_bytes(stack.client.get(f"/v1/trials/{trial}/corrected.c3d").content)
+    knees = ("LKNE", "RKNE", slice(60, 80))
+    url = f"/v1/trials/{trial}/verify"
+
+    def send(path: Path, client=stack.client) -> httpx.Response:
+        with path.open("rb") as fh:
+            return client.post(url, files={"file": (path.name, fh)})
+
+    # not this trial's file: refused, and nothing changes
+    short = _clinic_file(stack, trial, corrected, tmp_path / "short.c3d", markers, knees, n_frames=100)
+    assert "100 frames" in _problem(send(short), 422, "corrected-c3d-mismatch")["detail"]
+    partial = _clinic_file(stack, trial, corrected, tmp_path / "partial.c3d", markers, knees, drop="SACR")
+    assert "SACR" in _problem(send(partial), 422, "corrected-c3d-mismatch")["detail"]
+    bad = tmp_path / "bad.c3d"
+    bad.write_bytes(corrected.read_bytes()[:1024] + b"\0" * 64)  # a C3D's header, then nothing
+    _problem(send(bad), 422, "corrected-c3d-invalid")
+    assert stack.client.get(f"/v1/trials/{trial}/corrected.c3d").content == corrected.read_bytes()
+    mine = _clinic_file(stack, trial, corrected, tmp_path / "NP1005a05 nexus.c3d", markers, knees)
+    _problem(send(mine, stack.clinic_client("clinic-other")), 404)
+
+    r = send(mine)
+    assert r.status_code == 200 and r.json()["verified"], r.text
+    # the verified trial is the clinic's file: what corrected.c3d gives and retraining reads
+    sent = mine.read_bytes()
+    assert stack.client.get(f"/v1/trials/{trial}/corrected.c3d").content == sent
+    assert stack.store.trials.ground_truth_bytes(trial) == sent
+    assert trial in [t.id for t in stack.store.trials.list_verified("gait")]
+
+    # the review shows that file, and the history: the browser's corrections, then the file
+    rv = stack.client.get(f"/v1/trials/{trial}/review").json()
+    assert rv["corrections"] == before
+    (entry,) = rv["corrected_files"]
+    assert entry["file"] == mine.name and entry["after"] == 2 and len(entry["sha256"]) == 64
+    t, ch, n = rv["n_frames"], rv["n_channels"], len(markers)
+    pts = np.frombuffer(base64.b64decode(rv["points"]), dtype="<f4").reshape(t, ch, 3)
+    np.testing.assert_allclose(pts[:, :n], _c3d_markers(mine, markers), atol=0.01)
+    manual = np.frombuffer(base64.b64decode(rv["manual"]), dtype="u1").reshape(t, n).astype(bool)
+    ik, ir = markers.index("LKNE"), markers.index("RKNE")
+    assert manual[60:80, [ik, ir]].mean() > 0.9 and manual[20:60, markers.index("LANK")].mean() > 0.9
+    assert not manual[:20].any()
+    # ... and so does the corrected TRC
+    trc = tmp_path / "corrected.trc"
+    trc.write_bytes(stack.client.get(f"/v1/trials/{trial}/corrected.trc").content)
+    _names, got, _table = _opensim_points(trc)
+    np.testing.assert_allclose(got[60:80, ik], (_c3d_markers(corrected, markers) @ Z_TO_Y_UP.T)[60:80, ir],
+                               atol=1e-3, equal_nan=True)
+
+    # replaying browser corrections over the file would drop what it changed: refused, one clear line
+    swap = {"op": "swap", "marker": "LTOE", "other": "RTOE", "frames": [0, 9]}
+    for resp in (stack.client.post(f"/v1/trials/{trial}/corrections", json={"corrections": [swap]}),
+                 stack.client.delete(f"/v1/trials/{trial}/corrections/last")):
+        assert mine.name in _problem(resp, 409, "trial-corrected-by-file")["detail"]
+    # "Mark verified" again (the web app's verify) keeps the file
+    r = stack.client.post(url, json={"corrections": [], "base": 2})
+    assert r.status_code == 200 and r.json()["verified"], r.text
+    assert stack.store.trials.ground_truth_bytes(trial) == sent
+    # the audit log says which file made the trial ground truth, and after how many corrections
+    log = stack.admin.get("/v1/audit", params={"action": "trial.verify", "target": trial}).json()
+    detail = next(e["detail"] for e in log if (e.get("detail") or {}).get("file"))
+    assert detail["file"] == mine.name and detail["corrections_before"] == 2
+    assert detail["sha256"] == entry["sha256"]

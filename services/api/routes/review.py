@@ -102,3 +102,36 @@ def corrected_c3d(trial_id: TrialId, review: ReviewDep, who: PrincipalDep) -> Re
         media_type="application/octet-stream",
         headers={"Content-Disposition": f'attachment; filename="{trial_id}.corrected.c3d"'},
     )
+
+
+_TRC = {200: {"content": {"text/plain": {}}, "description": "OpenSim's TRC layout: tab-separated, mm, Y up"}}
+
+
+def _trc_response(data: bytes, name: str) -> Response:
+    return Response(data, media_type="text/plain; charset=utf-8",
+                    headers={"Content-Disposition": f'attachment; filename="{name}"'})
+
+
+@router.get(
+    "/{trial_id}/labelled.trc",
+    summary="The labelled trial as TRC (OpenSim)",
+    description="The model's markers as the labeller gave them, in OpenSim's TRC layout (mm, rotated so "
+    "the trial's vertical axis is Y, an empty cell where a marker is unlabelled). A TRC holds no analogs, "
+    "residuals or unlabelled points: the C3D has them.",
+    response_class=Response,
+    responses={**_TRC, **_responses(401, 404, 409)},
+)
+def labelled_trc(trial_id: TrialId, review: ReviewDep, who: PrincipalDep) -> Response:
+    return _trc_response(*review.trc(trial_id, who, corrected=False))
+
+
+@router.get(
+    "/{trial_id}/corrected.trc",
+    summary="The corrected trial as TRC (OpenSim)",
+    description="As `labelled.trc`, from the trial `corrected.c3d` holds: the clinic's corrections applied, "
+    "or the corrected C3D the clinic verified with. 409 `trial-not-corrected` when it has none.",
+    response_class=Response,
+    responses={**_TRC, **_responses(401, 404, 409)},
+)
+def corrected_trc(trial_id: TrialId, review: ReviewDep, who: PrincipalDep) -> Response:
+    return _trc_response(*review.trc(trial_id, who, corrected=True))

@@ -265,14 +265,17 @@ _VERIFY_BODY = {
     summary="Mark a trial as ground truth",
     description="The trial joins its motion's retraining set: as labelled (no body; with the corrections "
     "already stored, if any), with corrections (JSON, as `POST /corrections`, applied then verified in one "
-    "step) or with a corrected C3D (multipart).",
+    "step) or with a corrected C3D (multipart `file`). A corrected C3D must be this trial's: readable, the "
+    "same frames, a channel per model marker (422 `corrected-c3d-invalid` / `corrected-c3d-mismatch`). It "
+    "then is the trial: `corrected.c3d`/`.trc` and the review page are that file, retraining reads it, the "
+    "corrections made before it stay listed with the file after them (`corrected_files` of the review), "
+    "and further corrections are refused (409 `trial-corrected-by-file`): send a new file instead.",
     openapi_extra={"requestBody": _VERIFY_BODY},
     responses=_responses(401, 403, 404, 409, 413, 415, 422),
 )
 async def verify(
     trial_id: TrialId, request: Request, backend: BackendDep, settings: SettingsDep, who: PrincipalDep
 ) -> TrialOut:
-    corrected: bytes | None = None
     await run_in_threadpool(backend.trial, trial_id, who)  # 404 before reading another clinic's upload
     content_type = request.headers.get("content-type", "")
     if content_type.startswith("application/json"):
@@ -294,5 +297,8 @@ async def verify(
             corrected = upload.path.read_bytes()
         finally:
             upload.path.unlink(missing_ok=True)
-    trial = await run_in_threadpool(backend.verify, trial_id, corrected, who)
+        review = request.app.state.review
+        await run_in_threadpool(review.verify_file, trial_id, corrected, upload.original_name, who)
+        return backend.trial_out(backend.trial(trial_id, who), request)
+    trial = await run_in_threadpool(backend.verify, trial_id, None, who)  # as stored, corrections kept
     return backend.trial_out(trial, request)

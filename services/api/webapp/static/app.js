@@ -306,6 +306,7 @@ function renderReviewText(r) {
   st.className = `badge ${r.trial.verified ? "ok" : r.corrections.length ? "warn" : "todo"}`;
   $("verify").textContent = r.trial.verified ? "Verified ✓" : "Mark verified";
   $("dl-c3d").textContent = r.links.corrected_c3d ? "Download corrected C3D" : "Download labelled C3D";
+  $("dl-trc").textContent = r.links.corrected_trc ? "Download corrected TRC" : "Download labelled TRC";
   const ex = r.explanation;
   $("explanation").hidden = !ex;
   if (ex) $("explanation").textContent = typeof ex === "string" ? ex : JSON.stringify(ex);
@@ -323,7 +324,18 @@ function renderReviewText(r) {
   $("c-first").max = $("c-last").max = String(r.n_frames - 1);
   $("corrections").innerHTML = r.corrections.map((c) => `<li>${describe(c)}</li>`).join("");
   $("c-count").textContent = r.corrections.length ? `(${r.corrections.length})` : "(none)";
-  $("c-undo").disabled = !r.corrections.length;
+  // a corrected C3D the clinic verified with is the trial now: listed after the corrections made before it
+  const files = r.corrected_files || [];
+  const byFile = files.length > 0;
+  const last = files[files.length - 1];
+  $("corrected-file").hidden = !byFile;
+  if (byFile) {
+    $("corrected-file").textContent = `Verified with the corrected file ${last.file} (${last.at.slice(0, 16).replace("T", " ")} UTC`
+      + `, after ${last.after} correction${last.after === 1 ? "" : "s"} here): its labels are the trial's. `
+      + "Correct that file and verify again with it to change them.";
+  }
+  $("c-undo").disabled = !r.corrections.length || byFile;
+  for (const el of $("correct-form").elements) el.disabled = byFile;
   $("markers").querySelector("tbody").innerHTML = r.per_marker.map((m, i) => `<tr data-i="${i}">
       <td><i class="swatch" style="background:${markerColour(i, r.markers.length)}"></i></td><td class="mono">${esc(m.marker)}</td>
       <td class="${m.coverage < 0.9 ? "warn" : ""}">${(100 * m.coverage).toFixed(1)}%</td>
@@ -560,6 +572,12 @@ $("dl-c3d").addEventListener("click", () => {
   const stem = (r.file || r.trial.id).replace(/\.(c3d|trc)$/i, "");
   if (r.links.corrected_c3d) download(r.links.corrected_c3d, `${stem}.corrected.c3d`);
   else download(r.links.labelled_c3d, `${stem}.labelled.c3d`);
+});
+$("dl-trc").addEventListener("click", () => {
+  const r = state.review;
+  const stem = (r.file || r.trial.id).replace(/\.(c3d|trc)$/i, "");
+  if (r.links.corrected_trc) download(r.links.corrected_trc, `${stem}.corrected.trc`);
+  else download(r.links.labelled_trc, `${stem}.labelled.trc`);
 });
 $("dl-json").addEventListener("click", () => {
   const r = state.review;
