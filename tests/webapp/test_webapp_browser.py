@@ -3,7 +3,8 @@
 A clinician's day in one test: sign in with an API key, drop a session of three real walkNorm captures,
 watch them labelled, open a review, see the 3D view draw the markers (checked on the screenshot's
 pixels), swap two markers' labels over a frame range, mark the trial verified and find the swap in the
-downloaded C3D, the same bytes the store keeps as the trial's ground truth. No request may leave the
+downloaded C3D, the same bytes the store keeps as the trial's ground truth, and in the downloaded TRC as
+OpenSim reads it. No request may leave the
 server while the app loads. Screenshots are kept under tests/artifacts/webapp/.
 """
 
@@ -176,6 +177,12 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
             corrected = tmp_path / "corrected.c3d"
             dl.value.save_as(corrected)
             assert dl.value.suggested_filename.endswith(".corrected.c3d")
+            expect(page.locator("#dl-trc")).to_have_text("Download corrected TRC")
+            with page.expect_download() as dl:
+                page.click("#dl-trc")
+            corrected_trc = tmp_path / "corrected.trc"
+            dl.value.save_as(corrected_trc)
+            assert dl.value.suggested_filename.endswith(".corrected.trc")
             foreign = [u for u in requests if not (u.startswith(server) or u.startswith(("blob:", "data:")))]
             assert not foreign, f"requests to other hosts: {foreign}"
         finally:
@@ -198,3 +205,17 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
     trial = stack.store.trials.get(trial_id)
     assert trial.verified and trial.corrected
     assert stack.store.trials.ground_truth_bytes(trial_id) == corrected.read_bytes()
+
+    # the TRC the page downloaded opens in OpenSim's reader with the swap, Y up (walkNorm is Z up)
+    opensim = pytest.importorskip("opensim")
+    table = opensim.TimeSeriesTableVec3(str(corrected_trc))
+    assert table.getNumRows() == cor.points.shape[0]
+
+    def trc(name: str) -> np.ndarray:
+        col = table.getDependentColumn(name)
+        return np.array([[col[t][k] for k in range(3)] for t in range(table.getNumRows())])
+
+    y_up = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+    np.testing.assert_allclose(trc(a)[inside], lb[inside] @ y_up.T, atol=1e-3, equal_nan=True)
+    np.testing.assert_allclose(trc(b)[inside], la[inside] @ y_up.T, atol=1e-3, equal_nan=True)
+    np.testing.assert_allclose(trc(a)[: first], la[: first] @ y_up.T, atol=1e-3, equal_nan=True)
