@@ -234,6 +234,28 @@ def _fit_analog_rate(c: Any, point_rate: float, n_frames: int) -> None:
         analog["RATE"]["value"] = np.array([stored])
 
 
+def _word(value: int) -> int:
+    """An unsigned 16-bit word as the signed INTEGER a C3D parameter stores."""
+    return value - 65536 if value > 32767 else value
+
+
+def _fit_trial_range(c: Any, n_frames: int) -> None:
+    """TRIAL:ACTUAL_START_FIELD/END_FIELD (two 16-bit words each, low first) spanning the frames written.
+
+    py-c3d takes the frame range from them rather than the header; a source cut shorter by a tool that
+    kept them (the bundled sample: 141..571 for 300 frames) makes it read past the end of the file."""
+    trial = c["parameters"].get("TRIAL")
+    if not trial or "ACTUAL_START_FIELD" not in trial or "ACTUAL_END_FIELD" not in trial:
+        return
+    words = [int(v) & 0xFFFF for v in np.ravel(trial["ACTUAL_START_FIELD"]["value"])] + [0, 0]
+    start = words[0] + (words[1] << 16)
+    if start < 1:
+        start = int(c["header"]["points"]["first_frame"]) + 1
+    end = start + n_frames - 1
+    _set(trial, "ACTUAL_START_FIELD", np.array([_word(start & 0xFFFF), _word(start >> 16)]))
+    _set(trial, "ACTUAL_END_FIELD", np.array([_word(end & 0xFFFF), _word(end >> 16)]))
+
+
 def do_write(req: dict) -> dict:
     with np.load(req["arrays"], allow_pickle=False) as z:
         labelled = np.asarray(z["labelled"], dtype=np.float64)
@@ -281,6 +303,7 @@ def do_write(req: dict) -> dict:
         _drop_spill_over(point)
         _fit_analog_channels(c)
         _fit_analog_rate(c, src_rate, n_frames)
+        _fit_trial_range(c, n_frames)
     else:
         c = ezc3d.c3d()
         point = c["parameters"]["POINT"]

@@ -44,12 +44,15 @@ def _input(which: str) -> Path:
 
 
 def _pyc3d(path: Path) -> tuple[list[str], np.ndarray, int, object]:
-    """(labels, frames (T, N, 5): x y z residual cameras, analog channels, reader) as py-c3d reads them."""
-    with warnings.catch_warnings(), path.open("rb") as fh:
-        warnings.simplefilter("ignore")  # "no analog data found" for analog-free files
+    """(labels, frames (T, N, 5): x y z residual cameras, analog channels, reader) as py-c3d reads them.
+    py-c3d only warns when its frame range (TRIAL:ACTUAL_*_FIELD) runs past the data: that fails here."""
+    with warnings.catch_warnings(record=True) as seen, path.open("rb") as fh:
+        warnings.simplefilter("always")  # "no analog data found" for analog-free files is harmless
         reader = c3d.Reader(fh)
         frames = np.stack([pts for _i, pts, _an in reader.read_frames()])
-        return [s.strip() for s in reader.point_labels], frames, int(reader.analog_used), reader
+    past_end = [str(w.message).split("\n")[0] for w in seen if "end of file" in str(w.message)]
+    assert not past_end, f"py-c3d reads past the end of {path.name}: {past_end}"
+    return [s.strip() for s in reader.point_labels], frames, int(reader.analog_used), reader
 
 
 def _check_c3d_readers(out: Path, src: Path, markers: list[str], expected: np.ndarray,
