@@ -307,9 +307,11 @@ function renderReviewText(r) {
   $("verify").textContent = r.trial.verified ? "Verified ✓" : "Mark verified";
   $("dl-c3d").textContent = r.links.corrected_c3d ? "Download corrected C3D" : "Download labelled C3D";
   $("dl-trc").textContent = r.links.corrected_trc ? "Download corrected TRC" : "Download labelled TRC";
-  const ex = r.explanation;
-  $("explanation").hidden = !ex;
-  if (ex) $("explanation").textContent = typeof ex === "string" ? ex : JSON.stringify(ex);
+  // the labeller's reasons, plain sentences (a list since the coverage explanation; a string before)
+  const ex = typeof r.explanation === "string" ? [r.explanation] : Array.isArray(r.explanation) ? r.explanation : [];
+  $("explanation").hidden = !ex.length;
+  $("explanation").innerHTML = ex.length
+    ? `<strong>Why coverage is low</strong><ul>${ex.map((s) => `<li>${esc(String(s))}</li>`).join("")}</ul>` : "";
   const channelOptions = (withExtras) => {
     const o = r.markers.map((m) => `<option value="${esc(m)}">${esc(m)}</option>`);
     if (withExtras) for (let k = 0; k < r.n_channels - r.markers.length; k++) o.push(`<option value="*${k}">*${k} (unlabelled)</option>`);
