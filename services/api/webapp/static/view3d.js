@@ -87,14 +87,17 @@ export class View3D {
     return { centre, size: hi[v] - lo[v] };
   }
 
-  /** Mean of the labelled markers of frame t (the body's centre), or null when none is labelled. */
+  /** Mean of the labelled markers of frame t (the body's centre); with none labelled, of every point of
+   * the frame (a trial the labeller could not label is still framed where the subject is); null: empty. */
   _frameCentre(t) {
     const { points: P, n_channels: C, markers } = this.data;
     let x = 0, y = 0, z = 0, k = 0;
-    for (let i = 0; i < markers.length; i++) {
-      const o = (t * C + i) * 3;
-      if (!Number.isFinite(P[o])) continue;
-      x += P[o]; y += P[o + 1]; z += P[o + 2]; k++;
+    for (let pass = 0; pass < 2 && !k; pass++) {
+      for (let i = pass ? markers.length : 0; i < (pass ? C : markers.length); i++) {
+        const o = (t * C + i) * 3;
+        if (!Number.isFinite(P[o])) continue;
+        x += P[o]; y += P[o + 1]; z += P[o + 2]; k++;
+      }
     }
     return k ? new THREE.Vector3(x / k, y / k, z / k) : null;
   }
