@@ -6,6 +6,8 @@ and results back. ``uvicorn services.api.main:app`` or ``mocaplabel serve`` runs
 
 from __future__ import annotations
 
+import re
+
 from fastapi import FastAPI
 from fastapi_offline import FastAPIOffline
 
@@ -20,6 +22,8 @@ from .routes import audit, health, jobs, label, models, review, trials, webapp
 from .uploads import Spool
 
 UPLOAD_PATHS = ("/v1/trials",)
+# verify takes a corrected C3D as large as an upload (its JSON form is capped in the route)
+_VERIFY_PATH = re.compile(r"^/v1/trials/[0-9a-f-]{36}/verify$")
 DOCS_ASSETS = "/docs-assets"
 
 
@@ -51,7 +55,7 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
 
     def cap_for(path: str) -> int:
         # Multipart overhead is a few hundred bytes; the file itself is capped exactly while streaming.
-        if path in UPLOAD_PATHS:
+        if path in UPLOAD_PATHS or _VERIFY_PATH.match(path):
             return settings.max_upload_bytes + 64 * 1024
         return settings.max_json_bytes
 

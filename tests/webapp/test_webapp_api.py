@@ -210,9 +210,10 @@ def test_trc_downloads_open_in_opensim_and_carry_the_corrections(stack, trial, t
 
 
 def _clinic_file(stack, trial: str, src: Path, out: Path, markers: list[str], swap: tuple[str, str, slice],
-                 n_frames: int | None = None, drop: str | None = None) -> Path:
+                 n_frames: int | None = None, drop: str | None = None, empty_channels: int = 0) -> Path:
     """The clinic's corrected C3D as a desktop tool leaves it: ``src``'s channels with one more swap (or
-    cut to ``n_frames``, or without the marker ``drop``), written over the uploaded input."""
+    cut to ``n_frames``, or without the marker ``drop``), written over the uploaded input; with
+    ``empty_channels`` more unlabelled channels that hold no point (a tool's leftover trajectories)."""
     from mocaplabel.io import read_c3d, write_labelled_c3d
 
     got = read_c3d(src)
@@ -222,6 +223,7 @@ def _clinic_file(stack, trial: str, src: Path, out: Path, markers: list[str], sw
     pts[sl, [ia, ib]] = pts[sl, [ib, ia]]
     extras = [got.channel(n) for n in got.labels if n.startswith("*")]
     extra = np.stack(extras, axis=1) if extras else np.zeros((pts.shape[0], 0, 3))
+    extra = np.concatenate([extra, np.full((pts.shape[0], empty_channels, 3), np.nan)], axis=1)
     names = list(markers)
     if drop:
         keep = [j for j, m in enumerate(markers) if m != drop]
@@ -256,7 +258,9 @@ def test_verify_with_a_corrected_c3d_after_browser_corrections(stack, trial, tmp
     bad.write_bytes(corrected.read_bytes()[:1024] + b"\0" * 64)  # a C3D's header, then nothing
     _problem(send(bad), 422, "corrected-c3d-invalid")
     assert stack.client.get(f"/v1/trials/{trial}/corrected.c3d").content == corrected.read_bytes()
-    mine = _clinic_file(stack, trial, corrected, tmp_path / "NP1005a05 nexus.c3d", markers, knees)
+    mine = _clinic_file(stack, trial, corrected, tmp_path / "NP1005a05 nexus.c3d", markers, knees,
+                        empty_channels=900)
+    assert mine.stat().st_size > 2 * 1024 * 1024  # larger than any JSON body may be: a C3D is an upload
     _problem(send(mine, stack.clinic_client("clinic-other")), 404)
 
     r = send(mine)
@@ -275,6 +279,7 @@ def test_verify_with_a_corrected_c3d_after_browser_corrections(stack, trial, tmp
     t, ch, n = rv["n_frames"], rv["n_channels"], len(markers)
     pts = np.frombuffer(base64.b64decode(rv["points"]), dtype="<f4").reshape(t, ch, 3)
     np.testing.assert_allclose(pts[:, :n], _c3d_markers(mine, markers), atol=0.01)
+    assert ch >= n + 900
     manual = np.frombuffer(base64.b64decode(rv["manual"]), dtype="u1").reshape(t, n).astype(bool)
     ik, ir = markers.index("LKNE"), markers.index("RKNE")
     assert manual[60:80, [ik, ir]].mean() > 0.9 and manual[20:60, markers.index("LANK")].mean() > 0.9
@@ -291,6 +296,9 @@ def test_verify_with_a_corrected_c3d_after_browser_corrections(stack, trial, tmp
     for resp in (stack.client.post(f"/v1/trials/{trial}/corrections", json={"corrections": [swap]}),
                  stack.client.delete(f"/v1/trials/{trial}/corrections/last")):
         assert mine.name in _problem(resp, 409, "trial-corrected-by-file")["detail"]
+    # the JSON form of verify keeps the JSON cap
+    huge = b'{"corrections": [], "pad": "' + b"x" * (2 * 1024 * 1024) + b'"}'
+    _problem(stack.client.post(url, content=huge, headers={"content-type": "application/json"}), 413)
     # "Mark verified" again (the web app's verify) keeps the file
     r = stack.client.post(url, json={"corrections": [], "base": 2})
     assert r.status_code == 200 and r.json()["verified"], r.text

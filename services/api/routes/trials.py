@@ -279,8 +279,14 @@ async def verify(
     await run_in_threadpool(backend.trial, trial_id, who)  # 404 before reading another clinic's upload
     content_type = request.headers.get("content-type", "")
     if content_type.startswith("application/json"):
+        raw = bytearray()
+        async for chunk in request.stream():  # the path admits a C3D's size; JSON gets the JSON cap
+            raw += chunk
+            if len(raw) > settings.max_json_bytes:
+                raise ApiProblem(413, "body-too-large",
+                                 f"request body exceeds the limit of {settings.max_json_bytes} bytes")
         try:
-            body = CorrectionsIn.model_validate_json(await request.body())
+            body = CorrectionsIn.model_validate_json(bytes(raw))
         except ValidationError as exc:
             errs = exc.errors()[:3]
             where = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'body'}: {e['msg']}" for e in errs)
