@@ -13,9 +13,10 @@ from fastapi_offline import FastAPIOffline
 
 from mocaplabel import __version__
 
-from . import problems
+from . import docs, problems
 from .backend import Backend
 from .config import ApiSettings, get_settings
+from .docs import DOCS_ASSETS
 from .limits import BodyLimitMiddleware
 from .review import Review
 from .routes import audit, health, jobs, label, models, review, trials, webapp
@@ -24,7 +25,32 @@ from .uploads import Spool
 UPLOAD_PATHS = ("/v1/trials",)
 # verify takes a corrected C3D as large as an upload (its JSON form is capped in the route)
 _VERIFY_PATH = re.compile(r"^/v1/trials/[0-9a-f-]{36}/verify$")
-DOCS_ASSETS = "/docs-assets"
+# The docs pages may fetch from this server only: the browser is told so, on top of the pages naming
+# local assets only (``docs``: the ReDoc bundle's own remote logo is taken out).
+_DOCS_PAGES = ("/docs", "/redoc")
+_DOCS_CSP = ("default-src 'self'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; "
+             "script-src 'self' 'unsafe-inline'; worker-src 'self' blob:; font-src 'self' data:; "
+             "connect-src 'self'")
+
+
+class _DocsPolicy:
+    """Content-Security-Policy on /docs and /redoc: whatever the bundles do, no other host is asked."""
+
+    def __init__(self, app) -> None:
+        self.app = app
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http" or scope["path"] not in _DOCS_PAGES:
+            await self.app(scope, receive, send)
+            return
+
+        async def with_policy(message) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", []),
+                                      (b"content-security-policy", _DOCS_CSP.encode())]
+            await send(message)
+
+        await self.app(scope, receive, with_policy)
 
 
 def create_app(settings: ApiSettings | None = None, backend: Backend | None = None) -> FastAPI:
@@ -35,6 +61,7 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
     app = FastAPIOffline(
         static_url=DOCS_ASSETS,
         swagger_ui_parameters={"validatorUrl": None},  # no badge fetched from the Swagger validator
+        redoc_url=None,  # ``docs.router`` serves /redoc
         title="mocaplabel",
         version=__version__,
         summary="Label optical motion-capture trials: upload a C3D or TRC, get it labelled with a QA report.",
@@ -60,7 +87,8 @@ def create_app(settings: ApiSettings | None = None, backend: Backend | None = No
         return settings.max_json_bytes
 
     app.add_middleware(BodyLimitMiddleware, cap_for=cap_for)
-    for module in (health, review, trials, jobs, label, models, audit, webapp):
+    app.add_middleware(_DocsPolicy)
+    for module in (health, review, trials, jobs, label, models, audit, webapp, docs):
         app.include_router(module.router)
     return app
 

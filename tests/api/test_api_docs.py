@@ -74,3 +74,15 @@ def test_docs_assets_hold_no_remote_fetch_the_page_would_make(client: TestClient
     assert "fonts.googleapis.com" not in redoc
     assert '"validatorUrl": null' in docs
     assert "cdn.jsdelivr.net" not in docs + redoc
+
+
+def test_docs_pages_tell_the_browser_to_ask_no_other_host(client: TestClient) -> None:
+    """ReDoc's bundle loads its footer logo from cdn.redoc.ly whatever its options say: the bundle served
+    here has that address emptied, and both pages carry a policy that keeps the browser on this server."""
+    redoc = client.get("/redoc").text
+    (bundle,) = [u for u in re.findall(r'src="([^"]+\.js)"', redoc)]
+    js = client.get(bundle).content
+    assert len(js) > 100_000 and b"cdn.redoc.ly/redoc/logo-mini.svg" not in js
+    for page in ("/docs", "/redoc"):
+        policy = client.get(page).headers["content-security-policy"]
+        assert "default-src 'self'" in policy and "img-src 'self' data:" in policy

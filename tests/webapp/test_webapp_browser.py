@@ -4,8 +4,8 @@ A clinician's day in one test: sign in with an API key, drop a session of three 
 watch them labelled, open a review, see the 3D view draw the markers (checked on the screenshot's
 pixels), swap two markers' labels over a frame range, mark the trial verified and find the swap in the
 downloaded C3D, the same bytes the store keeps as the trial's ground truth, and in the downloaded TRC as
-OpenSim reads it. No request may leave the
-server while the app loads. Screenshots are kept under tests/artifacts/webapp/.
+OpenSim reads it. No request may leave the server while the app, /docs and /redoc load. Screenshots are
+kept under tests/artifacts/webapp/.
 """
 
 from __future__ import annotations
@@ -185,6 +185,16 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
             assert dl.value.suggested_filename.endswith(".corrected.trc")
             foreign = [u for u in requests if not (u.startswith(server) or u.startswith(("blob:", "data:")))]
             assert not foreign, f"requests to other hosts: {foreign}"
+
+            # the API's documentation renders, and asks nothing of another host either (fonts, validator)
+            for path, drawn in (("/docs", ".swagger-ui .info .title"), ("/redoc", ".menu-content li")):
+                page.goto(server + path)
+                expect(page.locator(drawn).first).to_be_visible()
+                page.wait_for_load_state("networkidle")
+                page.screenshot(path=str(ARTIFACTS / f"{path.strip('/')}.png"))
+            assert any(u.endswith("/openapi.json") for u in requests)
+            foreign = [u for u in requests if not (u.startswith(server) or u.startswith(("blob:", "data:")))]
+            assert not foreign, f"requests to other hosts while /docs and /redoc loaded: {foreign}"
         finally:
             ctx.close()
 
