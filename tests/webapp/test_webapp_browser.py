@@ -189,7 +189,7 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
             # the API's documentation renders, and asks nothing of another host either (fonts, validator)
             for path, drawn in (("/docs", ".swagger-ui .info .title"), ("/redoc", ".menu-content li")):
                 page.goto(server + path)
-                expect(page.locator(drawn).first).to_be_visible()
+                expect(page.locator(drawn).first).to_be_visible(timeout=120_000)  # a loaded machine
                 page.wait_for_load_state("networkidle")
                 page.screenshot(path=str(ARTIFACTS / f"{path.strip('/')}.png"))
             assert any(u.endswith("/openapi.json") for u in requests)
