@@ -8,6 +8,18 @@ not used). Three parts, each writing JSON under ``artifacts/labs/`` and printing
     python benchmarks/bench_labs.py walknorm           # subject-held-out walkNorm, variation off and on
     python benchmarks/bench_labs.py pairs              # why pooled labs break the solver
     python benchmarks/bench_labs.py table              # the markdown of every result so far
+    python benchmarks/bench_labs.py curve --lab L --test F [--calib F1 F2 F3] [--max-k K]
+                                                       # the lab-calibration curve (issue 16)
+
+curve: the shipped model (``mocaplabel/data/gait-default.model``, trained on walkNorm only; full solver,
+no occlusion search, so at 4 + 2 it labels nothing) or, with ``--base walknorm-occlusion``, a model of
+every walkNorm trial at the lolo settings with occlusion search (what labels 4 + 2 frames), calibrated
+with 0, 1, 2, 3 of the held-out lab's trials (``--calib``, in that order) by
+``mocaplabel.lab_calibration.calibrate`` (what ``mocaplabel calibrate`` and the REST job call, with the
+shipped model's own training settings and the CLI's default 2 variants), then the lab's ``--test``
+trial (never calibrated on) labelled whole by ``Labeller(model).label_sequence`` with the default
+options (``evaluation.label_trials``), at 4 hidden + 2 ghosts (seed 0) and clean. The fit report (share
+of the test trial's frames outside the model's training placement ranges) beside each point.
 
 leave-one-lab-out: for each held-out lab, train on every other lab (``--step``-th frames, fast solver
 settings, occlusion search, short occlusion mining: a first figure, not the shipped settings), the
@@ -234,6 +246,70 @@ def pairs(args) -> None:
         (OUT / "pairs.json").write_text(json.dumps(out, indent=1))
 
 
+def curve(args) -> None:
+    """The calibration curve of one held-out lab: ``calib-<lab>.json``, one entry per k, as it goes."""
+    from mocaplabel import model_io
+    from mocaplabel.evaluation import label_trials, score
+    from mocaplabel.io import read_trial
+    from mocaplabel.lab_calibration import calibrate, fit_report, shared_trial_paths, training_ranges
+    from mocaplabel.labelling import Labeller
+    from mocaplabel.labs import get_lab
+
+    lab = get_lab(args.lab)
+    mm = lab.marker_model()
+    if args.base == "walknorm-occlusion":  # the best configuration: occlusion search + adaptation
+        wn = get_lab("walknorm")
+        base, _ = trained("curve-base-walknorm-occlusion", wn.trials(DATA), wn.marker_model(),
+                          train_config(args, None), False)
+    else:
+        base = model_io.load(args.base)
+    shared = [read_trial(p) for p in shared_trial_paths(base, DATA)]
+    trials = {Path(f).name: t for f, t in zip(lab.files, lab.trials(DATA), strict=True)}
+    unknown = [f for f in [args.test, *args.calib] if f not in trials]
+    if unknown:
+        raise SystemExit(f"not a file of lab {lab.name}: {unknown}; its files: {sorted(trials)}")
+    test, calib = trials[args.test], [trials[f] for f in args.calib]
+    path = OUT / f"calib-{lab.name}{args.tag}.json"
+    report = json.loads(path.read_text()) if path.exists() else {}
+    report.update(lab=lab.name, files=list(lab.files), test=args.test, calib=args.calib, base=str(args.base),
+                  variants=args.variants)
+    report.setdefault("points", {})
+    for k in range(0, min(args.max_k, len(calib)) + 1):
+        if str(k) in report["points"] and not args.fresh:
+            continue
+        t, w = time.process_time(), time.time()
+        if k == 0:
+            model, secs = base, None
+        else:
+            mpath = OUT / "models" / f"calib-{lab.name}{args.tag}-k{k}.model"
+            if mpath.exists() and not args.fresh:
+                model = model_io.load(mpath)
+            else:
+                model = calibrate(base, shared, calib[:k], mm, variants=args.variants)
+                model.meta["training"]["seconds_total"] = {"cpu": round(time.process_time() - t, 1),
+                                                           "wall": round(time.time() - w, 1)}
+                mpath.parent.mkdir(parents=True, exist_ok=True)
+                model_io.save(model, mpath)
+            secs = model.meta["training"].get("seconds_total")
+        ranges = model.meta.get("placement_ranges") or training_ranges(shared, mm)
+        point = {"k": k, "calibrated_on": args.calib[:k], "training_seconds": secs,
+                 "fit": fit_report(ranges, [test], mm)}
+        labeller = Labeller(model)
+        for name, occ, gh in (("4+2", 4, 2), ("clean", 0, 0)):
+            done = label_trials(labeller, [test], occlusions=occ, ghosts=gh, seed=0)
+            r = score(np.concatenate([d[1] for d in done]), np.concatenate([d[0].truth for d in done]))
+            counts = ("wrong", "assigned", "false_occlusions", "unassigned")
+            point[name] = {**r["rates"], **{c: r["total"][c] for c in counts},
+                           "frames": int(sum(len(d[0].truth) for d in done))}
+        point["load_average"] = os.getloadavg()
+        report["points"][str(k)] = point
+        path.write_text(json.dumps(report, indent=1))
+        a, c = point["4+2"], point["clean"]
+        print(f"{lab.name} k={k}: 4+2 FA {a['fa']:.3%} FO {a['fo']:.1%} missed {a['missed']:.1%} | clean FA "
+              f"{c['fa']:.3%} FO {c['fo']:.1%} missed {c['missed']:.1%} | trained {secs} | fit worst "
+              f"{point['fit']['worst']:.0%}", flush=True)
+
+
 def measure_table(measured: dict) -> str:
     """Markdown: one row per lab, lab medians (angles in degrees), noise in mm per coordinate."""
     from mocaplabel.placement import QUANTITIES
@@ -284,11 +360,19 @@ def results_table() -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("part", choices=("measure", "lolo", "walknorm", "table", "pairs"))
+    ap.add_argument("part", choices=("measure", "lolo", "walknorm", "table", "pairs", "curve"))
+    ap.add_argument("--lab", help="curve: the held-out lab")
+    ap.add_argument("--test", help="curve: the lab's file (name) labelled at every point")
+    ap.add_argument("--calib", nargs="*", default=[], help="curve: the lab's calibration files, in order")
+    ap.add_argument("--max-k", type=int, default=3, help="curve: most calibration trials")
+    ap.add_argument("--base", default=str(ROOT / "mocaplabel" / "data" / "gait-default.model"),
+                    help="curve: the shared model file, or 'walknorm-occlusion': a model trained here on "
+                         "every walkNorm trial with the lolo settings (occlusion search)")
     ap.add_argument("--labs", nargs="*", help="held-out labs (default: every lab)")
     ap.add_argument("--leave-out", nargs="*", default=[], help="labs never trained on (nor held out)")
     ap.add_argument("--variation", nargs="*", default=["off", "on"], choices=("off", "on"))
-    ap.add_argument("--variants", type=int, default=1, help="synthetic people per real subject")
+    ap.add_argument("--variants", type=int, default=None,
+                    help="synthetic people per real subject (default 1; curve: 2, the CLI's)")
     ap.add_argument("--step", type=int, default=16, help="training frame step")
     ap.add_argument("--label-step", type=int, default=3, help="frame step of held-out walkNorm trials")
     ap.add_argument("--solver-rounds", type=int, default=8, help="full-solver mining rounds")
@@ -302,6 +386,8 @@ def main() -> None:
     ap.add_argument("--tag", default="", help="suffix of the JSON and model names (e.g. -lateral)")
     ap.add_argument("--fresh", action="store_true", help="retrain cached models")
     args = ap.parse_args()
+    if args.variants is None:
+        args.variants = 2 if args.part == "curve" else 1
     OUT.mkdir(parents=True, exist_ok=True)
     mpath = OUT / "measure.json"
     if args.part == "measure" or not mpath.exists():
@@ -309,7 +395,9 @@ def main() -> None:
         mpath.write_text(json.dumps(measured, indent=1))
         print(measure_table(measured))
     measured = json.loads(mpath.read_text())
-    if args.part == "pairs":
+    if args.part == "curve":
+        curve(args)
+    elif args.part == "pairs":
         pairs(args)
     elif args.part == "table":
         print(results_table())

@@ -24,8 +24,12 @@ from .markers import MarkerModel
 from .model import LabellingModel
 from .training import TrainConfig, train
 from .trial import Trial
+from .variation import ranges_from
 
 Progress = Callable[[float, str], None]
+# a lab whose frames fall outside the training placement this often, on any quantity, should calibrate:
+# labs.md's held-out labs that the walkNorm model labelled badly were all above it (10-100 %)
+FIT_THRESHOLD = 0.05
 
 
 def base_config(model: LabellingModel) -> TrainConfig:
@@ -38,6 +42,21 @@ def base_config(model: LabellingModel) -> TrainConfig:
     return TrainConfig(**stored)
 
 
+def shared_trial_paths(model: LabellingModel, data_dir: Path) -> list[Path]:
+    """The base model's training files ("<folder>/<file>" in its meta) under ``data_dir``: a calibration
+    retrains on them, so the shared data folder must hold every one."""
+    names = [n for n in model.meta.get("training", {}).get("trials") or [] if n]
+    if not names:
+        raise TrainingDataError("the base model does not list its training trials; calibrate from a model "
+                                "trained by 'mocaplabel train'")
+    paths = [Path(data_dir) / Path(*Path(n).parts[-2:]) for n in names]
+    missing = [str(Path(*p.parts[-2:])) for p in paths if not p.is_file()]
+    if missing:
+        raise TrainingDataError(f"{len(missing)} of the base model's training trials are not in the shared "
+                                f"data folder (first: {missing[0]})")
+    return paths
+
+
 def subject_spread(trials: Sequence[Trial], marker_model: MarkerModel, step: int) -> dict[str, float]:
     """Per quantity, the standard deviation over subjects of their median: how much people of one lab
     differ, the width a lab range keeps around the few trials it was measured on."""
@@ -47,6 +66,40 @@ def subject_spread(trials: Sequence[Trial], marker_model: MarkerModel, step: int
     if len(per) < 2:
         raise TrainingDataError("the shared trials hold one subject: no between-subject spread to keep")
     return {q: float(np.nanstd([p[q] for p in per], ddof=1)) for q in pl.QUANTITIES}
+
+
+def trial_medians(trial: Trial, marker_model: MarkerModel) -> dict[str, float]:
+    """Each placement quantity's median over the trial's labelled frames (NaN where never measurable)."""
+    frames, _ = labelled_frames([trial], marker_model, 1)
+    with np.errstate(invalid="ignore"):
+        return pl.medians(pl.measure(frames, marker_model.markers))
+
+
+def training_ranges(trials: Sequence[Trial], marker_model: MarkerModel) -> dict[str, list[float]]:
+    """Per quantity, [min, max] over the trials' medians: the placement a model trained on them has seen
+    (real people only; the variation's synthetic ones are not counted)."""
+    return ranges_from([trial_medians(t, marker_model) for t in trials])
+
+
+def fit_report(ranges: dict[str, list[float]], trials: Sequence[Trial], marker_model: MarkerModel) -> dict:
+    """How well a model fits a lab's placement: per quantity (each names the marker it places, e.g.
+    ``shank_wand_height`` = LTIB/RTIB), the share of the lab's frames outside the model's training
+    ``ranges``, largest first, and the worst share. A clinic reads it to know when to calibrate."""
+    frames, _ = labelled_frames(list(trials), marker_model, 1)
+    with np.errstate(invalid="ignore"):
+        shares = pl.outside_share(pl.measure(frames, marker_model.markers), ranges)
+    ordered = dict(sorted(shares.items(), key=lambda kv: -kv[1]))
+    return {"frames": len(frames), "outside": ordered, "worst": max(ordered.values(), default=0.0),
+            "calibrate": max(ordered.values(), default=0.0) > FIT_THRESHOLD}
+
+
+def fit_summary(report: dict, most: int = 5) -> str:
+    """One line of :func:`fit_report`: the quantities with frames outside the training ranges."""
+    parts = [f"{q.replace('_', ' ')} {v:.0%}" for q, v in report["outside"].items() if v >= 0.005][:most]
+    if not parts:
+        return "every placement quantity inside the model's training ranges"
+    verdict = "calibrate this lab" if report["calibrate"] else "fits"
+    return f"{verdict}: outside the model's training ranges: " + ", ".join(parts)
 
 
 def lab_variation(lab_trials: Sequence[Trial], marker_model: MarkerModel, spread: dict[str, float],
@@ -83,12 +136,14 @@ def calibrate(base: LabellingModel, shared_trials: Sequence[Trial], lab_trials: 
     spread = subject_spread(shared_trials, marker_model, max(config.step, 1))
     variation = lab_variation(lab_trials, marker_model, spread, variants)
     lab_ids = {subject_id(t) for t in lab_trials}
+    fit_before = fit_report(training_ranges(shared_trials, marker_model), lab_trials, marker_model)
     config = dataclasses.replace(config, variation=variation)
     model = train([*shared_trials, *lab_trials], marker_model, config, progress, motion=motion)
     model.meta["lab_calibration"] = {
         "base_model": {k: base.meta.get(k) for k in ("created", "code_version")},
         "base_training_trials": base.meta.get("training", {}).get("trials"),
         "lab_trials": [str(Path(*Path(t.source).parts[-2:])) if t.source else None for t in lab_trials],
-        "lab_subjects": sorted(lab_ids), "variation": variation,
+        "lab_subjects": sorted(lab_ids), "variation": variation, "fit_before": fit_before,
     }
+    model.meta["placement_ranges"] = training_ranges([*shared_trials, *lab_trials], marker_model)
     return model

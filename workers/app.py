@@ -22,8 +22,8 @@ from kombu import Queue
 from models_store.settings import Settings
 
 TASK_MODULES = (
-    "workers.label", "workers.train", "workers.mine", "workers.retrain", "workers.recovery",
-    "workers.retention",
+    "workers.label", "workers.train", "workers.mine", "workers.retrain", "workers.calibrate",
+    "workers.recovery", "workers.retention",
 )
 
 # task name → which queue (by role) it goes to
@@ -35,6 +35,7 @@ ROUTES = {
     "mocaplabel.mine": "train",
     "mocaplabel.evaluate": "train",
     "mocaplabel.retrain": "train",
+    "mocaplabel.calibrate": "train",
     "mocaplabel.recover_jobs": "label",
     "mocaplabel.purge_trials": "label",  # short batches of deletes
     "mocaplabel.compact_broker": "label",

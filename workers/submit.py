@@ -22,6 +22,7 @@ KINDS = {
     "mine": "mocaplabel.mine",
     "evaluate": "mocaplabel.evaluate",
     "retrain": "mocaplabel.retrain",
+    "calibrate": "mocaplabel.calibrate",
 }
 
 

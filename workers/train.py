@@ -101,22 +101,30 @@ def metrics_of(report: dict) -> dict:
 def register_and_alias(ctx: JobContext, motion: str, artifact: bytes, alias: str | None, **register) -> dict:
     """Register the job's version; ``alias`` is moved with it, except ``production``, which only the
     evaluation gate gives (in the name of the admin who asked for the job). {"version", "gate"?}."""
-    from models_store import PRODUCTION, gate
-    from models_store.audit import Principal
+    from models_store import PRODUCTION
 
     direct = None if alias == PRODUCTION else alias
     mv = ctx.store.models.register(motion, artifact, alias=direct, source_job_id=ctx.job.id, **register)
     out: dict = {"version": mv.version}
     if alias == PRODUCTION:
-        who = Principal(str(ctx.params.get("requested_by") or f"job:{ctx.job.id}"), None, True)
-        try:
-            _mv, ev = gate.promote(ctx.store, motion, mv.version, who, reason={"job": ctx.job.id})
-            out["gate"] = {"promoted": True, **ev.to_dict()}
-        except gate.GateRefusedError as exc:
-            out["gate"] = {"promoted": False, **exc.evaluation.to_dict()}
-        except gate.GateError as exc:
-            out["gate"] = {"promoted": False, "rule": str(exc)}
+        out["gate"] = promote_through_gate(ctx, motion, mv.version)
     return out
+
+
+def promote_through_gate(ctx: JobContext, motion: str, version: int) -> dict:
+    """Ask the evaluation gate to make ``version`` production, in the name of the admin who asked for the
+    job: {"promoted", the evaluation} or {"promoted": False, "rule": why it could not evaluate}."""
+    from models_store import gate
+    from models_store.audit import Principal
+
+    who = Principal(str(ctx.params.get("requested_by") or f"job:{ctx.job.id}"), None, True)
+    try:
+        _mv, ev = gate.promote(ctx.store, motion, version, who, reason={"job": ctx.job.id})
+        return {"promoted": True, **ev.to_dict()}
+    except gate.GateRefusedError as exc:
+        return {"promoted": False, **exc.evaluation.to_dict()}
+    except gate.GateError as exc:
+        return {"promoted": False, "rule": str(exc)}
 
 
 @contextmanager

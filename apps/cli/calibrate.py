@@ -7,25 +7,11 @@ from pathlib import Path
 
 import click
 
-from mocaplabel.errors import MocapError
+from mocaplabel.errors import MocapError, TrainingDataError
 
 from . import main
 
 MAX_LAB_TRIALS = 3
-
-
-def shared_trial_paths(model, data_dir: Path) -> list[Path]:
-    """The base model's training files ("<folder>/<file>" in its meta) under ``data_dir``."""
-    names = [n for n in model.meta.get("training", {}).get("trials") or [] if n]
-    if not names:
-        raise MocapError("the base model does not list its training trials; calibrate from a model "
-                         "trained by 'mocaplabel train'")
-    paths = [data_dir / n for n in names]
-    missing = [str(p) for p in paths if not p.is_file()]
-    if missing:
-        raise MocapError(f"{len(missing)} of the base model's training trials are not under {data_dir} "
-                         f"(first: {missing[0]}); point --data at the shared data folder")
-    return paths
 
 
 @main.command()
@@ -54,7 +40,7 @@ def calibrate(files: tuple[str, ...], motion: str, marker_model: str, base_path:
 
     from mocaplabel import model_io
     from mocaplabel.io import read_trial
-    from mocaplabel.lab_calibration import base_config
+    from mocaplabel.lab_calibration import base_config, fit_summary, shared_trial_paths
     from mocaplabel.lab_calibration import calibrate as build
     from mocaplabel.markers import load_marker_model
     from mocaplabel.training import TrainConfig
@@ -70,7 +56,10 @@ def calibrate(files: tuple[str, ...], motion: str, marker_model: str, base_path:
     mm = load_marker_model(marker_model)
     base = model_io.load(base_path)
     root = Path(data_dir or os.environ.get("MOCAPLABEL_DATA") or Path.cwd().parent / "shared" / "data")
-    shared_paths = shared_trial_paths(base, root)
+    try:
+        shared_paths = shared_trial_paths(base, root)
+    except TrainingDataError as exc:
+        raise MocapError(f"{exc} under {root}; point --data at the shared data folder") from None
     lab = [read_trial(f) for f in files]
     for t in lab:
         mm.extract(t)  # fail early, naming the file, when a marker cannot be found
@@ -81,6 +70,8 @@ def calibrate(files: tuple[str, ...], motion: str, marker_model: str, base_path:
     model = build(base, shared, lab, mm, variants=variants, config=config, motion=motion)
     what = (f"{len(shared)} shared + {len(lab)} lab trial(s), {model.meta['training']['frames']} frames, "
             f"{model.meta['training']['seconds']} s")
+    click.echo(f"lab fit before calibrating ({len(lab)} trial(s)): "
+               f"{fit_summary(model.meta['lab_calibration']['fit_before'])}")
     if output:
         model_io.save(model, output)
         click.echo(f"wrote candidate {output}: {what}")

@@ -355,6 +355,35 @@ class Backend:
         self._enqueue(kind, job.id)
         return self.job(job.id, who)
 
+    def submit_calibration(self, motion: str, body: dict, who: Principal) -> dict:
+        """Check what a lab calibration needs before queueing it (a job that can only fail is never
+        queued): the motion, the base version, a built-in marker model, and each trial the clinic's own
+        verified trial of this motion. Another clinic's trial answers as a missing one (404)."""
+        from mocaplabel.markers import builtin_names
+        from workers.calibrate import TrialMotionError, TrialNotVerifiedError, lab_trial_ids
+
+        with self.engine.connect() as conn:
+            if not self.motion_exists(conn, motion):
+                raise self._unknown_motion(motion)
+        if len(set(body["trial_ids"])) != len(body["trial_ids"]):
+            raise ApiProblem(422, "job-params", "trial_ids names a trial twice")
+        if body.get("marker_model") and body["marker_model"] not in builtin_names():
+            raise ApiProblem(422, "marker-model", f"unknown marker model {body['marker_model']!r}: use "
+                             f"one of {', '.join(builtin_names())}")
+        base = self.resolve_version(motion, body["base_version"])  # 404 / 409 when it names none
+        try:
+            lab_trial_ids(self.store, body["clinic"], motion, body["trial_ids"])
+        except TrialNotVerifiedError as exc:
+            raise ApiProblem(409, "trial-not-verified", str(exc)) from None
+        except TrialMotionError as exc:
+            raise ApiProblem(422, "trial-motion", str(exc)) from None
+        params = {"motion": motion, **body, "base_version": base, "requested_by": who.key_name}
+        job = self.store.jobs.create("calibrate", params, motion=motion)
+        self.store.audit.record(who, "model.calibrate", motion,
+                                {"job": job.id, "clinic": body["clinic"], "trials": body["trial_ids"]})
+        self._enqueue("calibrate", job.id)
+        return self.job(job.id, who)
+
     def cancel_job(self, job_id: str, who: Principal) -> dict:
         """Cancel a queued or running job: its row says ``cancelled`` at once (a worker that gets its
         message acknowledges it without running; one running it stops at its next heartbeat, writing

@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+UUID_PATTERN = r"^[0-9a-fA-F]{8}-[0-9a-fA-F]{4}-[0-9a-fA-F]{4}-[0-9a-fA-F]{4}-[0-9a-fA-F]{12}$"
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
 # A coordinate a body of markers can have, in mm: large enough for any capture volume, small enough that
@@ -131,6 +132,24 @@ class PromoteRequest(BaseModel):
 class TrainRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
     params: dict = Field(default_factory=dict, description="training parameters, passed to the worker")
+
+
+class CalibrateRequest(BaseModel):
+    """A lab calibration: the shared model plus 1-3 of one clinic's verified trials (issue 16)."""
+
+    model_config = ConfigDict(extra="forbid")
+    clinic: str = Field(min_length=1, max_length=128, description="the clinic whose lab is calibrated")
+    trial_ids: list[Annotated[str, Field(pattern=UUID_PATTERN)]] = Field(
+        min_length=1, max_length=3,
+        description="1 to 3 of the clinic's verified trials of this motion (POST /v1/trials/{id}/verify)",
+    )
+    base_version: str = Field("production", min_length=1, max_length=64,
+                              description="the shared version to calibrate: a number or an alias")
+    marker_model: str | None = Field(None, max_length=64,
+                                     description="a built-in marker model (default: the base version's)")
+    variants: int = Field(2, ge=1, le=4, description="synthetic people per real subject in the retraining")
+    promote: bool = Field(False, description="ask the evaluation gate to make the candidate 'production'; "
+                          "it is promoted only if the gate finds it not worse than production")
 
 
 class AuditEntryOut(BaseModel):

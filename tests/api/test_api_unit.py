@@ -110,7 +110,7 @@ def test_every_write_operation_needs_a_key(client):
     """Every POST in the published OpenAPI answers 401 without a key, before looking at the body."""
     spec = client.get("/openapi.json").json()
     posts = [path for path, ops in spec["paths"].items() if "post" in ops]
-    assert len(posts) == 9  # + POST /v1/trials/{trial_id}/corrections (web app)
+    assert len(posts) == 10  # + POST /v1/trials/{trial_id}/corrections (web app), …/calibrate (issue 16)
     for path in posts:
         url = path.replace("{trial_id}", "00000000-0000-0000-0000-000000000000").replace("{motion}", "gait")
         r = client.post(url, headers={"Authorization": ""}, json={})
@@ -192,6 +192,7 @@ def test_openapi_lists_every_endpoint(client):
         "/v1/models/{motion}/versions",
         "/v1/models/{motion}/train",
         "/v1/models/{motion}/mine",
+        "/v1/models/{motion}/calibrate",
         "/v1/models/{motion}/promote",
         "/v1/models/{motion}/rollback",
         "/healthz",

@@ -14,7 +14,7 @@ from fastapi.responses import JSONResponse, Response
 
 from ..deps import AdminDep, BackendDep, require_principal
 from ..problems import PROBLEM_RESPONSES, ApiProblem
-from ..schemas import JobOut, ModelVersionOut, MotionOut, PromoteRequest, TrainRequest
+from ..schemas import CalibrateRequest, JobOut, ModelVersionOut, MotionOut, PromoteRequest, TrainRequest
 
 router = APIRouter(prefix="/v1/models", tags=["models"], dependencies=[Depends(require_principal)])
 Motion = Annotated[str, Path(pattern=r"^[a-z][a-z0-9_.-]{0,63}$", description="motion type, e.g. gait")]
@@ -90,6 +90,26 @@ def mine(
     if not isinstance(params.get("files"), list) or not params["files"]:
         raise ApiProblem(422, "mining-files", "a mining job needs params.files: a list of labelled trials")
     return _accepted(backend.submit_model_job("mine", motion, params, who), request, backend)
+
+
+@router.post(
+    "/{motion}/calibrate",
+    status_code=202,
+    response_model=JobOut,
+    responses=_R,
+    summary="Queue a lab calibration: a candidate for a clinic's lab from 1-3 of its verified trials (admin)",
+    description="Retrains the base version on its own training trials plus the clinic's verified trials, "
+    "with its own settings and the training-time variation narrowed to the lab's placement (what "
+    "`mocaplabel calibrate` builds). The new version is registered as `candidate` with its lineage (base "
+    "version, clinic, trial ids); with `promote` the evaluation gate decides whether it becomes "
+    "`production`. The job's result carries the lab's fit report: per placement quantity, the share of "
+    "the lab's frames outside the base version's training placement. A trial that is not the clinic's "
+    "answers 404, one not verified 409 `trial-not-verified`.",
+)
+def calibrate(
+    motion: Motion, body: CalibrateRequest, request: Request, backend: BackendDep, who: AdminDep
+) -> JSONResponse:
+    return _accepted(backend.submit_calibration(motion, body.model_dump(), who), request, backend)
 
 
 @router.post(
