@@ -30,6 +30,14 @@ Progress = Callable[[float, str], None]
 # a lab whose frames fall outside the training placement this often, on any quantity, should calibrate:
 # labs.md's held-out labs that the walkNorm model labelled badly were all above it (10-100 %)
 FIT_THRESHOLD = 0.05
+# which markers each placement quantity places (mocaplabel.placement's definitions), for the fit report
+QUANTITY_MARKERS = {
+    "pelvis_width": "LASI/RASI", "pelvis_depth": "SACR", "leg_length": "ASI, KNE, ANK",
+    "thigh_length": "ASI, KNE", "shank_length": "KNE, ANK", "thigh_wand_height": "LTHI/RTHI",
+    "thigh_wand_offset": "LTHI/RTHI", "thigh_wand_angle": "LTHI/RTHI", "shank_wand_height": "LTIB/RTIB",
+    "shank_wand_offset": "LTIB/RTIB", "shank_wand_angle": "LTIB/RTIB", "heel_offset": "LHEE/RHEE",
+    "toe_offset": "LTOE/RTOE",
+}  # fmt: skip
 
 
 def base_config(model: LabellingModel) -> TrainConfig:
@@ -81,6 +89,13 @@ def training_ranges(trials: Sequence[Trial], marker_model: MarkerModel) -> dict[
     return ranges_from([trial_medians(t, marker_model) for t in trials])
 
 
+def model_ranges(model: LabellingModel, shared_trials: Sequence[Trial],
+                 marker_model: MarkerModel) -> dict[str, list[float]]:
+    """The model's training placement: stored in its meta (a calibrated model), else measured on the
+    trials it was trained on (``shared_trials``)."""
+    return model.meta.get("placement_ranges") or training_ranges(shared_trials, marker_model)
+
+
 def fit_report(ranges: dict[str, list[float]], trials: Sequence[Trial], marker_model: MarkerModel) -> dict:
     """How well a model fits a lab's placement: per quantity (each names the marker it places, e.g.
     ``shank_wand_height`` = LTIB/RTIB), the share of the lab's frames outside the model's training
@@ -89,8 +104,10 @@ def fit_report(ranges: dict[str, list[float]], trials: Sequence[Trial], marker_m
     with np.errstate(invalid="ignore"):
         shares = pl.outside_share(pl.measure(frames, marker_model.markers), ranges)
     ordered = dict(sorted(shares.items(), key=lambda kv: -kv[1]))
-    return {"frames": len(frames), "outside": ordered, "worst": max(ordered.values(), default=0.0),
-            "calibrate": max(ordered.values(), default=0.0) > FIT_THRESHOLD}
+    worst = max(ordered.values(), default=0.0)
+    return {"frames": len(frames), "outside": ordered, "worst": worst, "calibrate": worst > FIT_THRESHOLD,
+            "markers": {q: QUANTITY_MARKERS.get(q, "") for q in ordered},
+            "ranges": {q: ranges[q] for q in ordered}}
 
 
 def fit_summary(report: dict, most: int = 5) -> str:
@@ -136,7 +153,7 @@ def calibrate(base: LabellingModel, shared_trials: Sequence[Trial], lab_trials: 
     spread = subject_spread(shared_trials, marker_model, max(config.step, 1))
     variation = lab_variation(lab_trials, marker_model, spread, variants)
     lab_ids = {subject_id(t) for t in lab_trials}
-    fit_before = fit_report(training_ranges(shared_trials, marker_model), lab_trials, marker_model)
+    fit_before = fit_report(model_ranges(base, shared_trials, marker_model), lab_trials, marker_model)
     config = dataclasses.replace(config, variation=variation)
     model = train([*shared_trials, *lab_trials], marker_model, config, progress, motion=motion)
     model.meta["lab_calibration"] = {

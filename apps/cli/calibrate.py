@@ -31,18 +31,30 @@ MAX_LAB_TRIALS = 3
 @click.option("--store", "store_url", envvar="MOCAPLABEL_DATABASE_URL", help="Model store URL.")
 @click.option("--variants", default=2, show_default=True, help="Synthetic people per real subject.")
 @click.option("--fast", is_flag=True, help="Small training settings (tests): seconds, not minutes.")
+@click.option("--check", is_flag=True,
+              help="Only report how well the shared model fits the lab's placement (no training): per "
+                   "placement quantity, the share of the FILES' frames outside the model's training ranges.")
 def calibrate(files: tuple[str, ...], motion: str, marker_model: str, base_path: str, data_dir: str | None,
               output: str | None, register: bool | None, store_url: str | None, variants: int,
-              fast: bool) -> None:
+              fast: bool, check: bool) -> None:
     """Build a candidate model for a lab from the shared model plus 1-3 of the lab's labelled or verified
     trials FILES: retrained on the shared trials and FILES, the variation narrowed to the lab's placement."""
     import dataclasses
 
+    import numpy as np
+
     from mocaplabel import model_io
     from mocaplabel.io import read_trial
-    from mocaplabel.lab_calibration import base_config, fit_summary, shared_trial_paths
+    from mocaplabel.lab_calibration import (
+        base_config,
+        fit_report,
+        fit_summary,
+        model_ranges,
+        shared_trial_paths,
+    )
     from mocaplabel.lab_calibration import calibrate as build
     from mocaplabel.markers import load_marker_model
+    from mocaplabel.placement import ANGLES
     from mocaplabel.training import TrainConfig
 
     if len(files) > MAX_LAB_TRIALS:
@@ -64,6 +76,16 @@ def calibrate(files: tuple[str, ...], motion: str, marker_model: str, base_path:
     for t in lab:
         mm.extract(t)  # fail early, naming the file, when a marker cannot be found
     shared = [read_trial(p) for p in shared_paths]
+    if check:
+        ranges = model_ranges(base, shared, mm)
+        fit = fit_report(ranges, lab, mm)
+        click.echo(f"lab fit ({len(lab)} trial(s), {fit['frames']} frames): {fit_summary(fit)}")
+        for q, share in fit["outside"].items():
+            lo, hi = np.degrees(ranges[q]) if q in ANGLES else ranges[q]
+            unit = "°" if q in ANGLES else " mm"
+            click.echo(f"  {q.replace('_', ' '):<18} {fit['markers'][q]:<14} {share:6.1%} of frames outside "
+                       f"{lo:.0f}{unit} to {hi:.0f}{unit}")
+        return
     config = base_config(base)
     if fast:
         config = dataclasses.replace(TrainConfig.fast(), occlusion_search=config.occlusion_search)

@@ -46,9 +46,15 @@ def test_calibrate_builds_a_candidate_that_knows_the_lab(shared_model: Path, tmp
                                     str(data_path()), "-o", str(out), lab_file])
     assert res.exit_code == 0, res.output
     assert "1 lab trial" in res.output
+    # the fit report a lab manager reads: pyCGM2's shank wand is outside walkNorm's placement
+    fit = next(line for line in res.output.splitlines() if line.startswith("lab fit before calibrating"))
+    assert "calibrate this lab: outside the model's training ranges" in fit
     cand, base = model_io.load(out), model_io.load(shared_model)
     lineage = cand.meta["lab_calibration"]
     assert lineage["lab_trials"] == ["/".join(LAB_TRIAL)]
+    assert lineage["fit_before"]["outside"]["shank_wand_height"] > 0.5
+    lo, hi = cand.meta["placement_ranges"]["shank_wand_height"]  # what the candidate has now seen
+    assert lo < 150 and hi > 200  # walkNorm subjects below, pyCGM2 (200.7 mm) its top
     assert lineage["base_training_trials"] == base.meta["training"]["trials"]
     # the variation is narrowed to this lab's placement: pyCGM2's shank wand, not walkNorm's
     lo, hi = lineage["variation"]["ranges"]["shank_wand_height"]
@@ -72,3 +78,17 @@ def test_calibrate_refuses_what_it_cannot_use(shared_model: Path, tmp_path: Path
     res = CliRunner().invoke(main, ["calibrate", "--model", str(shared_model), "--data", str(data_path()),
                                     "-o", str(tmp_path / "x"), coda])
     assert res.exit_code == 2 and "LTHI" in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_calibrate_check_reports_the_lab_fit_without_training(shared_model: Path, tmp_path: Path) -> None:
+    """What a lab manager runs first: how far the lab's placement sits from the shared model's, per
+    quantity and marker, and whether to calibrate; nothing is trained or written."""
+    lab_file = str(data_path(*LAB_TRIAL))
+    res = CliRunner().invoke(main, ["calibrate", "--check", "--model", str(shared_model), "--data",
+                                    str(data_path()), "-o", str(tmp_path / "x.model"), lab_file])
+    assert res.exit_code == 0, res.output
+    head, *rows = res.output.strip().splitlines()
+    assert head.startswith("lab fit (1 trial(s), 493 frames): calibrate this lab")
+    shank = next(r for r in rows if "shank wand height" in r)
+    assert "LTIB/RTIB" in shank and float(shank.split("%")[0].split()[-1]) > 50
+    assert len(rows) == 13 and not (tmp_path / "x.model").exists()
