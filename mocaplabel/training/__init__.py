@@ -179,6 +179,11 @@ def train(
                            meta=meta)
     if config.occlusion_search:
         extra = other_markers(trials, marker_model, config.step) if config.capture_mining else None
+        if extra is not None and len(extra) < len(frames):
+            # the variation's synthetic people follow the real frames (variation.vary) and have no other
+            # markers of their own: NaN rows, as a trial with fewer other markers is padded
+            pad = np.full((len(frames) - len(extra), *extra.shape[1:]), np.nan)
+            extra = np.concatenate([extra, pad])
         mining = dict(config.occlusion_mining)
         if extra is not None and extra.shape[1]:
             mining = {"occlusions": (0, 1, 2, 3, 4, 5), **mining}

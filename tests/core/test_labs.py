@@ -158,3 +158,25 @@ def test_outside_share_says_how_far_a_lab_sits_from_the_training_ranges(walknorm
     other = pl.outside_share(pl.measure(*pycgm2), ranges)
     assert set(own) == set(pl.QUANTITIES)
     assert own["shank_wand_height"] < 0.6 and other["shank_wand_height"] > 0.95
+
+
+def test_variation_trains_with_occlusion_search_and_capture_mining(data_dir) -> None:
+    """The variation's synthetic people have no other markers of the capture: occlusion mining against
+    the capture's other markers must still line up with the real frames (a lab calibration of an
+    occlusion-search model failed here: 939 rows of other markers for 2,817 frames)."""
+    import dataclasses
+
+    from mocaplabel.training import TrainConfig, train
+
+    lab = get_lab("walknorm")
+    trials = [read_trial(data_dir / f) for f in (lab.files[0], lab.files[3])]
+    config = dataclasses.replace(
+        TrainConfig.fast(occlusion_search=True, occlusion_mining={"rounds": 1, "n_frames": 40},
+                         variation={"variants": 1, "ranges": {"shank_wand_height": [150.0, 200.0]}}),
+        step=24)  # fmt: skip
+    assert config.capture_mining
+    model = train(trials, lab.marker_model(), config)
+    real = len(labelled_frames(trials, lab.marker_model(), 24)[0])
+    assert model.meta["training"]["frames"] == 2 * real
+    assert "other markers" in model.meta["training"]["capture_mining"]
+    assert model.rules.occlusion_search
