@@ -18,8 +18,9 @@ with 0, 1, 2, 3 of the held-out lab's trials (``--calib``, in that order) by
 ``mocaplabel.lab_calibration.calibrate`` (what ``mocaplabel calibrate`` and the REST job call, with the
 shipped model's own training settings and the CLI's default 2 variants), then the lab's ``--test``
 trial (never calibrated on) labelled whole by ``Labeller(model).label_sequence`` with the default
-options (``evaluation.label_trials``), at 4 hidden + 2 ghosts (seed 0) and clean. The fit report (share
-of the test trial's frames outside the model's training placement ranges) beside each point.
+options (as ``evaluation.label_trials``, with the lab's marker names), at 4 hidden + 2 ghosts (seed 0)
+and clean. The fit report (share of the test trial's frames outside the model's training placement
+ranges) beside each point.
 
 leave-one-lab-out: for each held-out lab, train on every other lab (``--step``-th frames, fast solver
 settings, occlusion search, short occlusion mining: a first figure, not the shipped settings), the
@@ -249,7 +250,7 @@ def pairs(args) -> None:
 def curve(args) -> None:
     """The calibration curve of one held-out lab: ``calib-<lab>.json``, one entry per k, as it goes."""
     from mocaplabel import model_io
-    from mocaplabel.evaluation import label_trials, score
+    from mocaplabel.evaluation import score, trial_clouds
     from mocaplabel.io import read_trial
     from mocaplabel.lab_calibration import calibrate, fit_report, shared_trial_paths, training_ranges
     from mocaplabel.labelling import Labeller
@@ -296,7 +297,10 @@ def curve(args) -> None:
                  "fit": fit_report(ranges, [test], mm)}
         labeller = Labeller(model)
         for name, occ, gh in (("4+2", 4, 2), ("clean", 0, 0)):
-            done = label_trials(labeller, [test], occlusions=occ, ghosts=gh, seed=0)
+            # evaluation.label_trials, with the lab's names (the base model does not know them)
+            cl = trial_clouds(test, mm, 0, occlusions=occ, ghosts=gh, seed=0)
+            a, _, _ = labeller.label_sequence(cl.points, cl.offsets)
+            done = [(cl, a)]
             r = score(np.concatenate([d[1] for d in done]), np.concatenate([d[0].truth for d in done]))
             counts = ("wrong", "assigned", "false_occlusions", "unassigned")
             point[name] = {**r["rates"], **{c: r["total"][c] for c in counts},
