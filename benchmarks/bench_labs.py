@@ -335,6 +335,23 @@ def measure_table(measured: dict) -> str:
     return "\n".join(lines)
 
 
+def curve_table() -> str:
+    """Markdown of every ``calib-<lab><tag>.json``: one row per calibration point."""
+    lines = ["| lab (tag) | test trial | k | calibrated on | 4 + 2: FA / FO / missed (wrong / assigned) | "
+             "clean: FA / missed (wrong / assigned) | fit: worst share outside | training s (CPU, wall) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for path in sorted(OUT.glob("calib-*.json")):
+        rep = json.loads(path.read_text())
+        for k, p in sorted(rep["points"].items(), key=lambda kv: int(kv[0])):
+            a, c, secs = p["4+2"], p["clean"], p.get("training_seconds") or {}
+            lines.append(
+                f"| {path.stem[6:]} | {rep['test']} | {k} | {', '.join(p['calibrated_on']) or '—'} | "
+                f"{a['fa']:.3%} / {a['fo']:.1%} / {a['missed']:.1%} ({a['wrong']} / {a['assigned']}) | "
+                f"{c['fa']:.3%} / {c['missed']:.1%} ({c['wrong']} / {c['assigned']}) | "
+                f"{p['fit']['worst']:.0%} | {secs.get('cpu', '')}, {secs.get('wall', '')} |")
+    return "\n".join(lines)
+
+
 def results_table() -> str:
     """Markdown of every ``lolo-<lab>.json`` and ``walknorm.json`` written so far."""
 
@@ -405,6 +422,8 @@ def main() -> None:
         pairs(args)
     elif args.part == "table":
         print(results_table())
+        print()
+        print(curve_table())
     elif args.part == "lolo":
         lolo(args, measured)
     elif args.part == "walknorm":
