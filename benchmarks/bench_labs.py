@@ -10,6 +10,7 @@ not used). Three parts, each writing JSON under ``artifacts/labs/`` and printing
     python benchmarks/bench_labs.py table              # the markdown of every result so far
     python benchmarks/bench_labs.py curve --lab L --test F [--calib F1 F2 F3] [--max-k K]
                                                        # the lab-calibration curve (issue 16)
+    python benchmarks/bench_labs.py refit              # the curves' fit reports again (no training)
 
 curve: the shipped model (``mocaplabel/data/gait-default.model``, trained on walkNorm only; full solver,
 no occlusion search, so at 4 + 2 it labels nothing) or, with ``--base walknorm-occlusion``, a model of
@@ -335,6 +336,30 @@ def measure_table(measured: dict) -> str:
     return "\n".join(lines)
 
 
+def refit() -> None:
+    """Recompute every curve point's fit report with the current ``training_ranges`` (cheap: no training):
+    the ranges of the base model's training trials plus the point's calibration trials."""
+    from mocaplabel import model_io
+    from mocaplabel.io import read_trial
+    from mocaplabel.lab_calibration import fit_report, shared_trial_paths, training_ranges
+    from mocaplabel.labs import get_lab
+
+    for path in sorted(OUT.glob("calib-*.json")):
+        rep = json.loads(path.read_text())
+        lab = get_lab(rep["lab"])
+        mm = lab.marker_model()
+        trials = {Path(f).name: t for f, t in zip(lab.files, lab.trials(DATA), strict=True)}
+        if rep["base"] == "walknorm-occlusion":
+            shared = get_lab("walknorm").trials(DATA)
+        else:
+            shared = [read_trial(p) for p in shared_trial_paths(model_io.load(rep["base"]), DATA)]
+        for p in rep["points"].values():
+            ranges = training_ranges([*shared, *(trials[f] for f in p["calibrated_on"])], mm)
+            p["fit"] = fit_report(ranges, [trials[rep["test"]]], mm)
+        path.write_text(json.dumps(rep, indent=1))
+        print(path.name, [round(p["fit"]["worst"], 2) for p in rep["points"].values()], flush=True)
+
+
 def curve_table() -> str:
     """Markdown of every ``calib-<lab><tag>.json``: one row per calibration point."""
     lines = ["| lab (tag) | test trial | k | calibrated on | 4 + 2: FA / FO / missed (wrong / assigned) | "
@@ -381,7 +406,7 @@ def results_table() -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("part", choices=("measure", "lolo", "walknorm", "table", "pairs", "curve"))
+    ap.add_argument("part", choices=("measure", "lolo", "walknorm", "table", "pairs", "curve", "refit"))
     ap.add_argument("--lab", help="curve: the held-out lab")
     ap.add_argument("--test", help="curve: the lab's file (name) labelled at every point")
     ap.add_argument("--calib", nargs="*", default=[], help="curve: the lab's calibration files, in order")
@@ -418,6 +443,8 @@ def main() -> None:
     measured = json.loads(mpath.read_text())
     if args.part == "curve":
         curve(args)
+    elif args.part == "refit":
+        refit()
     elif args.part == "pairs":
         pairs(args)
     elif args.part == "table":
