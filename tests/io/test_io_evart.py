@@ -33,7 +33,8 @@ def test_evart_sample_round_trips(tmp_path: Path) -> None:
     # the written file defines all 28 (scale 1) so that it reads the same in every process
     n_scaled = len(before["parameters"]["ANALOG"]["SCALE"]["value"])
     assert n_scaled == 24 and after["data"]["analogs"].shape == before["data"]["analogs"].shape
-    np.testing.assert_allclose(after["data"]["analogs"][:, :n_scaled], before["data"]["analogs"][:, :n_scaled],
+    defined = np.s_[:, :n_scaled]
+    np.testing.assert_allclose(after["data"]["analogs"][defined], before["data"]["analogs"][defined],
                                rtol=1e-6, atol=tiny)  # fmt: skip
     scale = np.ravel(after["parameters"]["ANALOG"]["SCALE"]["value"])
     assert scale.shape == (28,) and (scale[n_scaled:] == 1.0).all()
