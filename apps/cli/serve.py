@@ -65,12 +65,16 @@ def worker_argv(settings, concurrency: int, role: str = "label") -> list[str]:
     """A Celery worker of the embedded setup. ``label``: the label queue with ``concurrency`` processes
     and the beat inside it (``-B``; the schedule file lives in the store's home folder). ``train``: the
     train queue, one process, so a training never holds a labelling job back."""
-    queue = settings.label_queue if role == "label" else settings.train_queue
-    argv = ["-m", "celery", "-A", "workers.app:app", "worker", "-Q", queue,
-            "--concurrency", str(concurrency if role == "label" else 1)]  # fmt: skip
-    if role == "label":
-        argv += ["-B", "--schedule", str(settings.home / "celerybeat-schedule")]
-    return [*argv, "-n", f"mocaplabel-serve-{role}-{os.getpid()}@%h", "-l", "INFO"]
+    from workers.command import worker_argv as celery_worker_argv
+
+    label = role == "label"
+    argv = celery_worker_argv(
+        [settings.label_queue if label else settings.train_queue],
+        concurrency=concurrency if label else 1,
+        hostname=f"mocaplabel-serve-{role}-{os.getpid()}@%h",
+        beat_schedule=settings.home / "celerybeat-schedule" if label else None,
+    )
+    return argv[1:]  # without the interpreter: `_child` runs it with sys.executable
 
 
 def rpc_available() -> bool:

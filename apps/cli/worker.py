@@ -27,28 +27,16 @@ from . import main
 def worker(queues: str, concurrency: int | None, beat: bool, loglevel: str, hostname: str | None) -> None:
     """Run a worker. Give long training jobs their own workers: `mocaplabel worker -Q train -c 1`."""
     from models_store.settings import Settings
+    from workers.command import worker_argv
 
     settings = Settings()
     names = {"label": settings.label_queue, "train": settings.train_queue}
     wanted = [names.get(q.strip(), q.strip()) for q in queues.split(",") if q.strip()]
-    argv = [
-        sys.executable,
-        "-m",
-        "celery",
-        "-A",
-        "workers.app:app",
-        "worker",
-        "-Q",
-        ",".join(wanted),
-        "-l",
-        loglevel,
-    ]
-    if concurrency:
-        argv += ["--concurrency", str(concurrency)]
-    if hostname:
-        argv += ["-n", hostname]
+    schedule = None
     if beat:
         settings.home.mkdir(parents=True, exist_ok=True)
-        argv += ["-B", "--schedule", str(settings.home / "celerybeat-schedule")]
+        schedule = settings.home / "celerybeat-schedule"
+    argv = worker_argv(wanted, concurrency=concurrency, hostname=hostname, loglevel=loglevel,
+                       beat_schedule=schedule)  # fmt: skip
     sys.stdout.flush()
     os.execv(sys.executable, argv)

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import httpx
 
+from workers.command import worker_argv
+
 ROOT = Path(__file__).resolve().parents[2]
 PG_ADMIN = os.environ.get("MOCAPLABEL_TEST_PG", "host=127.0.0.1 port=5432 user=postgres dbname=test")
 PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/{db}"
@@ -191,27 +193,10 @@ class ApiStack:
         raise RuntimeError("API did not start:\n" + self.log("api"))
 
     def start_worker(self) -> None:
-        self._start(
-            "worker",
-            [
-                sys.executable,
-                "-m",
-                "celery",
-                "-A",
-                "workers.app:app",
-                "worker",
-                "-Q",
-                ",".join(self.env[f"MOCAPLABEL_{q.upper()}_QUEUE"] for q in self.worker_queues),
-                "--concurrency",
-                str(self.worker_concurrency),
-                "-n",
-                f"apitest-{uuid.uuid4().hex[:6]}@%h",
-                "-l",
-                "WARNING",
-                "--without-gossip",
-                "--without-mingle",
-            ],
-        )
+        queues = [self.env[f"MOCAPLABEL_{q.upper()}_QUEUE"] for q in self.worker_queues]
+        argv = worker_argv(queues, concurrency=self.worker_concurrency, loglevel="WARNING",
+                           hostname=f"apitest-{uuid.uuid4().hex[:6]}@%h", standalone=True)  # fmt: skip
+        self._start("worker", argv)
 
     def _start(self, name: str, argv: list[str]) -> None:
         log = self.tmp / f"{name}.log"

@@ -13,10 +13,11 @@ import contextlib
 import os
 import signal
 import subprocess
-import sys
 import time
 import uuid
 from pathlib import Path
+
+from workers.command import worker_argv
 
 ROOT = Path(__file__).resolve().parents[2]
 REDIS_URL = os.environ.get("MOCAPLABEL_TEST_REDIS", "redis://127.0.0.1:6379")
@@ -101,28 +102,15 @@ class WorkerProcess:
         log = self.log_path.open("ab")
         self._log_offset = self.log_path.stat().st_size
         self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "celery",
-                "-A",
-                "workers.app:app",
-                "worker",
-                "-Q",
-                self.queues,
-                "--concurrency",
-                str(self.concurrency),
-                "--pool",
-                "prefork",
-                "--hostname",
-                f"{self.name}-{self._starts}@%h",
-                "--loglevel",
-                "INFO",
-                "--without-gossip",
-                "--without-mingle",
-                "--without-heartbeat",
-                *(["-B", "--schedule", str(self.log_dir / f"beat-{self.name}")] if self.beat else []),
-            ],
+            worker_argv(
+                self.queues.split(","),
+                concurrency=self.concurrency,
+                pool="prefork",
+                hostname=f"{self.name}-{self._starts}@%h",
+                loglevel="INFO",  # start() waits for the " ready." line of INFO
+                standalone=True,
+                beat_schedule=self.log_dir / f"beat-{self.name}" if self.beat else None,
+            ),
             cwd=ROOT,
             env=self.env,
             stdout=log,
