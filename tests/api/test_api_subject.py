@@ -8,6 +8,7 @@ on three training subjects (version 2), and the same without the prior (version 
 
 from __future__ import annotations
 
+import functools
 import shutil
 
 import httpx
@@ -15,7 +16,7 @@ import pytest
 import sqlalchemy as sa
 
 from tests.api.test_api_e2e import _problem
-from tests.conftest import TRAIN_TRIALS, data_path
+from tests.conftest import TRAIN_TRIALS, data_path, walknorm_trial
 from tests.support.api_stack import ApiStack, unlabelled_capture
 
 pytestmark = pytest.mark.services
@@ -24,11 +25,11 @@ PRIOR_TRIALS = TRAIN_TRIALS[:3]  # three subjects: the prior is within-subject, 
 UNAVAILABLE = "urn:mocaplabel:problem:subject-adaptation-unavailable"
 
 
+@functools.cache  # built once per session: test_one_labeller labels with the same model
 def _adapting_models() -> tuple[bytes, bytes]:
     """(occlusion model with a subject prior, the same model without it), from the shipped gait model."""
     from mocaplabel import model_io
     from mocaplabel.dataset import labelled_frames
-    from mocaplabel.io import read_trial
     from mocaplabel.model import LabellingRules
     from mocaplabel.subject import fit_subject_prior
     from mocaplabel.training.occlusion import add_pair_classifiers
@@ -38,7 +39,7 @@ def _adapting_models() -> tuple[bytes, bytes]:
     if files is None:
         pytest.skip("mocaplabel/data/gait-default.model (the core's shipped gait model) is not built")
     model = model_io.load(files[0])
-    trials = [read_trial(data_path("gait-walknorm", name)) for name in PRIOR_TRIALS]
+    trials = [walknorm_trial(name) for name in PRIOR_TRIALS]
     frames, groups = labelled_frames(trials, model.marker_model, 2)
     assert add_pair_classifiers(model.solvers[0], frames[::4], groups[::4]) > 50
     model.rules = LabellingRules(occlusion_search=True, occlusion_ratio=0.1)

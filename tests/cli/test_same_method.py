@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from mocaplabel.labelling import Labeller, LabellingOptions
-from tests.conftest import HELD_OUT_TRIALS, data_path
+from tests.conftest import HELD_OUT_TRIALS, data_path, walknorm_trial
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -39,10 +39,10 @@ def _bench(name: str):
 
 
 def _anonymous(tmp_path: Path, frames: int = 40) -> Path:
-    from mocaplabel.io import read_trial, write_labelled_c3d
+    from mocaplabel.io import write_labelled_c3d
     from mocaplabel.markers import load_marker_model
 
-    src = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    src = walknorm_trial(HELD_OUT_TRIALS[0])
     pts, _ = load_marker_model("helen-hayes-15").extract(src)
     pts = pts[:frames, np.random.default_rng(0).permutation(15)]
     path = tmp_path / "anon.c3d"
@@ -54,7 +54,6 @@ def _anonymous(tmp_path: Path, frames: int = 40) -> Path:
 def test_production_and_eval_call_the_same_methods(small_model, small_model_path, tmp_path, calls) -> None:
     from apps.cli import main
     from mocaplabel.evaluation import evaluate, label_trials
-    from mocaplabel.io import read_trial
 
     res = CliRunner().invoke(main, ["label", str(_anonymous(tmp_path)), "--model", str(small_model_path),
                                     "-o", str(tmp_path / "out.c3d")])
@@ -64,7 +63,7 @@ def test_production_and_eval_call_the_same_methods(small_model, small_model_path
     Labeller(small_model).label_frame(np.random.default_rng(1).uniform(-500, 500, (15, 3)))
     assert calls == ["label_frame", "label_frames"]  # REST /v1/label and gRPC: a frame is a batch of one
     calls.clear()
-    trial = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    trial = walknorm_trial(HELD_OUT_TRIALS[0])
     res = CliRunner().invoke(main, ["eval", str(data_path("gait-walknorm", HELD_OUT_TRIALS[0])), "--model",
                                     str(small_model_path), "--frames", "30", "--step", "10"])
     assert res.exit_code == 0, res.output
@@ -85,9 +84,8 @@ def _frames(model, trial) -> np.ndarray:
 
 def test_benchmarks_call_the_production_methods(small_model, calls) -> None:
     from mocaplabel.evaluation import make_clouds
-    from mocaplabel.io import read_trial
 
-    frames = _frames(small_model, read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0])))
+    frames = _frames(small_model, walknorm_trial(HELD_OUT_TRIALS[0]))
     clouds = make_clouds(frames, occlusions=0, ghosts=2, n_frames=10)
     batch, one = _bench("bench_labeller").calls(small_model)
     assert batch.__func__ is Labeller.label_frames and one.__func__ is Labeller.label_frame

@@ -6,14 +6,13 @@ import numpy as np
 
 from mocaplabel.captures import capture_clouds, capture_frames, other_markers
 from mocaplabel.dataset import labelled_frames
-from mocaplabel.io import read_trial
 from mocaplabel.markers import load_marker_model
 from mocaplabel.markers.auto import physical_markers
-from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, data_path
+from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, walknorm_trial
 
 
 def test_capture_clouds_keep_every_physical_marker_and_hide_only_model_markers() -> None:
-    trial = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    trial = walknorm_trial(HELD_OUT_TRIALS[0])
     mm = load_marker_model("helen-hayes-15")
     model_pts, others = capture_frames(trial, mm)
     n_phys = len(physical_markers(trial))
@@ -29,7 +28,7 @@ def test_capture_clouds_keep_every_physical_marker_and_hide_only_model_markers()
 
 
 def test_other_markers_align_with_the_training_frames() -> None:
-    trials = [read_trial(data_path("gait-walknorm", n)) for n in TRAIN_TRIALS[:2]]
+    trials = [walknorm_trial(n) for n in TRAIN_TRIALS[:2]]
     mm = load_marker_model("helen-hayes-15")
     frames, _ = labelled_frames(trials, mm, 8)
     extra = other_markers(trials, mm, 8)
@@ -45,7 +44,7 @@ def test_mined_clouds_carry_the_other_markers() -> None:
     markers added as candidates no marker owns."""
     from mocaplabel.corruption import corrupt
 
-    trials = [read_trial(data_path("gait-walknorm", TRAIN_TRIALS[1]))]
+    trials = [walknorm_trial(TRAIN_TRIALS[1])]
     mm = load_marker_model("helen-hayes-15")
     frames, _ = labelled_frames(trials, mm, 20)
     extra = other_markers(trials, mm, 20)

@@ -5,15 +5,14 @@ from __future__ import annotations
 import dataclasses
 
 from mocaplabel.coverage import explain_coverage, looks_vertical
-from mocaplabel.io import read_trial
 from mocaplabel.labelling import Labeller
 from mocaplabel.markers import load_marker_model
 from mocaplabel.trial import Trial
-from tests.conftest import HELD_OUT_TRIALS, data_path
+from tests.conftest import HELD_OUT_TRIALS, walknorm_trial
 
 
 def _held_out(frames: int = 60) -> Trial:
-    t = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    t = walknorm_trial(HELD_OUT_TRIALS[0])
     return dataclasses.replace(t, points=t.points[:frames])
 
 

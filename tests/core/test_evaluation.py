@@ -13,7 +13,7 @@ from click.testing import CliRunner
 
 from mocaplabel.evaluation import evaluate, grid_tables, make_clouds, marker_table, score
 from mocaplabel.labelling import Labeller, LabellingOptions
-from tests.conftest import data_path
+from tests.conftest import data_path, walknorm_trial
 
 TRAIN = ("walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d", "walkNorm_NP1004a05.c3d",
          "walkNorm_NP1005a05.c3d")
@@ -26,16 +26,15 @@ PARTIAL = (("LASI", "RASI", "SACR", "LTHI"), ("LASI", "RASI", "SACR", "RTHI"),
 def trained(tmp_path_factory):
     from mocaplabel import model_io
     from mocaplabel.dataset import labelled_frames
-    from mocaplabel.io import read_trial
     from mocaplabel.markers import load_marker_model
     from mocaplabel.training import TrainConfig, train
 
     mm = load_marker_model("helen-hayes-15")
-    model = train([read_trial(data_path("gait-walknorm", f)) for f in TRAIN], mm,
+    model = train([walknorm_trial(f) for f in TRAIN], mm,
                   TrainConfig.fast(partial_subsets=PARTIAL))
     path = tmp_path_factory.mktemp("model") / "small.model"
     model_io.save(model, path)
-    frames, _ = labelled_frames([read_trial(data_path("gait-walknorm", TEST))], mm, 2)
+    frames, _ = labelled_frames([walknorm_trial(TEST)], mm, 2)
     return model, frames, path
 
 

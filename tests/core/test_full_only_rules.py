@@ -10,14 +10,13 @@ import numpy as np
 from mocaplabel.evaluation import evaluate, make_clouds
 from mocaplabel.labelling import Labeller, LabellingOptions
 from mocaplabel.model import LabellingRules
-from tests.conftest import HELD_OUT_TRIALS, data_path
+from tests.conftest import HELD_OUT_TRIALS, data_path, walknorm_trial
 
 
 def _frames(model):
     from mocaplabel.dataset import labelled_frames
-    from mocaplabel.io import read_trial
 
-    frames, _ = labelled_frames([read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[1]))],
+    frames, _ = labelled_frames([walknorm_trial(HELD_OUT_TRIALS[1])],
                                 model.marker_model, 4)
     return frames
 

@@ -11,7 +11,7 @@ from mocaplabel.geometry import N_POINTS, feature_value, feature_values, from_ca
 from mocaplabel.kernels import ANGLE_KINDS, PAIR_KINDS, cosine_plan
 from mocaplabel.kernels import FeatureKind as K
 from mocaplabel.pool import build_pool, evaluate_pool
-from tests.conftest import data_path
+from tests.conftest import walknorm_trial
 
 # A right triangle in the horizontal plane plus a point 2 above A: canonical frame, z up.
 A, B, C, D = (0.0, 0.0, 0.0), (3.0, 0.0, 0.0), (0.0, 4.0, 0.0), (0.0, 0.0, 2.0)
@@ -52,10 +52,9 @@ def test_canonical_frame_is_a_cyclic_permutation() -> None:
 
 
 def test_numba_and_numpy_agree_on_a_real_walknorm_frame() -> None:
-    from mocaplabel.io import read_trial
     from mocaplabel.markers import load_marker_model
 
-    trial = read_trial(data_path("gait-walknorm", "walkNorm_NP1001a16.c3d"))
+    trial = walknorm_trial("walkNorm_NP1001a16.c3d")
     pts, vertical = load_marker_model("helen-hayes-15").extract(trial)
     frames = to_canonical(pts[:20], vertical)
     pool = build_pool(range(15), max_per_kind=200)
@@ -126,10 +125,9 @@ def test_feature_kinds_have_names_that_fit_their_pool() -> None:
 
 def test_named_kinds_on_a_real_frame() -> None:
     """g2 and g4 by name on a walkNorm frame: the ASIS width and the sacrum-to-ankle height."""
-    from mocaplabel.io import read_trial
     from mocaplabel.markers import load_marker_model
 
-    trial = read_trial(data_path("gait-walknorm", "walkNorm_NP1001a16.c3d"))
+    trial = walknorm_trial("walkNorm_NP1001a16.c3d")
     markers = load_marker_model("helen-hayes-15")
     pts, vertical = markers.extract(trial)
     frame = to_canonical(pts[0], vertical)

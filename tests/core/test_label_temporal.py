@@ -12,7 +12,7 @@ from apps.cli import main
 from mocaplabel.labelling import Labeller, LabellingOptions, TrialLabels
 from mocaplabel.labelling.consolidate import consolidate_trial
 from mocaplabel.trial import Trial
-from tests.conftest import HELD_OUT_TRIALS, data_path
+from tests.conftest import HELD_OUT_TRIALS, walknorm_trial
 
 MARKERS = (
     "LASI", "RASI", "SACR", "LTHI", "RTHI", "LKNE", "RKNE", "LTIB", "RTIB", "LANK", "RANK", "LHEE", "RHEE",
@@ -24,9 +24,8 @@ def _anonymous(frames: int = 240) -> tuple[Trial, np.ndarray]:
     """The held-out trial as anonymous trajectories: its 15 markers in a shuffled channel order, each
     hidden in short gaps (a frame with a gap is one the full solver cannot label). Returns the trial and
     truth (T, 15): the channel of each marker, -1 where hidden."""
-    from mocaplabel.io import read_trial
 
-    src = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    src = walknorm_trial(HELD_OUT_TRIALS[0])
     pts = np.stack([src.channel(m) for m in MARKERS], axis=1)[:frames].copy()
     rng = np.random.default_rng(3)
     perm = rng.permutation(15)

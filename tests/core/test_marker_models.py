@@ -10,7 +10,7 @@ from mocaplabel.errors import MarkerModelError
 from mocaplabel.io import read_trial
 from mocaplabel.markers import MarkerModel, builtin_names, load_marker_model
 from mocaplabel.markers.auto import auto_marker_model, model_outputs, physical_markers
-from tests.conftest import TRAIN_TRIALS, data_path
+from tests.conftest import TRAIN_TRIALS, data_path, walknorm_trial
 
 PIG_OPTIONAL = {"RBAK", "LUPA", "RUPA", "LFRM", "RFRM"}
 
@@ -36,7 +36,7 @@ def test_optional_markers_absent_are_no_error_and_are_left_out_of_training() -> 
     """walkNorm has no upper-arm, forearm or RBAK marker: extraction gives NaN channels, training drops
     them; a required marker missing is still an error that names it."""
     pig = load_marker_model("plug-in-gait-39")
-    trial = read_trial(data_path("gait-walknorm", TRAIN_TRIALS[0]))
+    trial = walknorm_trial(TRAIN_TRIALS[0])
     pts, _ = pig.extract(trial)
     absent = [pig.markers.index(m) for m in PIG_OPTIONAL]
     assert np.isnan(pts[:, absent]).all()
@@ -54,7 +54,7 @@ def test_optional_markers_absent_are_no_error_and_are_left_out_of_training() -> 
 
 
 def test_model_outputs_are_never_markers() -> None:
-    walk = read_trial(data_path("gait-walknorm", TRAIN_TRIALS[0]))
+    walk = walknorm_trial(TRAIN_TRIALS[0])
     phys = physical_markers(walk)
     assert len(phys) == 80 and {"LFHD", "SACR", "LTHI", "RCALM", "LANKM"} <= set(phys)
     assert not {"PELO", "PELA", "LFEO", "HEDP", "RHNL", "*156"} & set(phys)
@@ -66,7 +66,7 @@ def test_model_outputs_are_never_markers() -> None:
 
 def test_auto_marker_model_of_walknorm_trials() -> None:
     """Trials with different extended sets: the model is what every one carries (62 markers)."""
-    trials = [read_trial(data_path("gait-walknorm", n)) for n in TRAIN_TRIALS[:3]]
+    trials = [walknorm_trial(n) for n in TRAIN_TRIALS[:3]]
     mm = auto_marker_model(trials)
     assert mm.n == 62 and mm.name == "auto-62"
     assert set(load_marker_model("plug-in-gait-39").trained_on(trials).markers) < set(mm.markers)

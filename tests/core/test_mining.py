@@ -18,7 +18,7 @@ from mocaplabel.mining import (
     greedy_top_down,
     select_ensemble,
 )
-from tests.conftest import data_path
+from tests.conftest import walknorm_trial
 
 FIT = ("walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d", "walkNorm_NP1004a05.c3d", "walkNorm_NP1005a05.c3d")
 HELD = ("walkNorm_NP1003a09.c3d",)
@@ -29,11 +29,10 @@ PELVIS_THIGH = (0, 1, 2, 3, 4)  # LASI RASI SACR LTHI RTHI
 @pytest.fixture(scope="module")
 def data() -> MiningData:
     from mocaplabel.dataset import labelled_frames
-    from mocaplabel.io import read_trial
     from mocaplabel.markers import load_marker_model
 
     mm = load_marker_model("helen-hayes-15")
-    trials = [read_trial(data_path("gait-walknorm", f)) for f in FIT + HELD]
+    trials = [walknorm_trial(f) for f in FIT + HELD]
     frames, groups = labelled_frames(trials, mm, 4)
     return MiningData.from_frames(frames, groups, ["NP1003"], mm.markers)
 

@@ -21,7 +21,7 @@ from mocaplabel.labelling import (
     UnsupportedOptionError,
 )
 from mocaplabel.subject import SubjectPrior
-from tests.conftest import HELD_OUT_TRIALS, data_path
+from tests.conftest import HELD_OUT_TRIALS, data_path, walknorm_trial
 
 SHIPPED = Path(__file__).resolve().parents[2] / "mocaplabel" / "data" / "gait-default.model"
 
@@ -81,10 +81,9 @@ def test_defaults_are_decided_once(model) -> None:
 def test_one_json_form(model) -> None:
     """A labelled anonymous capture: the trial JSON (the CLI's --json, the stored report) and the frame
     JSON (REST) say the same as the arrays."""
-    from mocaplabel.io import read_trial
     from mocaplabel.trial import Trial
 
-    src = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    src = walknorm_trial(HELD_OUT_TRIALS[0])
     pts, _ = model.marker_model.extract(src)
     pts = pts[:30, np.random.default_rng(2).permutation(15)]
     trial = Trial(tuple(f"*{k}" for k in range(15)), pts, src.rate, "mm", src.vertical_axis, None,

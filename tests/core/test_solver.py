@@ -6,16 +6,15 @@ import numpy as np
 
 from mocaplabel.corruption import corrupt
 from mocaplabel.dataset import labelled_frames
-from mocaplabel.io import read_trial
 from mocaplabel.labelling import Labeller
 from mocaplabel.markers import load_marker_model
 from mocaplabel.pool import FeaturePool, evaluate_pool
-from tests.conftest import HELD_OUT_TRIALS, data_path
+from tests.conftest import HELD_OUT_TRIALS, walknorm_trial
 
 
 def _held_out_frames(step: int = 3) -> np.ndarray:
     mm = load_marker_model("helen-hayes-15")
-    trials = [read_trial(data_path("gait-walknorm", n)) for n in HELD_OUT_TRIALS]
+    trials = [walknorm_trial(n) for n in HELD_OUT_TRIALS]
     frames, groups = labelled_frames(trials, mm, step)
     assert set(groups) == {"NP1022", "NP1026"}
     return frames[np.isfinite(frames).all(axis=(1, 2))]
@@ -43,7 +42,7 @@ def test_wide_tier_labels_frames_the_strict_tier_rejects_and_changes_nothing_els
     solver = small_model.solvers[0]
     assert solver.fallback_widen > 1.0
     mm = load_marker_model("helen-hayes-15")
-    frames, _ = labelled_frames([read_trial(data_path("gait-walknorm", "walkNorm_NP1012a07.c3d"))], mm)
+    frames, _ = labelled_frames([walknorm_trial("walkNorm_NP1012a07.c3d")], mm)
     clouds = corrupt(frames[np.isfinite(frames).all(axis=(1, 2))], np.random.default_rng(8))
     s_sols, s_n, _, s_status = solver.solve_many(clouds.points, clouds.offsets, fallback=False)
     c_sols, c_n, _, _ = solver.solve_many(clouds.points, clouds.offsets)
@@ -163,7 +162,7 @@ def test_a_full_body_frame_is_searched_within_budget_and_never_mislabelled(small
     import time
 
     mm = load_marker_model("helen-hayes-15")
-    trial = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    trial = walknorm_trial(HELD_OUT_TRIALS[0])
     seen = np.isfinite(trial.points[0]).all(axis=1)
     cloud = trial.points[0][seen]
     assert len(cloud) > 60

@@ -23,7 +23,7 @@ from mocaplabel.model import LabellingRules
 from mocaplabel.subject import SubjectPrior, adapted_deviations, fit_profile, fit_subject_prior
 from mocaplabel.training.occlusion import add_pair_classifiers
 from mocaplabel.verify import fit_verifier, marker_deviations
-from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames, data_path
+from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames, data_path, walknorm_trial
 
 # The small test model (8 subjects, fast settings, pairs, no occlusion mining) sits higher on the
 # cross-subject scale than the benchmark's mined one (test_verify.py: -3 there vs -4.5); the adapted
@@ -62,7 +62,7 @@ def unseen() -> np.ndarray:
     """Every frame of one held-out subject's trial (canonical, labelled)."""
     from mocaplabel.markers import load_marker_model
 
-    trial = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[1]))
+    trial = walknorm_trial(HELD_OUT_TRIALS[1])
     return labelled_frames([trial], load_marker_model("helen-hayes-15"), 1)[0]
 
 
@@ -147,7 +147,7 @@ def _anonymous_trial(occluded: int = 2, ghosts: int = 1):
     from mocaplabel.markers import load_marker_model
     from mocaplabel.trial import Trial
 
-    src = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0]))
+    src = walknorm_trial(HELD_OUT_TRIALS[0])
     pts, _ = load_marker_model("helen-hayes-15").extract(src)
     cl = corrupt(pts, np.random.default_rng(4), n_occluded=occluded, n_ghosts=ghosts)
     width = int(np.diff(cl.offsets).max())

@@ -14,16 +14,15 @@ from mocaplabel.temporal import (
     tracklets_from_channels,
     tracklets_from_clouds,
 )
-from tests.conftest import data_path
+from tests.conftest import walknorm_trial
 
 
 def _clouds():
     from mocaplabel.dataset import labelled_frames
-    from mocaplabel.io import read_trial
     from mocaplabel.markers import load_marker_model
 
     mm = load_marker_model("helen-hayes-15")
-    frames, _ = labelled_frames([read_trial(data_path("gait-walknorm", "walkNorm_NP1003a09.c3d"))], mm, 1)
+    frames, _ = labelled_frames([walknorm_trial("walkNorm_NP1003a09.c3d")], mm, 1)
     return corrupt(frames[:300], np.random.default_rng(0), n_occluded=2, n_ghosts=2)
 
 
@@ -54,10 +53,9 @@ def test_channel_tracklets_break_at_gaps() -> None:
 
 def _trajectories(frames: int = 300) -> tuple[np.ndarray, float]:
     """(T, 15, 3) the 15 Helen Hayes markers of a real walkNorm trial, and its frame rate."""
-    from mocaplabel.io import read_trial
     from mocaplabel.markers import load_marker_model
 
-    src = read_trial(data_path("gait-walknorm", "walkNorm_NP1003a09.c3d"))
+    src = walknorm_trial("walkNorm_NP1003a09.c3d")
     markers, _ = load_marker_model("helen-hayes-15").extract(src)
     return markers[:frames], src.rate
 

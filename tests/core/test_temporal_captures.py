@@ -9,13 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocaplabel.io import read_trial
 from mocaplabel.labelling import TrialLabels
 from mocaplabel.labelling.consolidate import consolidate_trial
 from mocaplabel.markers import load_marker_model
 from mocaplabel.markers.auto import physical_markers
 from mocaplabel.trial import Trial
-from tests.conftest import data_path
+from tests.conftest import walknorm_trial
 
 UPPER = {"LFHD", "RFHD", "LBHD", "RBHD", "C7", "T10", "CLAV", "STRN", "LBAK", "LSHO", "LELB", "LWRA", "LWRB",
          "LFIN", "RSHO", "RELB", "RWRA", "RWRB", "RFIN"}
@@ -23,7 +22,7 @@ UPPER = {"LFHD", "RFHD", "LBHD", "RBHD", "C7", "T10", "CLAV", "STRN", "LBAK", "L
 
 def _lower_body_43() -> tuple[Trial, np.ndarray]:
     """(anonymous trial of the 43 lower-body markers in shuffled channels, channel of each HH15 marker)."""
-    t = read_trial(data_path("gait-walknorm", "walkNorm_NP1002a07.c3d"))
+    t = walknorm_trial("walkNorm_NP1002a07.c3d")
     low = [x for x in physical_markers(t) if x not in UPPER]
     assert len(low) == 43
     perm = np.random.default_rng(0).permutation(len(low))

@@ -7,7 +7,7 @@ import time
 import pytest
 
 from models_store import open_store
-from tests.conftest import data_path
+from tests.conftest import data_path, trained_model_bytes
 from tests.support.worker_process import WorkerProcess, settings_from_env
 
 
@@ -42,16 +42,9 @@ def test_embedded_broker_job_survives_a_sigkilled_worker(tmp_path):
     """kombu's SQLAlchemy transport forgets a message its dead worker had taken; the sweep in the beat
     notices the job's heartbeat stopped and sends it again, so nothing is lost without Redis either."""
     pytest.importorskip("mocaplabel.pipeline", reason="mocaplabel.pipeline (core) has not landed")
-    from mocaplabel import model_io, training
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
     from workers.submit import submit_label_trial
 
-    trials = [
-        read_trial(data_path("gait-walknorm", f))
-        for f in ("walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d")
-    ]
-    model = training.train(trials, load_marker_model("helen-hayes-15"), training.TrainConfig.fast())
+    model = trained_model_bytes(("walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d"))
     env = {
         "MOCAPLABEL_HOME": str(tmp_path / "home"),
         "MOCAPLABEL_INSTALL_DEFAULT_MODEL": "false",
@@ -64,7 +57,7 @@ def test_embedded_broker_job_survives_a_sigkilled_worker(tmp_path):
     from workers.app import create_app
 
     store = open_store(settings=settings, install_default=False)
-    store.models.register("gait", model_io.dumps(model), marker_model="helen-hayes-15", alias="production")
+    store.models.register("gait", model, marker_model="helen-hayes-15", alias="production")
     app = create_app(settings)
     src = data_path("gait-walknorm", "walkNorm_NP1005a05.c3d")
     trial = store.trials.create("gait", src.name, src.read_bytes())

@@ -9,26 +9,20 @@ import time
 
 import pytest
 
-from tests.conftest import data_path
+from tests.conftest import data_path, trained_model_bytes, walknorm_trial
 from tests.support.store_schema import postgres_available
 from tests.support.worker_process import ServiceStack, WorkerProcess, redis_available
 
 pytestmark = pytest.mark.services
 
-TRAIN = ["walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d", "walkNorm_NP1003a09.c3d"]
+TRAIN = ("walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d", "walkNorm_NP1003a09.c3d")
 LABEL = "walkNorm_NP1005a05.c3d"  # another subject, the largest walkNorm trial (a few seconds to label)
 
 
 @pytest.fixture(scope="module")
 def model_bytes():
     pytest.importorskip("mocaplabel.pipeline", reason="mocaplabel.pipeline (core) has not landed")
-    from mocaplabel import model_io, training
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
-
-    trials = [read_trial(data_path("gait-walknorm", f)) for f in TRAIN]
-    model = training.train(trials, load_marker_model("helen-hayes-15"), training.TrainConfig.fast())
-    return model_io.dumps(model)
+    return trained_model_bytes(TRAIN)
 
 
 @pytest.fixture
@@ -56,7 +50,7 @@ def _check_labelled(stack, trial, job, tmp_path):
     out = tmp_path / "labelled.c3d"
     out.write_bytes(stack.store.trials.labelled_bytes(trial.id))
     labelled = read_trial(out)
-    src = read_trial(data_path("gait-walknorm", LABEL))
+    src = walknorm_trial(LABEL)
     assert labelled.labels[:15] == (
         "LASI",
         "RASI",
@@ -176,11 +170,10 @@ def _label_2d(stack, tmp_path):
     import numpy as np
 
     from mocaplabel import cameras
-    from mocaplabel.io import read_trial
     from mocaplabel.markers import load_marker_model
     from workers.submit import submit_job
 
-    trial = read_trial(data_path("gait-walknorm", LABEL))
+    trial = walknorm_trial(LABEL)
     mm = load_marker_model("helen-hayes-15")
     points, vertical = mm.extract(trial)
     points = points[100:110]
@@ -230,11 +223,11 @@ def _upload_anonymous(stack, tmp_path):
     """An unlabelled Helen Hayes capture: the 15 markers of a walkNorm trial, shuffled, named ``*k``."""
     import numpy as np
 
-    from mocaplabel.io import read_trial, write_labelled_c3d
+    from mocaplabel.io import write_labelled_c3d
     from mocaplabel.markers import load_marker_model
     from workers.submit import submit_label_trial
 
-    src = read_trial(data_path("gait-walknorm", LABEL))
+    src = walknorm_trial(LABEL)
     points, vertical = load_marker_model("helen-hayes-15").extract(src)
     shuffled = points[:, np.random.default_rng(5).permutation(points.shape[1])]
     path = write_labelled_c3d(

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from tests.conftest import data_path
+from tests.conftest import trained_model_bytes
 from tests.support.store_schema import postgres_available
 from tests.support.worker_process import ServiceStack, WorkerProcess, redis_available
 
@@ -29,14 +29,7 @@ PARAMS = {
 @pytest.fixture(scope="module")
 def base_model():
     pytest.importorskip("mocaplabel.mining", reason="mocaplabel.mining (core) has not landed")
-    from mocaplabel import model_io, training
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
-
-    trials = [read_trial(data_path(*f.split("/"))) for f in FILES]
-    return model_io.dumps(
-        training.train(trials, load_marker_model("helen-hayes-15"), training.TrainConfig.fast())
-    )
+    return trained_model_bytes(tuple(f.split("/")[1] for f in FILES))
 
 
 @pytest.fixture

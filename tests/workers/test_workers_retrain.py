@@ -9,13 +9,13 @@ import time
 
 import pytest
 
-from tests.conftest import data_path
+from tests.conftest import data_path, trained_model_bytes
 from tests.support.store_schema import postgres_available
 from tests.support.worker_process import ROOT, ServiceStack, WorkerProcess, redis_available
 
 pytestmark = pytest.mark.services
 
-PROD_FILES = ["walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d"]
+PROD_FILES = ("walkNorm_NP1001a16.c3d", "walkNorm_NP1002a07.c3d")
 VERIFIED = [
     "walkNorm_NP1003a09.c3d",
     "walkNorm_NP1004a05.c3d",
@@ -34,15 +34,8 @@ def stack():
 
 def _production(stack):
     pytest.importorskip("mocaplabel.evaluation", reason="mocaplabel.evaluation (core) has not landed")
-    from mocaplabel import model_io, training
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
-
-    trials = [read_trial(data_path("gait-walknorm", f)) for f in PROD_FILES]
-    model = training.train(trials, load_marker_model("helen-hayes-15"), training.TrainConfig.fast())
-    stack.store.models.register(
-        "gait", model_io.dumps(model), marker_model="helen-hayes-15", alias="production"
-    )
+    model = trained_model_bytes(PROD_FILES)
+    stack.store.models.register("gait", model, marker_model="helen-hayes-15", alias="production")
 
 
 def _verify_trials(stack):

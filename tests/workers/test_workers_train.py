@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.conftest import data_path
+from tests.conftest import data_path, trained_model_bytes
 from tests.support.store_schema import postgres_available
 from tests.support.worker_process import ServiceStack, WorkerProcess, redis_available
 
@@ -53,16 +53,10 @@ def test_train_job_registers_one_version_with_lineage(stack, tmp_path):
 
 def test_evaluate_job_measures_a_version_on_held_out_trials(stack, tmp_path):
     pytest.importorskip("mocaplabel.evaluation", reason="mocaplabel.evaluation (core) has not landed")
-    from mocaplabel import model_io, training
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
     from workers.submit import submit_job
 
-    trials = [read_trial(data_path(*f.split("/"))) for f in FILES[:2]]
-    model = training.train(trials, load_marker_model("helen-hayes-15"), training.TrainConfig.fast())
-    stack.store.models.register(
-        "gait", model_io.dumps(model), marker_model="helen-hayes-15", alias="production"
-    )
+    model = trained_model_bytes(tuple(f.split("/")[1] for f in FILES[:2]))
+    stack.store.models.register("gait", model, marker_model="helen-hayes-15", alias="production")
     with WorkerProcess(stack.env, "train", log_dir=tmp_path) as worker:
         job = submit_job(stack.store, "evaluate", {"files": FILES[2:]}, motion="gait", app=stack.app)
         done = stack.wait(job.id, timeout=300)
