@@ -20,9 +20,13 @@ FILES = [
     "gait-walknorm/walkNorm_NP1002a07.c3d",
     "gait-walknorm/walkNorm_NP1003a09.c3d",
 ]
+# Candidate solvers fitted with small settings: these tests check the fan-out, the checkpoints and the
+# resume, not what the mined solvers are worth (mocaplabel.mining's FAST_SOLVER took 34 s of CPU for
+# this search in one process, these 22 s; the same 13 candidates are evaluated and an ensemble is found)
+SOLVER = {"max_per_kind": 100, "n_negatives": 1000, "mining_rounds": 2, "mining_frames": 100}
 PARAMS = {
-    "files": FILES, "step": 8, "settings": {"n_frames": 200}, "target": 0.95, "per_marker": 1,
-    "population": 5, "generations": 5, "seed": 3, "min_size": 3, "init_sizes": [4, 6],
+    "files": FILES, "step": 8, "settings": {"n_frames": 200, "solver": SOLVER}, "target": 0.95,
+    "per_marker": 1, "population": 5, "generations": 5, "seed": 3, "min_size": 3, "init_sizes": [4, 6],
 }
 
 
