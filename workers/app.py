@@ -11,7 +11,8 @@ the beat's sweep every ``recover_interval`` (together under 60 s). Redelivery is
 task is idempotent by job id (see ``workers.jobs``).
 
 Run a worker with ``mocaplabel worker -Q label`` / ``-Q train`` or
-``celery -A workers.app:app worker -Q label,train --concurrency 2``.
+``celery -A workers.app:app worker -Q label,train --concurrency 2``; every program that starts one
+(``mocaplabel worker``, ``mocaplabel serve``, the tests) builds that command with ``workers.command``.
 """
 
 from __future__ import annotations
