@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from tests.conftest import data_path
+from tests.conftest import trained_model_bytes
 from tests.support.store_schema import postgres_available
 from tests.support.worker_process import ServiceStack, WorkerProcess, redis_available
 
@@ -20,23 +20,20 @@ FILES = [
     "gait-walknorm/walkNorm_NP1002a07.c3d",
     "gait-walknorm/walkNorm_NP1003a09.c3d",
 ]
+# Candidate solvers fitted with small settings: these tests check the fan-out, the checkpoints and the
+# resume, not what the mined solvers are worth (mocaplabel.mining's FAST_SOLVER took 34 s of CPU for
+# this search in one process, these 22 s; the same 13 candidates are evaluated and an ensemble is found)
+SOLVER = {"max_per_kind": 100, "n_negatives": 1000, "mining_rounds": 2, "mining_frames": 100}
 PARAMS = {
-    "files": FILES, "step": 8, "settings": {"n_frames": 200}, "target": 0.95, "per_marker": 1,
-    "population": 5, "generations": 5, "seed": 3, "min_size": 3, "init_sizes": [4, 6],
+    "files": FILES, "step": 8, "settings": {"n_frames": 200, "solver": SOLVER}, "target": 0.95,
+    "per_marker": 1, "population": 5, "generations": 5, "seed": 3, "min_size": 3, "init_sizes": [4, 6],
 }
 
 
 @pytest.fixture(scope="module")
 def base_model():
     pytest.importorskip("mocaplabel.mining", reason="mocaplabel.mining (core) has not landed")
-    from mocaplabel import model_io, training
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
-
-    trials = [read_trial(data_path(*f.split("/"))) for f in FILES]
-    return model_io.dumps(
-        training.train(trials, load_marker_model("helen-hayes-15"), training.TrainConfig.fast())
-    )
+    return trained_model_bytes(tuple(f.split("/")[1] for f in FILES))
 
 
 @pytest.fixture
