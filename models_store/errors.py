@@ -16,6 +16,14 @@ class NotFoundError(StoreError, _core.NotFoundError):
     """A motion type, model version, job, trial or API key that does not exist."""
 
 
+class MarkerModelNotFoundError(NotFoundError):
+    """A motion has no version for the requested marker model; ``available`` names the ones it has."""
+
+    def __init__(self, message: str, available: list[str]) -> None:
+        super().__init__(message)
+        self.available = available
+
+
 class AliasNotSetError(StoreError):
     """A motion has no version under the requested alias (e.g. nothing promoted to production yet)."""
 

@@ -22,7 +22,14 @@ from sqlalchemy.engine import Connection, Engine
 
 from .artifacts import ArtifactStore
 from .db import as_utc, run_with_retry, utcnow
-from .errors import AliasNotSetError, InvalidNameError, NotFoundError, RollbackError, VersionInUseError
+from .errors import (
+    AliasNotSetError,
+    InvalidNameError,
+    MarkerModelNotFoundError,
+    NotFoundError,
+    RollbackError,
+    VersionInUseError,
+)
 from .schema import alias_events, aliases, model_versions, motion_types
 
 if TYPE_CHECKING:
@@ -343,9 +350,32 @@ class ModelRegistry:
             .order_by(mv_.version.desc())
         ).first()
         if row is None:
-            raise NotFoundError(f"{motion} has no model for marker model {marker_model!r} (train one: "
-                                f"`mocaplabel train --motion {motion} --markers {marker_model} FILES`)")
+            has = self._marker_models(conn, motion)
+            raise MarkerModelNotFoundError(
+                f"{motion} has no model for marker model {marker_model!r} (it has models for: "
+                f"{', '.join(has) or 'none'}; train one: `mocaplabel train --motion {motion} --markers "
+                f"{marker_model} FILES`)", has)
         return self._get(conn, motion, row.version)
+
+    def marker_models(self, motion: str) -> list[str]:
+        """The marker models ``motion`` has at least one version for, sorted (404 for an unknown motion)."""
+        with self.engine.connect() as conn:
+            if not self._motion_exists(conn, motion):
+                raise NotFoundError(f"unknown motion type {motion!r} (see `mocaplabel models list`)")
+            return self._marker_models(conn, motion)
+
+    def marker_model_versions(self, motion: str, ref: int | str = PRODUCTION) -> dict[str, int]:
+        """Each marker model ``motion`` has a version for -> the version :meth:`resolve_for` picks for it
+        (what an upload naming that marker model is labelled with)."""
+        with self.engine.connect() as conn:
+            names = self._marker_models(conn, motion)
+            return {m: self._resolve_for(conn, motion, m, ref).version for m in names}
+
+    @staticmethod
+    def _marker_models(conn: Connection, motion: str) -> list[str]:
+        mv_ = model_versions.c
+        rows = conn.execute(sa.select(mv_.marker_model).where(mv_.motion == motion).distinct()).scalars()
+        return sorted(rows)
 
     def load_bytes(self, motion: str, ref: int | str = PRODUCTION, marker_model: str | None = None,
                    ) -> tuple[ModelVersion, bytes]:

@@ -137,6 +137,7 @@ trials = sa.Table(
     sa.Column("report", sa.JSON, nullable=True),
     sa.Column("status", sa.String(16), nullable=False),  # uploaded | labelled | failed
     sa.Column("model_version", sa.Integer, nullable=True),
+    sa.Column("marker_model", sa.String(128), nullable=True),  # 0005: the version's marker model
     sa.Column("job_id", sa.String(36), nullable=True),
     sa.Column("verified", sa.Boolean, nullable=False, server_default=sa.false()),
     sa.Column("corrected", sa.Boolean, nullable=False, server_default=sa.false()),

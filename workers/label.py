@@ -1,7 +1,9 @@
 """Labelling tasks (``label`` queue): a whole trial file, or 2D centroids of a few frames.
 
 ``label_trial`` job params: ``trial_id`` (a row of ``trials``), optional ``model_version`` (a number or an
-alias; default ``production`` of the trial's motion), and the labelling options (:func:`job_options`):
+alias; default ``production`` of the trial's motion; the API resolves the upload's ``marker_model`` to a
+number and records that version's marker model as ``marker_model``), and the labelling options
+(:func:`job_options`):
 ``temporal`` (consolidate over time) with ``tracklets`` and ``gate``, and ``adapt_subject`` (verify
 against the trial's own person; None or absent: whenever the model can adapt).
 The labelled C3D and the report are written to the trial in the same transaction that marks the job
@@ -56,6 +58,7 @@ def _label_trial(ctx: JobContext) -> dict:
         "trial_id": trial_id,
         "motion": trial.motion,
         "model_version": mv.version,
+        "marker_model": mv.marker_model,
         "n_frames": report["n_frames"],
         "coverage": float(labels.coverage.mean()) if len(labels.markers) else 0.0,
         **{key: report[key] for key in ("temporal", "subject_adaptation", "explanation")

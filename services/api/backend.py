@@ -25,6 +25,8 @@ from models_store import db as store_db
 from models_store import gate
 from models_store.audit import Principal
 from models_store.cache import MODELS, store_model
+from models_store.errors import MarkerModelNotFoundError
+from models_store.registry import ModelVersion
 from models_store.schema import jobs, motion_types, trials
 from models_store.settings import Settings as StoreSettings
 from models_store.store import Store, open_store
@@ -100,7 +102,11 @@ class Backend:
                 links["report_html"] = f"{base}/v1/trials/{trial_id}/report.html"
         if job.get("motion"):
             links["models"] = f"{base}/v1/models/{job['motion']}/versions"
+        params = job.get("params") or {}
+        labelling = job["kind"] == "label_trial"  # which model labels it: decided at upload, in params
         return JobOut(
+            model_version=_s(params.get("model_version")) if labelling else None,
+            marker_model=params.get("marker_model") if labelling else None,
             id=job["id"],
             kind=job["kind"],
             status=job["status"],
@@ -126,6 +132,7 @@ class Backend:
             )
         mv = trial.get("model_version")
         return TrialOut(
+            marker_model=trial.get("marker_model"),
             id=tid,
             motion=trial["motion"],
             status=trial["status"],
@@ -199,6 +206,7 @@ class Backend:
             "motion": trial["motion"],
             "original_name": trial["original_name"],
             "model_version": trial.get("model_version"),
+            "marker_model": trial.get("marker_model"),
             "verified": bool(trial.get("verified")),
         }
         data = report_mod.build_report(
@@ -236,9 +244,12 @@ class Backend:
     # -- writes -----------------------------------------------------------------------------------
     def submit_trial(self, upload: StoredUpload, motion: str, version: str | None,
                      temporal: bool = False, adapt_subject: bool | None = None,
-                     who: Principal | None = None, idempotency: tuple[str, str] | None = None) -> dict:
+                     who: Principal | None = None, idempotency: tuple[str, str] | None = None,
+                     marker_model: str | None = None) -> dict:
         """Store the upload as a trial, create its labelling job (per frame, or with temporal
         consolidation; adapted to the subject or not, None: whenever the model can) and queue it.
+        ``marker_model`` picks the motion's model for that marker model (the store's ``resolve_for``);
+        the marker model of the version used is recorded on the trial and in the job's params.
         Options the model version cannot honour (subject adaptation without a prior) → 409, nothing
         stored: the job's Labeller is built here first, so no job is queued that can only fail. The
         trial and its job belong to ``who``'s clinic (None: refused).
@@ -255,20 +266,20 @@ class Backend:
                 return first
         else:
             trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
-        resolved = self.resolve_version(motion, version)
+        mv = self.resolve(motion, version, marker_model)
+        resolved = mv.version
         self.labeller(motion, str(resolved), LabellingOptions(adapt_subject=adapt_subject, temporal=temporal))
         data = upload.path.read_bytes()
         now = store_db.utcnow()
-        params = {"trial_id": trial_id, "model_version": resolved, "format": upload.kind,
-                  "temporal": bool(temporal), "adapt_subject": adapt_subject,
+        params = {"trial_id": trial_id, "model_version": resolved, "marker_model": mv.marker_model,
+                  "format": upload.kind, "temporal": bool(temporal), "adapt_subject": adapt_subject,
                   "meta": upload_meta(upload.path, upload.fields)}  # subject, session: the trial list
         # The worker picks the reader from the name's suffix: make it agree with the sniffed content.
         name = upload.original_name or f"upload.{upload.kind}"
         if not name.lower().endswith("." + upload.kind):
             name = f"{name}.{upload.kind}"
         try:
-            self._insert_trial(trial_id, job_id, motion, name, data, upload.sha256, resolved, params, now,
-                               who)
+            self._insert_trial(trial_id, job_id, motion, name, data, upload.sha256, mv, params, now, who)
         except sa.exc.IntegrityError:
             first = self._replay(trial_id, upload, motion, who) if idempotency is not None else None
             if first is None:
@@ -300,8 +311,9 @@ class Backend:
         return {**job, "replayed": True}
 
     def _insert_trial(self, trial_id: str, job_id: str, motion: str, name: str, data: bytes, sha256: str,
-                      resolved: int, params: dict, now, who: Principal) -> None:
+                      mv: ModelVersion, params: dict, now, who: Principal) -> None:
         """The trial and its queued labelling job, in one transaction."""
+        resolved = mv.version
         with self.engine.begin() as conn:
             conn.execute(
                 trials.insert().values(
@@ -312,6 +324,7 @@ class Backend:
                     input_sha256=sha256,
                     status="uploaded",
                     model_version=resolved,
+                    marker_model=mv.marker_model,
                     job_id=job_id,
                     verified=False,
                     corrected=False,
@@ -335,7 +348,8 @@ class Backend:
                 )
             )
             self.store.audit.record(who, "trial.upload", trial_id,
-                                    {"job": job_id, "motion": motion, "model_version": resolved}, conn=conn)
+                                    {"job": job_id, "motion": motion, "model_version": resolved,
+                                     "marker_model": mv.marker_model}, conn=conn)
 
     def submit_model_job(self, kind: str, motion: str, params: dict, who: Principal) -> dict:
         from workers.limits import JobParamsError, check_params
@@ -423,10 +437,22 @@ class Backend:
     def resolve_version(self, motion: str, version: str | None) -> int:
         """The version number ``version`` (a number or an alias; default production) names.
         Unknown motion or version → 404; nothing promoted → 409."""
+        return self.resolve(motion, version).version
+
+    def resolve(self, motion: str, version: str | None, marker_model: str | None = None) -> ModelVersion:
+        """The version ``version`` names (default production), for ``marker_model`` when given (the
+        store's ``resolve_for``). Unknown motion or version → 404; a marker model the motion has no model
+        for → 404 ``marker-model-not-found`` listing the ones it has; nothing promoted → 409."""
         ref = version or "production"
         if not _REF.match(ref):
             raise ApiProblem(422, "model-version", f"model_version {ref!r} is neither a number nor an alias")
-        return self.registry.resolve(motion, ref).version
+        if marker_model is None:
+            return self.registry.resolve(motion, ref)
+        try:
+            return self.registry.resolve_for(motion, marker_model, ref)
+        except MarkerModelNotFoundError as exc:
+            raise ApiProblem(404, "marker-model-not-found", str(exc), title="No model for this marker model",
+                             marker_models=exc.available) from None
 
     def cached_model(self, motion: str, version: str | None) -> tuple[int, Any] | None:
         """(version number, model) without touching the database, or None when that needs a lookup: the
@@ -480,6 +506,7 @@ class Backend:
             production=_s(mt.aliases.get("production")),
             candidate=_s(mt.aliases.get("candidate")),
             versions=mt.n_versions,
+            marker_models={m: str(v) for m, v in self.registry.marker_model_versions(mt.name).items()},
             links={"versions": f"{base}/v1/models/{mt.name}/versions"},
         )
 

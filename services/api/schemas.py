@@ -26,6 +26,10 @@ class JobOut(BaseModel):
     error: str | None = Field(None, description="why the job failed (status 'failed')")
     links: dict[str, str] = Field(default_factory=dict, description="self, trial, labelled_c3d, report …")
     result: dict | None = None
+    model_version: str | None = Field(None, description="label_trial: the model version that labels it")
+    marker_model: str | None = Field(
+        None, description="label_trial: that version's marker model (the upload's `marker_model` picks it)"
+    )
 
 
 class TrialOut(BaseModel):
@@ -34,6 +38,9 @@ class TrialOut(BaseModel):
     status: str
     original_name: str | None = None
     model_version: str | None = None
+    marker_model: str | None = Field(
+        None, description="the marker model of the version that labels it (null: uploaded before 0005)"
+    )
     verified: bool = False
     job_id: str | None = None
     links: dict[str, str] = Field(default_factory=dict)
@@ -115,6 +122,11 @@ class MotionOut(BaseModel):
     production: str | None = None
     candidate: str | None = None
     versions: int = 0
+    marker_models: dict[str, str] = Field(
+        default_factory=dict,
+        description="marker model -> the version an upload with that `marker_model` is labelled with "
+        "(production when it is for that marker model, else the newest version for it)",
+    )
     links: dict[str, str] = Field(default_factory=dict)
 
 

@@ -24,6 +24,7 @@ router = APIRouter(prefix="/v1/trials", tags=["trials"], dependencies=[Depends(r
 
 TrialId = Annotated[str, Path(pattern=r"^[0-9a-f-]{36}$", description="trial id (UUID)")]
 _MOTION = re.compile(r"^[a-z][a-z0-9_.-]{0,63}$")
+_MARKER_MODEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}$")
 
 _BOOLEANS = {"true": True, "1": True, "false": False, "0": False}
 _UPLOAD_BODY = {
@@ -45,6 +46,16 @@ _UPLOAD_BODY = {
                         "type": "string",
                         "pattern": r"^(\d{1,9}|[a-z][a-z0-9_.-]{0,31})$",
                         "description": "version number or alias; default production",
+                    },
+                    "marker_model": {
+                        "type": "string",
+                        "pattern": r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}$",
+                        "description": "the marker model the trial's markers follow, e.g. helen-hayes-15 or "
+                        "plug-in-gait-39 (`mocaplabel label --markers`): the motion's model for that marker "
+                        "model labels it (its production version when production is one, else its newest). "
+                        "404 `marker-model-not-found` naming the marker models the motion has. Absent: the "
+                        "motion's production model, whatever its marker model",
+                        "example": "helen-hayes-15",
                     },
                     "temporal": {
                         "type": "string",
@@ -114,6 +125,7 @@ def _boolean_field(fields: dict[str, str], name: str) -> bool | None:
     "a labelling job. Poll the `Location` (`/v1/jobs/{id}`). With an `Idempotency-Key` header a retry of "
     "the same upload (same key, same file) answers with the first upload's job instead of storing the "
     "trial again (the same key with another file: 422). Storage failures on the server: 503/507. Options: "
+    "`marker_model` (label with the motion's model for that marker model; 404 naming the ones it has), "
     "`temporal` (consolidate over time) and `adapt_subject` (verify the labels against the trial's own "
     "person; refused with 409 `subject-adaptation-unavailable` when the model version has no subject "
     "prior or no occlusion search).",
@@ -136,6 +148,13 @@ async def upload_trial(
                 "'motion' must be 1-64 lower-case letters, digits, '_', '.' or '-', starting with a letter",
             )
         version = upload.fields.get("model_version") or None
+        marker_model = upload.fields.get("marker_model") or None
+        if marker_model is not None and not _MARKER_MODEL.match(marker_model):
+            raise ApiProblem(
+                422,
+                "upload-fields",
+                "'marker_model' must be 1-128 letters, digits, '_', '.', '+' or '-' (e.g. 'plug-in-gait-39')",
+            )
         temporal = bool(_boolean_field(upload.fields, "temporal"))
         adapt_subject = _boolean_field(upload.fields, "adapt_subject")  # None: on when the model can adapt
         if upload.kind == "c3d" and c3d_processor(upload.path) == C3D_MIPS:
@@ -165,7 +184,7 @@ async def upload_trial(
                 )
         scope = (who.key_name, idempotency) if idempotency else None
         job = await run_in_threadpool(
-            backend.submit_trial, upload, motion, version, temporal, adapt_subject, who, scope
+            backend.submit_trial, upload, motion, version, temporal, adapt_subject, who, scope, marker_model
         )
     finally:
         upload.path.unlink(missing_ok=True)

@@ -1,0 +1,128 @@
+"""The upload field ``marker_model`` picks the motion's model for a marker model (issue 15), end to end
+(real HTTP, PostgreSQL, Redis and a Celery worker, as in test_api_e2e.py).
+
+The store's production gait model is the shipped Helen Hayes one (version 1). Version 2 is a real
+Plug-in Gait lower-body model (16 markers, fast settings) trained on two walkNorm training subjects and
+never promoted: only ``marker_model=plug-in-gait-lower-16`` reaches it. This checks which model labels an
+upload, not how well: the upload is another trial of a training subject (NP1002a12), which a fast model
+labels fully; held-out subjects are the benchmarks' business.
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import httpx
+import pytest
+import sqlalchemy as sa
+
+from tests.api.test_api_e2e import _problem
+from tests.conftest import TRAIN_TRIALS, data_path
+from tests.support.api_stack import ApiStack, unlabelled_capture
+
+pytestmark = pytest.mark.services
+
+LOWER = "plug-in-gait-lower-16"
+NOT_FOUND = "urn:mocaplabel:problem:marker-model-not-found"
+
+
+def _lower_body_model() -> bytes:
+    from mocaplabel import model_io
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers import load_marker_model
+    from mocaplabel.training import TrainConfig, train
+
+    trials = [read_trial(data_path("gait-walknorm", name)) for name in TRAIN_TRIALS[:2]]
+    return model_io.dumps(train(trials, load_marker_model(LOWER), TrainConfig.fast()))
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    if shutil.which("redis-cli") is None:
+        pytest.skip("redis not installed")
+    blob = _lower_body_model()
+    s = ApiStack(tmp_path_factory.mktemp("api-marker-model"))
+    try:
+        assert s.store.models.register("gait", blob, marker_model=LOWER).version == 2
+        yield s
+    finally:
+        s.close()
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """Another trial of a training subject: its lower-body markers as an unlabelled capture (300 frames)."""
+    assert "walkNorm_NP1002a07.c3d" in TRAIN_TRIALS[:2]
+    src = data_path("gait-walknorm", "walkNorm_NP1002a12.c3d")
+    return unlabelled_capture(src, tmp_path_factory.mktemp("trial") / "lower.c3d", marker_model=LOWER,
+                              n_frames=300)
+
+
+def _post(stack, capture, **fields: str) -> httpx.Response:
+    with capture.open("rb") as fh:
+        return stack.client.post("/v1/trials", files={"file": (capture.name, fh)},
+                                 data={"motion": "gait", **fields})
+
+
+def _rows(stack) -> tuple[int, int]:
+    """(trials, jobs) stored."""
+    from models_store.schema import jobs, trials
+
+    with stack.store.engine.connect() as conn:
+        return tuple(conn.execute(sa.select(sa.func.count()).select_from(t)).scalar() for t in (trials, jobs))
+
+
+def test_marker_model_picks_its_model_and_is_recorded_on_the_trial_and_job(stack, capture):
+    """marker_model=plug-in-gait-lower-16 labels with version 2 although production is version 1: the
+    job (queued and finished), the trial, the report and the labels all say so."""
+    r = _post(stack, capture, marker_model=LOWER)
+    assert r.status_code == 202, r.text
+    queued = r.json()
+    assert (queued["model_version"], queued["marker_model"]) == ("2", LOWER), queued
+    plain = _post(stack, capture)  # no field: production, whatever its marker model
+    assert plain.status_code == 202, plain.text
+    assert (plain.json()["model_version"], plain.json()["marker_model"]) == ("1", "helen-hayes-15")
+
+    job = stack.wait(r.headers["Location"])
+    assert job["status"] == "succeeded", f"{job}\n{stack.log('worker')}"
+    assert (job["result"]["model_version"], job["result"]["marker_model"]) == (2, LOWER)
+    assert (job["model_version"], job["marker_model"]) == ("2", LOWER)
+    trial = stack.client.get(job["links"]["trial"]).json()
+    assert (trial["model_version"], trial["marker_model"]) == ("2", LOWER), trial
+    report = stack.client.get(job["links"]["report"]).json()
+    assert report["model_version"] == 2 and report["marker_model"] == LOWER
+    from mocaplabel.markers import load_marker_model
+
+    assert [m["marker"] for m in report["markers"]] == list(load_marker_model(LOWER).markers)
+    assert report["overall"]["coverage"] > 0.9, report["overall"]
+
+    job = stack.wait(plain.headers["Location"])
+    assert job["status"] == "succeeded", f"{job}\n{stack.log('worker')}"
+    trial = stack.client.get(job["links"]["trial"]).json()
+    assert (trial["model_version"], trial["marker_model"]) == ("1", "helen-hayes-15"), trial
+
+
+def test_a_marker_model_the_motion_has_no_model_for_is_404_naming_those_it_has(stack, capture):
+    before = _rows(stack)
+    body = _problem(_post(stack, capture, marker_model="plug-in-gait-39"), 404)
+    assert body["type"] == NOT_FOUND, body
+    assert body["marker_models"] == ["helen-hayes-15", LOWER], body
+    assert "no model for marker model 'plug-in-gait-39'" in body["detail"] and LOWER in body["detail"]
+    assert _rows(stack) == before
+
+
+def test_marker_model_and_a_version_of_another_marker_model_disagree(stack, capture):
+    before = _rows(stack)
+    body = _problem(_post(stack, capture, marker_model=LOWER, model_version="1"), 404)
+    assert "version 1 is for marker model helen-hayes-15, not plug-in-gait-lower-16" in body["detail"], body
+    body = _problem(_post(stack, capture, marker_model="../etc/passwd"), 422)
+    assert body["type"] == "urn:mocaplabel:problem:upload-fields" and "'marker_model'" in body["detail"]
+    assert _rows(stack) == before
+
+
+def test_models_list_the_marker_model_of_every_version(stack):
+    (gait,) = [m for m in stack.client.get("/v1/models").json() if m["motion"] == "gait"]
+    assert gait["production"] == "1"
+    assert gait["marker_models"] == {"helen-hayes-15": "1", LOWER: "2"}, gait
+    versions = stack.client.get("/v1/models/gait/versions").json()
+    assert [(v["version"], v["marker_model"]) for v in versions] == [("1", "helen-hayes-15"), ("2", LOWER)]
