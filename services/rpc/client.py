@@ -134,9 +134,12 @@ class Labeller:
         version: str = "",
         vertical_axis: int = 2,
         timeout: float | None = None,
+        marker_model: str = "",
     ) -> Result:
+        """One frame; ``marker_model`` picks the motion's model for that marker model."""
         resp = self.stub.LabelFrame(
-            pb2.LabelFrameRequest(motion=motion, model_version=version, cloud=cloud_pb(cloud, vertical_axis)),
+            pb2.LabelFrameRequest(motion=motion, model_version=version, cloud=cloud_pb(cloud, vertical_axis),
+                                  marker_model=marker_model),
             timeout=timeout,
         )
         return _result(resp.labels, 0, resp.model)
@@ -148,17 +151,20 @@ class Labeller:
         version: str = "",
         vertical_axis: int = 2,
         timeout: float | None = None,
-        adapt_subject: bool = False,
+        adapt_subject: bool | None = None,
+        marker_model: str = "",
     ) -> Iterator[Result]:
-        """Label frames over one stream; results come back in the order the clouds were given. With
-        ``adapt_subject`` the stream carries one person and later frames are checked against them."""
+        """Label frames over one stream; results come back in the order the clouds were given. An adapting
+        stream (``adapt_subject`` True, or None, the default, and the model can adapt) carries one person
+        and later frames are checked against them; False: every frame on its own."""
 
         def requests():
             for i, cloud in enumerate(clouds):
                 req = pb2.StreamLabelsRequest(frame_index=i, cloud=cloud_pb(cloud, vertical_axis))
                 if i == 0:
-                    req.motion, req.model_version = motion, version
-                    req.adapt_subject = adapt_subject
+                    req.motion, req.model_version, req.marker_model = motion, version, marker_model
+                    if adapt_subject is not None:  # unset: the server's default
+                        req.adapt_subject = adapt_subject
                 yield req
 
         model = None

@@ -17,6 +17,8 @@ import logging
 import time
 from dataclasses import dataclass
 
+from mocaplabel.labelling import Labeller
+
 from .engine import Engine, WorkerLost
 from .sources import PRODUCTION, ModelSource, UnknownMotionError, VersionInfo
 
@@ -35,12 +37,15 @@ class SourceUnavailable(RuntimeError):
 
 @dataclass(frozen=True, eq=False)
 class Served:
-    """One loaded model version. ``key`` names it to the engine."""
+    """One loaded model version. ``key`` names it to the engine; ``adapts``: a stream that leaves
+    ``adapt_subject`` unset adapts to its subject with it (the Labeller's own default)."""
 
     motion: str
     version: str
     key: int
     markers: tuple[str, ...]
+    marker_model: str = ""
+    adapts: bool = False
 
 
 class Registry:
@@ -59,6 +64,7 @@ class Registry:
         self._failed: dict[tuple[str, str], float] = {}
         self._load_errors: dict[str, str] = {}  # motion -> why its production version is not served
         self._source_error: str | None = None
+        self._by_marker_model: dict[tuple[str, str, str], tuple[str, float]] = {}  # -> (version, when)
         self._task: asyncio.Task | None = None
         self.swaps = 0
 
@@ -160,6 +166,22 @@ class Registry:
     def is_production(self, served: Served) -> bool:
         return self._production.get(served.motion) is served
 
+    async def resolve_marker_model(self, motion: str, marker_model: str, version: str = "") -> str:
+        """The version of ``motion`` for ``marker_model`` (the source's ``resolve_marker_model``), looked
+        up at most once per poll interval: a frame at 250 Hz must not cost a database query."""
+        if motion not in self._motions:
+            raise self._missing(motion)
+        key, now = (motion, marker_model, version), time.monotonic()
+        hit = self._by_marker_model.get(key)
+        if hit is not None and now - hit[1] < self._poll_interval:
+            return hit[0]
+        resolved = await asyncio.to_thread(self._source.resolve_marker_model, motion, marker_model,
+                                           version or PRODUCTION)
+        if len(self._by_marker_model) > 256:
+            self._by_marker_model.clear()
+        self._by_marker_model[key] = (resolved, now)
+        return resolved
+
     async def acquire(self, motion: str, version: str = "") -> Served:
         """Take a reference to the production model (``version`` empty) or to one version, loading it."""
         if not version:
@@ -196,7 +218,8 @@ class Registry:
         key = next(self._keys)
         t0 = time.perf_counter()
         markers = await self._engine.prepare(key, motion, version)
-        served = Served(motion, version, key, tuple(markers))
+        marker_model, adapts = await asyncio.to_thread(_traits, self._source, motion, version)
+        served = Served(motion, version, key, tuple(markers), marker_model, adapts)
         self._loaded[(motion, version)] = served
         self._recent[key] = None  # not collected before its first user takes a reference
         log.info(
@@ -230,3 +253,14 @@ class Registry:
     def markers_of(self, motion: str, version: str) -> tuple[str, ...] | None:
         served = self._loaded.get((motion, version))
         return served.markers if served else None
+
+    def marker_model_of(self, motion: str, version: str) -> str:
+        served = self._loaded.get((motion, version))
+        return served.marker_model if served else ""
+
+
+def _traits(source: ModelSource, motion: str, version: str) -> tuple[str, bool]:
+    """(marker model name, whether its Labeller adapts by default) of a version, from this process's copy
+    of the model (the model cache: the inline engine and adapting streams hold it here anyway)."""
+    labeller = Labeller(source.load(motion, version))
+    return labeller.model.marker_model.name, labeller.adapts

@@ -147,6 +147,7 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
                 version=served.version,
                 markers=served.markers,
                 aliases=[PRODUCTION] if production else [],
+                marker_model=served.marker_model,
             )
             self._infos[(served.key, production)] = info
         return info
@@ -161,13 +162,24 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
 
     # -- unary ------------------------------------------------------------------------------------------
 
+    async def _version(self, request) -> str:
+        """The version a request names: its ``model_version`` (empty: production), or with
+        ``marker_model`` the motion's model for that marker model (NOT_FOUND when it has none)."""
+        if not request.marker_model:
+            return request.model_version
+        return await self._registry.resolve_marker_model(request.motion, request.marker_model,
+                                                         request.model_version)
+
     async def LabelFrame(self, request, context):
         served = None
+        pinned = False
         try:
             cloud, axis = _cloud(request.cloud)
             _check_deadline(context)
-            if request.model_version:
-                served = await self._registry.acquire(request.motion, request.model_version)
+            version = await self._version(request)
+            if version:
+                served = await self._registry.acquire(request.motion, version)
+                pinned = True
             else:
                 served = self._registry.production(request.motion)
             assignment, confidence = await self._engine.submit(served.key, cloud, axis)
@@ -177,7 +189,7 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
         except Exception as exc:
             await self._fail(context, exc)
         finally:
-            if served is not None and request.model_version:
+            if pinned:
                 self._registry.release(served)
 
     # -- stream -----------------------------------------------------------------------------------------
@@ -206,14 +218,16 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
             try:
                 async for req in request_iterator:
                     if served is None:
-                        served = await self._registry.acquire(req.motion, req.model_version)
+                        served = await self._registry.acquire(req.motion, await self._version(req))
                         held.append(served)
-                        if req.adapt_subject:
+                        # unset: the Labeller's default (adapt whenever the model can); false: off
+                        asked = req.adapt_subject if req.HasField("adapt_subject") else None
+                        if asked or (asked is None and served.adapts):
                             adapting.append((await self._adapter(served),
                                              ThreadPoolExecutor(1, thread_name_prefix="adapt")))
                     elif (req.motion and req.motion != served.motion) or (
                         req.model_version and req.model_version != served.version
-                    ):
+                    ) or (req.marker_model and req.marker_model != served.marker_model):
                         raise _Abort(
                             grpc.StatusCode.INVALID_ARGUMENT,
                             f"frame {req.frame_index}: a stream labels one motion with one model; "
@@ -274,7 +288,7 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
             await context.abort(grpc.StatusCode.UNIMPLEMENTED, f"this build has no 2D input ({exc})")
         served = None
         try:
-            served = await self._registry.acquire(request.motion, request.model_version)
+            served = await self._registry.acquire(request.motion, await self._version(request))
             cloud = await asyncio.to_thread(
                 twod.reconstruct_request, request, self._settings.calibrations_dir, CALLER.get()
             )
@@ -306,6 +320,7 @@ class LabellingService(pb2_grpc.LabellingServiceServicer):
                 version=v.version,
                 aliases=v.aliases,
                 markers=self._registry.markers_of(v.motion, v.version) or (),
+                marker_model=v.marker_model or self._registry.marker_model_of(v.motion, v.version),
             )
         return out
 

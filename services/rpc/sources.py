@@ -26,11 +26,16 @@ class UnknownVersionError(NotFoundError):
     """The motion exists but has no version of that name (gRPC NOT_FOUND)."""
 
 
+class UnknownMarkerModelError(NotFoundError):
+    """The motion has no version for that marker model (gRPC NOT_FOUND); the message names those it has."""
+
+
 @dataclass(frozen=True)
 class VersionInfo:
     motion: str
     version: str
     aliases: tuple[str, ...]
+    marker_model: str = ""  # empty: not known without loading the version (a models folder)
 
 
 class ModelSource(Protocol):
@@ -42,6 +47,12 @@ class ModelSource(Protocol):
 
     def load(self, motion: str, version: str) -> LabellingModel:
         """The model of one version; raises UnknownMotionError / UnknownVersionError."""
+
+    def resolve_marker_model(self, motion: str, marker_model: str, version: str = PRODUCTION) -> str:
+        """The version of ``motion`` for ``marker_model``: ``version`` (a name or ``production``) when it
+        is for that marker model, else (production only) the newest version for it. Raises
+        UnknownMarkerModelError naming the marker models the motion has, UnknownVersionError when a named
+        version is for another marker model."""
 
     def describe(self) -> str:
         """One line for logs: where the models come from."""
@@ -92,6 +103,28 @@ class FolderSource:
         key = ("file", str(file.resolve()), stat.st_size, stat.st_mtime_ns)
         return MODELS.model(key, lambda: model_io.load(file))
 
+    def resolve_marker_model(self, motion: str, marker_model: str, version: str = PRODUCTION) -> str:
+        """A folder records no marker model beside its files: each candidate version is loaded (from the
+        model cache) and asked; production first, then the others, newest (highest number) first."""
+        prod = self.production_versions().get(motion) if version == PRODUCTION else version
+        folder = self._motion_dir(motion)
+        if prod and self.load(motion, prod).marker_model.name == marker_model:
+            return prod
+        if version != PRODUCTION:
+            have = self.load(motion, version).marker_model.name
+            raise UnknownVersionError(
+                f"{motion} version {version} is for marker model {have}, not {marker_model}")
+        stems = sorted((f.stem for f in folder.glob("*.model")),
+                       key=lambda s: (s.isdigit(), int(s) if s.isdigit() else 0, s), reverse=True)
+        seen = set()
+        for stem in stems:
+            name = self.load(motion, stem).marker_model.name
+            if name == marker_model:
+                return stem
+            seen.add(name)
+        raise UnknownMarkerModelError(f"{motion} has no model for marker model {marker_model!r} (it has "
+                                      f"models for: {', '.join(sorted(seen)) or 'none'})")
+
     def describe(self) -> str:
         return f"model folder {self.root}"
 
@@ -127,8 +160,19 @@ class StoreSource:
                 listed = store.models.list_versions(name)
             except NotFoundError:
                 raise UnknownMotionError(f"unknown motion {name!r}") from None
-            out += [VersionInfo(v.motion, str(v.version), tuple(v.aliases)) for v in listed]
+            out += [VersionInfo(v.motion, str(v.version), tuple(v.aliases), v.marker_model) for v in listed]
         return out
+
+    def resolve_marker_model(self, motion: str, marker_model: str, version: str = PRODUCTION) -> str:
+        """The store's ``resolve_for`` (its not-found errors are the core's family: NOT_FOUND)."""
+        from models_store.errors import MarkerModelNotFoundError
+
+        if version.isdigit() and len(version) > 9:
+            raise UnknownVersionError(f"{motion} has no version {version}")
+        try:
+            return str(self._store().models.resolve_for(motion, marker_model, version).version)
+        except MarkerModelNotFoundError as exc:
+            raise UnknownMarkerModelError(str(exc)) from None
 
     def load(self, motion: str, version: str) -> LabellingModel:
         from models_store import NotFoundError

@@ -85,7 +85,9 @@ def _stream(model_blob: bytes, anon: Path, tmp: Path) -> np.ndarray:
     clouds = [capture.points[t][np.isfinite(capture.points[t]).all(axis=1)] for t in range(capture.n_frames)]
     with ServerProcess(["--models-dir", str(root), "--poll-interval", "0.2"], start_timeout=900) as srv, \
             Labeller(srv.target, api_key=srv.key) as client:
-        results = list(client.stream(clouds, MOTION, vertical_axis=capture.vertical_axis))
+        # off must be said: unset, a stream adapts whenever the model can (this one can)
+        results = list(client.stream(clouds, MOTION, vertical_axis=capture.vertical_axis,
+                                     adapt_subject=False))
     assert [r.frame_index for r in results] == list(range(len(clouds)))
     return np.stack([np.asarray(r.marker_candidate) for r in results])
 

@@ -1,4 +1,7 @@
-"""gRPC StreamLabels with adapt_subject, against a real server process, on a real held-out trial."""
+"""gRPC StreamLabels with adapt_subject, against a real server process, on a real held-out trial.
+
+``adapt_subject`` is a proto3 ``optional bool``: unset, a stream adapts whenever its model can (as every
+other entry point does); an explicit false turns it off; true needs a model that can."""
 
 from __future__ import annotations
 
@@ -8,8 +11,9 @@ import grpc
 import numpy as np
 import pytest
 
-from services.rpc.client import Labeller
+from services.rpc.client import Labeller, cloud_pb
 from services.rpc.process import ServerProcess
+from services.rpc.stubs import pb2
 from tests.conftest import HELD_OUT_TRIALS, complete_frames, data_path
 
 MOTION = "gait"
@@ -81,7 +85,7 @@ def test_adapting_stream_matches_the_core_adapter_and_says_when_it_adapted(model
     with ServerProcess(["--models-dir", str(model_dir), "--poll-interval", "0.2"]) as srv, \
             Labeller(srv.target, api_key=srv.key) as labeller:
         results = list(labeller.stream(frames, MOTION, version="2", vertical_axis=axis, adapt_subject=True))
-        plain = list(labeller.stream(frames, MOTION, version="2", vertical_axis=axis))
+        plain = list(labeller.stream(frames, MOTION, version="2", vertical_axis=axis, adapt_subject=False))
     assert [r.frame_index for r in results] == list(range(len(frames)))
     for r, (a, _conf, adapted) in zip(results, local, strict=True):
         np.testing.assert_array_equal(r.marker_candidate, a)
@@ -96,6 +100,32 @@ def test_adapting_stream_matches_the_core_adapter_and_says_when_it_adapted(model
     assert score(got, truth)["rates"]["fa"] <= score(per_frame, truth)["rates"]["fa"]
 
 
+def test_a_stream_that_leaves_adapt_subject_unset_adapts_when_its_model_can(model_dir, models, clouds):
+    """Issue 14: the default is the Labeller's (on whenever the model can adapt). Version 2 can: an unset
+    field gives exactly the adapting stream; the production version 1 cannot: it labels frame by frame."""
+    from mocaplabel.labelling import Labeller as CoreLabeller
+
+    frames, axis, _ = clouds
+    stream = CoreLabeller(models["2"]).stream()  # the core's own default
+    local = [(fl.assignment, adapted) for fl, adapted in (stream.label(c, axis) for c in frames)]
+    assert any(adapted for _a, adapted in local)
+
+    def unset(version: str):  # the raw request: the field is never touched, so it is absent
+        for i, c in enumerate(frames):
+            yield pb2.StreamLabelsRequest(motion=MOTION if i == 0 else "", model_version=version if i == 0
+                                          else "", frame_index=i, cloud=cloud_pb(c, axis))
+
+    with ServerProcess(["--models-dir", str(model_dir), "--poll-interval", "0.2"]) as srv, \
+            Labeller(srv.target, api_key=srv.key) as labeller:
+        got = list(labeller.stub.StreamLabels(unset("2")))
+        production = list(labeller.stub.StreamLabels(unset("")))
+    assert [r.frame_index for r in got] == list(range(len(frames)))
+    for r, (a, adapted) in zip(got, local, strict=True):
+        np.testing.assert_array_equal(np.array(r.labels.marker_candidate), a)
+        assert r.adapted == adapted
+    assert production[0].model.version == "1" and not any(r.adapted for r in production)
+
+
 def test_a_model_that_cannot_adapt_is_failed_precondition(model_dir, clouds):
     frames, axis, _ = clouds
     with ServerProcess(["--models-dir", str(model_dir), "--poll-interval", "0.2"]) as srv, \
@@ -104,5 +134,7 @@ def test_a_model_that_cannot_adapt_is_failed_precondition(model_dir, clouds):
             list(labeller.stream(frames[:5], MOTION, vertical_axis=axis, adapt_subject=True))
         assert err.value.code() == grpc.StatusCode.FAILED_PRECONDITION
         assert "cannot adapt to the subject" in err.value.details()
-        # the same server still labels that model's streams without adaptation
-        assert len(list(labeller.stream(frames[:5], MOTION, vertical_axis=axis))) == 5
+        # the same server still labels that model's streams without adaptation (unset or off)
+        for off in (None, False):
+            got = list(labeller.stream(frames[:5], MOTION, vertical_axis=axis, adapt_subject=off))
+            assert len(got) == 5 and not any(r.adapted for r in got)
