@@ -162,8 +162,10 @@ def test_inline_engine_hands_clouds_over_its_limit_to_the_workers(model_dir, fra
     sizes = np.array([len(c) for c in clouds])
     assert (sizes > 15).any() and (sizes <= 15).any()
     report = tmp_path / "lag.json"
-    args = ("--engine", "inline", "--inline-extra-candidates", "0", "--workers", "1")
-    args += ("--lag-report", str(report))
+    # no time budget: on a loaded machine the 13-candidate frames can exceed the default --inline-max-ms
+    # and move off the loop too (the next test covers that rule); here only the size rule may act
+    args = ("--engine", "inline", "--inline-extra-candidates", "0", "--inline-max-ms", "1e9")
+    args += ("--workers", "1", "--lag-report", str(report))
     with _server(model_dir, *args) as srv, Labeller(srv.target, api_key=srv.key) as labeller:
         picked = range(0, len(clouds), 5)
         for i in picked:
