@@ -117,11 +117,11 @@ def test_purge_erases_expired_trials_audits_each_and_compacts(store):
     keep = store.trials.create("gait", "new.c3d", b"y", clinic="c").id
     with store.engine.begin() as conn:
         conn.execute(trials.update().where(trials.c.id.in_(old)).values(created=utcnow() - timedelta(days=9)))
-    assert retention.purge(store, 0) == {"erased": 0, "compacted": False}  # 0: keep for ever
+    assert retention.purge(store, 0) == {"erased": 0, "audit_deleted": 0, "compacted": False}  # 0: keep
     assert retention.purge(store, 10)["erased"] == 0
     size = _file_size(store)
     res = retention.purge(store, 7, batch=2)  # three batches
-    assert res == {"erased": 5, "compacted": True}
+    assert res == {"erased": 5, "audit_deleted": 0, "compacted": True}
     assert [t.id for t in store.trials.list()] == [keep]
     purged = store.audit.list(action="trial.purge")
     assert sorted(e.target for e in purged) == sorted(old) and {e.key_name for e in purged} == {"system"}

@@ -64,7 +64,8 @@ def test_job_kinds_and_routes():
     from workers.app import ROUTES, create_app
     from workers.submit import KINDS
 
-    assert set(KINDS) == {"label_trial", "label_frames_2d", "train", "mine", "evaluate", "retrain"}
+    kinds = {"label_trial", "label_frames_2d", "train", "mine", "evaluate", "retrain", "calibrate"}
+    assert set(KINDS) == kinds
     assert set(KINDS.values()) <= set(ROUTES)
     app = create_app(models_store.Settings(broker_url="redis://127.0.0.1:6379/5"))
     conf = app.conf
