@@ -11,7 +11,7 @@
 from __future__ import annotations
 
 import logging
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 
 import sqlalchemy as sa
 
@@ -46,7 +46,9 @@ def compact_sql_broker(url: str, kept: timedelta = DELIVERED_KEPT) -> dict:
         if not sa.inspect(engine).has_table("kombu_message"):
             return {"deleted": 0, "vacuumed": False}
         message = sa.Table("kombu_message", sa.MetaData(), autoload_with=engine)
-        cutoff = (datetime.now(UTC) - kept).replace(tzinfo=None)  # kombu stores naive UTC
+        # kombu stamps a message when it is delivered (onupdate), in the host's local naive time; a
+        # message never taken has no stamp and is never deleted here
+        cutoff = datetime.now() - kept
         with engine.begin() as conn:
             deleted = conn.execute(
                 sa.delete(message).where(message.c.visible.is_(False), message.c.timestamp < cutoff)

@@ -101,9 +101,11 @@ class Labeller:
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         offsets = np.ascontiguousarray(offsets, dtype=np.int64)
         s = self.settings
+        voted = None
         if s.adapt_subject and channels is not None and voting_pays(self.model, offsets, s.rules):
-            a, c, profile, votes = label_trajectories(self.model, points, offsets, channels, s.rules,
-                                                      progress)
+            voted = label_trajectories(self.model, points, offsets, channels, s.rules, progress)
+        if voted is not None:
+            a, c, profile, votes = voted
             summary = profile.summary() if profile is not None else \
                 {"frames": 0, "features": len(self.model.solvers[0].kinds_), "profiled": 0.0}
             return a, c, {**summary, **votes}

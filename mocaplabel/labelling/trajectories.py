@@ -130,7 +130,7 @@ class ChannelVotes:
             for m in np.flatnonzero(cols < 0):
                 order = np.argsort(-share[m])
                 best = order[0]
-                if share[m, best] < min_share:
+                if share[m, best] < min_share or (cols == best).any():  # taken earlier in this round
                     continue
                 if np.argmax(np.where(cols < 0, share[:, best], -1.0)) != m:
                     continue
@@ -281,27 +281,36 @@ def label_by_channels(model: LabellingModel, points: np.ndarray, offsets: np.nda
 def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
                        rules: LabellingRules, progress: Callable[[float, str], None] | None = None, *,
                        min_share: float = 0.5, min_lead: float = 0.4, vote_frames: int = _VOTE_FRAMES,
-                       voters: int = _VOTERS) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict]:
+                       voters: int = _VOTERS,
+                       ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict] | None:
     """Label one person's canonical clouds whose points keep their channels (a trial): the channel map
     from the vote, then every frame on its mapped channels (module docstring). Returns (assignment,
-    confidence, profile, summary of the vote)."""
+    confidence, profile, summary of the vote), or None when no vote frame could vote (every search ran
+    out of nodes or found nothing): the caller labels the frames another way."""
     offsets = np.asarray(offsets, dtype=np.int64)
     channels = np.asarray(channels, dtype=np.int64)
     votes = channel_votes(model, points, offsets, channels, rules, vote_frames=vote_frames, voters=voters)
+    if votes.frames == 0:
+        return None
     if progress:
         progress(0.3, f"voted on the trial's channels in {votes.frames} frames")
     summary = {"vote_frames": votes.frames}
     # the audit (label_audited) withdraws a wrong channel; the map is then voted again without it, since
-    # the later rounds' channels were voted by labellings that agreed with the wrong one
-    banned = np.zeros((model.solvers[0].n_model_, len(votes.channels)), dtype=bool)
+    # the later rounds' channels were voted by labellings that agreed with the wrong one. Each round bans
+    # at least one pair; n rounds bound the time a hard capture can take.
+    n = model.solvers[0].n_model_
+    banned = np.zeros((n, len(votes.channels)), dtype=bool)
     col = {int(c): i for i, c in enumerate(votes.channels)}
-    while True:
+    rounds = 0
+    while rounds < n:
+        rounds += 1
         cmap = votes.channel_map(min_share, min_lead, banned)
         a, c, profile, kept = label_audited(model, points, offsets, channels, cmap, rules, progress)
         withdrawn = np.flatnonzero((cmap >= 0) & (kept < 0))
         if not len(withdrawn):
             break
         banned[withdrawn, [col[int(cmap[m])] for m in withdrawn]] = True
+    summary["audit_rounds"] = rounds
     summary["mapped_markers"] = int((kept >= 0).sum())
     summary["channel_map"] = [int(x) for x in kept]
     return a, c, profile, summary

@@ -91,3 +91,17 @@ def test_clouds_of_the_models_size_keep_the_per_frame_strategy(model) -> None:
     frames, _ = complete_frames(HELD_OUT_TRIALS, 8)
     cl = make_clouds(frames, occlusions=4, ghosts=2, seed=0)
     assert not voting_pays(model, cl.offsets, model.rules)
+
+
+def test_a_capture_no_vote_frame_can_vote_on_falls_back_to_the_per_frame_answer(model, monkeypatch) -> None:
+    """Every vote search out of nodes (a capture harder than the budget): no channel map, the trial is
+    labelled per frame with adaptation instead, and nothing crashes."""
+    from mocaplabel.labelling import trajectories
+
+    real = trajectories.channel_votes
+    monkeypatch.setattr(trajectories, "channel_votes", lambda *a, **k: real(*a, **{**k, "nodes": 1}))
+    cl = capture_clouds(read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[1])), model.marker_model, 0,
+                        occlusions=4, ghosts=2, first=60)
+    a, _, summary = Labeller(model).label_sequence(cl.points, cl.offsets, channels=cl.channels)
+    assert a.shape == (60, model.marker_model.n) and "vote_frames" not in summary
+    assert score(a, cl.truth)["total"]["wrong"] == 0
