@@ -91,13 +91,21 @@ class AuditLog:
             with self.engine.begin() as c:
                 c.execute(stmt)
 
-    def purge(self, older_than_days: float) -> int:
-        """Delete the entries older than ``older_than_days`` days (0: none); how many went."""
+    def purge(self, older_than_days: float, batch: int = 5000) -> int:
+        """Delete the entries older than ``older_than_days`` days (0: none); how many went. In batches,
+        so the first sweep of a large log never holds SQLite's write lock for long."""
         if older_than_days <= 0:
             return 0
         cutoff = utcnow() - timedelta(days=older_than_days)
-        with self.engine.begin() as conn:
-            return conn.execute(sa.delete(audit_log).where(audit_log.c.created < cutoff)).rowcount or 0
+        deleted = 0
+        while True:
+            with self.engine.begin() as conn:
+                ids = sa.select(audit_log.c.id).where(audit_log.c.created < cutoff).limit(batch)
+                n = conn.execute(sa.delete(audit_log).where(audit_log.c.id.in_(ids.scalar_subquery())))
+                n = n.rowcount
+            deleted += n or 0
+            if not n or n < batch:
+                return deleted
 
     def list(
         self,

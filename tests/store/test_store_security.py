@@ -75,6 +75,20 @@ def test_audit_log_records_who_did_what(store):
     assert store.audit.list(before_id=entries[1].id) == []
 
 
+def test_audit_purge_deletes_only_old_entries_in_batches(store):
+    from models_store.schema import audit_log
+
+    who = Principal("ops", None, True)
+    for i in range(7):
+        store.audit.record(who, "trial.upload", f"t{i}")
+    with store.engine.begin() as conn:
+        conn.execute(audit_log.update().where(audit_log.c.target.in_([f"t{i}" for i in range(5)]))
+                     .values(created=utcnow() - timedelta(days=400)))
+    assert store.audit.purge(0) == 0  # 0: keep for ever
+    assert store.audit.purge(365, batch=2) == 5  # three batches: 2 + 2 + 1
+    assert sorted(e.target for e in store.audit.list()) == ["t5", "t6"]
+
+
 def test_upgrade_from_0002_gives_old_keys_and_records_the_default_clinic(tmp_path):
     """A database made before clinics existed: its keys keep working, as keys of clinic 'default' (never
     admin), and keep seeing the trials and jobs they stored."""
