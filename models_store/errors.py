@@ -48,6 +48,11 @@ class InvalidNameError(StoreError, ValueError):
     """A motion or alias name outside the allowed alphabet."""
 
 
+class TrialBusyError(StoreError):
+    """A trial cannot take a verification now: its label job is queued or running (its output would
+    overwrite what the clinic sent), or the trial changed since the caller read it."""
+
+
 class JobBusyError(StoreError):
     """The job is running on another worker that is still alive (its heartbeat is fresh)."""
 

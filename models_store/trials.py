@@ -159,16 +159,23 @@ class TrialRepository:
                 .values(status=FAILED, report=report, job_id=job_id)
             )
 
-    def verify(self, trial_id: str, corrected_c3d: bytes | None = None) -> Trial:
+    def verify(self, trial_id: str, corrected_c3d: bytes | None = None, report: dict | None = None,
+               *, expect_status: str | None = None) -> Trial:
         """The clinic confirms the labelling (or sends a corrected C3D): the trial joins its motion's
-        retraining set. Refused while the trial has no labelled C3D and no correction."""
-        from .errors import StoreError
+        retraining set. Refused while the trial has no labelled C3D and no correction. ``report`` (the
+        report recording the corrected file) is written in the same transaction, so the file and the
+        report naming it never part; with it, refused (TrialBusyError) while the trial's label job is
+        queued or running (its output would overwrite both) or its status is no longer ``expect_status``
+        (the report was built from what the trial was)."""
+        from .errors import StoreError, TrialBusyError
+        from .jobs import QUEUED, RUNNING
 
         def work(conn: Connection) -> None:
             row = conn.execute(
-                sa.select(trials.c.id, trials.c.labelled_c3d.is_not(None).label("has")).where(
-                    trials.c.id == trial_id
-                )
+                sa.select(trials.c.id, trials.c.status, trials.c.job_id,
+                          trials.c.labelled_c3d.is_not(None).label("has"))
+                .where(trials.c.id == trial_id)
+                .with_for_update()  # the label job's set_labelled waits for (or precedes) this check
             ).first()
             if row is None:
                 raise NotFoundError(f"no trial {trial_id}")
@@ -176,9 +183,21 @@ class TrialRepository:
                 raise StoreError(
                     f"trial {trial_id} is not labelled yet: wait for its job or send corrected labels"
                 )
+            if report is not None:
+                busy = row.job_id and conn.execute(
+                    sa.select(jobs.c.status).where(jobs.c.id == row.job_id)
+                ).scalar() in (QUEUED, RUNNING)
+                if busy:
+                    raise TrialBusyError(f"trial {trial_id} is being labelled (job {row.job_id}): verify it "
+                                         "once the job has finished")
+                if expect_status is not None and row.status != expect_status:
+                    raise TrialBusyError(f"trial {trial_id} is now {row.status}, not {expect_status}: "
+                                         "reload it and verify again")
             values = {"verified": True, "verified_at": utcnow()}
             if corrected_c3d is not None:
                 values.update(corrected_c3d=bytes(corrected_c3d), corrected=True)
+            if report is not None:
+                values["report"] = report
             conn.execute(trials.update().where(trials.c.id == trial_id).values(**values))
 
         run_with_retry(self.engine, work)

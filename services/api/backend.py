@@ -420,6 +420,14 @@ class Backend:
         self.store.audit.record(who, "job.cancel", job_id)
         return self.job(job_id, who)
 
+    def label_job_busy(self, trial: dict) -> bool:
+        """Whether the trial's label job is still queued or running (its output is yet to come)."""
+        if not trial.get("job_id"):
+            return False
+        with self.engine.connect() as conn:
+            status = conn.execute(sa.select(jobs.c.status).where(jobs.c.id == trial["job_id"])).scalar()
+        return status in ("queued", "running")
+
     def require_clinic(self, trial: dict, who: Principal) -> None:
         """Only the trial's own clinic makes it ground truth (it then feeds every clinic's retraining)."""
         if who.clinic is None or trial.get("clinic") != who.clinic:
@@ -427,14 +435,17 @@ class Backend:
                              f"only the clinic that uploaded trial {trial['id']} may verify it")
 
     def verify(self, trial_id: str, corrected: bytes | None, who: Principal,
-               detail: dict | None = None) -> dict:
+               detail: dict | None = None, report: dict | None = None,
+               expect_status: str | None = None) -> dict:
         """Mark the trial verified, with ``corrected`` as its ground truth when given; audit-logged with
-        ``detail`` (what the clinic sent)."""
+        ``detail`` (what the clinic sent). ``report`` is stored in the same transaction (the store's
+        verify: 409 while the trial's label job is queued or running, or its status is not
+        ``expect_status`` any more)."""
         trial = self.trial(trial_id, who)
         self.require_clinic(trial, who)
         if corrected is None:
             self.require_labelled(trial)
-        self.store.trials.verify(trial_id, corrected)
+        self.store.trials.verify(trial_id, corrected, report, expect_status=expect_status)
         self.store.audit.record(who, "trial.verify", trial_id,
                                 {"corrected": corrected is not None, **(detail or {})})
         return self.trial(trial_id, who)

@@ -81,6 +81,7 @@ _MOCAP_STATUS: dict[type[errors.MocapError], tuple[int, str, str]] = {
     store_errors.VersionInUseError: (409, "version-in-use", "Version is in use"),
     store_errors.RollbackError: (409, "no-rollback", "Nothing to roll back to"),
     store_errors.LockHeldError: (409, "busy", "Another job holds the lock"),
+    store_errors.TrialBusyError: (409, "trial-labelling", "The trial is being labelled or has changed"),
     store_errors.InvalidNameError: (422, "invalid-name", "Name is not allowed"),
     store_errors.ArtifactCorruptError: (409, "artifact-corrupt", "Stored model failed its checksum"),
 }

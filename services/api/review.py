@@ -35,6 +35,7 @@ from models_store.schema import jobs, trials
 
 from .backend import Backend, labels_from_stored
 from .corrections import Correction, CorrectionError, LabelledState, replay
+from .downloads import download_name
 from .problems import ApiProblem
 from .report import LOW_CONFIDENCE
 
@@ -356,28 +357,36 @@ class Review:
 
     def verify_file(self, trial_id: str, data: bytes, name: str, who: Principal) -> None:
         """Verify the trial with the clinic's own corrected C3D. It must be this trial: readable, the
-        labelled trial's frame count, every model marker a channel (422 otherwise). The browser corrections
-        made before it stay listed; the file is recorded after them."""
+        trial's frame count, every model marker a channel (422 otherwise), checked against the labelled
+        trial or, when the labeller failed or never ran, against the uploaded input and the model its job
+        was given. 409 while the label job is queued or running: its output would overwrite the file's
+        record. The browser corrections made before it stay listed; the file is recorded after them, in
+        the same transaction that stores it."""
         with self._lock:
             lock = self._writing.setdefault(trial_id, threading.Lock())
         with lock:
             trial = self.backend.trial(trial_id, who)
             self.backend.require_clinic(trial, who)
+            if self.backend.label_job_busy(trial):
+                raise ApiProblem(409, "trial-labelling",
+                                 f"trial {trial_id} is being labelled (job {trial.get('job_id')}): verify it "
+                                 f"with the file once /v1/jobs/{trial.get('job_id')} has finished")
             try:
                 got = _read_c3d_bytes(data)
             except TrialFormatError as exc:
                 raise ApiProblem(422, "corrected-c3d-invalid",
                                  f"the corrected C3D cannot be read: {str(exc).split(': ', 1)[-1]}") from None
             stored = trial.get("report") or {}
-            if trial["status"] != "labelled" or not stored:  # nothing to compare with: the file is the trial
-                self.backend.verify(trial_id, data, who, {"file": name})
-                return
-            base_state, _facts, stored = self._base(trial_id, who)
-            if got.points.shape[0] != base_state.n_frames:
+            if trial["status"] == "labelled" and stored:
+                base_state, _facts, stored = self._base(trial_id, who)
+                n_frames, markers = base_state.n_frames, list(base_state.markers)
+            else:
+                n_frames, markers = self._expected(trial)
+            if got.points.shape[0] != n_frames:
                 raise ApiProblem(422, "corrected-c3d-mismatch",
                                  f"the corrected C3D has {got.points.shape[0]} frames, trial {trial_id} "
-                                 f"{base_state.n_frames}: send the corrected file of this trial")
-            missing = [m for m in base_state.markers if m not in got.labels]
+                                 f"{n_frames}: send the corrected file of this trial")
+            missing = [m for m in markers if m not in got.labels]
             if missing:
                 shown = ", ".join(missing[:8]) + (" …" if len(missing) > 8 else "")
                 raise ApiProblem(422, "corrected-c3d-mismatch",
@@ -387,9 +396,33 @@ class Review:
             history = stored.get("corrections") or []
             entry = {"file": name, "sha256": sha, "after": len(history), "at": store_db.utcnow().isoformat()}
             report = {**stored, "corrected_files": [*(stored.get("corrected_files") or []), entry]}
+            # one transaction: the file, the verified flag and the report recording the file
             self.backend.verify(trial_id, data, who, {"file": name, "sha256": sha,
-                                                     "corrections_before": len(history)})
-            self.store.trials.set_corrected(trial_id, data, report)
+                                                     "corrections_before": len(history)},
+                                report=report, expect_status=trial["status"])
+
+    def _expected(self, trial: dict) -> tuple[int, list[str]]:
+        """(frames, model markers) a corrected C3D of a trial the labeller gave no output for must have:
+        the uploaded input's frame count and the markers of the model version its job was given."""
+        from mocaplabel.io import read_trial
+
+        suffix = Path(trial.get("original_name") or "").suffix.lower()
+        suffix = suffix if suffix in (".c3d", ".trc") else ".c3d"
+        with tempfile.TemporaryDirectory(prefix="mocaplabel-verify-") as tmp:
+            src = Path(tmp) / f"input{suffix}"
+            src.write_bytes(self.store.trials.input_bytes(trial["id"]))
+            try:
+                n_frames = int(read_trial(src).points.shape[0])
+            except TrialFormatError as exc:
+                raise ApiProblem(409, "trial-input-unreadable",
+                                 f"trial {trial['id']}'s input cannot be read ({exc}), so no corrected C3D "
+                                 "can be checked against it") from None
+        version = trial.get("model_version")
+        if version is None:
+            raise ApiProblem(409, "trial-model-unknown",
+                             f"trial {trial['id']} records no model version to check the file's markers")
+        _mv, model = self.store.models.load(trial["motion"], int(version))
+        return n_frames, list(model.marker_model.markers)
 
     def trc(self, trial_id: str, who: Principal, *, corrected: bool) -> tuple[bytes, str]:
         """(TRC text, file name) of the labelled trial or, ``corrected``, of the trial as the corrected C3D
@@ -406,23 +439,26 @@ class Review:
         else:
             state, facts, _stored = self._base(trial_id, who)
         n = len(state.markers)
-        stem = Path(trial.get("original_name") or trial_id).stem or trial_id
-        name = f"{stem}.{'corrected' if corrected else 'labelled'}.trc"
+        what = f"{'corrected' if corrected else 'labelled'}.trc"
+        name = download_name(trial.get("original_name"), trial_id, what)
+        # the TRC's header names its file; a name past the file system's 255 bytes names it by the id
+        on_disk = name if len(name.encode()) <= 240 else download_name(None, trial_id, what)
         with tempfile.TemporaryDirectory(prefix="mocaplabel-trc-") as tmp:
-            out = write_labelled_trc(Path(tmp) / name, marker_names=state.markers,
+            out = write_labelled_trc(Path(tmp) / on_disk, marker_names=state.markers,
                                      labelled=state.points[:, :n], rate=facts["rate"],
                                      vertical_axis=facts["vertical_axis"])
             data = out.read_bytes()
-        self.store.audit.record(who, "trial.download", trial_id, {"what": name.rsplit(".", 2)[-2] + ".trc"})
+        self.store.audit.record(who, "trial.download", trial_id, {"what": what})
         return data, name
 
-    def corrected_c3d(self, trial_id: str, who: Principal) -> bytes:
-        self.backend.trial(trial_id, who)
+    def corrected_c3d(self, trial_id: str, who: Principal) -> tuple[bytes, str]:
+        """(the corrected C3D, its download name)."""
+        trial = self.backend.trial(trial_id, who)
         data = self.store.trials.corrected_bytes(trial_id)
         if data is None:
             raise ApiProblem(409, "trial-not-corrected",
                              f"trial {trial_id} has no corrections; its labelled C3D is labelled.c3d")
-        return data
+        return data, download_name(trial.get("original_name"), trial_id, "corrected.c3d")
 
 
 def _keep(item: dict, status: str | None, subject: str | None, session: str | None, q: str | None) -> bool:

@@ -9,6 +9,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 
 from ..deps import PrincipalDep, require_principal
+from ..downloads import content_disposition
 from ..problems import PROBLEM_RESPONSES
 from ..review import Review
 from ..schemas import CorrectionsIn, CorrectionsOut
@@ -97,11 +98,9 @@ async def undo_correction(
     responses={200: {"content": {"application/octet-stream": {}}}, **_responses(401, 404, 409)},
 )
 def corrected_c3d(trial_id: TrialId, review: ReviewDep, who: PrincipalDep) -> Response:
-    return Response(
-        review.corrected_c3d(trial_id, who),
-        media_type="application/octet-stream",
-        headers={"Content-Disposition": f'attachment; filename="{trial_id}.corrected.c3d"'},
-    )
+    data, name = review.corrected_c3d(trial_id, who)
+    return Response(data, media_type="application/octet-stream",
+                    headers={"Content-Disposition": content_disposition(name)})
 
 
 _TRC = {200: {"content": {"text/plain": {}}, "description": "OpenSim's TRC layout: tab-separated, mm, Y up"}}
@@ -109,7 +108,7 @@ _TRC = {200: {"content": {"text/plain": {}}, "description": "OpenSim's TRC layou
 
 def _trc_response(data: bytes, name: str) -> Response:
     return Response(data, media_type="text/plain; charset=utf-8",
-                    headers={"Content-Disposition": f'attachment; filename="{name}"'})
+                    headers={"Content-Disposition": content_disposition(name)})
 
 
 @router.get(

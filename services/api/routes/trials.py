@@ -16,6 +16,7 @@ from mocaplabel.io import C3D_MIPS
 
 from .. import report as report_mod
 from ..deps import BackendDep, PrincipalDep, SettingsDep, require_principal
+from ..downloads import content_disposition, download_name
 from ..problems import PROBLEM_RESPONSES, ApiProblem
 from ..schemas import CorrectionsIn, JobOut, TrialOut
 from ..uploads import c3d_processor, header_counts, receive_trial_upload
@@ -115,6 +116,37 @@ def _boolean_field(fields: dict[str, str], name: str) -> bool | None:
     return value
 
 
+def check_trial_file(upload, settings) -> None:
+    """The guards every trial file the server keeps passes before it is stored, an upload's or a corrected
+    C3D a clinic verifies with: a processor the reader supports (415) and the header's points per frame and
+    frames within the server's limits (422), checked on the header before anything parses the file."""
+    if upload.kind == "c3d" and c3d_processor(upload.path) == C3D_MIPS:
+        raise ApiProblem(
+            415,
+            "unsupported-c3d-processor",
+            "this C3D was written for an SGI/MIPS processor (big-endian), which the reader does not "
+            "support; export it again as an Intel (PC) C3D",
+        )
+    with open(upload.path, "rb") as fh:
+        counts = header_counts(upload.kind, fh.read(4096))
+    if counts is not None:
+        n_points, n_frames = counts
+        if n_points > settings.max_points_per_frame:
+            raise ApiProblem(
+                422,
+                "too-many-points",
+                f"the file declares {n_points} points per frame; the limit is "
+                f"{settings.max_points_per_frame}",
+            )
+        if n_frames > settings.max_frames_per_trial:
+            raise ApiProblem(
+                422,
+                "too-many-frames",
+                f"the file declares {n_frames} frames; the limit is "
+                f"{settings.max_frames_per_trial}; split the trial",
+            )
+
+
 @router.post(
     "",
     status_code=202,
@@ -157,31 +189,7 @@ async def upload_trial(
             )
         temporal = bool(_boolean_field(upload.fields, "temporal"))
         adapt_subject = _boolean_field(upload.fields, "adapt_subject")  # None: on when the model can adapt
-        if upload.kind == "c3d" and c3d_processor(upload.path) == C3D_MIPS:
-            raise ApiProblem(
-                415,
-                "unsupported-c3d-processor",
-                "this C3D was written for an SGI/MIPS processor (big-endian), which the reader does not "
-                "support; export it again as an Intel (PC) C3D",
-            )
-        with open(upload.path, "rb") as fh:
-            counts = header_counts(upload.kind, fh.read(4096))
-        if counts is not None:
-            n_points, n_frames = counts
-            if n_points > settings.max_points_per_frame:
-                raise ApiProblem(
-                    422,
-                    "too-many-points",
-                    f"the file declares {n_points} points per frame; the limit is "
-                    f"{settings.max_points_per_frame}",
-                )
-            if n_frames > settings.max_frames_per_trial:
-                raise ApiProblem(
-                    422,
-                    "too-many-frames",
-                    f"the file declares {n_frames} frames; the limit is "
-                    f"{settings.max_frames_per_trial}; split the trial",
-                )
+        check_trial_file(upload, settings)
         scope = (who.key_name, idempotency) if idempotency else None
         job = await run_in_threadpool(
             backend.submit_trial, upload, motion, version, temporal, adapt_subject, who, scope, marker_model
@@ -224,11 +232,9 @@ def delete_trial(trial_id: TrialId, backend: BackendDep, who: PrincipalDep) -> R
 )
 def labelled_c3d(trial_id: TrialId, backend: BackendDep, who: PrincipalDep) -> Response:
     data = backend.labelled_c3d(trial_id, who)
-    return Response(
-        data,
-        media_type="application/octet-stream",
-        headers={"Content-Disposition": f'attachment; filename="{trial_id}.labelled.c3d"'},
-    )
+    name = download_name(backend.trial(trial_id, who).get("original_name"), trial_id, "labelled.c3d")
+    return Response(data, media_type="application/octet-stream",
+                    headers={"Content-Disposition": content_disposition(name)})
 
 
 @router.get(
@@ -319,6 +325,7 @@ async def verify(
         try:
             if upload.kind != "c3d":
                 raise ApiProblem(415, "unsupported-trial-format", "a corrected trial must be a C3D file")
+            check_trial_file(upload, settings)
             corrected = upload.path.read_bytes()
         finally:
             upload.path.unlink(missing_ok=True)
