@@ -20,7 +20,10 @@ N_FRAMES = 240
 def stack(tmp_path_factory):
     if shutil.which("redis-cli") is None:
         pytest.skip("redis not installed")
-    s = ApiStack(tmp_path_factory.mktemp("webapp"), worker_concurrency=2)
+    # a corrected C3D is held to the upload limits; test_webapp_api sends one of ~950 channels (more bytes
+    # than any JSON body may be), so this stack admits 1024 points per frame (the default is 512)
+    s = ApiStack(tmp_path_factory.mktemp("webapp"), worker_concurrency=2,
+                 extra_env={"MOCAPLABEL_MAX_POINTS_PER_FRAME": "1024"})
     try:
         yield s
     finally:
