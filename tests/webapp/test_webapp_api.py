@@ -17,6 +17,7 @@ import pytest
 
 from tests.conftest import data_path
 from tests.support.api_stack import unlabelled_capture
+from tests.support.downloads import saved_as
 
 pytestmark = pytest.mark.services
 
@@ -171,7 +172,7 @@ def test_trc_downloads_open_in_opensim_and_carry_the_corrections(stack, trial, t
     for what in ("labelled", "corrected"):
         r = stack.client.get(f"/v1/trials/{trial}/{what}.trc")
         assert r.status_code == 200, r.text
-        assert r.headers["content-disposition"].endswith(f'.{what}.trc"')
+        assert saved_as(r.headers["content-disposition"]) == f"NP1005a05.{what}.trc"  # the upload's name
         (tmp_path / f"{what}.trc").write_bytes(r.content)
         (tmp_path / f"{what}.c3d").write_bytes(stack.client.get(f"/v1/trials/{trial}/{what}.c3d").content)
         names, pts, table = _opensim_points(tmp_path / f"{what}.trc")

@@ -6,10 +6,8 @@ nothing was checked against, and a corrected C3D past the limits every upload is
 from __future__ import annotations
 
 import hashlib
-import re
 from email.message import EmailMessage
 from pathlib import Path
-from urllib.parse import unquote
 
 import httpx
 import numpy as np
@@ -21,6 +19,7 @@ from services.api.downloads import content_disposition
 from tests.conftest import data_path
 from tests.security.test_reliability_uploads import multipart
 from tests.support.api_stack import unlabelled_capture
+from tests.support.downloads import saved_as
 from tests.webapp.test_webapp_api import _c3d_markers, _clinic_file
 
 pytestmark = pytest.mark.services
@@ -39,24 +38,9 @@ def _problem(r: httpx.Response, status: int, slug: str) -> dict:
     return body
 
 
-def _saved_as(header: str) -> str:
-    """The name a browser saves an attachment under (RFC 6266 §4.3: ``filename*`` over ``filename``),
-    checking the header is ASCII (latin-1 encoding on the server cannot fail) and well formed."""
-    header.encode("ascii")
-    kind, *params = [p.strip() for p in re.split(r';(?=(?:[^"]*"[^"]*")*[^"]*$)', header)]
-    assert kind == "attachment", header
-    values = dict(p.split("=", 1) for p in params)
-    assert set(values) == {"filename", "filename*"}, header
-    fallback = values["filename"]
-    assert re.fullmatch(r'"[\x20-\x7e]*"', fallback) and '"' not in fallback[1:-1], header
-    charset, _lang, encoded = values["filename*"].split("'", 2)
-    assert charset == "UTF-8" and re.fullmatch(r"[A-Za-z0-9%!#$&+.^_`|~-]+", encoded), header
-    return unquote(encoded, errors="strict")
-
-
 def _attachment_name(r: httpx.Response) -> str:
     assert r.status_code == 200, r.text
-    return _saved_as(r.headers["content-disposition"])
+    return saved_as(r.headers["content-disposition"])
 
 
 def _send(client: httpx.Client, trial: str, path: Path) -> httpx.Response:
@@ -74,7 +58,7 @@ def _row(stack, trial: str) -> dict:
 
 def test_content_disposition_parses_for_any_name():
     for name in ("Łódź – gång.labelled.trc", 'a "quoted"; name.c3d', "x\ufffd.c3d", "plain.c3d"):
-        assert _saved_as(content_disposition(name)) == name
+        assert saved_as(content_disposition(name)) == name
         msg = EmailMessage()  # and a mail/HTTP header parser reads it as one attachment
         msg["content-disposition"] = content_disposition(name)
         assert msg.get_content_disposition() == "attachment" and msg.get_filename()
