@@ -330,9 +330,12 @@ class Review:
                 raise ApiProblem(422, "correction-invalid", str(exc)) from None
             corrected = self._write(trial_id, state, facts, who) if history else None
             report = {**stored, "corrections": [c.to_dict() for c in history]}
-            self.store.trials.set_corrected(trial_id, corrected, report)
-            if verify:  # the trial's own clinic only, audit-logged: the backend's one verify
-                self.backend.verify(trial_id, corrected, who)
+            if verify and corrected is not None:  # the file, its report and the flag in one transaction
+                self.backend.verify(trial_id, corrected, who, report=report, expect_status="labelled")
+            else:
+                self.store.trials.set_corrected(trial_id, corrected, report)
+                if verify:  # the trial's own clinic only, audit-logged: the backend's one verify
+                    self.backend.verify(trial_id, corrected, who)
         verified = bool(self.backend.trial(trial_id, who).get("verified"))
         return {"corrections": len(history), "verified": verified}
 

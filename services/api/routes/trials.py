@@ -294,7 +294,10 @@ _VERIFY_BODY = {
     "same frames, a channel per model marker (422 `corrected-c3d-invalid` / `corrected-c3d-mismatch`). It "
     "then is the trial: `corrected.c3d`/`.trc` and the review page are that file, retraining reads it, the "
     "corrections made before it stay listed with the file after them (`corrected_files` of the review), "
-    "and further corrections are refused (409 `trial-corrected-by-file`): send a new file instead.",
+    "and further corrections are refused (409 `trial-corrected-by-file`): send a new file instead. A file is "
+    "held to the upload's checks (415 `unsupported-c3d-processor`, 422 `too-many-points`/`too-many-frames`); "
+    "while the trial's label job is queued or running it is refused (409 `trial-labelling`); a failed "
+    "trial's file is checked against its input's frames and its model's markers.",
     openapi_extra={"requestBody": _VERIFY_BODY},
     responses=_responses(401, 403, 404, 409, 413, 415, 422),
 )
