@@ -8,6 +8,7 @@ import uuid
 import pytest
 
 from models_store import LockHeldError, NotFoundError, StoreError, open_store
+from models_store.errors import TrialBusyError
 from tests.support.store_schema import postgres_available, postgres_schema
 
 BACKENDS = ["sqlite", pytest.param("postgres", marks=pytest.mark.services)]
@@ -110,6 +111,24 @@ def test_trials_upload_label_verify(store):
     assert store.trials.get(t.id).report == {"markers": ["A"]}
     with pytest.raises(NotFoundError):
         store.trials.get(str(uuid.uuid4()))
+
+
+def test_verify_with_a_report_is_refused_while_labelling_or_after_a_change(store):
+    """The report recording a clinic's file is written with the file, never under a label job that would
+    overwrite it, and never over a trial that changed since the report was built from it."""
+    t = store.trials.create("gait", "walk 03.c3d", b"C3D-bytes")
+    job = store.jobs.create("label", {"trial_id": t.id}, motion="gait")
+    store.trials.set_failed(t.id, {"error": "first try"}, job_id=job.id)  # a retry is queued on it
+    report = {"error": "first try", "corrected_files": [{"file": "fixed.c3d"}]}
+    with pytest.raises(TrialBusyError, match="being labelled"):
+        store.trials.verify(t.id, b"fixed", report, expect_status="failed")
+    assert not store.trials.get(t.id).verified and store.trials.ground_truth_bytes(t.id) is None
+    assert store.jobs.fail(job.id, "crashed")
+    with pytest.raises(TrialBusyError, match="now failed"):
+        store.trials.verify(t.id, b"fixed", report, expect_status="uploaded")
+    v = store.trials.verify(t.id, b"fixed", report, expect_status="failed")
+    assert v.verified and v.corrected and v.report == report
+    assert store.trials.ground_truth_bytes(t.id) == b"fixed"
 
 
 def test_api_keys_hashed_verified_revoked(store):
