@@ -132,6 +132,10 @@ def file_hashes(paths: Iterable[str | Path], root: Path | None = None) -> list[d
     return sorted(out, key=lambda d: d["name"])
 
 
+def _is_number(ref: int | str) -> bool:
+    return isinstance(ref, int) or (isinstance(ref, str) and ref.isdigit())
+
+
 def _version_from_row(row, alias_names: tuple[str, ...] = ()) -> ModelVersion:
     return ModelVersion(
         motion=row.motion,
@@ -328,34 +332,90 @@ class ModelRegistry:
         return self._get(conn, motion, row.version)
 
     def resolve_for(self, motion: str, marker_model: str, ref: int | str = PRODUCTION) -> ModelVersion:
-        """The version of ``motion`` for ``marker_model``: ``ref`` when it is one, else (an alias pointing
-        at another marker model's version) the newest version registered for that marker model. A
-        motion keeps one model per marker model side by side; aliases still move one version."""
+        """The version of ``motion`` for ``marker_model``. A motion keeps one model per marker model side
+        by side; aliases still move one version.
+
+        An explicit ``ref`` (a number, or an alias other than ``production``) must name a version of that
+        marker model: an unset alias raises AliasNotSetError and a missing version NotFoundError, as
+        :meth:`resolve` does, and one of another marker model NotFoundError; nothing is substituted, so a
+        typo never labels with a model nobody asked for. Only the default ``production``, when it is
+        unset or another marker model's, falls back to :meth:`_fallback_for`'s pick."""
         with self.engine.connect() as conn:
             return self._resolve_for(conn, motion, marker_model, ref)
 
     def _resolve_for(self, conn: Connection, motion: str, marker_model: str, ref: int | str) -> ModelVersion:
+        if ref != PRODUCTION:
+            mv = self._resolve(conn, motion, ref)  # AliasNotSetError / NotFoundError go through
+            if mv.marker_model != marker_model:
+                raise NotFoundError(
+                    f"{motion} version {mv.version}{'' if _is_number(ref) else f' ({ref})'} is for marker "
+                    f"model {mv.marker_model}, not {marker_model}"
+                )
+            return mv
         try:
             mv = self._resolve(conn, motion, ref)
         except AliasNotSetError:
             mv = None
         if mv is not None and mv.marker_model == marker_model:
             return mv
-        if isinstance(ref, int) or (isinstance(ref, str) and ref.isdigit()):
-            raise NotFoundError(f"{motion} version {ref} is for marker model "
-                                f"{mv.marker_model if mv else '?'}, not {marker_model}")
-        mv_ = model_versions.c
-        row = conn.execute(
-            sa.select(mv_.version).where(mv_.motion == motion, mv_.marker_model == marker_model)
-            .order_by(mv_.version.desc())
-        ).first()
-        if row is None:
-            has = self._marker_models(conn, motion)
-            raise MarkerModelNotFoundError(
-                f"{motion} has no model for marker model {marker_model!r} (it has models for: "
-                f"{', '.join(has) or 'none'}; train one: `mocaplabel train --motion {motion} --markers "
-                f"{marker_model} FILES`)", has)
-        return self._get(conn, motion, row.version)
+        return self._get(conn, motion, self._fallback_for(conn, motion, marker_model))
+
+    def _fallback_for(self, conn: Connection, motion: str, marker_model: str) -> int:
+        """The version an upload naming ``marker_model`` gets when production is another marker model's:
+        the newest that passed the evaluation gate or has been production, else the newest never
+        evaluated. Never a lab calibration (``params.lab_calibration``: one clinic's lab, not everyone's)
+        nor one the gate refused. None: MarkerModelNotFoundError naming what the motion has."""
+        picks, skipped = self._fallback_picks(conn, motion)
+        if marker_model in picks:
+            return picks[marker_model]
+        has = sorted(picks)
+        why = "; ".join(f"v{v} {reason}" for v, reason in skipped.get(marker_model, []))
+        raise MarkerModelNotFoundError(
+            f"{motion} has no model for marker model {marker_model!r}"
+            f"{f' that may serve every upload ({why})' if why else ''} (it has models for: "
+            f"{', '.join(has) or 'none'}; train one: `mocaplabel train --motion {motion} --markers "
+            f"{marker_model} FILES`)",
+            has,
+        )
+
+    def _fallback_picks(
+        self, conn: Connection, motion: str
+    ) -> tuple[dict[str, int], dict[str, list[tuple[int, str]]]]:
+        """(marker model -> its fallback version, marker model -> [(version, why it is not one)]).
+
+        Refused: the latest evaluation of the version failed and no admin forced it. Trusted: it passed
+        (or was forced) or an alias event ever made it production."""
+        from .schema import evaluations  # the gate's table (0003); the gate itself imports this module
+
+        mv_, ev_, ae_ = model_versions.c, evaluations.c, alias_events.c
+        rows = conn.execute(
+            sa.select(mv_.version, mv_.marker_model, mv_.params).where(mv_.motion == motion)
+        ).all()
+        latest: dict[int, bool] = {}
+        for version, passed, forced in conn.execute(
+            sa.select(ev_.version, ev_.passed, ev_.forced).where(ev_.motion == motion).order_by(ev_.id)
+        ):
+            latest[version] = bool(passed) or bool(forced)
+        was_production = set(
+            conn.execute(
+                sa.select(ae_.to_version).where(ae_.motion == motion, ae_.name == PRODUCTION)
+            ).scalars()
+        )
+        trusted: dict[str, int] = {}
+        untested: dict[str, int] = {}
+        skipped: dict[str, list[tuple[int, str]]] = {}
+        for r in sorted(rows, key=lambda r: r.version, reverse=True):
+            lab = (r.params or {}).get("lab_calibration")
+            if lab:
+                clinic = lab.get("clinic", "?") if isinstance(lab, dict) else "?"
+                skipped.setdefault(r.marker_model, []).append((r.version, f"is {clinic}'s lab calibration"))
+            elif latest.get(r.version) is False:
+                skipped.setdefault(r.marker_model, []).append((r.version, "was refused by the gate"))
+            elif latest.get(r.version) or r.version in was_production:
+                trusted.setdefault(r.marker_model, r.version)
+            else:
+                untested.setdefault(r.marker_model, r.version)
+        return {**untested, **trusted}, skipped
 
     def marker_models(self, motion: str) -> list[str]:
         """The marker models ``motion`` has at least one version for, sorted (404 for an unknown motion)."""
@@ -368,8 +428,13 @@ class ModelRegistry:
         """Each marker model ``motion`` has a version for -> the version :meth:`resolve_for` picks for it
         (what an upload naming that marker model is labelled with)."""
         with self.engine.connect() as conn:
-            names = self._marker_models(conn, motion)
-            return {m: self._resolve_for(conn, motion, m, ref).version for m in names}
+            out = {}
+            for m in self._marker_models(conn, motion):
+                try:
+                    out[m] = self._resolve_for(conn, motion, m, ref).version
+                except MarkerModelNotFoundError:  # only lab calibrations or refused versions: none
+                    continue
+            return out
 
     @staticmethod
     def _marker_models(conn: Connection, motion: str) -> list[str]:
