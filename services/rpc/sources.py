@@ -50,9 +50,10 @@ class ModelSource(Protocol):
 
     def resolve_marker_model(self, motion: str, marker_model: str, version: str = PRODUCTION) -> str:
         """The version of ``motion`` for ``marker_model``: ``version`` (a name or ``production``) when it
-        is for that marker model, else (production only) the newest version for it. Raises
-        UnknownMarkerModelError naming the marker models the motion has, UnknownVersionError when a named
-        version is for another marker model."""
+        is for that marker model, else (production only) the newest version for it that is no lab
+        calibration (nor, in the store, refused by the gate). Raises UnknownMarkerModelError naming the
+        marker models the motion has, UnknownVersionError when a named version is missing or for another
+        marker model: a named version is never substituted."""
 
     def describe(self) -> str:
         """One line for logs: where the models come from."""
@@ -105,25 +106,35 @@ class FolderSource:
 
     def resolve_marker_model(self, motion: str, marker_model: str, version: str = PRODUCTION) -> str:
         """A folder records no marker model beside its files: each candidate version is loaded (from the
-        model cache) and asked; production first, then the others, newest (highest number) first."""
-        prod = self.production_versions().get(motion) if version == PRODUCTION else version
+        model cache) and asked. A named version must be that marker model's (UnknownVersionError, as
+        :meth:`load` answers for a missing one); only ``production`` falls back to the newest (highest
+        number) other file, never a lab calibration (``meta["lab_calibration"]``: one lab's model). A
+        folder keeps no gate records: its files were put there by hand, so none counts as refused."""
         folder = self._motion_dir(motion)
-        if prod and self.load(motion, prod).marker_model.name == marker_model:
-            return prod
         if version != PRODUCTION:
             have = self.load(motion, version).marker_model.name
-            raise UnknownVersionError(
-                f"{motion} version {version} is for marker model {have}, not {marker_model}")
+            if have != marker_model:
+                raise UnknownVersionError(
+                    f"{motion} version {version} is for marker model {have}, not {marker_model}")
+            return version
+        prod = self.production_versions().get(motion)
+        if prod and self.load(motion, prod).marker_model.name == marker_model:
+            return prod
         stems = sorted((f.stem for f in folder.glob("*.model")),
                        key=lambda s: (s.isdigit(), int(s) if s.isdigit() else 0, s), reverse=True)
-        seen = set()
+        seen, labs = set(), []
         for stem in stems:
-            name = self.load(motion, stem).marker_model.name
+            model = self.load(motion, stem)
+            name = model.marker_model.name
+            if model.meta.get("lab_calibration"):
+                labs += [stem] if name == marker_model else []
+                continue
             if name == marker_model:
                 return stem
             seen.add(name)
-        raise UnknownMarkerModelError(f"{motion} has no model for marker model {marker_model!r} (it has "
-                                      f"models for: {', '.join(sorted(seen)) or 'none'})")
+        why = f" that may serve every upload ({', '.join(labs)}: lab calibrations)" if labs else ""
+        raise UnknownMarkerModelError(f"{motion} has no model for marker model {marker_model!r}{why} (it "
+                                      f"has models for: {', '.join(sorted(seen)) or 'none'})")
 
     def describe(self) -> str:
         return f"model folder {self.root}"
@@ -165,14 +176,18 @@ class StoreSource:
 
     def resolve_marker_model(self, motion: str, marker_model: str, version: str = PRODUCTION) -> str:
         """The store's ``resolve_for`` (its not-found errors are the core's family: NOT_FOUND)."""
-        from models_store.errors import MarkerModelNotFoundError
+        from models_store.errors import MarkerModelNotFoundError, NotFoundError
 
+        if version != PRODUCTION and not version.isdigit():  # as load: the same request without it
+            raise UnknownVersionError(f"{motion} versions are numbers, not {version!r}")
         if version.isdigit() and len(version) > 9:
             raise UnknownVersionError(f"{motion} has no version {version}")
         try:
             return str(self._store().models.resolve_for(motion, marker_model, version).version)
         except MarkerModelNotFoundError as exc:
             raise UnknownMarkerModelError(str(exc)) from None
+        except NotFoundError as exc:  # a missing version or one of another marker model, as the folder's
+            raise UnknownVersionError(str(exc)) from None
 
     def load(self, motion: str, version: str) -> LabellingModel:
         from models_store import NotFoundError

@@ -9,6 +9,7 @@ request, not how well it generalises (the benchmarks do that on held-out subject
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import grpc
@@ -152,3 +153,46 @@ def test_a_models_folder_resolves_marker_models_by_asking_its_files(tmp_path, sm
         source.resolve_marker_model(MOTION, "helen-hayes-15", "2")
     with pytest.raises(UnknownMarkerModelError, match=f"has models for: helen-hayes-15, {LOWER}"):
         source.resolve_marker_model(MOTION, "plug-in-gait-39")
+
+
+def test_folder_and_store_sources_agree_on_named_versions_and_lab_calibrations(tmp_path, small_model_path,
+                                                                               lower_model):
+    """The same three versions in a folder and in a store: 1 Helen Hayes (production), 2 lower body, 3 a
+    lower-body lab calibration of one clinic (as workers/calibrate.py records it). Both sources pick 2
+    for the lower body, honour a named version or refuse it (NOT_FOUND), never fall back to 3."""
+    from mocaplabel import model_io
+    from mocaplabel.errors import NotFoundError
+    from models_store import open_store
+    from services.rpc.sources import FolderSource, StoreSource, UnknownMarkerModelError, UnknownVersionError
+
+    lab = model_io.loads(model_io.dumps(lower_model))
+    lineage = {"clinic": "clinic-a", "trial_ids": ["t1"], "base_version": 2}
+    lab.meta["lab_calibration"] = dict(lineage)
+    folder = tmp_path / "models" / MOTION
+    folder.mkdir(parents=True)
+    (folder / "1.model").write_bytes(small_model_path.read_bytes())
+    model_io.save(lower_model, folder / "2.model")
+    model_io.save(lab, folder / "3.model")
+    (folder / "production").write_text("1")
+    url = f"sqlite:///{tmp_path / 'store.db'}"
+    store = open_store(url, install_default=False)
+    store.models.register(MOTION, small_model_path.read_bytes(), marker_model="helen-hayes-15",
+                          alias="production")
+    store.models.register(MOTION, model_io.dumps(lower_model), marker_model=LOWER)
+    store.models.register(MOTION, model_io.dumps(lab), marker_model=LOWER, alias="candidate",
+                          parent_version=2, params={"lab_calibration": lineage})
+    sources = (FolderSource(tmp_path / "models"), StoreSource(url))
+    for source in sources:
+        assert source.resolve_marker_model(MOTION, LOWER) == "2", source
+        assert source.resolve_marker_model(MOTION, LOWER, "3") == "3", source  # named: honoured
+        with pytest.raises(UnknownVersionError, match="version 2 is for marker model plug-in-gait-lower-16"):
+            source.resolve_marker_model(MOTION, "helen-hayes-15", "2")
+        for ref in ("candidate", "9"):  # the store's alias is no gRPC version (as without marker_model)
+            with pytest.raises(NotFoundError):
+                source.resolve_marker_model(MOTION, LOWER, ref)
+    (folder / "2.model").unlink()
+    store.models.delete(MOTION, 2)
+    for source in sources:
+        with pytest.raises(UnknownMarkerModelError, match="lab calibration") as exc:
+            source.resolve_marker_model(MOTION, LOWER)
+        assert re.search(r"has models for: helen-hayes-15[;)]", str(exc.value)), (source, exc.value)
