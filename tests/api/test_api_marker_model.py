@@ -126,3 +126,49 @@ def test_models_list_the_marker_model_of_every_version(stack):
     assert gait["marker_models"] == {"helen-hayes-15": "1", LOWER: "2"}, gait
     versions = stack.client.get("/v1/models/gait/versions").json()
     assert [(v["version"], v["marker_model"]) for v in versions] == [("1", "helen-hayes-15"), ("2", LOWER)]
+
+
+def test_an_explicit_alias_is_never_substituted_and_the_fallback_skips_lab_and_refused(stack, capture):
+    """Review of the fallback: an unset or mistyped ``model_version`` with marker_model is the same 409 as
+    without it; the production fallback never takes clinic A's lab calibration (v3, newer) nor a version
+    the gate refused, and with nothing left it is 404 naming what exists. Nothing is stored on a refusal."""
+    from models_store.db import utcnow
+    from models_store.schema import evaluations
+
+    before = _rows(stack)
+    for alias in ("candidate", "prodution"):
+        plain = _problem(_post(stack, capture, model_version=alias), 409)
+        named = _problem(_post(stack, capture, model_version=alias, marker_model=LOWER), 409)
+        assert (named["type"], named["detail"]) == (plain["type"], plain["detail"]), (plain, named)
+    assert _rows(stack) == before
+
+    lab = stack.store.models.register(  # v2's own bytes (a real model) with clinic A's lineage
+        "gait", stack.store.models.load_bytes("gait", 2)[1], marker_model=LOWER, parent_version=2,
+        params={"lab_calibration": {"clinic": "clinic-a", "trial_ids": ["t1"], "base_version": 2}},
+    )
+    try:
+        assert lab.version == 3
+        (gait,) = [m for m in stack.client.get("/v1/models").json() if m["motion"] == "gait"]
+        assert gait["marker_models"] == {"helen-hayes-15": "1", LOWER: "2"}, gait
+        r = _post(stack, capture, marker_model=LOWER)
+        assert r.status_code == 202, r.text
+        assert (r.json()["model_version"], r.json()["marker_model"]) == ("2", LOWER)
+        job = stack.wait(r.headers["Location"])
+        assert job["status"] == "succeeded" and job["result"]["model_version"] == 2, job
+
+        with stack.store.engine.begin() as conn:  # the gate's verdict on v2, as models_store.gate records it
+            conn.execute(evaluations.insert().values(
+                motion="gait", version=2, production_version=1, validation={"files": []},
+                candidate_metrics={"fa": 0.5}, production_metrics={"fa": 0.9}, passed=False,
+                rule="test: worse than production", forced=False, by="test (admin)", created=utcnow()))
+        before = _rows(stack)
+        body = _problem(_post(stack, capture, marker_model=LOWER), 404)
+        assert body["type"] == NOT_FOUND and body["marker_models"] == ["helen-hayes-15"], body
+        assert "v3 is clinic-a's lab calibration" in body["detail"], body
+        assert "v2 was refused by the gate" in body["detail"], body
+        assert _rows(stack) == before
+    finally:
+        with stack.store.engine.begin() as conn:
+            ev = evaluations.c
+            conn.execute(evaluations.delete().where(ev.motion == "gait", ev.version == 2))
+        stack.store.models.delete("gait", lab.version)
