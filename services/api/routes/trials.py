@@ -52,7 +52,10 @@ _UPLOAD_BODY = {
                         "pattern": r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}$",
                         "description": "the marker model the trial's markers follow, e.g. helen-hayes-15 or "
                         "plug-in-gait-39 (`mocaplabel label --markers`): the motion's model for that marker "
-                        "model labels it (its production version when production is one, else its newest). "
+                        "model labels it (its production version when production is one, else its newest "
+                        "that passed the gate or has been production, else its newest never evaluated; never "
+                        "a lab calibration nor a gate-refused version; with model_version that version, or "
+                        "404/409 as without marker_model). "
                         "404 `marker-model-not-found` naming the marker models the motion has. Absent: the "
                         "motion's production model, whatever its marker model",
                         "example": "helen-hayes-15",
