@@ -389,18 +389,29 @@ class ModelRegistry:
 
         mv_, ev_, ae_ = model_versions.c, evaluations.c, alias_events.c
         rows = conn.execute(
-            sa.select(mv_.version, mv_.marker_model, mv_.params).where(mv_.motion == motion)
+            sa.select(mv_.version, mv_.marker_model, mv_.params, mv_.created).where(mv_.motion == motion)
         ).all()
+        # a deleted newest version's number is given again: its records must not pass to the new one
+        born = {r.version: as_utc(r.created) for r in rows}
+
+        def current(version: int, created: datetime) -> bool:
+            return version in born and as_utc(created) >= born[version]
+
         latest: dict[int, bool] = {}
-        for version, passed, forced in conn.execute(
-            sa.select(ev_.version, ev_.passed, ev_.forced).where(ev_.motion == motion).order_by(ev_.id)
+        for version, passed, forced, created in conn.execute(
+            sa.select(ev_.version, ev_.passed, ev_.forced, ev_.created)
+            .where(ev_.motion == motion)
+            .order_by(ev_.id)
         ):
-            latest[version] = bool(passed) or bool(forced)
-        was_production = set(
-            conn.execute(
-                sa.select(ae_.to_version).where(ae_.motion == motion, ae_.name == PRODUCTION)
-            ).scalars()
-        )
+            if current(version, created):
+                latest[version] = bool(passed) or bool(forced)
+        was_production = {
+            version
+            for version, created in conn.execute(
+                sa.select(ae_.to_version, ae_.created).where(ae_.motion == motion, ae_.name == PRODUCTION)
+            )
+            if current(version, created)
+        }
         trusted: dict[str, int] = {}
         untested: dict[str, int] = {}
         skipped: dict[str, list[tuple[int, str]]] = {}

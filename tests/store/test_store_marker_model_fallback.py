@@ -154,3 +154,15 @@ def test_production_of_that_marker_model_is_taken_as_it_is(store) -> None:
     assert store.models.resolve_for("gait", HH).version == 1  # never evaluated, not refused
     with pytest.raises(MarkerModelNotFoundError, match="no model for marker model 'plug-in-gait-lower-16'"):
         store.models.resolve_for("gait", "plug-in-gait-lower-16")
+
+
+def test_a_reused_version_number_does_not_inherit_the_deleted_versions_verdict(store) -> None:
+    """Deleting the newest version frees its number; the gate's verdict on the deleted one stays in
+    ``evaluations`` (the audit record) but is not the new version's."""
+    store.models.register("gait", b"hh", marker_model=HH, alias="production")
+    old = store.models.register("gait", b"pig-old", marker_model=PIG)
+    _evaluated(store, old.version, passed=False)
+    store.models.delete("gait", old.version)
+    new = store.models.register("gait", b"pig-new", marker_model=PIG)
+    assert new.version == old.version
+    assert store.models.resolve_for("gait", PIG).version == new.version
