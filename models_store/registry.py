@@ -418,8 +418,10 @@ class ModelRegistry:
         for r in sorted(rows, key=lambda r: r.version, reverse=True):
             lab = (r.params or {}).get("lab_calibration")
             if lab:
-                clinic = lab.get("clinic", "?") if isinstance(lab, dict) else "?"
-                skipped.setdefault(r.marker_model, []).append((r.version, f"is {clinic}'s lab calibration"))
+                # the worker records {clinic, trial_ids, ...}; `mocaplabel calibrate --register` True
+                clinic = lab.get("clinic") if isinstance(lab, dict) else None
+                whose = f"{clinic}'s" if clinic else "a"
+                skipped.setdefault(r.marker_model, []).append((r.version, f"is {whose} lab calibration"))
             elif latest.get(r.version) is False:
                 skipped.setdefault(r.marker_model, []).append((r.version, "was refused by the gate"))
             elif latest.get(r.version) or r.version in was_production:

@@ -105,6 +105,16 @@ def test_the_fallback_never_takes_a_lab_calibration(store) -> None:
     assert store.models.marker_model_versions("gait") == {HH: 1, PIG: pig.version}
     # clinic A asking for its candidate by alias still gets it: an explicit ref is honoured
     assert store.models.resolve_for("gait", PIG, "candidate").version == lab.version
+    cli = store.models.register(  # as `mocaplabel calibrate --register` records it
+        "gait", b"lab-cli", marker_model=PIG, params={"lab_calibration": True, "variants": 2}
+    )
+    assert store.models.resolve_for("gait", PIG).version == pig.version
+    _evaluated(store, pig.version, passed=False)
+    with pytest.raises(MarkerModelNotFoundError) as exc:
+        store.models.resolve_for("gait", PIG)
+    assert f"v{cli.version} is a lab calibration; v{lab.version} is clinic-a's lab calibration" in str(
+        exc.value
+    )
 
 
 def test_only_lab_calibrations_is_404_naming_what_exists(store) -> None:
