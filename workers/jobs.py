@@ -207,13 +207,17 @@ def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict
         return ctx._done if ctx._done is not None else result
     except Retry:
         raise
-    except JobCancelled:
-        log.warning("job %s was cancelled while it ran; stopped", job_id)
-        return {"status": "cancelled"}
+    except (JobCancelled, SoftTimeLimitExceeded, SystemError) as exc:
+        stop = raised_into_native_code(exc)
+        if isinstance(stop, JobCancelled):
+            log.warning("job %s was cancelled while it ran; stopped", job_id)
+            return {"status": "cancelled"}
+        if isinstance(stop, SoftTimeLimitExceeded):
+            return _fail(ctx, f"the job exceeded its time limit ({task.soft_time_limit or '?'} s)")
+        log.exception("job %s failed", job_id)
+        return _fail(ctx, f"internal error: {type(exc).__name__}: {exc}")
     except MocapError as exc:
         return _fail(ctx, str(exc))
-    except SoftTimeLimitExceeded:
-        return _fail(ctx, f"the job exceeded its time limit ({task.soft_time_limit or '?'} s)")
     except TRANSIENT as exc:
         if task.request.retries < worker_settings().task_max_retries:
             try:
@@ -225,6 +229,16 @@ def run_job(task: Task, job_id: str, body: Callable[[JobContext], dict]) -> dict
     except Exception as exc:
         log.exception("job %s failed", job_id)
         return _fail(ctx, f"internal error: {type(exc).__name__}: {exc}")
+
+
+def raised_into_native_code(exc: BaseException) -> BaseException:
+    """The exception that really stopped the job. The soft time limit (a signal) and a cancellation (an
+    asynchronous exception) are raised into whatever runs; when that is a numba kernel, CPython reports
+    it as ``SystemError("... returned a result with an exception set")`` with the real one as its cause
+    (seen in CI: a 1 s soft limit failed as an internal error)."""
+    while isinstance(exc, SystemError) and (exc.__cause__ or exc.__context__) is not None:
+        exc = exc.__cause__ or exc.__context__
+    return exc
 
 
 def _fail(ctx: JobContext, message: str) -> Any:

@@ -152,6 +152,27 @@ def _need_services_and_shipped_model() -> None:
         pytest.skip("mocaplabel/data/gait-default.model (the core's shipped gait model) is not built")
 
 
+def test_a_stop_raised_inside_a_numba_kernel_is_still_recognised() -> None:
+    """CPython hands an exception raised into native code back as SystemError with it as the cause
+    (CI: the 1 s soft limit above failed once as "internal error: SystemError: CPUDispatcher(...)
+    returned a result with an exception set"); the job runner looks through it."""
+    from celery.exceptions import SoftTimeLimitExceeded
+
+    from workers.jobs import JobCancelled, raised_into_native_code
+
+    for stop in (SoftTimeLimitExceeded(), JobCancelled()):
+        try:
+            try:
+                raise stop
+            except type(stop) as inner:
+                raise SystemError("CPUDispatcher(<function search_many>) returned a result with an "
+                                  "exception set") from inner
+        except SystemError as wrapped:
+            assert raised_into_native_code(wrapped) is stop
+    plain = SystemError("a real internal error")
+    assert raised_into_native_code(plain) is plain
+
+
 def test_2d_centroids_are_triangulated_and_labelled_by_a_worker(tmp_path):
     from models_store.default import default_model_files
 
