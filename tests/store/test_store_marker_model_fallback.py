@@ -9,25 +9,13 @@ from __future__ import annotations
 
 import pytest
 
-from models_store import AliasNotSetError, NotFoundError, open_store
+from models_store import AliasNotSetError, NotFoundError
 from models_store.db import utcnow
 from models_store.errors import MarkerModelNotFoundError
 from models_store.schema import evaluations
-from tests.support.store_schema import postgres_available, postgres_schema
 
-BACKENDS = ["sqlite", pytest.param("postgres", marks=pytest.mark.services)]
 HH, PIG = "helen-hayes-15", "plug-in-gait-39"
 
-
-@pytest.fixture(params=BACKENDS)
-def store(request, tmp_path):
-    if request.param == "sqlite":
-        yield open_store(f"sqlite:///{tmp_path / 'store.db'}", install_default=False)
-        return
-    if not postgres_available():
-        pytest.skip("PostgreSQL is not answering on 127.0.0.1:5432")
-    with postgres_schema() as url:
-        yield open_store(url, install_default=False)
 
 
 def _evaluated(store, version: int, passed: bool, forced: bool = False) -> None:

@@ -13,18 +13,6 @@ from models_store.audit import Principal
 from models_store.db import utcnow
 from models_store.errors import InvalidNameError
 from models_store.schema import jobs, trials
-from tests.support.store_schema import postgres_available, postgres_schema
-
-
-@pytest.fixture(params=["sqlite", "postgres"])
-def store(request, tmp_path):
-    if request.param == "sqlite":
-        yield open_store(f"sqlite:///{tmp_path / 'store.db'}", install_default=False)
-        return
-    if not postgres_available():
-        pytest.skip("PostgreSQL is not answering on 127.0.0.1:5432")
-    with postgres_schema() as url:
-        yield open_store(url, install_default=False)
 
 
 def test_a_key_is_a_clinic_key_or_an_admin_key(store):
