@@ -12,13 +12,11 @@ from __future__ import annotations
 
 import shutil
 
-import httpx
 import pytest
-import sqlalchemy as sa
 
 from tests.api.test_api_e2e import _problem
 from tests.conftest import TRAIN_TRIALS, data_path
-from tests.support.api_stack import ApiStack, unlabelled_capture
+from tests.support.api_stack import ApiStack, post_trial, stored_rows, unlabelled_capture
 
 pytestmark = pytest.mark.services
 
@@ -58,28 +56,16 @@ def capture(tmp_path_factory):
                               n_frames=300)
 
 
-def _post(stack, capture, **fields: str) -> httpx.Response:
-    with capture.open("rb") as fh:
-        return stack.client.post("/v1/trials", files={"file": (capture.name, fh)},
-                                 data={"motion": "gait", **fields})
-
-
-def _rows(stack) -> tuple[int, int]:
-    """(trials, jobs) stored."""
-    from models_store.schema import jobs, trials
-
-    with stack.store.engine.connect() as conn:
-        return tuple(conn.execute(sa.select(sa.func.count()).select_from(t)).scalar() for t in (trials, jobs))
 
 
 def test_marker_model_picks_its_model_and_is_recorded_on_the_trial_and_job(stack, capture):
     """marker_model=plug-in-gait-lower-16 labels with version 2 although production is version 1: the
     job (queued and finished), the trial, the report and the labels all say so."""
-    r = _post(stack, capture, marker_model=LOWER)
+    r = post_trial(stack, capture, marker_model=LOWER)
     assert r.status_code == 202, r.text
     queued = r.json()
     assert (queued["model_version"], queued["marker_model"]) == ("2", LOWER), queued
-    plain = _post(stack, capture)  # no field: production, whatever its marker model
+    plain = post_trial(stack, capture)  # no field: production, whatever its marker model
     assert plain.status_code == 202, plain.text
     assert (plain.json()["model_version"], plain.json()["marker_model"]) == ("1", "helen-hayes-15")
 
@@ -103,21 +89,21 @@ def test_marker_model_picks_its_model_and_is_recorded_on_the_trial_and_job(stack
 
 
 def test_a_marker_model_the_motion_has_no_model_for_is_404_naming_those_it_has(stack, capture):
-    before = _rows(stack)
-    body = _problem(_post(stack, capture, marker_model="plug-in-gait-39"), 404)
+    before = stored_rows(stack)
+    body = _problem(post_trial(stack, capture, marker_model="plug-in-gait-39"), 404)
     assert body["type"] == NOT_FOUND, body
     assert body["marker_models"] == ["helen-hayes-15", LOWER], body
     assert "no model for marker model 'plug-in-gait-39'" in body["detail"] and LOWER in body["detail"]
-    assert _rows(stack) == before
+    assert stored_rows(stack) == before
 
 
 def test_marker_model_and_a_version_of_another_marker_model_disagree(stack, capture):
-    before = _rows(stack)
-    body = _problem(_post(stack, capture, marker_model=LOWER, model_version="1"), 404)
+    before = stored_rows(stack)
+    body = _problem(post_trial(stack, capture, marker_model=LOWER, model_version="1"), 404)
     assert "version 1 is for marker model helen-hayes-15, not plug-in-gait-lower-16" in body["detail"], body
-    body = _problem(_post(stack, capture, marker_model="../etc/passwd"), 422)
+    body = _problem(post_trial(stack, capture, marker_model="../etc/passwd"), 422)
     assert body["type"] == "urn:mocaplabel:problem:upload-fields" and "'marker_model'" in body["detail"]
-    assert _rows(stack) == before
+    assert stored_rows(stack) == before
 
 
 def test_models_list_the_marker_model_of_every_version(stack):
@@ -135,12 +121,12 @@ def test_an_explicit_alias_is_never_substituted_and_the_fallback_skips_lab_and_r
     from models_store.db import utcnow
     from models_store.schema import evaluations
 
-    before = _rows(stack)
+    before = stored_rows(stack)
     for alias in ("candidate", "prodution"):
-        plain = _problem(_post(stack, capture, model_version=alias), 409)
-        named = _problem(_post(stack, capture, model_version=alias, marker_model=LOWER), 409)
+        plain = _problem(post_trial(stack, capture, model_version=alias), 409)
+        named = _problem(post_trial(stack, capture, model_version=alias, marker_model=LOWER), 409)
         assert (named["type"], named["detail"]) == (plain["type"], plain["detail"]), (plain, named)
-    assert _rows(stack) == before
+    assert stored_rows(stack) == before
 
     lab = stack.store.models.register(  # v2's own bytes (a real model) with clinic A's lineage
         "gait", stack.store.models.load_bytes("gait", 2)[1], marker_model=LOWER, parent_version=2,
@@ -150,7 +136,7 @@ def test_an_explicit_alias_is_never_substituted_and_the_fallback_skips_lab_and_r
         assert lab.version == 3
         (gait,) = [m for m in stack.client.get("/v1/models").json() if m["motion"] == "gait"]
         assert gait["marker_models"] == {"helen-hayes-15": "1", LOWER: "2"}, gait
-        r = _post(stack, capture, marker_model=LOWER)
+        r = post_trial(stack, capture, marker_model=LOWER)
         assert r.status_code == 202, r.text
         assert (r.json()["model_version"], r.json()["marker_model"]) == ("2", LOWER)
         job = stack.wait(r.headers["Location"])
@@ -161,12 +147,12 @@ def test_an_explicit_alias_is_never_substituted_and_the_fallback_skips_lab_and_r
                 motion="gait", version=2, production_version=1, validation={"files": []},
                 candidate_metrics={"fa": 0.5}, production_metrics={"fa": 0.9}, passed=False,
                 rule="test: worse than production", forced=False, by="test (admin)", created=utcnow()))
-        before = _rows(stack)
-        body = _problem(_post(stack, capture, marker_model=LOWER), 404)
+        before = stored_rows(stack)
+        body = _problem(post_trial(stack, capture, marker_model=LOWER), 404)
         assert body["type"] == NOT_FOUND and body["marker_models"] == ["helen-hayes-15"], body
         assert "v3 is clinic-a's lab calibration" in body["detail"], body
         assert "v2 was refused by the gate" in body["detail"], body
-        assert _rows(stack) == before
+        assert stored_rows(stack) == before
     finally:
         with stack.store.engine.begin() as conn:
             ev = evaluations.c

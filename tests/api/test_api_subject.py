@@ -11,13 +11,11 @@ from __future__ import annotations
 import functools
 import shutil
 
-import httpx
 import pytest
-import sqlalchemy as sa
 
 from tests.api.test_api_e2e import _problem
 from tests.conftest import TRAIN_TRIALS, data_path, walknorm_trial
-from tests.support.api_stack import ApiStack, unlabelled_capture
+from tests.support.api_stack import ApiStack, post_trial, stored_rows, unlabelled_capture
 
 pytestmark = pytest.mark.services
 
@@ -71,25 +69,13 @@ def capture(tmp_path_factory):
     return unlabelled_capture(src, tmp_path_factory.mktemp("trial") / "NP1022a05.c3d")
 
 
-def _post(stack, capture, **fields: str) -> httpx.Response:
-    with capture.open("rb") as fh:
-        return stack.client.post("/v1/trials", files={"file": (capture.name, fh)},
-                                 data={"motion": "gait", **fields})
-
-
-def _rows(stack) -> tuple[int, int]:
-    """(trials, jobs) stored."""
-    from models_store.schema import jobs, trials
-
-    with stack.store.engine.connect() as conn:
-        return tuple(conn.execute(sa.select(sa.func.count()).select_from(t)).scalar() for t in (trials, jobs))
 
 
 def test_adapt_subject_must_be_a_boolean(stack, capture):
-    before = _rows(stack)
-    body = _problem(_post(stack, capture, adapt_subject="maybe"), 422)
+    before = stored_rows(stack)
+    body = _problem(post_trial(stack, capture, adapt_subject="maybe"), 422)
     assert body["type"] == "urn:mocaplabel:problem:upload-fields" and "'adapt_subject'" in body["detail"]
-    assert _rows(stack) == before
+    assert stored_rows(stack) == before
 
 
 @pytest.mark.parametrize(("version", "reason"), [("", "not an occlusion-search model"),
@@ -97,21 +83,21 @@ def test_adapt_subject_must_be_a_boolean(stack, capture):
 def test_a_model_that_cannot_adapt_is_refused_before_anything_is_stored(stack, capture, version, reason):
     """The production model (no occlusion search) and version 3 (no prior) cannot adapt: 409, and no trial
     or job is created that could only fail."""
-    before = _rows(stack)
+    before = stored_rows(stack)
     fields = {"adapt_subject": "1", **({"model_version": version} if version else {})}
-    body = _problem(_post(stack, capture, **fields), 409)
+    body = _problem(post_trial(stack, capture, **fields), 409)
     assert body["type"] == UNAVAILABLE and reason in body["detail"], body
     assert body["model_version"] == (version or "1")
-    assert _rows(stack) == before
+    assert stored_rows(stack) == before
 
 
 def test_adapted_upload_reports_the_subject_profile(stack, capture):
     """adapt_subject=true on version 2: the worker labels the trial adapted to its person and the job
     result and the report say from how many frames; adapt_subject=false on a model that cannot adapt is
     an ordinary per-frame job."""
-    r = _post(stack, capture, adapt_subject="true", model_version="2")
+    r = post_trial(stack, capture, adapt_subject="true", model_version="2")
     assert r.status_code == 202, r.text
-    plain = _post(stack, capture, adapt_subject="false")
+    plain = post_trial(stack, capture, adapt_subject="false")
     assert plain.status_code == 202, plain.text
     job = stack.wait(r.headers["Location"])
     assert job["status"] == "succeeded", f"{job}\n{stack.log('worker')}"

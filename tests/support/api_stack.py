@@ -273,3 +273,20 @@ class ApiStack:
         raise TimeoutError(
             f"job {location} not finished after {timeout} s; worker log:\n{self.log('worker')}"
         )
+
+
+def post_trial(stack, capture: Path, **fields: str) -> httpx.Response:
+    """Upload ``capture`` as a gait trial through the stack's client, with extra form ``fields``."""
+    with capture.open("rb") as fh:
+        return stack.client.post("/v1/trials", files={"file": (capture.name, fh)},
+                                 data={"motion": "gait", **fields})
+
+
+def stored_rows(stack) -> tuple[int, int]:
+    """(trials, jobs) stored: a refused request must leave both unchanged."""
+    import sqlalchemy as sa
+
+    from models_store.schema import jobs, trials
+
+    with stack.store.engine.connect() as conn:
+        return tuple(conn.execute(sa.select(sa.func.count()).select_from(t)).scalar() for t in (trials, jobs))
