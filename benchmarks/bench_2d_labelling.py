@@ -1,6 +1,6 @@
 """Labelling on reconstructed clouds vs on the true clouds (issue 4 with the issue-2 model).
 
-    python benchmarks/bench_2d_labelling.py [--model mocaplabel/data/gait-default.model] [--trials 3]
+    python benchmarks/bench_2d_labelling.py [--model mocaplabel/data/gait-helen-hayes-15.model] [--trials 3]
 
 The shipped model's held-out subjects (from its lineage): their 15 Helen Hayes markers filmed by the
 simulated 6-camera ring (0.3 px noise, 10 % blob dropout, Poisson(2) spurious blobs per camera and
@@ -46,7 +46,7 @@ def score(labeller: Labeller, cloud: np.ndarray, truth: np.ndarray, acc: dict) -
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--model", default=str(ROOT / "mocaplabel" / "data" / "gait-default.model"))
+    ap.add_argument("--model", default=str(ROOT / "mocaplabel" / "data" / "gait-helen-hayes-15.model"))
     ap.add_argument("--trials", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()

@@ -44,7 +44,7 @@ def calls(model) -> tuple:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", type=Path, default=ROOT / "mocaplabel" / "data" / "gait-default.model")
+    ap.add_argument("--model", type=Path, default=ROOT / "mocaplabel" / "data" / "gait-helen-hayes-15.model")
     ap.add_argument("--tree", type=Path, help="import mocaplabel from this checkout")
     ap.add_argument("--frames", type=int, default=3000, help="clouds (the first ones of the test frames)")
     ap.add_argument("--single", type=int, default=1000, help="clouds labelled one a call")

@@ -12,8 +12,10 @@ not used). Three parts, each writing JSON under ``artifacts/labs/`` and printing
                                                        # the lab-calibration curve (issue 16)
     python benchmarks/bench_labs.py refit              # the curves' fit reports again (no training)
 
-curve: the shipped model (``mocaplabel/data/gait-default.model``, trained on walkNorm only; full solver,
-no occlusion search, so at 4 + 2 it labels nothing) or, with ``--base walknorm-occlusion``, a model of
+curve: the shipped model (``mocaplabel/data/gait-helen-hayes-15.model``, trained on walkNorm only; since
+2026-12-21 (third session) the training defaults: occlusion search and the subject prior; the curves in
+``benchmarks/results`` before that used the old full-solver model, which labels nothing at 4 + 2) or,
+with ``--base walknorm-occlusion``, a model of
 every walkNorm trial at the lolo settings with occlusion search (what labels 4 + 2 frames), calibrated
 with 0, 1, 2, 3 of the held-out lab's trials (``--calib``, in that order) by
 ``mocaplabel.lab_calibration.calibrate`` (what ``mocaplabel calibrate`` and the REST job call, with the
@@ -411,7 +413,7 @@ def main() -> None:
     ap.add_argument("--test", help="curve: the lab's file (name) labelled at every point")
     ap.add_argument("--calib", nargs="*", default=[], help="curve: the lab's calibration files, in order")
     ap.add_argument("--max-k", type=int, default=3, help="curve: most calibration trials")
-    ap.add_argument("--base", default=str(ROOT / "mocaplabel" / "data" / "gait-default.model"),
+    ap.add_argument("--base", default=str(ROOT / "mocaplabel" / "data" / "gait-helen-hayes-15.model"),
                     help="curve: the shared model file, or 'walknorm-occlusion': a model trained here on "
                          "every walkNorm trial with the lolo settings (occlusion search)")
     ap.add_argument("--labs", nargs="*", help="held-out labs (default: every lab)")

@@ -102,7 +102,7 @@ def session(n: int) -> dict:
             pts = trial.points[:, [trial.labels.index(m) for m in HH15]]
             write_labelled(folder / src.name, marker_names=[], labelled=pts[:, :0], extra=pts,
                            rate=trial.rate, source=src, vertical_axis=trial.vertical_axis)
-        model = ROOT / "mocaplabel" / "data" / "gait-default.model"
+        model = ROOT / "mocaplabel" / "data" / "gait-helen-hayes-15.model"
         cmd = [sys.executable, "-m", "apps.cli", "label", str(folder), "--model", str(model), "-o",
                str(Path(tmp) / "out")]
         t0 = time.perf_counter()

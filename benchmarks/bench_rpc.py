@@ -74,7 +74,7 @@ def load_model(path: Path | None, data: Path):
     """The given model file, else the shipped gait model, else one trained now (TrainConfig.fast())."""
     from mocaplabel import model_io
 
-    shipped = ROOT / "mocaplabel" / "data" / "gait-default.model"
+    shipped = ROOT / "mocaplabel" / "data" / "gait-helen-hayes-15.model"
     if path is None and shipped.exists():
         path = shipped
     if path is not None:

@@ -1,6 +1,6 @@
 """Full-solver speed and the several-labellings decision, on the shipped model's held-out subjects.
 
-    python benchmarks/bench_speed.py [--model mocaplabel/data/gait-default.model] [--repeats 5]
+    python benchmarks/bench_speed.py [--model mocaplabel/data/gait-helen-hayes-15.model] [--repeats 5]
 
 Frames: every frame of the test subjects recorded in the model's lineage (never seen in training),
 15 shuffled points, with and without 2 ghosts. Reports wall-clock and CPU-time frames/s of one thread
@@ -34,7 +34,7 @@ DATA = Path(os.environ.get("MOCAPLABEL_DATA", ROOT.parent / "shared" / "data"))
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--model", default=str(ROOT / "mocaplabel" / "data" / "gait-default.model"))
+    ap.add_argument("--model", default=str(ROOT / "mocaplabel" / "data" / "gait-helen-hayes-15.model"))
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     model = model_io.load(args.model)

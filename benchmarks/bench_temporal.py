@@ -16,7 +16,7 @@ FA = wrong / assigned, FO = present-but-unassigned / unassigned (thesis), missed
 / present. Baseline: ``benchmarks/baseline_tracker.py`` seeded with the truth at frame 0 (20 mm gate,
 and widened while missing).
 
-    python benchmarks/bench_temporal.py --model mocaplabel/data/gait-default.model --json out.json
+    python benchmarks/bench_temporal.py --model mocaplabel/data/gait-helen-hayes-15.model --json out.json
 """
 
 from __future__ import annotations
@@ -142,7 +142,7 @@ def plot(reports: list[dict], path: Path, protocol: str = "iid") -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", type=Path, default=ROOT / "mocaplabel" / "data" / "gait-default.model")
+    ap.add_argument("--model", type=Path, default=ROOT / "mocaplabel" / "data" / "gait-helen-hayes-15.model")
     ap.add_argument("--protocols", default="iid,bursts")
     ap.add_argument("--occlusions", type=int, default=4, help="iid: markers hidden per frame")
     ap.add_argument("--burst-start", type=float, default=0.004, help="bursts: start probability per frame")

@@ -43,7 +43,7 @@ def shipped_or_fast_model() -> tuple[bytes, str]:
 
     files = default_model_files("gait")
     if files is not None:
-        return files[0].read_bytes(), "shipped gait-default"
+        return files[0].read_bytes(), "shipped gait model " + files[0].name
     return fast_model(), "TrainConfig.fast() on " + ", ".join(TRAIN)
 
 

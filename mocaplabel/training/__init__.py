@@ -144,8 +144,11 @@ def train(
     n_solvers = 1 + len(config.partial_subsets)
     rng = np.random.default_rng(config.seed)
 
+    # with the occlusion search, its mining rounds take most of the time: the bar gives them half
+    solvers_end = 0.45 if config.occlusion_search else 0.95
+
     def sub(k: int) -> Progress:
-        return lambda f, m: report(0.05 + 0.9 * (k + f) / n_solvers, m)
+        return lambda f, m: report(0.05 + (solvers_end - 0.05) * (k + f) / n_solvers, m)
 
     full = Solver(seed=config.seed, **config.solver).fit(frames, groups, progress=sub(0))
     solvers = [full]
@@ -190,8 +193,11 @@ def train(
             model.meta["training"]["capture_mining"] = f"up to {extra.shape[1]} other markers a frame"
         else:
             extra = None
+        rounds = int(mining.get("rounds", 4))
+        done = iter(range(1, rounds + 1))
+        report(solvers_end, "occlusion mining")
         make_occlusion_model(model, frames, groups, mining=mining, extra=extra,
-                             progress=lambda m: report(0.97, m))
+                             progress=lambda m: report(solvers_end + 0.45 * next(done, rounds) / rounds, m))
         # the per-marker check's statistics ride along; the rule stays off until asked for
         # (LabellingRules.verify_markers, `mocaplabel eval --max-deviation`)
         model.verifier = fit_verifier(model.solvers[0], frames, groups)
@@ -203,6 +209,7 @@ def train(
             model.meta["labelling_rules"] = model.rules.to_dict()
         except TrainingDataError as exc:
             model.meta["subject_prior"] = f"not fitted: {exc}"
+        report(0.95, "measuring the occlusion search's hit rates")
         calibrate_occlusion_model(model, frames, rng, n_frames=config.hit_rate_frames)
     report(1.0, f"trained {n_solvers} solver(s)")
     return model

@@ -123,17 +123,18 @@ def test_report_json(stack, labelled):
 
 
 def test_temporal_upload_fills_the_gaps_a_per_frame_job_leaves(stack, gait_trial, tmp_path):
-    """`temporal=true` on upload: the worker consolidates over time. On a capture whose markers vanish for
-    a few frames now and then (the shipped model labels only complete frames), the per-frame job leaves
-    those frames unlabelled and the temporal one fills them from the markers' trajectories; the report
-    says how many labels were filled and withdrawn."""
+    """`temporal=true` on upload: the worker consolidates over time. On a capture where half the markers
+    vanish for a few frames now and then (more than the occlusion search's 5 hidden markers, so no frame
+    labelling exists), the per-frame job leaves those frames unlabelled and the temporal one fills the
+    markers still seen from their trajectories; the report says how many labels were filled and
+    withdrawn."""
     from mocaplabel.io import read_trial, write_labelled_c3d
 
     src = read_trial(gait_trial)
     pts = src.points.copy()
     rng = np.random.default_rng(3)
-    for t0 in range(5, len(pts) - 10, 12):  # every 12 frames one channel vanishes for 1-3 frames
-        pts[t0 : t0 + rng.integers(1, 4), rng.integers(pts.shape[1])] = np.nan
+    for t0 in range(5, len(pts) - 10, 12):  # every 12 frames 7 channels vanish for 1-3 frames
+        pts[t0 : t0 + rng.integers(1, 4), rng.choice(pts.shape[1], size=7, replace=False)] = np.nan
     gaps = tmp_path / "gaps.c3d"
     write_labelled_c3d(gaps, marker_names=[], labelled=np.zeros((len(pts), 0, 3)), extra=pts, rate=src.rate,
                        source=None, vertical_axis=src.vertical_axis)

@@ -1,11 +1,10 @@
 """The upload field ``marker_model`` picks the motion's model for a marker model (issue 15), end to end
 (real HTTP, PostgreSQL, Redis and a Celery worker, as in test_api_e2e.py).
 
-The store's production gait model is the shipped Helen Hayes one (version 1). Version 2 is a real
-Plug-in Gait lower-body model (16 markers, fast settings) trained on two walkNorm training subjects and
-never promoted: only ``marker_model=plug-in-gait-lower-16`` reaches it. This checks which model labels an
-upload, not how well: the upload is another trial of a training subject (NP1002a12), which a fast model
-labels fully; held-out subjects are the benchmarks' business.
+A fresh store holds the shipped gait models: Helen Hayes (version 1, production) and Plug-in Gait lower
+body (version 2, 16 markers, never promoted: only ``marker_model=plug-in-gait-lower-16`` reaches it).
+This checks which model labels an upload, not how well: the upload is a trial of a subject both were
+trained on (NP1002a12); held-out subjects are the benchmarks' business.
 """
 
 from __future__ import annotations
@@ -15,7 +14,7 @@ import shutil
 import pytest
 
 from tests.api.test_api_e2e import _problem
-from tests.conftest import TRAIN_TRIALS, data_path
+from tests.conftest import data_path
 from tests.support.api_stack import ApiStack, post_trial, stored_rows, unlabelled_capture
 
 pytestmark = pytest.mark.services
@@ -24,24 +23,14 @@ LOWER = "plug-in-gait-lower-16"
 NOT_FOUND = "urn:mocaplabel:problem:marker-model-not-found"
 
 
-def _lower_body_model() -> bytes:
-    from mocaplabel import model_io
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
-    from mocaplabel.training import TrainConfig, train
-
-    trials = [read_trial(data_path("gait-walknorm", name)) for name in TRAIN_TRIALS[:2]]
-    return model_io.dumps(train(trials, load_marker_model(LOWER), TrainConfig.fast()))
-
-
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     if shutil.which("redis-cli") is None:
         pytest.skip("redis not installed")
-    blob = _lower_body_model()
     s = ApiStack(tmp_path_factory.mktemp("api-marker-model"))
     try:
-        assert s.store.models.register("gait", blob, marker_model=LOWER).version == 2
+        shipped = [(v.version, v.marker_model) for v in s.store.models.list_versions("gait")]
+        assert shipped[:2] == [(1, "helen-hayes-15"), (2, LOWER)], shipped
         yield s
     finally:
         s.close()
@@ -50,7 +39,6 @@ def stack(tmp_path_factory):
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
     """Another trial of a training subject: its lower-body markers as an unlabelled capture (300 frames)."""
-    assert "walkNorm_NP1002a07.c3d" in TRAIN_TRIALS[:2]
     src = data_path("gait-walknorm", "walkNorm_NP1002a12.c3d")
     return unlabelled_capture(src, tmp_path_factory.mktemp("trial") / "lower.c3d", marker_model=LOWER,
                               n_frames=300)

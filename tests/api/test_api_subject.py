@@ -1,62 +1,57 @@
 """Subject adaptation over REST: the ``adapt_subject`` upload field, end to end (real HTTP, PostgreSQL,
 Redis and a Celery worker, as in test_api_e2e.py).
 
-The store's production gait model is the shipped one (no occlusion search, no subject prior). Two more
-versions are registered: the shipped model upgraded for the occlusion search with a subject prior fitted
-on three training subjects (version 2), and the same without the prior (version 3).
+The store's production gait model is the shipped one, which adapts (occlusion search and a subject
+prior: the training defaults). Two versions that cannot adapt are registered beside it: a full-solver
+model (no occlusion search) and the shipped model without its subject prior.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import shutil
 
 import pytest
 
 from tests.api.test_api_e2e import _problem
-from tests.conftest import TRAIN_TRIALS, data_path, walknorm_trial
+from tests.conftest import TRAIN_TRIALS, data_path, trained_model_bytes
 from tests.support.api_stack import ApiStack, post_trial, stored_rows, unlabelled_capture
 
 pytestmark = pytest.mark.services
 
-PRIOR_TRIALS = TRAIN_TRIALS[:3]  # three subjects: the prior is within-subject, it needs two or more
 UNAVAILABLE = "urn:mocaplabel:problem:subject-adaptation-unavailable"
 
 
-@functools.cache  # built once per session: test_one_labeller labels with the same model
-def _adapting_models() -> tuple[bytes, bytes]:
-    """(occlusion model with a subject prior, the same model without it), from the shipped gait model."""
+@functools.cache  # built once per session: test_one_labeller labels with the same models
+def _models_that_cannot_adapt() -> tuple[bytes, bytes]:
+    """(a full-solver model, the shipped model without its subject prior)."""
     from mocaplabel import model_io
-    from mocaplabel.dataset import labelled_frames
-    from mocaplabel.model import LabellingRules
-    from mocaplabel.subject import fit_subject_prior
-    from mocaplabel.training.occlusion import add_pair_classifiers
     from models_store.default import default_model_files
 
-    files = default_model_files("gait")
-    if files is None:
-        pytest.skip("mocaplabel/data/gait-default.model (the core's shipped gait model) is not built")
+    files = default_model_files("gait", "helen-hayes-15")
+    assert files is not None, "mocaplabel/data/gait-helen-hayes-15.model (the shipped gait model) is missing"
     model = model_io.load(files[0])
-    trials = [walknorm_trial(name) for name in PRIOR_TRIALS]
-    frames, groups = labelled_frames(trials, model.marker_model, 2)
-    assert add_pair_classifiers(model.solvers[0], frames[::4], groups[::4]) > 50
-    model.rules = LabellingRules(occlusion_search=True, occlusion_ratio=0.1)
-    model.meta["labelling_rules"] = model.rules.to_dict()
-    model.subject_prior = fit_subject_prior(model.solvers[0], frames, groups)
-    with_prior = model_io.dumps(model)
+    assert model.subject_prior is not None and model.rules.occlusion_search
     model.subject_prior = None
-    return with_prior, model_io.dumps(model)
+    model.rules = dataclasses.replace(model.rules, adapt_subject=False)
+    model.meta["labelling_rules"] = model.rules.to_dict()
+    return trained_model_bytes(TRAIN_TRIALS), model_io.dumps(model)
 
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     if shutil.which("redis-cli") is None:
         pytest.skip("redis not installed")
-    with_prior, without_prior = _adapting_models()
+    full_solver, without_prior = _models_that_cannot_adapt()
     s = ApiStack(tmp_path_factory.mktemp("api-subject"))
     try:
-        for blob in (with_prior, without_prior):
-            s.store.models.register("gait", blob, marker_model="helen-hayes-15")
+        register = s.store.models.register
+        s.versions = {
+            "production": s.store.models.resolve("gait", "production").version,
+            "full solver": register("gait", full_solver, marker_model="helen-hayes-15").version,
+            "no prior": register("gait", without_prior, marker_model="helen-hayes-15").version,
+        }
         yield s
     finally:
         s.close()
@@ -64,9 +59,9 @@ def stack(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    """An unlabelled capture of a subject the prior never saw (431 frames at 150 Hz)."""
-    src = data_path("gait-walknorm", "walkNorm_NP1022a05.c3d")
-    return unlabelled_capture(src, tmp_path_factory.mktemp("trial") / "NP1022a05.c3d")
+    """An unlabelled capture of a subject the shipped model never saw (a test subject of its lineage)."""
+    src = data_path("gait-walknorm", "walkNorm_NP1013a06.c3d")
+    return unlabelled_capture(src, tmp_path_factory.mktemp("trial") / "NP1013a06.c3d")
 
 
 
@@ -78,33 +73,35 @@ def test_adapt_subject_must_be_a_boolean(stack, capture):
     assert stored_rows(stack) == before
 
 
-@pytest.mark.parametrize(("version", "reason"), [("", "not an occlusion-search model"),
-                                                 ("3", "no fitted subject prior")])
-def test_a_model_that_cannot_adapt_is_refused_before_anything_is_stored(stack, capture, version, reason):
-    """The production model (no occlusion search) and version 3 (no prior) cannot adapt: 409, and no trial
-    or job is created that could only fail."""
+@pytest.mark.parametrize(("which", "reason"), [("full solver", "not an occlusion-search model"),
+                                               ("no prior", "no fitted subject prior")])
+def test_a_model_that_cannot_adapt_is_refused_before_anything_is_stored(stack, capture, which, reason):
+    """A full-solver model and an occlusion model without a prior cannot adapt: 409, and no trial or job
+    is created that could only fail."""
     before = stored_rows(stack)
-    fields = {"adapt_subject": "1", **({"model_version": version} if version else {})}
-    body = _problem(post_trial(stack, capture, **fields), 409)
+    version = str(stack.versions[which])
+    body = _problem(post_trial(stack, capture, adapt_subject="1", model_version=version), 409)
     assert body["type"] == UNAVAILABLE and reason in body["detail"], body
-    assert body["model_version"] == (version or "1")
+    assert body["model_version"] == version
     assert stored_rows(stack) == before
 
 
 def test_adapted_upload_reports_the_subject_profile(stack, capture):
-    """adapt_subject=true on version 2: the worker labels the trial adapted to its person and the job
-    result and the report say from how many frames; adapt_subject=false on a model that cannot adapt is
-    an ordinary per-frame job."""
-    r = post_trial(stack, capture, adapt_subject="true", model_version="2")
+    """adapt_subject=true on the shipped production model: the worker labels the trial adapted to its
+    person and the job result and the report say from how many frames; adapt_subject=false on a model
+    that cannot adapt is an ordinary per-frame job."""
+    r = post_trial(stack, capture, adapt_subject="true")
     assert r.status_code == 202, r.text
-    plain = post_trial(stack, capture, adapt_subject="false")
+    full_solver = str(stack.versions["full solver"])
+    plain = post_trial(stack, capture, adapt_subject="false", model_version=full_solver)
     assert plain.status_code == 202, plain.text
     job = stack.wait(r.headers["Location"])
     assert job["status"] == "succeeded", f"{job}\n{stack.log('worker')}"
     subject = job["result"]["subject_adaptation"]
     assert subject["frames"] > 100 and subject["features"] > 0 and 0 < subject["profiled"] <= 1, subject
     report = stack.client.get(job["links"]["report"]).json()
-    assert report["subject_adaptation"] == subject and report["model_version"] == 2
+    assert report["subject_adaptation"] == subject
+    assert report["model_version"] == stack.versions["production"]
     assert report["overall"]["coverage"] > 0.5, report["overall"]
     job = stack.wait(plain.headers["Location"])
     assert job["status"] == "succeeded", f"{job}\n{stack.log('worker')}"

@@ -34,9 +34,9 @@ def setup(tmp_path_factory):
     from mocaplabel import model_io
     from mocaplabel.evaluation import trial_clouds
     from mocaplabel.io import read_trial, write_labelled_c3d
-    from tests.api.test_api_subject import _adapting_models
+    from models_store.default import default_model_files
 
-    blob, _ = _adapting_models()
+    blob = default_model_files("gait", "helen-hayes-15")[0].read_bytes()  # the shipped model: it adapts
     model = model_io.loads(blob)
     assert model.subject_prior is not None and model.rules.occlusion_search
     trial = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[1]))

@@ -1,11 +1,11 @@
 """LabellingOptions are resolved against the model and checked once, when the Labeller is built; the
-result has one JSON form. On the shipped gait model (a real fitted model: no training needed)."""
+result has one JSON form. On the session's small full-solver model (a real fitted model that cannot adapt:
+the shipped models adapt, so they cannot show the refusals)."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,14 +23,10 @@ from mocaplabel.labelling import (
 from mocaplabel.subject import SubjectPrior
 from tests.conftest import HELD_OUT_TRIALS, data_path, walknorm_trial
 
-SHIPPED = Path(__file__).resolve().parents[2] / "mocaplabel" / "data" / "gait-default.model"
-
 
 @pytest.fixture(scope="module")
-def model():
-    if not SHIPPED.exists():
-        pytest.skip("the shipped gait model is not built")
-    return model_io.load(SHIPPED)
+def model(small_model_path):
+    return model_io.load(small_model_path)
 
 
 def _adaptable(model):
@@ -108,13 +104,13 @@ def test_one_json_form(model) -> None:
         frame.marker_of_candidates(int(frame.assignment.max()))
 
 
-def test_cli_refuses_contradictory_options_in_one_line(tmp_path) -> None:
+def test_cli_refuses_contradictory_options_in_one_line(tmp_path, small_model_path) -> None:
     from apps.cli import main
 
     res = CliRunner().invoke(main, ["label", str(data_path("gait-walknorm", HELD_OUT_TRIALS[0])), "--model",
-                                    str(SHIPPED), "-o", str(tmp_path / "o.c3d"), "--gate", "30"])
+                                    str(small_model_path), "-o", str(tmp_path / "o.c3d"), "--gate", "30"])
     assert res.exit_code == 2 and "temporal consolidation, which is off" in res.output
     assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
     res = CliRunner().invoke(main, ["label", str(data_path("gait-walknorm", HELD_OUT_TRIALS[0])), "--model",
-                                    str(SHIPPED), "-o", str(tmp_path / "o.c3d"), "--adapt-subject"])
+                                    str(small_model_path), "-o", str(tmp_path / "o.c3d"), "--adapt-subject"])
     assert res.exit_code == 2 and "cannot adapt" in res.output

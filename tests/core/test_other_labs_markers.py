@@ -14,7 +14,7 @@ from mocaplabel.io import read_trial
 from mocaplabel.markers import load_marker_model, with_builtin_aliases
 from tests.conftest import data_path
 
-SHIPPED = Path(__file__).resolve().parents[2] / "mocaplabel" / "data" / "gait-default.model"
+SHIPPED = Path(__file__).resolve().parents[2] / "mocaplabel" / "data" / "gait-helen-hayes-15.model"
 
 
 def test_fibula_wand_is_the_shank_marker_and_old_models_learn_the_alias() -> None:

@@ -219,22 +219,41 @@ def test_names_are_checked(store):
 
 
 def test_default_model_install_mechanism(store_url):
-    from models_store.default import default_model_files
+    from models_store.default import DEFAULTS, default_model_files, install_default, shipped_marker_models
 
-    files = default_model_files("gait")
-    if files is None:
-        pytest.skip(
-            "mocaplabel/data/gait-default.model (the shipped gait model of the core) is not built yet"
-        )
+    shipped = shipped_marker_models("gait")
+    assert shipped, "mocaplabel/data ships no gait model"
+    assert shipped == [mm for mm in DEFAULTS["gait"] if mm in shipped]
     store = open_store(store_url, install_default=True)
+    versions = store.models.list_versions("gait")
+    assert sorted(v.marker_model for v in versions) == sorted(shipped), "one version per shipped marker model"
     mv = store.models.resolve("gait", "production")
-    assert mv.version == 1 and mv.artifact_sha256 == sha256_hex(Path(files[0]).read_bytes())
-    assert mv.training_files, "the shipped model carries its lineage"
-    assert all(f["sha256"] for f in mv.training_files), "training files hashed from the data folder"
+    files = default_model_files("gait")
+    assert mv.marker_model == shipped[0] and mv.artifact_sha256 == sha256_hex(Path(files[0]).read_bytes())
+    for v in versions:
+        assert v.training_files, "a shipped model carries its lineage"
+        assert all(f["sha256"] for f in v.training_files), "training files hashed from the data folder"
+        assert v.metrics.get("held_out_subjects"), "and the figures it was shipped with"
     _, model = store.models.load("gait")  # verified and loadable: the README's first command can label
-    assert model.markers[0] == "LASI"
+    assert model.marker_model.name.startswith(shipped[0]) and model.rules.occlusion_search
+    assert model.subject_prior is not None, "shipped models adapt to the subject (issue 15: best by default)"
     from models_store.store import _installed
 
     _installed.clear()
     open_store(store_url, install_default=True)  # a second first-run installs nothing more
-    assert len(store.models.list_versions("gait")) == 1
+    assert len(store.models.list_versions("gait")) == len(shipped)
+    assert install_default(store, "gait") == []
+
+
+def test_an_upgrade_brings_new_marker_models_but_keeps_production(store_url):
+    """A store made before a marker model shipped gets it on the next open; its production stays."""
+    from models_store.default import install_default, shipped_marker_models
+
+    shipped = shipped_marker_models("gait")
+    store = open_store(store_url, install_default=False)
+    own = store.models.register("gait", b"a lab's own model", marker_model="my-lab-20")
+    store.models.promote("gait", own.version, "production")
+    got = install_default(store, "gait")
+    assert sorted(v.marker_model for v in got) == sorted(shipped)
+    assert store.models.resolve("gait", "production").version == own.version
+    assert install_default(store, "gait") == []

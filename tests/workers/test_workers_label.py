@@ -149,7 +149,7 @@ def _need_services_and_shipped_model() -> None:
     if not (postgres_available() and redis_available()):
         pytest.skip("needs PostgreSQL on 127.0.0.1:5432 and Redis on 127.0.0.1:6379")
     if default_model_files("gait") is None:
-        pytest.skip("mocaplabel/data/gait-default.model (the core's shipped gait model) is not built")
+        pytest.skip("mocaplabel/data/gait-helen-hayes-15.model (the core's shipped gait model) is not built")
 
 
 def test_a_stop_raised_inside_a_numba_kernel_is_still_recognised() -> None:
