@@ -863,10 +863,14 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
                     max_solutions: int, max_nodes: int, compat: np.ndarray, dom: np.ndarray, newc: np.ndarray,
                     blk: np.ndarray, sel: np.ndarray, assign: np.ndarray, used: np.ndarray, ptr: np.ndarray,
                     solutions: np.ndarray, support: np.ndarray, nodes: int,
-                    stop_if_fewer: bool, tested: np.ndarray, compt: np.ndarray) -> tuple[int, int, int]:
+                    stop_if_fewer: bool, tested: np.ndarray, compt: np.ndarray,
+                    pin: np.ndarray) -> tuple[int, int, int]:
     """:func:`_search_hidden` with the most constrained undecided marker decided next (n_model <= 64).
     ``solutions`` rows are still in the solver's order; scratch arrays are the caller's (no allocation).
-    ``stop_if_fewer``: give up (status _FEWER_HIDDEN) at the first labelling hiding fewer than n_hidden."""
+    ``stop_if_fewer``: give up (status _FEWER_HIDDEN) at the first labelling hiding fewer than n_hidden.
+    ``pin`` (n_model,): a candidate a marker is restricted to (or hidden), -1 free; a pinned candidate is
+    no other marker's. Pinned markers have one candidate, so they are decided first and narrow the rest
+    through the pair tables (a partial assignment the trial already knows)."""
     q_kind, q_idx, q_lo, q_hi, prio = tables[0], tables[1], tables[2], tables[3], tables[4]
     xlist, xmask, xvalid, reads = mt
     xw = xvalid.shape[1]
@@ -882,9 +886,17 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
     und = np.uint64(0)  # undecided markers
     for k in range(n):
         und |= _bit(order[k])
+    for y in range(pin.shape[0]):  # used holds the pinned candidates for a moment
+        if pin[y] >= 0:
+            used[pin[y] >> 6] |= _bit(pin[y])
     for y in range(n_model):
         for w in range(words):
-            dom[0, y, w] = compat[0, 0, 0, w]  # all candidates (compat[a, a] is never narrowed)
+            if pin[y] >= 0:
+                dom[0, y, w] = _bit(pin[y]) if pin[y] >> 6 == w else np.uint64(0)
+            else:  # all candidates (compat[a, a] is never narrowed) but the pinned ones
+                dom[0, y, w] = compat[0, 0, 0, w] & ~used[w]
+    for w in range(words):
+        used[w] = 0
     others = np.uint64(0)  # markers not assigned: with und, the ones whose classifiers cannot complete
     for y in range(n_model):
         others |= _bit(y)
@@ -894,9 +906,15 @@ def _search_dynamic(cloud: np.ndarray, order: np.ndarray, tables: tuple, mt: tup
     n_on = 0
     d = 0
     best0 = -1
-    for k in range(n):  # all domains are equal at the root: the solver's first marker
-        if best0 < 0 or prio[order[k]] < prio[best0]:
-            best0 = order[k]
+    best_cnt = 1 << 30
+    for k in range(n):  # the fewest candidates (a pinned marker), ties (no pin): the solver's first marker
+        y = order[k]
+        cnt = 0
+        for w in range(words):
+            cnt += _ctpop(dom[0, y, w])
+        if best0 < 0 or cnt < best_cnt or (cnt == best_cnt and prio[y] < prio[best0]):
+            best0 = y
+            best_cnt = cnt
     sel[0] = best0
     ptr[0] = 0
     entering = True
@@ -1029,7 +1047,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
                     tables: tuple, mt: tuple, compat: np.ndarray, vals: np.ndarray, ok: np.ndarray,
                     dom: np.ndarray, newc: np.ndarray, blk: np.ndarray, sel: np.ndarray, assign: np.ndarray,
                     used: np.ndarray, ptr: np.ndarray, guess: int, tested: np.ndarray,
-                    compt_all: np.ndarray) -> tuple[int, int, int, int]:
+                    compt_all: np.ndarray, pin: np.ndarray) -> tuple[int, int, int, int]:
     """:func:`search_occluded` on one frame with the batch's tables and scratch arrays.
 
     ``guess`` (-1: none), the previous frame's hidden count, is searched first: the search at a count
@@ -1058,7 +1076,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     if n_model <= 64 and h0 < guess <= h1:
         nsol, nodes, status = _search_dynamic(cloud, order, tables, mt, idx, guess, max_solutions, max_nodes,
                                               cp, dom[:, :, :words], newc, blk, sel, assign, used[:words],
-                                              ptr, solutions, support, nodes, True, tested, compt)
+                                              ptr, solutions, support, nodes, True, tested, compt, pin)
         if status == 0 and nsol > 0:
             return nsol, n - guess, nodes, 0
         if status == 0:  # nothing hides <= guess: what deepening would have spent up to here, at most
@@ -1074,7 +1092,7 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
             nsol, nodes, status = _search_dynamic(cloud, order, tables, mt, idx, h, max_solutions, max_nodes,
                                                   cp, dom[:, :, :words], newc, blk, sel, assign,
                                                   used[:words], ptr, solutions, support, nodes, False, tested,
-                                                  compt)
+                                                  compt, pin)
         else:
             nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
                                                  max_solutions, max_nodes, cp, solutions, support, nodes)
@@ -1136,7 +1154,7 @@ def search_occluded(
     s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), mt[2].shape[1])
     return _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden, max_solutions,
                            max_nodes, solutions, support, tables, mt, s[0], s[1], s[2], s[3], s[4], s[5],
-                           s[6], s[7], s[8], s[9], -1, s[10], s[11])
+                           s[6], s[7], s[8], s[9], -1, s[10], s[11], np.full(n_model, -1, dtype=np.int64))
 
 
 @njit(cache=True)
@@ -1159,6 +1177,31 @@ def search_occluded_many(
 
     Returns (solutions (F, S, n), support (F, S, n), n_solutions (F,), best (F,), nodes (F,), status (F,)).
     """
+    pins = np.full((offsets.shape[0] - 1, n_model), -1, dtype=np.int64)
+    return search_occluded_pinned_many(points, offsets, pins, order, lvl_ptr, kinds, idx, lo, hi, n_model,
+                                       max_hidden, max_solutions, max_nodes)
+
+
+@njit(cache=True)
+def search_occluded_pinned_many(
+    points: np.ndarray,
+    offsets: np.ndarray,
+    pins: np.ndarray,
+    order: np.ndarray,
+    lvl_ptr: np.ndarray,
+    kinds: np.ndarray,
+    idx: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    n_model: int,
+    max_hidden: int,
+    max_solutions: int,
+    max_nodes: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`search_occluded_many` with a partial assignment per frame: pins[f, x] the candidate (index
+    within frame f) marker x is restricted to, -1 free (n_model <= 64; beyond, pins are not applied).
+    The maximal labellings found are those of the frame in which every pinned marker takes its candidate
+    or is hidden."""
     n_frames = offsets.shape[0] - 1
     n = order.shape[0]
     sols = np.full((n_frames, max_solutions, n), -1, dtype=np.int64)
@@ -1179,7 +1222,7 @@ def search_occluded_many(
         a, b, c, d = _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden,
                                      max_solutions, max_nodes, sols[f], sup[f], tables, mt, s[0], s[1], s[2],
                                      s[3], s[4], s[5], s[6], s[7], s[8], s[9], guess, s[10],
-                                     s[11])
+                                     s[11], pins[f])
         guess = n - b if b >= 0 and d == 0 else -1
         nsol[f] = a
         best[f] = b

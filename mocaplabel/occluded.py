@@ -31,6 +31,7 @@ from .kernels import (
     labelling_feature_values,
     search_occluded,
     search_occluded_many,
+    search_occluded_pinned_many,
     typicality_rows,
 )
 from .model import LabellingRules
@@ -79,10 +80,24 @@ def solve_occluded(solver: Solver, cloud: np.ndarray, max_hidden: int = 5, max_s
 
 
 def solve_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray, max_hidden: int = 5,
-                        max_solutions: int = 16, max_nodes: int = NODE_BUDGET):
+                        max_solutions: int = 16, max_nodes: int = NODE_BUDGET,
+                        pins: np.ndarray | None = None):
     """Batch :func:`solve_occluded`: (solutions (F, S, n), support (F, S, n), n_solutions (F,), best (F,),
-    nodes (F,), status (F,)), markers in the solver's order."""
+    nodes (F,), status (F,)), markers in the solver's order.
+
+    ``pins`` (F, n_model), model order: the candidate (index within its frame) each marker is restricted
+    to, -1 free; a pinned marker takes its candidate or is hidden, and no other marker takes it. What
+    a trial already knows (trajectory voting's mapped channels) makes the search of the rest far
+    smaller and its classifiers narrow the rest (a foot's markers given the shank's)."""
     kinds, idx, lo, hi, ptr = solver.plan_
+    if pins is not None:
+        if solver.n_model_ > 64:
+            raise ValueError(f"pinned occlusion search needs at most 64 model markers, not {solver.n_model_}")
+        return search_occluded_pinned_many(np.ascontiguousarray(points, dtype=np.float64),
+                                           np.ascontiguousarray(offsets, dtype=np.int64),
+                                           np.ascontiguousarray(pins, dtype=np.int64), solver.order_, ptr,
+                                           kinds, idx, lo, hi, solver.n_model_, max_hidden, max_solutions,
+                                           max_nodes)
     return search_occluded_many(np.ascontiguousarray(points, dtype=np.float64),
                                 np.ascontiguousarray(offsets, dtype=np.int64), solver.order_, ptr, kinds,
                                 idx, lo, hi, solver.n_model_, max_hidden, max_solutions, max_nodes)

@@ -76,3 +76,50 @@ def test_more_than_64_candidates_use_multiword_bitsets_alike(solver) -> None:
         assert status[f] == one.status and best[f] == one.best > 0
         assert np.array_equal(sols[f, : nsol[f]], one.solutions)
     assert (status == 0).any() and (status & TRUNCATED_SOLUTIONS).any()  # both cases are exercised
+
+
+def test_a_pinned_search_finds_the_free_searchs_labellings_that_agree_with_the_pins(solver) -> None:
+    """Pinning markers to their true candidates (what trajectory voting knows once a channel is mapped)
+    gives, per frame, exactly the free search's maximal labellings in which every pinned marker takes its
+    candidate or is hidden and no other marker takes a pinned candidate; on real held-out frames with
+    markers hidden and ghosts, from far fewer nodes."""
+    from mocaplabel.kernels import TRUNCATED_NODES
+
+    held_out = complete_frames(HELD_OUT_TRIALS, 25)[0]
+    rng = np.random.default_rng(7)
+    clouds = [corrupt(held_out[i: i + 1], rng, n_occluded=k, n_ghosts=g)
+              for i, (k, g) in enumerate([(2, 2), (3, 2), (1, 2), (4, 2), (2, 1), (3, 2)])]
+    points = np.concatenate([c.points for c in clouds])
+    offsets = np.concatenate([[0], np.cumsum([len(c.points) for c in clouds])]).astype(np.int64)
+    free = solve_occluded_many(solver, points, offsets, 5, 4096, 10**7)
+    assert not (free[5] & TRUNCATED_NODES).any()
+    n = solver.n_model_
+    pins = np.full((len(clouds), n), -1, dtype=np.int64)
+    for f, c in enumerate(clouds):
+        present = np.flatnonzero(c.truth[0] >= 0)
+        chosen = rng.choice(present, size=5, replace=False)
+        pins[f, chosen] = c.truth[0, chosen]
+    pinned = solve_occluded_many(solver, points, offsets, 5, 4096, 10**7, pins=pins)
+    compared = 0
+    for f in range(len(clouds)):
+        assert pinned[5][f] == 0  # exhaustive
+        got = {tuple(r) for r in pinned[0][f, : pinned[2][f]]}
+        model_order = np.full((free[2][f], n), -1, dtype=np.int64)
+        model_order[:, solver.order_] = free[0][f, : free[2][f]]
+        on = pins[f] >= 0
+        agree = ((model_order[:, on] == pins[f, on]) | (model_order[:, on] < 0)).all(axis=1)
+        others = model_order[:, ~on]
+        agree &= ~np.isin(others, pins[f, on]).any(axis=1)
+        truth = tuple(clouds[f].truth[0][solver.order_])
+        if truth in {tuple(r) for r in free[0][f, : free[2][f]]}:
+            assert truth in got  # the true labelling survives pinning
+        for r in got:  # every pinned labelling honours the pins
+            lab = np.full(n, -1, dtype=np.int64)
+            lab[solver.order_] = r
+            assert ((lab[on] == pins[f, on]) | (lab[on] < 0)).all()
+            assert not np.isin(lab[~on], pins[f, on]).any()
+        if agree.any() and free[5][f] == 0:  # the free search's maximal count holds pinned labellings
+            assert got == {tuple(r) for r in free[0][f, : free[2][f]][agree]}
+            compared += 1
+    assert compared >= 3
+    assert pinned[4].sum() < free[4].sum()
