@@ -64,7 +64,7 @@ def train_model(marker_model: str, out: Path, fast: bool) -> None:
 
 def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, seed: int, step: int,
             rules: dict | None = None, answers: tuple[str, ...] = ("isolated", "shuffled", "trajectories"),
-            ) -> dict:
+            trajectory_options: dict | None = None) -> dict:
     from mocaplabel import model_io
     from mocaplabel.captures import capture_clouds
     from mocaplabel.evaluation import score
@@ -73,6 +73,12 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
     from tests.conftest import data_path
 
     model = model_io.load(model_path)
+    if trajectory_options:  # a diagnostic: trajectory voting with these settings
+        import functools
+
+        from mocaplabel.labelling import labeller, trajectories
+
+        labeller.label_trajectories = functools.partial(trajectories.label_trajectories, **trajectory_options)
     if rules:  # a diagnostic: the model's rules with these fields changed
         import dataclasses
 
@@ -99,14 +105,16 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
             t_traj += time.perf_counter() - t
             traj.append(a)
             cmap = np.array(summary["channel_map"])  # marker m's own channel is m in these clouds
-            votes.append({**{k: summary.get(k) for k in ("vote_frames", "mapped_markers", "frames")},
+            keys = ("vote_frames", "first_round_markers", "pinned_rounds", "mapped_markers", "frames")
+            votes.append({**{k: summary.get(k) for k in keys},
                           "wrong_channels": int(((cmap >= 0) & (cmap != np.arange(len(cmap)))).sum())})
         truth.append(cl.truth)
         points.append(np.diff(cl.offsets))
     tr = np.concatenate(truth)
     frames = len(tr)
     pts = np.concatenate(points)
-    out = {"model": str(model_path), "rules_changed": rules or {}, "markers": model.marker_model.n,
+    out = {"model": str(model_path), "rules_changed": rules or {},
+           "trajectory_options": trajectory_options or {}, "markers": model.marker_model.n,
            "trials": trials, "frames": frames,
            "points_per_frame": [int(pts.min()), int(np.median(pts)), int(pts.max())],
            "occlusions": occlusions, "ghosts": ghosts, "seed": seed, "step": step,
@@ -143,13 +151,16 @@ def main() -> None:
     ap.add_argument("--rules", type=json.loads, default=None,
                     help="diagnostic: JSON of labelling rules to change, e.g. "
                          "'{\"occlusion_labellings\": 32768}'")
+    ap.add_argument("--trajectory-options", type=json.loads, default=None,
+                    help="diagnostic: JSON of label_trajectories keywords, e.g. "
+                         "'{\"vote_frames\": 12, \"nodes\": 200000}'")
     args = ap.parse_args()
     if args.train:
         train_model(args.train, args.output, args.fast)
     trials = args.trial or held_out(args.all_held_out)
     for path in args.model:
         res = measure(path, trials, args.occlusions, args.ghosts, args.seed, args.step, args.rules,
-                      tuple(args.answers.split(",")))
+                      tuple(args.answers.split(",")), args.trajectory_options)
         print(json.dumps(res))
         if args.json:
             with args.json.open("a") as fh:

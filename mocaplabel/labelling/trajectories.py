@@ -47,6 +47,17 @@ _VOTE_FRAMES = 24
 _VOTE_LABELLINGS = 32768
 _VOTE_NODES = 2_000_000
 _VOTERS = 20
+# vote frames of each pinned round (mapped markers pinned: a far smaller search per frame)
+_PINNED_FRAMES = 24
+# checked_map: channels tried per unmapped marker, their least vote share, frames the checks run on
+_CANDIDATES = 3
+_MIN_CANDIDATE = 0.15
+_CHECK_FRAMES = 120
+# checked_map: a candidate passes when it keeps its label in this share of the frames holding it and
+# costs no mapped marker more than _CHECK_COST of its kept share (validation: the true channels keep
+# 0.97-1.00 and cost <= 0.02; the foot model's markers for a toe 0.83-1.00 and cost up to 0.19)
+_CHECK_KEPT = 0.95
+_CHECK_COST = 0.05
 # labellings kept per vote frame (most typical first) for the later rounds' votes
 _KEEP = 4096
 # with rank_by="verifier-mean"/"verifier-max": this many of the most typical labellings re-ranked by the
@@ -108,16 +119,21 @@ class ChannelVotes:
         return np.where(count >= max(2.0, _MIN_SEEN * self.frames),
                         votes.sum(axis=0) / np.maximum(count, 1), 0.0)
 
-    def channel_map(self, min_share: float, min_lead: float, banned: np.ndarray | None = None) -> np.ndarray:
+    def channel_map(self, min_share: float, min_lead: float, banned: np.ndarray | None = None,
+                    start: np.ndarray | None = None) -> np.ndarray:
         """(n,) the channel id each marker is given, -1 for none. In rounds: the markers whose channel
         is clear are fixed, and the rest voted again by the labellings that agree with them (a foot
         marker's candidates narrow once the shank's markers are known). Clear: a share of at least
         ``min_share``, the most of any marker for that channel, and a lead of ``min_lead`` over each
         of the next three channels *in the frames that hold both* (where the marker is hidden, a
         neighbour stands in for it in every maximal labelling; that is no vote against it).
-        ``banned`` (n, C) bool: pairs never given (the audit's withdrawn ones)."""
+        ``banned`` (n, C) bool: pairs never given (the audit's withdrawn ones); ``start`` (n,) channel
+        ids already mapped (-1 none), kept as they are."""
         n = self.labellings[0].shape[1] if self.labellings else 0
         cols = np.full(n, -1, dtype=np.int64)
+        if start is not None:
+            col = {int(c): i for i, c in enumerate(self.channels)}
+            cols = np.array([col.get(int(c), -1) if c >= 0 else -1 for c in start], dtype=np.int64)
         for _ in range(n):
             votes, seen = self.tally(cols)
             count = seen.sum(axis=0)
@@ -172,11 +188,13 @@ def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray
                   rules: LabellingRules, *, vote_frames: int = _VOTE_FRAMES,
                   labellings: int = _VOTE_LABELLINGS, nodes: int = _VOTE_NODES,
                   voters: int = _VOTERS, keep: int = _KEEP, rerank: int = _RERANK,
-                  rank_by: str = "typicality") -> ChannelVotes:
+                  rank_by: str = "typicality", pinned: np.ndarray | None = None) -> ChannelVotes:
     """The vote frames of the trial's clouds (frame f = points[offsets[f]:offsets[f+1]], channel of
     each point ``channels``): each searched for every maximal labelling, the ``keep`` most typical
     kept. A vote frame whose search ran out of nodes or of room does not vote: what it kept is the start
-    of a depth-first order, not a sample."""
+    of a depth-first order, not a sample. ``pinned`` (n,) channel id per marker (-1 none): each marker
+    whose channel the frame holds is pinned to that channel's point (the pinned search,
+    :func:`mocaplabel.occluded.solve_occluded_many`), so only the rest is searched."""
     solver = model.solvers[0]
     n = solver.n_model_
     ids, inverse = np.unique(channels, return_inverse=True)
@@ -185,8 +203,15 @@ def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray
         lo, hi = int(offsets[f]), int(offsets[f + 1])
         cloud = points[lo:hi]
         one = np.array([0, hi - lo], dtype=np.int64)
+        pins = None
+        if pinned is not None:
+            pins = np.full((1, n), -1, dtype=np.int64)
+            for m in np.flatnonzero(pinned >= 0):
+                at = np.flatnonzero(channels[lo:hi] == pinned[m])
+                if len(at):
+                    pins[0, m] = at[0]
         sols, _sup, nsol, _best, _nodes, status = solve_occluded_many(solver, cloud, one, rules.max_hidden,
-                                                                     labellings, nodes)
+                                                                     labellings, nodes, pins)
         if int(nsol[0]) == 0 or status[0]:
             continue
         scores = typicality_many(solver, cloud, one, sols, nsol, np.array([0], dtype=np.int64))
@@ -281,7 +306,8 @@ def label_by_channels(model: LabellingModel, points: np.ndarray, offsets: np.nda
 def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
                        rules: LabellingRules, progress: Callable[[float, str], None] | None = None, *,
                        min_share: float = 0.5, min_lead: float = 0.4, vote_frames: int = _VOTE_FRAMES,
-                       voters: int = _VOTERS,
+                       voters: int = _VOTERS, pinned_frames: int = _PINNED_FRAMES,
+                       nodes: int = _VOTE_NODES, labellings: int = _VOTE_LABELLINGS, checked: bool = True,
                        ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict] | None:
     """Label one person's canonical clouds whose points keep their channels (a trial): the channel map
     from the vote, then every frame on its mapped channels (module docstring). Returns (assignment,
@@ -289,7 +315,8 @@ def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.nd
     out of nodes or found nothing): the caller labels the frames another way."""
     offsets = np.asarray(offsets, dtype=np.int64)
     channels = np.asarray(channels, dtype=np.int64)
-    votes = channel_votes(model, points, offsets, channels, rules, vote_frames=vote_frames, voters=voters)
+    votes = channel_votes(model, points, offsets, channels, rules, vote_frames=vote_frames, voters=voters,
+                          nodes=nodes, labellings=labellings)
     if votes.frames == 0:
         return None
     if progress:
@@ -311,9 +338,99 @@ def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.nd
             break
         banned[withdrawn, [col[int(cmap[m])] for m in withdrawn]] = True
     summary["audit_rounds"] = rounds
+    summary["first_round_markers"] = int((kept >= 0).sum())
+    # pinned rounds: the vote frames searched again with the mapped markers pinned to their channels'
+    # points; far smaller searches, in which the classifiers that read a pinned marker narrow the rest,
+    # vote for the markers still unmapped. Each accepted round maps at least one more marker.
+    pinned_rounds = 0
+    while pinned_rounds < n and (kept < 0).any() and (kept >= 0).any():
+        pv = channel_votes(model, points, offsets, channels, rules, vote_frames=pinned_frames, voters=voters,
+                           pinned=kept)
+        pinned_rounds += 1
+        if pv.frames == 0:
+            break
+        grown = False
+        for _ in range(n):
+            cmap = pv.channel_map(min_share, min_lead, banned, start=kept)
+            if not ((cmap >= 0) & (kept < 0)).any() and checked:
+                cmap = checked_map(model, points, offsets, channels, rules, pv, kept, banned, min_share)
+                summary["checked_rounds"] = summary.get("checked_rounds", 0) + 1
+            if not ((cmap >= 0) & (kept < 0)).any():
+                break
+            a2, c2, p2, kept2 = label_audited(model, points, offsets, channels, cmap, rules, progress)
+            withdrawn = np.flatnonzero((cmap >= 0) & (kept2 < 0))
+            banned[withdrawn, [col[int(cmap[m])] for m in withdrawn]] = True
+            if (kept2 >= 0).sum() > (kept >= 0).sum():
+                a, c, profile, kept = a2, c2, p2, kept2
+                grown = True
+                break
+        if not grown:
+            break
+    summary["pinned_rounds"] = pinned_rounds
     summary["mapped_markers"] = int((kept >= 0).sum())
     summary["channel_map"] = [int(x) for x in kept]
     return a, c, profile, summary
+
+
+def _frame_sample(points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                  count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points, offsets, channels) of up to ``count`` frames evenly spread over the trial."""
+    n_frames = len(offsets) - 1
+    if n_frames <= count:
+        return points, offsets, channels
+    frames = np.linspace(0, n_frames - 1, count).round().astype(np.int64)
+    sizes = np.diff(offsets)[frames]
+    at = np.concatenate([np.arange(offsets[f], offsets[f + 1]) for f in frames])
+    return points[at], np.r_[0, np.cumsum(sizes)].astype(np.int64), channels[at]
+
+
+def checked_map(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                rules: LabellingRules, votes: ChannelVotes, channel_map: np.ndarray, banned: np.ndarray,
+                min_share: float, *, candidates: int = _CANDIDATES, min_candidate: float = _MIN_CANDIDATE,
+                sample: int = _CHECK_FRAMES) -> np.ndarray:
+    """``channel_map`` with the markers the checks decide. Where the vote cannot choose (a knee against
+    the thigh cluster's distal marker: on a new person the geometry prefers the neighbour in most
+    frames), each unmapped marker's ``candidates`` best-voted channels (share at least
+    ``min_candidate``) are each tried with the mapped ones, on ``sample`` frames of the trial, through
+    the frames' checks (:func:`label_by_channels`: weak classifiers, verifier, the person's profile). A
+    candidate passes when it keeps its label in ``_CHECK_KEPT`` of the frames holding it and costs no
+    mapped marker more than ``_CHECK_COST`` of its kept share without the candidate. A marker is mapped
+    only to the one candidate that passes, and only if a rival was tested too or it has ``min_share``
+    of the vote (a lone guess is no choice); two markers passing on one channel get neither. Measured
+    on NP1023a03 (validation): the iliac crest for RASI, the distal thigh cluster marker for LKNE and
+    RKNE fail (kept 1 % to 80 %), the true ones keep 100 %; LASI against LCRI and a heel against the
+    foot model's markers both pass, and stay unmapped."""
+    n = len(channel_map)
+    col = {int(c): i for i, c in enumerate(votes.channels)}
+    fixed = np.array([col.get(int(c), -1) if c >= 0 else -1 for c in channel_map], dtype=np.int64)
+    tally, seen = votes.tally(fixed)
+    share = tally.sum(axis=0) / np.maximum(seen.sum(axis=0), 1)
+    sub = _frame_sample(points, offsets, channels, sample)
+    mapped = channel_map >= 0
+    a, _c, _p = label_by_channels(model, *sub, channel_map, rules)
+    held = (mapped_assignment(sub[1], sub[2], channel_map) >= 0).sum(axis=0)
+    base = (a >= 0).sum(axis=0) / np.maximum(held, 1)
+    floor = base - _CHECK_COST
+    chosen = np.full(n, -1, dtype=np.int64)
+    for m in np.flatnonzero(~mapped):
+        passing, tested = [], 0
+        for j in np.argsort(-share[m])[:candidates]:
+            ch = int(votes.channels[j])
+            if share[m, j] < min_candidate or banned[m, j] or (channel_map == ch).any():
+                continue
+            tested += 1
+            trial = channel_map.copy()
+            trial[m] = ch
+            a, _c, _p = label_by_channels(model, *sub, trial, rules)
+            held = (mapped_assignment(sub[1], sub[2], trial) >= 0).sum(axis=0)
+            rate = (a >= 0).sum(axis=0) / np.maximum(held, 1)
+            if held[m] and rate[m] >= _CHECK_KEPT and (rate[mapped] >= floor[mapped]).all():
+                passing.append((ch, share[m, j]))
+        if len(passing) == 1 and (tested > 1 or passing[0][1] >= min_share):
+            chosen[m] = passing[0][0]
+    ch, count = np.unique(chosen[chosen >= 0], return_counts=True)
+    chosen[np.isin(chosen, ch[count > 1])] = -1
+    return np.where(mapped, channel_map, chosen)
 
 
 def label_audited(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
