@@ -352,11 +352,14 @@ def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.nd
         grown = False
         for _ in range(n):
             cmap = pv.channel_map(min_share, min_lead, banned, start=kept)
+            rule = "vote"
             if not ((cmap >= 0) & (kept < 0)).any() and checked:
                 cmap = checked_map(model, points, offsets, channels, rules, pv, kept, banned, min_share)
-                summary["checked_rounds"] = summary.get("checked_rounds", 0) + 1
+                rule = "checked"
             if not ((cmap >= 0) & (kept < 0)).any():
                 break
+            summary.setdefault("rounds", []).append(
+                (rule, {int(m): int(cmap[m]) for m in np.flatnonzero((cmap >= 0) & (kept < 0))}))
             a2, c2, p2, kept2 = label_audited(model, points, offsets, channels, cmap, rules, progress)
             withdrawn = np.flatnonzero((cmap >= 0) & (kept2 < 0))
             banned[withdrawn, [col[int(cmap[m])] for m in withdrawn]] = True
@@ -394,9 +397,11 @@ def checked_map(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, 
     ``min_candidate``) are each tried with the mapped ones, on ``sample`` frames of the trial, through
     the frames' checks (:func:`label_by_channels`: weak classifiers, verifier, the person's profile). A
     candidate passes when it keeps its label in ``_CHECK_KEPT`` of the frames holding it and costs no
-    mapped marker more than ``_CHECK_COST`` of its kept share without the candidate. A marker is mapped
-    only to the one candidate that passes, and only if a rival was tested too or it has ``min_share``
-    of the vote (a lone guess is no choice); two markers passing on one channel get neither. Measured
+    mapped marker more than ``_CHECK_COST`` of its kept share without the candidate; it fails clearly
+    when it keeps less than ``_MIN_KEPT`` itself. A cost alone is no clear failure: with the small test
+    model the true heel costs a mapped marker 0.48 and a foot-model marker passes. A marker is mapped
+    only when one candidate passes and every other fails clearly, at least one of them (a lone guess,
+    or a rival the checks cannot place, is no choice); two markers given one channel get neither. Measured
     on NP1023a03 (validation): the iliac crest for RASI, the distal thigh cluster marker for LKNE and
     RKNE fail (kept 1 % to 80 %), the true ones keep 100 %; LASI against LCRI and a heel against the
     foot model's markers both pass, and stay unmapped."""
@@ -404,30 +409,37 @@ def checked_map(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, 
     col = {int(c): i for i, c in enumerate(votes.channels)}
     fixed = np.array([col.get(int(c), -1) if c >= 0 else -1 for c in channel_map], dtype=np.int64)
     tally, seen = votes.tally(fixed)
-    share = tally.sum(axis=0) / np.maximum(seen.sum(axis=0), 1)
+    count = seen.sum(axis=0)  # a ghost or a short tracklet seen in one vote frame is no candidate
+    often = count >= max(2.0, _MIN_SEEN * votes.frames)
+    share = np.where(often, tally.sum(axis=0) / np.maximum(count, 1), 0.0)
     sub = _frame_sample(points, offsets, channels, sample)
     mapped = channel_map >= 0
     a, _c, _p = label_by_channels(model, *sub, channel_map, rules)
     held = (mapped_assignment(sub[1], sub[2], channel_map) >= 0).sum(axis=0)
     base = (a >= 0).sum(axis=0) / np.maximum(held, 1)
-    floor = base - _CHECK_COST
     chosen = np.full(n, -1, dtype=np.int64)
     for m in np.flatnonzero(~mapped):
-        passing, tested = [], 0
+        passing, failing, unclear = [], 0, 0
         for j in np.argsort(-share[m])[:candidates]:
             ch = int(votes.channels[j])
             if share[m, j] < min_candidate or banned[m, j] or (channel_map == ch).any():
                 continue
-            tested += 1
             trial = channel_map.copy()
             trial[m] = ch
             a, _c, _p = label_by_channels(model, *sub, trial, rules)
             held = (mapped_assignment(sub[1], sub[2], trial) >= 0).sum(axis=0)
             rate = (a >= 0).sum(axis=0) / np.maximum(held, 1)
-            if held[m] and rate[m] >= _CHECK_KEPT and (rate[mapped] >= floor[mapped]).all():
-                passing.append((ch, share[m, j]))
-        if len(passing) == 1 and (tested > 1 or passing[0][1] >= min_share):
-            chosen[m] = passing[0][0]
+            cost = float(np.max(base[mapped] - rate[mapped], initial=0.0))
+            if not held[m]:
+                unclear += 1
+            elif rate[m] >= _CHECK_KEPT and cost <= _CHECK_COST:
+                passing.append(ch)
+            elif rate[m] < _MIN_KEPT:
+                failing += 1
+            else:
+                unclear += 1
+        if len(passing) == 1 and failing and not unclear:
+            chosen[m] = passing[0]
     ch, count = np.unique(chosen[chosen >= 0], return_counts=True)
     chosen[np.isin(chosen, ch[count > 1])] = -1
     return np.where(mapped, channel_map, chosen)

@@ -105,3 +105,21 @@ def test_a_capture_no_vote_frame_can_vote_on_falls_back_to_the_per_frame_answer(
     a, _, summary = Labeller(model).label_sequence(cl.points, cl.offsets, channels=cl.channels)
     assert a.shape == (60, model.marker_model.n) and "vote_frames" not in summary
     assert score(a, cl.truth)["total"]["wrong"] == 0
+
+
+def test_pinned_and_checked_rounds_map_channels_the_first_vote_left_open(model) -> None:
+    """After the first channel map, the vote frames searched again with the mapped markers pinned, and
+    the channels the vote cannot choose between tried through the frames' checks, map more of the
+    model's markers (the first vote leaves knees and feet open beside the thigh cluster and the foot
+    model), every one on its own channel (in these clouds marker m's channel is m)."""
+    from mocaplabel.labelling.trajectories import label_trajectories
+
+    cl = capture_clouds(read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0])), model.marker_model, 0,
+                        occlusions=4, ghosts=2, first=FRAMES)
+    rules = Labeller(model).rules
+    a, _, _, summary = label_trajectories(model, cl.points, cl.offsets, cl.channels, rules)
+    cmap = np.array(summary["channel_map"])
+    assert ((cmap == np.arange(len(cmap))) | (cmap < 0)).all()  # no wrong channel
+    assert summary["mapped_markers"] > summary["first_round_markers"]  # measured: 7 against 6 (LKNE)
+    counts = score(a, cl.truth)["total"]
+    assert counts["wrong"] == 0  # measured: 1,544 of 3,300 present right (first vote alone: 1,325)
