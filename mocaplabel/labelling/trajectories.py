@@ -387,6 +387,15 @@ def _frame_sample(points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
     return points[at], np.r_[0, np.cumsum(sizes)].astype(np.int64), channels[at]
 
 
+def _kept_shares(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
+                 channel_map: np.ndarray, rules: LabellingRules) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) the share of the frames holding each marker's channel in which its label passes the checks
+    of :func:`label_by_channels`, (n,) how many frames hold it."""
+    a, _c, _p = label_by_channels(model, points, offsets, channels, channel_map, rules)
+    held = (mapped_assignment(offsets, channels, channel_map) >= 0).sum(axis=0)
+    return (a >= 0).sum(axis=0) / np.maximum(held, 1), held
+
+
 def checked_map(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
                 rules: LabellingRules, votes: ChannelVotes, channel_map: np.ndarray, banned: np.ndarray,
                 min_share: float, *, candidates: int = _CANDIDATES, min_candidate: float = _MIN_CANDIDATE,
@@ -414,9 +423,7 @@ def checked_map(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, 
     share = np.where(often, tally.sum(axis=0) / np.maximum(count, 1), 0.0)
     sub = _frame_sample(points, offsets, channels, sample)
     mapped = channel_map >= 0
-    a, _c, _p = label_by_channels(model, *sub, channel_map, rules)
-    held = (mapped_assignment(sub[1], sub[2], channel_map) >= 0).sum(axis=0)
-    base = (a >= 0).sum(axis=0) / np.maximum(held, 1)
+    base, _held = _kept_shares(model, *sub, channel_map, rules)
     chosen = np.full(n, -1, dtype=np.int64)
     for m in np.flatnonzero(~mapped):
         passing, failing, unclear = [], 0, 0
@@ -426,9 +433,7 @@ def checked_map(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, 
                 continue
             trial = channel_map.copy()
             trial[m] = ch
-            a, _c, _p = label_by_channels(model, *sub, trial, rules)
-            held = (mapped_assignment(sub[1], sub[2], trial) >= 0).sum(axis=0)
-            rate = (a >= 0).sum(axis=0) / np.maximum(held, 1)
+            rate, held = _kept_shares(model, *sub, trial, rules)
             cost = float(np.max(base[mapped] - rate[mapped], initial=0.0))
             if not held[m]:
                 unclear += 1
