@@ -20,6 +20,12 @@ as long as it lasts, so the trial decides what the frame cannot:
    adaptation's two passes) still check each label.
 4. *The audit* (:func:`label_audited`): a channel that fails those checks in more than 20 % of the frames
    that hold it was the wrong one; it is withdrawn, that pair banned, and the map voted again.
+5. *Pinned rounds*: the vote frames searched again with the mapped markers pinned to their channels'
+   points (:func:`mocaplabel.occluded.solve_occluded_many` ``pins``; 7 ms a frame against 200 ms free)
+   vote for the rest; where the vote still cannot choose (on a new person the geometry prefers the thigh
+   cluster's distal marker to the knee in most frames), :func:`checked_map` tries each marker's
+   best-voted channels through the frames' checks and takes the one that alone passes. Each round is
+   audited; rounds repeat while markers are added.
 
 Tuned on validation subjects (NP1010a15, NP1023a03, NP1025a16; seeds 0-2, 4 hidden + 2 ghosts):
 ``min_share`` 0.5, ``min_lead`` 0.4 gave 87 channels right and none wrong before the audit (0.3: 95 and
