@@ -111,7 +111,11 @@ class LabellingRules:
 @dataclass
 class LabellingModel:
     """marker_model: the markers and their order. solvers[0] is the full solver; the rest are partial.
-    hit_rates[k] (n_model,) is solver k's measured per-marker hit rate (NaN off its subset)."""
+    hit_rates[k] (n_model,) is solver k's measured per-marker hit rate (NaN off its subset).
+
+    A model by body part (``parts`` non-empty, :meth:`composite`) has no solver of its own: each part is
+    an ordinary model over its marker model's part (:meth:`MarkerModel.part`), and the
+    :class:`~mocaplabel.labelling.Labeller` labels every part and merges them into this marker order."""
 
     marker_model: MarkerModel
     solvers: list[Solver]
@@ -125,10 +129,25 @@ class LabellingModel:
     verifier: Verifier | None = None
     # within-subject model of the same features for the adapt_subject rule (None: not fitted)
     subject_prior: SubjectPrior | None = None
+    # one model per body part (empty: an ordinary model); see composite
+    parts: list[LabellingModel] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.rules is None:
             self.rules = LabellingRules.from_dict(self.meta.get("labelling_rules", {}))
+
+    @classmethod
+    def composite(cls, marker_model: MarkerModel, parts: list[LabellingModel], motion: str = "gait",
+                  meta: dict | None = None) -> LabellingModel:
+        """A model by body part: ``parts`` label their own markers, all of them ``marker_model``'s."""
+        if not parts or any(p.parts for p in parts):
+            raise ModelFormatError("a model by body part needs one or more ordinary part models")
+        missing = sorted({m for p in parts for m in p.markers} - set(marker_model.markers))
+        if missing:
+            raise ModelFormatError(f"part markers {', '.join(missing)} are not in marker model "
+                                   f"{marker_model.name!r}")
+        return cls(marker_model, [], [], motion=motion, meta=dict(meta or {}), rules=parts[0].rules,
+                   parts=list(parts))
 
     @property
     def markers(self) -> tuple[str, ...]:

@@ -38,6 +38,17 @@ Layout (``format: mocaplabel-model``, ``version: 1``)::
       }
     }
 
+A model by body part (:meth:`LabellingModel.composite`, a marker model that declares ``parts``) is
+written as ``version: 2``; its payload holds no solver of its own, one ordinary payload per part
+instead (each with its part's marker model, its solvers, verifier, subject prior and rules), and one
+checksum covers them all::
+
+    {"format": "mocaplabel-model", "version": 2, "sha256": "...",
+     "payload": {"motion": "gait", "marker_model": {... the whole marker model, with "parts" ...},
+                 "meta": {...}, "parts": [{... a version-1 payload ...}, ...]}}
+
+Version-1 files (every model without parts) are written and read as before.
+
 A model whose rules ask for ``verify_markers`` must carry a verifier for its full solver's classifiers,
 one whose rules ask for ``adapt_subject`` a subject prior.
 
@@ -47,6 +58,7 @@ floats round-trip exactly. A file whose checksum does not match is refused, neve
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from pathlib import Path
@@ -64,6 +76,7 @@ from .verify import Verifier
 
 FORMAT = "mocaplabel-model"
 VERSION = 1
+PARTS_VERSION = 2  # a model by body part
 
 
 def _canonical(payload: dict) -> bytes:
@@ -118,6 +131,9 @@ def solver_payload(solver: Solver, rates: np.ndarray | None = None) -> dict:
 
 
 def to_payload(model: LabellingModel) -> dict:
+    if model.parts:
+        return {"motion": model.motion, "marker_model": model.marker_model.to_dict(), "meta": model.meta,
+                "parts": [to_payload(p) for p in model.parts]}
     solvers = [solver_payload(s, rates) for s, rates in zip(model.solvers, model.hit_rates, strict=True)]
     return {
         "motion": model.motion,
@@ -135,7 +151,8 @@ def dumps(model: LabellingModel) -> bytes:
     payload = to_payload(model)
     body = _canonical(payload)
     digest = hashlib.sha256(body).hexdigest()
-    doc = {"format": FORMAT, "version": VERSION, "sha256": digest, "payload": payload}
+    version = PARTS_VERSION if model.parts else VERSION
+    doc = {"format": FORMAT, "version": version, "sha256": digest, "payload": payload}
     return json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
 
@@ -189,15 +206,40 @@ def loads(data: bytes) -> LabellingModel:
         raise ModelFormatError(f"model file is not valid JSON ({exc.__class__.__name__})") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise ModelFormatError(f"not a mocaplabel model (expected format {FORMAT!r})")
-    if doc.get("version") != VERSION:
+    if doc.get("version") not in (VERSION, PARTS_VERSION):
         raise ModelFormatError(
-            f"model format version {doc.get('version')!r} is not supported (this is {VERSION})"
+            f"model format version {doc.get('version')!r} is not supported (this reads {VERSION} and "
+            f"{PARTS_VERSION})"
         )
     payload = doc.get("payload")
     if not isinstance(payload, dict):
         raise ModelFormatError("model file has no payload")
     if hashlib.sha256(_canonical(payload)).hexdigest() != doc.get("sha256"):
         raise ModelFormatError("model checksum mismatch: the file is corrupted or was edited")
+    if doc["version"] == PARTS_VERSION:
+        return _composite_from(payload)
+    return _model_from(payload)
+
+
+def _composite_from(payload: dict) -> LabellingModel:
+    """A model by body part: every part an ordinary payload, checked as one."""
+    parts = payload.get("parts")
+    if not isinstance(parts, list) or not parts or not all(isinstance(p, dict) for p in parts):
+        raise ModelFormatError("model by body part has no part payloads")
+    try:
+        marker_model = with_builtin_aliases(MarkerModel.from_dict(payload["marker_model"]))
+        models = [_model_from(p) for p in parts]
+        for m in models:  # a part reads the spellings its whole marker model has gained since
+            m.marker_model = dataclasses.replace(m.marker_model, aliases={
+                k: v for k, v in marker_model.aliases.items() if k in m.markers})
+        return LabellingModel.composite(marker_model, models,
+                                        motion=str(payload["motion"]), meta=dict(payload.get("meta", {})))
+    except (KeyError, TypeError, ValueError, MarkerModelError) as exc:
+        raise ModelFormatError(f"model payload is malformed: {exc}") from None
+
+
+def _model_from(payload: dict) -> LabellingModel:
+    """An ordinary model (one full solver and its partial solvers) from its payload."""
     try:
         marker_model = with_builtin_aliases(MarkerModel.from_dict(payload["marker_model"]))
         pairs = [solver_from(d, marker_model.n) for d in payload["solvers"]]

@@ -5,7 +5,8 @@ frame, a batch of frames, the clouds of one person (a trial, adapted to its subj
 whole :class:`~mocaplabel.trial.Trial`, or a causal stream. A frame is a batch of one. Which strategy
 runs is the model's and the options' business: the labelling matrix (:mod:`.matrix`) or the occlusion
 search (:mod:`.occlusion`) per frame, subject adaptation (:mod:`.subject`) over a trial or a stream,
-temporal consolidation (:mod:`.consolidate`) over a trial.
+temporal consolidation (:mod:`.consolidate`) over a trial. A model by body part is labelled by one
+Labeller per part and the answers merged (:mod:`.parts`), so every call and transport stays the same.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from .consolidate import consolidate_trial
 from .matrix import full_answers, matrix_labels
 from .occlusion import occlusion_labels
 from .options import LabellingOptions, Resolved, resolve
+from .parts import merge
 from .result import TrialLabels
 from .subject import StreamAdapter, label_subject
 from .trajectories import label_trajectories, voting_pays
@@ -43,7 +45,21 @@ class Labeller:
     def __init__(self, model: LabellingModel, options: LabellingOptions | None = None) -> None:
         self.model = model
         self.options = options or LabellingOptions()
-        self.settings: Resolved = resolve(model, self.options)
+        # a model by body part: one Labeller per part, each resolving the options against its own model
+        self.parts: tuple[Labeller, ...] = tuple(Labeller(p, self.options) for p in model.parts)
+        self.columns = tuple(model.marker_model.columns_of(p.marker_model) for p in model.parts)
+        if self.parts:
+            self.settings: Resolved = replace(self.parts[0].settings,
+                                              adapt_subject=all(p.adapts for p in self.parts))
+        else:
+            self.settings = resolve(model, self.options)
+
+    def _merge(self, answers: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+        return merge(self.model.marker_model.n, self.columns, [a for a, _ in answers],
+                     [c for _, c in answers])
+
+    def _part_names(self) -> list[str]:
+        return [p.model.marker_model.name.rsplit(".", 1)[-1] for p in self.parts]
 
     @property
     def rules(self) -> LabellingRules:
@@ -67,6 +83,8 @@ class Labeller:
         What ``mocaplabel eval`` measures, and what every frame of production goes through."""
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+        if self.parts:
+            return self._merge([p.label_frames(points, offsets) for p in self.parts])
         s = self.settings
         if s.rules.occlusion_search:
             return occlusion_labels(self.model, points, offsets, s.rules, s.node_budget)
@@ -100,6 +118,8 @@ class Labeller:
         adapted; ``frames`` 0: too few frames)."""
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+        if self.parts:
+            return self._label_parts(points, offsets, progress, channels)
         s = self.settings
         voted = None
         if s.adapt_subject and channels is not None and voting_pays(self.model, offsets, s.rules):
@@ -127,11 +147,35 @@ class Labeller:
                 progress(stop / n_frames, f"frame {stop}/{n_frames}")
         return assignment, confidence, None
 
+    def _label_parts(self, points: np.ndarray, offsets: np.ndarray, progress: Progress | None,
+                     channels: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, dict | None]:
+        """:meth:`label_sequence` of a model by body part: every part, merged; the summary holds each
+        part's, and the channel map (when voted) in the whole marker order."""
+        done = []
+        for k, p in enumerate(self.parts):
+            sub = None if progress is None else \
+                (lambda f, m, k=k: progress((k + f) / len(self.parts), m))
+            done.append(p.label_sequence(points, offsets, sub, channels))
+        a, c = self._merge([(a, c) for a, c, _ in done])
+        if all(s is None for _, _, s in done):
+            return a, c, None
+        summary: dict = {"parts": dict(zip(self._part_names(), (s for _, _, s in done), strict=True))}
+        if all(s is not None and "channel_map" in s for _, _, s in done):
+            cmap = np.full(self.model.marker_model.n, -1, dtype=np.int64)
+            for cols, (_, _, s) in zip(self.columns, done, strict=True):
+                cmap[cols] = np.where(cmap[cols] < 0, s["channel_map"], cmap[cols])
+            summary["channel_map"] = [int(x) for x in cmap]
+            summary["mapped_markers"] = int((cmap >= 0).sum())
+            summary["vote_frames"] = [s["vote_frames"] for _, _, s in done]
+        return a, c, summary
+
     def label_trial(self, trial: Trial, progress: Progress | None = None) -> TrialLabels:
         """Every frame of ``trial`` (its channels are the anonymous candidates; a frame with none, or
         with more than a body can have, stays unlabelled) through :meth:`label_sequence`, then temporal
         consolidation when asked. Assignments are the trial's channel indices; when coverage is low the
         result says why (:func:`~mocaplabel.coverage.explain_coverage`, on the final labels)."""
+        if self.parts:
+            return self._label_trial_parts(trial, progress)
         vertical = self.model.marker_model.vertical_axis_for(trial)
         points = orient_up(trial.points, vertical, int(trial.meta.get("vertical_sign", 1)))
         seen = np.isfinite(points).all(axis=2)
@@ -152,6 +196,33 @@ class Labeller:
         why = explain_coverage(trial, self.model.marker_model, labels.assignment, vertical)
         return replace(labels, explanation=tuple(why))
 
+    def _label_trial_parts(self, trial: Trial, progress: Progress | None) -> TrialLabels:
+        """:meth:`label_trial` of a model by body part: each part labels the whole trial (its own
+        voting, adaptation and consolidation), the channels it gives are merged."""
+        done = []
+        for k, p in enumerate(self.parts):
+            sub = None if progress is None else \
+                (lambda f, m, k=k: progress((k + f) / len(self.parts), m))
+            done.append(p.label_trial(trial, sub))
+        a, c = self._merge([(d.assignment, d.confidence) for d in done])
+
+        def flags(name: str) -> np.ndarray | None:
+            if any(getattr(d, name) is None for d in done):
+                return None
+            out = np.zeros(a.shape, dtype=bool)
+            for cols, d in zip(self.columns, done, strict=True):
+                out[:, cols] |= getattr(d, name)
+            return out
+
+        temporal = flags("temporal")
+        subjects = [d.subject for d in done]
+        subject = None if all(x is None for x in subjects) else \
+            {"parts": dict(zip(self._part_names(), subjects, strict=True))}
+        vertical = self.model.marker_model.vertical_axis_for(trial)
+        why = explain_coverage(trial, self.model.marker_model, a, vertical)
+        return TrialLabels(self.markers, a, c, None if temporal is None else temporal & (a >= 0),
+                           done[0].tracklets, flags("removed"), subject, float(trial.rate), tuple(why))
+
     # -- streams ----------------------------------------------------------------------------------------
 
     def stream(self, *, refit_every: int = 250, window: int = 500) -> LabellingStream:
@@ -166,11 +237,17 @@ class LabellingStream:
     def __init__(self, labeller: Labeller, *, refit_every: int = 250, window: int = 500) -> None:
         self.labeller = labeller
         s = labeller.settings
+        self.streams = [LabellingStream(p, refit_every=refit_every, window=window) for p in labeller.parts]
+        adapt = s.adapt_subject and not self.streams
         self.adapter = StreamAdapter(labeller.model, s.rules, s.node_budget, refit_every=refit_every,
-                                     window=window) if s.adapt_subject else None
+                                     window=window) if adapt else None
 
     def label(self, cloud: np.ndarray, vertical_axis: int = 2) -> tuple[FrameLabels, bool]:
         """(labels, adapted): the next frame, ``adapted`` whether it was checked against the person."""
+        if self.streams:  # a model by body part: every part's stream, merged; adapted when all were
+            done = [s.label(cloud, vertical_axis) for s in self.streams]
+            a, c = self.labeller._merge([(d.assignment[None], d.confidence[None]) for d, _ in done])
+            return FrameLabels(a[0], c[0]), all(adapted for _, adapted in done)
         if self.adapter is None:
             return self.labeller.label_frame(cloud, vertical_axis), False
         a, c, adapted = self.adapter.label(to_canonical(as_cloud(cloud), vertical_axis))

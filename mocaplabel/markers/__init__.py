@@ -10,7 +10,8 @@ File format (JSON, ``format: mocaplabel-marker-model``, ``version: 1``)::
       "optional": ["RBAK"],                               # a lab may not use these: absent is no error
       "aliases": {"LASI": ["L.ASIS", "L_IAS"], ...},      # other labs' names, case-insensitive
       "derived": {"SACR": {"mean_of": ["LPSI", "RPSI"]}}, # used only when the file lacks the marker
-      "vertical": null                                    # null: trust the file; or "x" | "y" | "z"
+      "vertical": null,                                   # null: trust the file; or "x" | "y" | "z"
+      "parts": {"lower": ["LASI", ...], "upper": [...]}   # optional: body parts labelled on their own
     }
 
 Names are matched case-insensitively after stripping a Vicon ``Subject:`` prefix. The vertical axis is
@@ -19,6 +20,11 @@ never assumed: it comes from the file (C3D ``POINT:Y_SCREEN``, TRC convention) u
 An optional marker missing from a trial is a NaN channel, not an error: training drops an optional marker
 that some training trial lacks (:meth:`MarkerModel.trained_on`), so a model only knows, and only ever
 labels, the markers its training data carried.
+
+``parts`` (optional) splits a large marker set by body part: training builds one ordinary model per part
+(:meth:`MarkerModel.part`, each labelling its markers inside the whole cloud) and the labeller merges
+them (:mod:`mocaplabel.labelling.parts`), because one search over 34-39 markers in 60-80 points does not
+finish. Every marker belongs to at least one part; a marker in two parts is an anchor both label.
 """
 
 from __future__ import annotations
@@ -55,6 +61,7 @@ class MarkerModel:
     vertical: str | None = None
     description: str = ""
     optional: tuple[str, ...] = ()
+    parts: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if len(self.markers) < 2:
@@ -67,6 +74,30 @@ class MarkerModel:
         if unknown:
             raise MarkerModelError(f"marker model {self.name!r}: optional markers {', '.join(unknown)} "
                                    "are not among its markers")
+        for part, names in self.parts.items():
+            if len(names) < 2 or len(set(names)) != len(names) or not set(names) <= set(self.markers):
+                raise MarkerModelError(f"marker model {self.name!r}: part {part!r} must list 2 or more of "
+                                       "its markers, each once")
+        left = [m for m in self.markers if self.parts and not any(m in p for p in self.parts.values())]
+        if left:
+            raise MarkerModelError(f"marker model {self.name!r}: markers {', '.join(left)} are in no part")
+
+    def part(self, name: str) -> MarkerModel:
+        """Part ``name`` as a marker model of its own (model order kept, no parts): what one part's
+        model is trained on and labels."""
+        if name not in self.parts:
+            raise MarkerModelError(f"marker model {self.name!r} has no part {name!r}")
+        keep = tuple(m for m in self.markers if m in self.parts[name])
+        return dataclasses.replace(
+            self, name=f"{self.name}.{name}", markers=keep, parts={},
+            optional=tuple(m for m in self.optional if m in keep),
+            aliases={k: v for k, v in self.aliases.items() if k in keep},
+            derived={k: v for k, v in self.derived.items() if k in keep},
+            description=f"part {name} of {self.name}")
+
+    def columns_of(self, part: MarkerModel) -> np.ndarray:
+        """(part.n,) the column of each of ``part``'s markers in this model's order."""
+        return np.array([self.markers.index(m) for m in part.markers], dtype=np.int64)
 
     @property
     def n(self) -> int:
@@ -129,8 +160,10 @@ class MarkerModel:
                                    f"{', '.join(sorted(set(markers) - set(self.optional)))}")
         keep = tuple(m for m in self.markers if m not in markers)
         gone = [m for m in self.markers if m in markers]
+        parts = {k: tuple(m for m in v if m in keep) for k, v in self.parts.items()}
         return dataclasses.replace(
             self, markers=keep, optional=tuple(m for m in self.optional if m in keep),
+            parts={k: v for k, v in parts.items() if len(v) >= 2},
             aliases={k: v for k, v in self.aliases.items() if k not in markers},
             description=f"{self.description} (without {', '.join(gone)}: not in the training trials)".strip())
 
@@ -149,6 +182,8 @@ class MarkerModel:
             "aliases": {k: list(v) for k, v in self.aliases.items()},
             "derived": {k: {"mean_of": list(v)} for k, v in self.derived.items()},
             "vertical": self.vertical,
+            # only when declared, so the documents (and model checksums) of part-less models are unchanged
+            **({"parts": {k: list(v) for k, v in self.parts.items()}} if self.parts else {}),
         }
 
     @classmethod
@@ -166,6 +201,7 @@ class MarkerModel:
                 vertical=doc.get("vertical"),
                 description=str(doc.get("description", "")),
                 optional=tuple(str(m) for m in doc.get("optional", ())),
+                parts={str(k): tuple(map(str, v)) for k, v in doc.get("parts", {}).items()},
             )
         except (KeyError, TypeError, AttributeError) as exc:
             raise MarkerModelError(f"malformed marker model: missing or wrong field {exc}") from None
@@ -211,7 +247,8 @@ def with_builtin_aliases(marker_model: MarkerModel) -> MarkerModel:
     builtin = load_marker_model(name)
     if not set(marker_model.markers) <= set(builtin.markers):  # a model trained without optional ones
         return marker_model
-    keys = dict.fromkeys((*marker_model.aliases, *builtin.aliases))
+    # only the model's own markers: a model trained without an optional marker keeps no entry for it
+    keys = dict.fromkeys(k for k in (*marker_model.aliases, *builtin.aliases) if k in marker_model.markers)
     merged = {k: tuple(dict.fromkeys((*marker_model.aliases.get(k, ()), *builtin.aliases.get(k, ()))))
               for k in keys}
     return dataclasses.replace(marker_model, aliases=merged)

@@ -124,6 +124,26 @@ def calibrate_occlusion_model(model: LabellingModel, frames: np.ndarray, rng: np
         f"full solver: occlusion search on {n_frames} training frames per occlusion count 1-5, 2 ghosts")
 
 
+def _train_parts(trials: Sequence[Trial], marker_model: MarkerModel, config: TrainConfig, report: Progress,
+                 motion: str) -> LabellingModel:
+    """One ordinary model per body part of ``marker_model``, trained on the same trials (each part's
+    capture mining keeps the other parts' markers in its clouds), joined by
+    :meth:`LabellingModel.composite`."""
+    started = time.time()
+    names = list(marker_model.parts)
+    parts = []
+    for k, name in enumerate(names):
+        def sub(f: float, m: str, k: int = k, name: str = name) -> None:
+            report((k + f) / len(names), f"{name}: {m}")
+
+        parts.append(train(trials, marker_model.part(name), config, sub, motion))
+    meta = {"code_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "training": {"parts": names, "seconds": round(time.time() - started, 1),
+                         "trials": parts[0].meta["training"]["trials"],
+                         "subjects": parts[0].meta["training"]["subjects"]}}
+    return LabellingModel.composite(marker_model, parts, motion, meta)
+
+
 def train(
     trials: Sequence[Trial],
     marker_model: MarkerModel,
@@ -137,6 +157,8 @@ def train(
     marker_model = marker_model.trained_on(trials)
     report = progress or (lambda _f, _m: None)
     started = time.time()
+    if marker_model.parts:
+        return _train_parts(trials, marker_model, config, report, motion)
     frames, groups = labelled_frames(trials, marker_model, config.step)
     if config.variation:
         frames, groups = vary(frames, groups, marker_model.markers, config.variation, config.seed)
