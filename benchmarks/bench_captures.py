@@ -58,8 +58,10 @@ def train_model(marker_model: str, out: Path, fast: bool) -> None:
     model = train(trials, load_marker_model(marker_model), config)
     out.parent.mkdir(parents=True, exist_ok=True)
     model_io.save(model, out)
+    parts = model.parts or [model]  # a model by body part: one solver per part
     print(f"trained {out} on {len(trials)} trials in {time.time() - t:.0f} s "
-          f"({len(model.solvers[0].kinds_)} classifiers, {model.marker_model.n} markers)")
+          f"({'+'.join(str(len(p.solvers[0].kinds_)) for p in parts)} classifiers, "
+          f"{'+'.join(str(p.marker_model.n) for p in parts)} markers)")
 
 
 def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, seed: int, step: int,
@@ -76,9 +78,11 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
     if rules:  # a diagnostic: the model's rules with these fields changed
         import dataclasses
 
-        model.rules = dataclasses.replace(model.rules, **rules)
+        for part in model.parts or [model]:
+            part.rules = dataclasses.replace(part.rules, **rules)
     isolated = Labeller(model, LabellingOptions(adapt_subject=False))
-    adapted = None if model.subject_prior is None else Labeller(model, LabellingOptions(adapt_subject=True))
+    can_adapt = all(p.subject_prior is not None for p in (model.parts or [model]))
+    adapted = Labeller(model, LabellingOptions(adapt_subject=True)) if can_adapt else None
     iso, whole, traj, truth, points, votes = [], [], [], [], [], []
     t_iso = t_whole = t_traj = 0.0
     for i, name in enumerate(trials):
@@ -114,6 +118,15 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
     if iso:
         out["frame_isolated"] = {**score(np.concatenate(iso), tr)["rates"],
                                  "frames_per_s": round(frames / t_iso)}
+    if model.parts:  # each body part's own FA/FO, on its columns of the merged answer
+        cols = isolated.columns
+        names = [p.marker_model.name for p in model.parts]
+        for key, got in (("frame_isolated", iso), ("whole_trial_trajectories", traj)):
+            if got:
+                a = np.concatenate(got)
+                out.setdefault("parts", {})[key] = {
+                    n: {**score(a[:, c], tr[:, c])["rates"], **score(a[:, c], tr[:, c])["total"]}
+                    for n, c in zip(names, cols, strict=True)}
     if whole:
         out["whole_trial_adapted"] = {**score(np.concatenate(whole), tr)["rates"],
                                       "frames_per_s": round(frames / t_whole)}
@@ -143,7 +156,13 @@ def main() -> None:
     ap.add_argument("--rules", type=json.loads, default=None,
                     help="diagnostic: JSON of labelling rules to change, e.g. "
                          "'{\"occlusion_labellings\": 32768}'")
+    ap.add_argument("--conflict", choices=("drop", "confidence"), default=None,
+                    help="models by body part: a point two parts claim is dropped or kept by confidence")
     args = ap.parse_args()
+    if args.conflict:
+        from mocaplabel.labelling import parts
+
+        parts.CONFLICT = args.conflict
     if args.train:
         train_model(args.train, args.output, args.fast)
     trials = args.trial or held_out(args.all_held_out)

@@ -24,10 +24,11 @@ CONFLICT = "drop"
 
 
 def merge(n: int, columns: Sequence[np.ndarray], assignments: Sequence[np.ndarray],
-          confidences: Sequence[np.ndarray], conflict: str = CONFLICT) -> tuple[np.ndarray, np.ndarray]:
+          confidences: Sequence[np.ndarray], conflict: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(assignment (F, n), confidence (F, n)) of the parts' answers: part k's (F, n_k) arrays go to
     columns ``columns[k]`` of the whole marker order; assignments index the same points in every part
-    (a frame's candidates or a trial's channels), -1 none."""
+    (a frame's candidates or a trial's channels), -1 none. ``conflict`` None: :data:`CONFLICT`."""
+    conflict = CONFLICT if conflict is None else conflict
     if conflict not in CONFLICTS:
         raise ValueError(f"conflict must be one of {', '.join(CONFLICTS)}, not {conflict!r}")
     n_frames = len(assignments[0]) if assignments else 0
