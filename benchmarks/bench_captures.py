@@ -102,7 +102,8 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
             a, _, summary = adapted.label_sequence(cl.points, cl.offsets, channels=cl.channels)
             t_traj += time.perf_counter() - t
             traj.append(a)
-            cmap = np.array(summary["channel_map"])  # marker m's own channel is m in these clouds
+            # marker m's own channel is m in these clouds; no map: no vote frame could vote
+            cmap = np.array(summary.get("channel_map", np.full(model.marker_model.n, -1)))
             votes.append({**{k: summary.get(k) for k in ("vote_frames", "mapped_markers", "frames")},
                           "wrong_channels": int(((cmap >= 0) & (cmap != np.arange(len(cmap)))).sum())})
         truth.append(cl.truth)

@@ -64,9 +64,7 @@ def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | 
             bar.refresh()
 
         model = fit(trials, mm, config, progress, motion=motion)
-    full = model.solvers[0]
-    what = (f"{len(full.kinds_)} weak classifiers from a pool of {full.pool_size_}, "
-            f"{len(model.solvers)} solver(s), {len(trials)} trial(s)")
+    what = _describe(model, len(trials))
     if output:
         model_io.save(model, output)
         click.echo(f"wrote {output}: {what}")
@@ -79,3 +77,14 @@ def train(files: tuple[str, ...], motion: str, marker_model: str, output: str | 
                                     store_url=store_url)
         click.echo(f"registered {motion} version {version.version} in the store "
                    f"(promote it with 'mocaplabel models promote {motion} {version.version}'): {what}")
+
+
+def _describe(model, n_trials: int) -> str:
+    """One line on what was trained; a model by body part names each part's markers and classifiers."""
+    if model.parts:
+        parts = ", ".join(f"{p.marker_model.name.rsplit('.', 1)[-1]} ({p.marker_model.n} markers, "
+                          f"{len(p.solvers[0].kinds_)} weak classifiers)" for p in model.parts)
+        return f"{len(model.parts)} body parts: {parts}, {n_trials} trial(s)"
+    full = model.solvers[0]
+    return (f"{len(full.kinds_)} weak classifiers from a pool of {full.pool_size_}, "
+            f"{len(model.solvers)} solver(s), {n_trials} trial(s)")

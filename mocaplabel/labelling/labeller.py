@@ -61,6 +61,17 @@ class Labeller:
     def _part_names(self) -> list[str]:
         return [p.model.marker_model.name.rsplit(".", 1)[-1] for p in self.parts]
 
+    def _subject_summary(self, summaries: Sequence[dict | None]) -> dict:
+        """The parts' subject summaries under ``parts``, and the keys every surface reads of one:
+        ``frames`` the fewest a part was profiled from (0: some part too few), ``features`` summed,
+        ``profiled`` their share over all parts' features."""
+        got = [s or {"frames": 0, "features": 0, "profiled": 0.0} for s in summaries]
+        features = sum(int(s.get("features", 0)) for s in got)
+        profiled = sum(float(s.get("profiled", 0.0)) * int(s.get("features", 0)) for s in got)
+        return {"frames": min(int(s.get("frames", 0)) for s in got), "features": features,
+                "profiled": round(profiled / features, 4) if features else 0.0,
+                "parts": dict(zip(self._part_names(), summaries, strict=True))}
+
     @property
     def rules(self) -> LabellingRules:
         """The rules every frame is labelled under (the model's, with the options' overrides)."""
@@ -159,14 +170,15 @@ class Labeller:
         a, c = self._merge([(a, c) for a, c, _ in done])
         if all(s is None for _, _, s in done):
             return a, c, None
-        summary: dict = {"parts": dict(zip(self._part_names(), (s for _, _, s in done), strict=True))}
-        if all(s is not None and "channel_map" in s for _, _, s in done):
+        summary = self._subject_summary([s for _, _, s in done])
+        if any(s is not None and "channel_map" in s for _, _, s in done):  # a part that could not vote: -1
             cmap = np.full(self.model.marker_model.n, -1, dtype=np.int64)
             for cols, (_, _, s) in zip(self.columns, done, strict=True):
-                cmap[cols] = np.where(cmap[cols] < 0, s["channel_map"], cmap[cols])
+                if s is not None and "channel_map" in s:
+                    cmap[cols] = np.where(cmap[cols] < 0, s["channel_map"], cmap[cols])
             summary["channel_map"] = [int(x) for x in cmap]
             summary["mapped_markers"] = int((cmap >= 0).sum())
-            summary["vote_frames"] = [s["vote_frames"] for _, _, s in done]
+            summary["vote_frames"] = [(s or {}).get("vote_frames", 0) for _, _, s in done]
         return a, c, summary
 
     def label_trial(self, trial: Trial, progress: Progress | None = None) -> TrialLabels:
@@ -216,8 +228,7 @@ class Labeller:
 
         temporal = flags("temporal")
         subjects = [d.subject for d in done]
-        subject = None if all(x is None for x in subjects) else \
-            {"parts": dict(zip(self._part_names(), subjects, strict=True))}
+        subject = None if all(x is None for x in subjects) else self._subject_summary(subjects)
         vertical = self.model.marker_model.vertical_axis_for(trial)
         why = explain_coverage(trial, self.model.marker_model, a, vertical)
         return TrialLabels(self.markers, a, c, None if temporal is None else temporal & (a >= 0),

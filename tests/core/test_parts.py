@@ -26,6 +26,7 @@ from mocaplabel.model import LabellingRules
 from mocaplabel.subject import fit_subject_prior
 from mocaplabel.training import TrainConfig
 from mocaplabel.training.occlusion import add_pair_classifiers
+from mocaplabel.trial import Trial
 from mocaplabel.verify import fit_verifier
 from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, trained_model_bytes, walknorm_trial
 
@@ -114,7 +115,7 @@ def _held_out_clouds(model, occlusions: int, ghosts: int):
 def test_training_plug_in_gait_39_builds_one_model_per_part(model_bytes: bytes) -> None:
     m = model_io.loads(model_bytes)
     assert m.marker_model.name == "plug-in-gait-39" and m.marker_model.n == 34 and not m.solvers
-    assert [p.marker_model.markers for p in m.parts][0] == LOWER
+    assert m.parts[0].marker_model.markers == LOWER
     assert [p.solvers[0].n_model_ for p in m.parts] == [16, 18]
     assert {p.marker_model.name for p in m.parts} == {"plug-in-gait-39.lower", "plug-in-gait-39.upper"}
     assert all(len(p.solvers[0].kinds_) > 0 for p in m.parts)
@@ -176,3 +177,23 @@ def test_hidden_markers_and_ghosts_in_a_full_body_capture(occlusion_model) -> No
     counts = score(a, cl.truth)["total"]
     assert counts["wrong"] <= 0.02 * counts["assigned"]  # measured: 28 of 2,082 (1.3 %)
     assert counts["correct"] >= 0.7 * counts["present"]  # measured: 84 %
+
+
+def test_a_whole_full_body_trial_is_labelled_through_label_trial(occlusion_model) -> None:
+    """A held-out Plug-in Gait full-body trial with its 34 markers anonymised in shuffled ``*N``
+    channels, as an upload carries it: every part labels the trial (trajectory voting on its channels,
+    subject adaptation), the merged labels are the trial's own channels."""
+    source = walknorm_trial(HELD_OUT_TRIALS[1])
+    names = list(occlusion_model.marker_model.markers)
+    perm = np.random.default_rng(0).permutation(len(names))
+    idx = np.array([source.labels.index(names[i]) for i in perm])
+    trial = Trial(tuple(f"*{k}" for k in range(len(idx))), source.points[:120, idx], source.rate,
+                  source.units, source.vertical_axis)
+    truth = np.argsort(perm)  # marker m sits in channel truth[m]
+    labels = Labeller(occlusion_model).label_trial(trial)
+    a = labels.assignment
+    on = a >= 0
+    assert a.shape == (120, 34) and (a[on] == np.broadcast_to(truth, a.shape)[on]).all()
+    cols = Labeller(occlusion_model).columns
+    assert all(on[:, c].mean() >= 0.5 for c in cols)  # measured: 94 % (lower), 83 % (upper), none wrong
+    assert set(labels.subject["parts"]) == {"lower", "upper"} and labels.subject["frames"] > 0
