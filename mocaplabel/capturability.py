@@ -24,6 +24,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .dataset import labelled_frames
+from .errors import MocapError
 from .evaluation import make_clouds, score
 from .labelling import Labeller, LabellingOptions
 from .labelling.matrix import proposals
@@ -38,6 +39,9 @@ def capturability(model: LabellingModel, frames: np.ndarray | Sequence, *,
                   target: float = 0.99, progress: Progress | None = None) -> dict:
     """The report (JSON-serialisable). ``frames``: canonical labelled frames (F, n, 3) or labelled trials
     (read with the model's marker model, every ``step``-th frame)."""
+    if model.parts:  # each part is its own model with its own solvers
+        raise MocapError(f"capturability reads one model's solvers; {model.marker_model.name} is a model by "
+                         "body part: measure a part (its parts' models are ordinary ones)")
     if not isinstance(frames, np.ndarray):
         frames, _ = labelled_frames(frames, model.marker_model, step)
     report = progress or (lambda _f, _m: None)
