@@ -30,7 +30,8 @@ from mocaplabel.trial import Trial
 from mocaplabel.verify import fit_verifier
 from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, trained_model_bytes, walknorm_trial
 
-SHIPPED = Path(__file__).resolve().parents[2] / "mocaplabel" / "data" / "gait-default.model"
+# the core's shipped models: version-1 files written before models by body part existed
+SHIPPED = sorted((Path(__file__).resolve().parents[2] / "mocaplabel" / "data").glob("gait-*.model"))
 LOWER = ("LASI", "RASI", "LPSI", "RPSI", "LTHI", "RTHI", "LKNE", "RKNE", "LTIB", "RTIB", "LANK", "RANK",
          "LHEE", "RHEE", "LTOE", "RTOE")
 
@@ -140,10 +141,10 @@ def test_a_model_by_body_part_round_trips_exactly(model_bytes: bytes, tmp_path: 
 
 
 def test_an_old_single_model_file_still_loads_and_labels() -> None:
-    if not SHIPPED.exists():
-        pytest.skip("mocaplabel/data/gait-default.model is not built")
-    assert json.loads(SHIPPED.read_bytes())["version"] == 1
-    m = model_io.load(SHIPPED)
+    if not SHIPPED:
+        pytest.skip("mocaplabel/data holds no shipped gait model")
+    assert json.loads(SHIPPED[0].read_bytes())["version"] == 1
+    m = model_io.load(SHIPPED[0])
     assert not m.parts and m.solvers
     frames, _ = labelled_frames([walknorm_trial(HELD_OUT_TRIALS[0])], m.marker_model, 20)
     frames = frames[np.isfinite(frames).all(axis=(1, 2))]
