@@ -169,6 +169,11 @@ def test_a_held_out_full_body_capture_is_labelled_by_both_parts(occlusion_model)
     for f in range(5):
         got, adapted = stream.label(cl.frame(f))
         assert np.array_equal(got.assignment, a[f]) and not adapted
+    adapting = Labeller(occlusion_model).stream()  # every part adapts to the person on its own
+    for f in range(5):
+        got, _ = adapting.label(cl.frame(f))
+        on = got.assignment >= 0
+        assert got.assignment.shape == (34,) and (got.assignment[on] == cl.truth[f][on]).all()
 
 
 def test_hidden_markers_and_ghosts_in_a_full_body_capture(occlusion_model) -> None:
