@@ -18,6 +18,7 @@ import numpy as np
 
 from ..coverage import explain_coverage
 from ..geometry import orient_up, to_canonical
+from ..markers.auto import computed_channels
 from ..model import LabellingModel, LabellingRules
 from ..trial import MAX_CANDIDATES, FrameLabels, Trial, as_cloud
 from .consolidate import consolidate_trial
@@ -190,7 +191,8 @@ class Labeller:
             return self._label_trial_parts(trial, progress)
         vertical = self.model.marker_model.vertical_axis_for(trial)
         points = orient_up(trial.points, vertical, int(trial.meta.get("vertical_sign", 1)))
-        seen = np.isfinite(points).all(axis=2)
+        # a processed export also holds what a model computed (PELO, LKJC...): those are no candidates
+        seen = np.isfinite(points).all(axis=2) & ~computed_channels(trial.labels)
         chans = [np.flatnonzero(row) if 0 < row.sum() <= MAX_CANDIDATES else np.zeros(0, dtype=np.int64)
                  for row in seen]
         clouds = [to_canonical(points[t, c], vertical) for t, c in enumerate(chans)]

@@ -42,6 +42,14 @@ def model_outputs(labels: Sequence[str]) -> set[str]:
     return out
 
 
+def computed_channels(labels: Sequence[str]) -> np.ndarray:
+    """(channels,) bool: the channels a biomechanical model computed (virtual segment points, joint
+    centres): never a candidate for a marker, so a processed export labels as its raw capture would.
+    Unnamed trajectories (``*12``) are the capture's own points and stay candidates."""
+    out = model_outputs(labels)
+    return np.array([_norm(x) in out and not x.strip().startswith("*") for x in labels], dtype=bool)
+
+
 def physical_markers(trial: Trial, min_share: float = 0.5) -> tuple[str, ...]:
     """The trial's physical marker channels (its own spelling), seen in at least ``min_share`` of frames
     and not standing still at one place (a constant channel is a reference point, not a marker)."""
