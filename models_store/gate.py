@@ -28,9 +28,12 @@ from .registry import PRODUCTION, ModelVersion, file_hashes
 from .schema import evaluations
 
 # The rule: the candidate may not make more false assignments (the dangerous error: a wrong label looks
-# right) nor, beyond a small slack, more false occlusions than production, on the same corrupted frames.
+# right) nor, beyond a small slack, miss more of the present markers than production, on the same
+# corrupted frames. Missed (present but unassigned / present), not the thesis' FO (present but unassigned
+# / unassigned): with nothing hidden, every unassigned marker is a false occlusion, so a model that labels
+# nothing and one that leaves one marker out both have FO 100 %.
 FA_SLACK = 0.001
-FO_SLACK = 0.01
+MISSED_SLACK = 0.01
 
 
 class GateError(StoreError):
@@ -81,15 +84,15 @@ def not_worse(new: dict, old: dict | None) -> tuple[bool, str]:
     """(promote?, the rule and its numbers as text). With no production yet, a new version is accepted."""
     if not old:
         return True, "no production version: accept"
-    if not all(k in new and k in old for k in ("fa", "fo")):
-        return False, "FA/FO missing from an evaluation: keep production"
+    if not all(k in new and k in old for k in ("fa", "missed")):
+        return False, "FA/missed missing from an evaluation: keep production"
     ok_fa = new["fa"] <= old["fa"] + FA_SLACK
-    ok_fo = new["fo"] <= old["fo"] + FO_SLACK
+    ok_missed = new["missed"] <= old["missed"] + MISSED_SLACK
     rule = (
         f"FA new {new['fa']:.4%} <= production {old['fa']:.4%} + {FA_SLACK:.2%}: {ok_fa}; "
-        f"FO new {new['fo']:.4%} <= production {old['fo']:.4%} + {FO_SLACK:.2%}: {ok_fo}"
+        f"missed new {new['missed']:.4%} <= production {old['missed']:.4%} + {MISSED_SLACK:.2%}: {ok_missed}"
     )
-    return ok_fa and ok_fo, rule
+    return ok_fa and ok_missed, rule
 
 
 _TRIALS: dict[tuple[str, int, int], object] = {}  # (path, sha256) → Trial: validation files are read once

@@ -64,6 +64,8 @@ def _label_trial(ctx: JobContext) -> dict:
         **{key: report[key] for key in ("temporal", "subject_adaptation", "explanation")
            if key in report},
     }
+    if ctx.params.get("marker_model_choice"):  # the upload named none and its capture chose (upload)
+        result["marker_model_choice"] = report["marker_model_choice"] = ctx.params["marker_model_choice"]
     ctx.succeed(
         result,
         also=lambda conn: store.trials.set_labelled(

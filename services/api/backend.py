@@ -21,6 +21,7 @@ from fastapi import Request
 
 from mocaplabel.errors import NotFoundError
 from mocaplabel.labelling import Labeller, LabellingOptions, UnsupportedOptionError
+from mocaplabel.markers.choice import choose_marker_model
 from models_store import db as store_db
 from models_store import gate
 from models_store.audit import Principal
@@ -34,7 +35,7 @@ from models_store.store import Store, open_store
 from .config import ApiSettings
 from .problems import ApiProblem, scrub_paths
 from .schemas import JobOut, ModelVersionOut, MotionOut, TrialOut
-from .trial_meta import upload_meta
+from .trial_meta import read_upload, upload_meta
 from .uploads import StoredUpload
 
 _ALIAS_TTL = 2.0  # seconds a resolved alias is trusted by the synchronous labeller
@@ -272,13 +273,22 @@ class Backend:
         else:
             trial_id, job_id = str(uuid.uuid4()), str(uuid.uuid4())
         mv = self.resolve(motion, version, marker_model)
+        trial = read_upload(upload.path)
+        choice = None
+        if marker_model is None and version is None and trial is not None:
+            # a full-body capture sent to a small production model: the motion's full-body model
+            chosen, choice = choose_marker_model(trial, mv.marker_model, self.registry.marker_models(motion))
+            if chosen != mv.marker_model:
+                mv = self.resolve(motion, None, chosen)
         resolved = mv.version
         self.labeller(motion, str(resolved), LabellingOptions(adapt_subject=adapt_subject, temporal=temporal))
         data = upload.path.read_bytes()
         now = store_db.utcnow()
         params = {"trial_id": trial_id, "model_version": resolved, "marker_model": mv.marker_model,
                   "format": upload.kind, "temporal": bool(temporal), "adapt_subject": adapt_subject,
-                  "meta": upload_meta(upload.path, upload.fields)}  # subject, session: the trial list
+                  "meta": upload_meta(trial, upload.fields)}  # subject, session: the trial list
+        if choice:
+            params["marker_model_choice"] = choice
         # The worker picks the reader from the name's suffix: make it agree with the sniffed content.
         name = upload.original_name or f"upload.{upload.kind}"
         if not name.lower().endswith("." + upload.kind):

@@ -53,7 +53,7 @@ def test_a_training_job_cannot_put_a_worse_model_in_production(stack, refused_jo
     job, production = refused_job
     result = job["result"]
     assert result["gate"]["promoted"] is False, result
-    assert result["gate"]["candidate"]["fo"] > result["gate"]["production"]["fo"]
+    assert result["gate"]["candidate"]["missed"] > result["gate"]["production"]["missed"]
     assert stack.store.models.resolve("gait", "production").version == production
     (ev,) = gate.list_evaluations(stack.store, "gait", result["version"])
     assert not ev.passed and not ev.forced and ev.production_version == production
@@ -70,7 +70,7 @@ def test_promoting_the_worse_model_is_refused_with_both_figures(stack, refused_j
     ev = body["evaluation"]
     assert ev["version"] == int(bad) and ev["production_version"] == production and not ev["passed"]
     assert {"fa", "fo"} <= set(ev["candidate"]) and {"fa", "fo"} <= set(ev["production"])
-    assert "FO new" in ev["rule"] and ev["validation"]["occlusions"] == 0 and ev["validation"]["ghosts"] == 2
+    assert "missed new" in ev["rule"] and ev["validation"]["occlusions"] == 0 and ev["validation"]["ghosts"] == 2
     assert stack.store.models.resolve("gait", "production").version == production
     assert len(gate.list_evaluations(stack.store, "gait", int(bad))) == 2  # each attempt is recorded
 
