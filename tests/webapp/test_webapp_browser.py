@@ -28,6 +28,7 @@ ARGS = [
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
 ]
 ARTIFACTS = ROOT / "tests" / "artifacts" / "webapp"
+WAIT_MS = 120_000  # the longest any step of the browser test waits for its condition
 SWAP = ("LKNE", "RKNE", 40, 119)  # the clinician's correction: these frames had the knees swapped
 
 
@@ -84,15 +85,26 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
 
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     server = stack.base
+    # without three.js the app's module graph never runs and no page ever shows: say so now, not after
+    # the sign-in page has stayed hidden for the whole time budget
+    three = stack.client.get("/app/vendor/three/three.core.min.js")
+    assert three.status_code == 200, three.text
     with sync_playwright() as pw:
         ctx = browser_context(pw, tmp_path / "profile")
         try:
             requests: list[str] = []
             ctx.on("request", lambda r: requests.append(r.url))
             page = ctx.new_page()
-            page.set_default_timeout(120_000)  # 2 shared cores under the load of several test runs
+            errors: list[str] = []  # uncaught script errors: why a page would never show
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            # 2 shared cores under the load of several test runs: every wait, the page's and the
+            # assertions', is for its condition up to 2 min. `expect` does not follow the page's default
+            # timeout (its own is 5 s), and the sign-in page only shows once the whole module graph
+            # (three.js included) has loaded and run: under load that took longer than 5 s.
+            page.set_default_timeout(WAIT_MS)
+            expect.set_options(timeout=WAIT_MS)
             page.goto(server + "/app/")
-            expect(page.locator("#page-signin")).to_be_visible()
+            expect(page.locator("#page-signin"), f"script errors: {errors}").to_be_visible()
             page.fill("#api-key", "not-a-key")
             page.click("#signin-form button[type=submit]")
             expect(page.locator("#signin-error")).to_contain_text("unknown or revoked")
@@ -154,7 +166,9 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
             page.locator("#scrub").fill("100")
             expect(page.locator("#frame-label")).to_contain_text("frame 100 /")
             page.click("#play")
-            page.wait_for_timeout(600)
+            # playing draws frames: wait until it has drawn a few (a fixed 0.6 s drew fewer than 4 at
+            # 6 frames/s under load), then pause
+            page.wait_for_function("window.mocaplabelPlayback && window.mocaplabelPlayback.frames > 3")
             page.click("#play")
             assert page.evaluate("window.mocaplabelPlayback.frames") > 3
 
@@ -189,13 +203,14 @@ def test_sign_in_upload_review_correct_verify(stack, session_files, tmp_path):
             # the API's documentation renders, and asks nothing of another host either (fonts, validator)
             for path, drawn in (("/docs", ".swagger-ui .info .title"), ("/redoc", ".menu-content li")):
                 page.goto(server + path)
-                expect(page.locator(drawn).first).to_be_visible(timeout=120_000)  # a loaded machine
+                expect(page.locator(drawn).first).to_be_visible()
                 page.wait_for_load_state("networkidle")
                 page.screenshot(path=str(ARTIFACTS / f"{path.strip('/')}.png"))
             assert any(u.endswith("/openapi.json") for u in requests)
             foreign = [u for u in requests if not (u.startswith(server) or u.startswith(("blob:", "data:")))]
             assert not foreign, f"requests to other hosts while /docs and /redoc loaded: {foreign}"
         finally:
+            expect.set_options(timeout=None)  # back to Playwright's default for any later test
             ctx.close()
 
     # the swap is in the downloaded C3D, over exactly those frames, and it is the stored ground truth
