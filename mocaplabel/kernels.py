@@ -427,7 +427,7 @@ def _search_hidden(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, ki
                 if ok:
                     used[w] |= b
                     n_on += 1
-                    feasible = _forward(dom, level, order, mk, c, compat, used)
+                    feasible = _forward(dom, np.int64(level), order, mk, c, compat, used)
                     if n_on + feasible >= need:
                         ptr[level] = c + 1
                         advanced = True
@@ -439,7 +439,8 @@ def _search_hidden(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, ki
         if not advanced and c == m and level + 1 - n_on <= n_hidden:
             nodes += 1
             ptr[level] = m + 1  # hidden: the last option at this level
-            feasible = _forward(dom, level, order, mk, -1, compat, used)
+            # typed arguments, not literals (see _occluded_frame)
+            feasible = _forward(dom, np.int64(level), order, mk, np.int64(-1), compat, used)
             advanced = n_on + feasible >= need
         if not advanced:
             ptr[level] = 0
@@ -1055,10 +1056,15 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
     spent = 0  # nodes of a discarded first try: reported, not charged to the budget
     h0 = max(n - m, 0)
     h1 = min(max_hidden, n)
+    # Arguments to other kernels are typed (np.int64, np.bool_), never bare literals: numba compiles a
+    # callee once more for each literal value it is called with (-1, 0, True, False), and these searches
+    # are most of a cold compile (on an empty cache _search_dynamic compiled 3 times and _occluded_frame
+    # twice, now once each: the occlusion-search labelling path 122 -> 83 CPU s, benchmarks/results/suite.md)
     if n_model <= 64 and h0 < guess <= h1:
         nsol, nodes, status = _search_dynamic(cloud, order, tables, mt, idx, guess, max_solutions, max_nodes,
                                               cp, dom[:, :, :words], newc, blk, sel, assign, used[:words],
-                                              ptr, solutions, support, nodes, True, tested, compt)
+                                              ptr, solutions, support, np.int64(nodes), np.bool_(True),
+                                              tested, compt)
         if status == 0 and nsol > 0:
             return nsol, n - guess, nodes, 0
         if status == 0:  # nothing hides <= guess: what deepening would have spent up to here, at most
@@ -1073,8 +1079,8 @@ def _occluded_frame(cloud: np.ndarray, order: np.ndarray, lvl_ptr: np.ndarray, k
         if n_model <= 64:
             nsol, nodes, status = _search_dynamic(cloud, order, tables, mt, idx, h, max_solutions, max_nodes,
                                                   cp, dom[:, :, :words], newc, blk, sel, assign,
-                                                  used[:words], ptr, solutions, support, nodes, False, tested,
-                                                  compt)
+                                                  used[:words], ptr, solutions, support, np.int64(nodes),
+                                                  np.bool_(False), tested, compt)
         else:
             nsol, nodes, status = _search_hidden(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, h,
                                                  max_solutions, max_nodes, cp, solutions, support, nodes)
@@ -1133,10 +1139,10 @@ def search_occluded(
     """
     tables = occlusion_tables(order, kinds, idx, lo, hi, n_model)
     mt = marker_tables(tables[1], idx, n_model)
-    s = _scratch(order.shape[0], n_model, max(1, cloud.shape[0]), mt[2].shape[1])
+    s = _scratch(order.shape[0], n_model, np.int64(max(1, cloud.shape[0])), mt[2].shape[1])
     return _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden, max_solutions,
                            max_nodes, solutions, support, tables, mt, s[0], s[1], s[2], s[3], s[4], s[5],
-                           s[6], s[7], s[8], s[9], -1, s[10], s[11])
+                           s[6], s[7], s[8], s[9], np.int64(-1), s[10], s[11])
 
 
 @njit(cache=True)
@@ -1172,8 +1178,8 @@ def search_occluded_many(
     m_max = 1
     for f in range(n_frames):
         m_max = max(m_max, offsets[f + 1] - offsets[f])
-    s = _scratch(n, n_model, m_max, mt[2].shape[1])
-    guess = -1
+    s = _scratch(n, n_model, np.int64(m_max), mt[2].shape[1])
+    guess = np.int64(-1)
     for f in range(n_frames):
         cloud = points[offsets[f] : offsets[f + 1]]
         a, b, c, d = _occluded_frame(cloud, order, lvl_ptr, kinds, idx, lo, hi, n_model, max_hidden,
