@@ -8,58 +8,22 @@ on three training subjects (version 2), and the same without the prior (version 
 
 from __future__ import annotations
 
-import functools
-import shutil
-
 import pytest
 
+from tests.api.conftest import WITH_PRIOR, WITHOUT_PRIOR
 from tests.api.test_api_e2e import _problem
-from tests.conftest import TRAIN_TRIALS, data_path, walknorm_trial
-from tests.support.api_stack import ApiStack, post_trial, stored_rows, unlabelled_capture
+from tests.conftest import data_path
+from tests.support.api_stack import post_trial, stored_rows, unlabelled_capture
 
 pytestmark = pytest.mark.services
 
-PRIOR_TRIALS = TRAIN_TRIALS[:3]  # three subjects: the prior is within-subject, it needs two or more
 UNAVAILABLE = "urn:mocaplabel:problem:subject-adaptation-unavailable"
 
 
-@functools.cache  # built once per session: test_one_labeller labels with the same model
-def _adapting_models() -> tuple[bytes, bytes]:
-    """(occlusion model with a subject prior, the same model without it), from the shipped gait model."""
-    from mocaplabel import model_io
-    from mocaplabel.dataset import labelled_frames
-    from mocaplabel.model import LabellingRules
-    from mocaplabel.subject import fit_subject_prior
-    from mocaplabel.training.occlusion import add_pair_classifiers
-    from models_store.default import default_model_files
-
-    files = default_model_files("gait")
-    if files is None:
-        pytest.skip("mocaplabel/data/gait-default.model (the core's shipped gait model) is not built")
-    model = model_io.load(files[0])
-    trials = [walknorm_trial(name) for name in PRIOR_TRIALS]
-    frames, groups = labelled_frames(trials, model.marker_model, 2)
-    assert add_pair_classifiers(model.solvers[0], frames[::4], groups[::4]) > 50
-    model.rules = LabellingRules(occlusion_search=True, occlusion_ratio=0.1)
-    model.meta["labelling_rules"] = model.rules.to_dict()
-    model.subject_prior = fit_subject_prior(model.solvers[0], frames, groups)
-    with_prior = model_io.dumps(model)
-    model.subject_prior = None
-    return with_prior, model_io.dumps(model)
-
-
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory):
-    if shutil.which("redis-cli") is None:
-        pytest.skip("redis not installed")
-    with_prior, without_prior = _adapting_models()
-    s = ApiStack(tmp_path_factory.mktemp("api-subject"))
-    try:
-        for blob in (with_prior, without_prior):
-            s.store.models.register("gait", blob, marker_model="helen-hayes-15")
-        yield s
-    finally:
-        s.close()
+def stack(adapting_stack):
+    """The package's stack with the two adapting versions (tests/api/conftest.py)."""
+    return adapting_stack
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +43,7 @@ def test_adapt_subject_must_be_a_boolean(stack, capture):
 
 
 @pytest.mark.parametrize(("version", "reason"), [("", "not an occlusion-search model"),
-                                                 ("3", "no fitted subject prior")])
+                                                 (str(WITHOUT_PRIOR), "no fitted subject prior")])
 def test_a_model_that_cannot_adapt_is_refused_before_anything_is_stored(stack, capture, version, reason):
     """The production model (no occlusion search) and version 3 (no prior) cannot adapt: 409, and no trial
     or job is created that could only fail."""
@@ -95,7 +59,7 @@ def test_adapted_upload_reports_the_subject_profile(stack, capture):
     """adapt_subject=true on version 2: the worker labels the trial adapted to its person and the job
     result and the report say from how many frames; adapt_subject=false on a model that cannot adapt is
     an ordinary per-frame job."""
-    r = post_trial(stack, capture, adapt_subject="true", model_version="2")
+    r = post_trial(stack, capture, adapt_subject="true", model_version=str(WITH_PRIOR))
     assert r.status_code == 202, r.text
     plain = post_trial(stack, capture, adapt_subject="false")
     assert plain.status_code == 202, plain.text
@@ -104,7 +68,7 @@ def test_adapted_upload_reports_the_subject_profile(stack, capture):
     subject = job["result"]["subject_adaptation"]
     assert subject["frames"] > 100 and subject["features"] > 0 and 0 < subject["profiled"] <= 1, subject
     report = stack.client.get(job["links"]["report"]).json()
-    assert report["subject_adaptation"] == subject and report["model_version"] == 2
+    assert report["subject_adaptation"] == subject and report["model_version"] == WITH_PRIOR
     assert report["overall"]["coverage"] > 0.5, report["overall"]
     job = stack.wait(plain.headers["Location"])
     assert job["status"] == "succeeded", f"{job}\n{stack.log('worker')}"

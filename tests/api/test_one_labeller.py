@@ -12,13 +12,13 @@ paths (CLI, REST job, eval) must agree too; a stream adapts causally, so it is n
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from tests.api.conftest import WITH_PRIOR, adapting_models
 from tests.conftest import HELD_OUT_TRIALS, data_path
 from tests.support.api_stack import ApiStack
 
@@ -34,9 +34,7 @@ def setup(tmp_path_factory):
     from mocaplabel import model_io
     from mocaplabel.evaluation import trial_clouds
     from mocaplabel.io import read_trial, write_labelled_c3d
-    from tests.api.test_api_subject import _adapting_models
-
-    blob, _ = _adapting_models()
+    blob, _ = adapting_models()
     model = model_io.loads(blob)
     assert model.subject_prior is not None and model.rules.occlusion_search
     trial = read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[1]))
@@ -105,15 +103,12 @@ def _rest(stack: ApiStack, anon: Path, version: int, adapt: bool) -> np.ndarray:
     return np.array(stack.store.trials.get(trial_id).report["assignment"])
 
 
-def test_every_entry_point_gives_the_same_labels(setup, tmp_path) -> None:
-    if shutil.which("redis-cli") is None:
-        pytest.skip("redis not installed")
+def test_every_entry_point_gives_the_same_labels(setup, adapting_stack, tmp_path) -> None:
     blob, model, trial, clouds, anon = setup
-    (tmp_path / "stack").mkdir()
-    with ApiStack(tmp_path / "stack") as stack:
-        version = stack.store.models.register(MOTION, blob, marker_model="helen-hayes-15").version
-        rest = _rest(stack, anon, version, adapt=False)
-        rest_adapted = _rest(stack, anon, version, adapt=True)
+    # the package's stack holds this very model as version WITH_PRIOR (tests/api/conftest.py)
+    assert adapting_stack.store.models.load_bytes(MOTION, WITH_PRIOR)[1] == blob
+    rest = _rest(adapting_stack, anon, WITH_PRIOR, adapt=False)
+    rest_adapted = _rest(adapting_stack, anon, WITH_PRIOR, adapt=True)
     cli = _cli(blob, anon, tmp_path, "--no-adapt-subject")
     evaluated = _eval(model, trial, adapt=False)
     streamed = _stream(blob, anon, tmp_path)
