@@ -46,7 +46,12 @@ def _verified(model, points: np.ndarray, offsets: np.ndarray) -> np.ndarray:
 def model(small_model_path: Path):
     """The small model (fresh copy) with pair classifiers, a verifier and a subject prior fitted on its
     eight training subjects, the occlusion search on."""
-    m = model_io.load(small_model_path)
+    return adapting_model(model_io.load(small_model_path))
+
+
+def adapting_model(m):
+    """``m``, the small model, given pair classifiers, a verifier and a subject prior fitted on its eight
+    training subjects, and the occlusion search (also benchmarks/bench_suite.py's model)."""
     frames, groups = complete_frames(TRAIN_TRIALS, 4)
     add_pair_classifiers(m.solvers[0], frames, groups)
     m.verifier = fit_verifier(m.solvers[0], frames, groups)
