@@ -20,7 +20,7 @@ import pytest
 from services.rpc.client import Labeller, cloud_pb
 from services.rpc.process import ServerProcess
 from services.rpc.stubs import pb2
-from tests.conftest import data_path
+from tests.conftest import trained_model_bytes, walknorm_trial
 
 MOTION = "gait"
 TRAIN_A = ("walkNorm_NP1002a07.c3d", "walkNorm_NP1003a09.c3d")
@@ -33,23 +33,12 @@ TEST_TRIAL = "walkNorm_NP1004a06.c3d"
 
 
 def _read(name: str):
-    from mocaplabel.io import read_trial
-
-    return read_trial(data_path("gait-walknorm", name))
-
-
-def _train(names: tuple[str, ...]) -> bytes:
-    from mocaplabel import model_io
-    from mocaplabel.markers import load_marker_model
-    from mocaplabel.training import TrainConfig, train
-
-    model = train([_read(n) for n in names], load_marker_model("helen-hayes-15"), TrainConfig.fast())
-    return model_io.dumps(model)
+    return walknorm_trial(name)
 
 
 @pytest.fixture(scope="session")
 def model_bytes() -> dict[str, bytes]:
-    return {"1": _train(TRAIN_A), "2": _train(TRAIN_B)}
+    return {"1": trained_model_bytes(TRAIN_A), "2": trained_model_bytes(TRAIN_B)}
 
 
 @pytest.fixture(scope="session")
@@ -107,13 +96,28 @@ def _promote(folder: Path, version: str) -> None:
     tmp.replace(folder / MOTION / "production")
 
 
+def _models_folder(folder: Path, model_bytes: dict[str, bytes]) -> Path:
+    """A models folder with versions 1 and 2 of MOTION, version 1 in production."""
+    (folder / MOTION).mkdir()
+    for version, data in model_bytes.items():
+        (folder / MOTION / f"{version}.model").write_bytes(data)
+    _promote(folder, "1")
+    return folder
+
+
 @pytest.fixture()
 def model_dir(tmp_path, model_bytes) -> Path:
-    (tmp_path / MOTION).mkdir()
-    for version, data in model_bytes.items():
-        (tmp_path / MOTION / f"{version}.model").write_bytes(data)
-    _promote(tmp_path, "1")
-    return tmp_path
+    """A models folder of this test's own: the test may promote, add or break versions in it."""
+    return _models_folder(tmp_path, model_bytes)
+
+
+@pytest.fixture(scope="module")
+def shared_server(tmp_path_factory, model_bytes):
+    """One server (2 worker processes) on a models folder no test changes, for the tests that only send
+    frames through it: a server start-up (it loads and warms every model) was most of each one's time."""
+    folder = _models_folder(tmp_path_factory.mktemp("shared-models"), model_bytes)
+    with _server(folder, "--workers", "2") as srv:
+        yield srv
 
 
 def _server(model_dir: Path, *extra: str) -> ServerProcess:
@@ -198,9 +202,11 @@ def test_inline_engine_moves_a_slow_cloud_size_off_the_loop(model_dir, frames, e
     assert counts["inline_frames"] == 3 and counts["fallback_frames"] == len(small) - 3
 
 
-def test_stream_preserves_order_and_labels_identical_to_the_cli_pipeline(models, model_dir, frames, expected):
+def test_stream_preserves_order_and_labels_identical_to_the_cli_pipeline(models, shared_server, frames,
+                                                                         expected):
     clouds, axis = frames
-    with _server(model_dir, "--workers", "2") as srv, Labeller(srv.target, api_key=srv.key) as labeller:
+    srv = shared_server
+    with Labeller(srv.target, api_key=srv.key) as labeller:
         results = list(labeller.stream(clouds, MOTION, vertical_axis=axis))
     assert [r.frame_index for r in results] == list(range(len(clouds)))
     for r, e in zip(results, expected["1"], strict=True):
@@ -210,7 +216,7 @@ def test_stream_preserves_order_and_labels_identical_to_the_cli_pipeline(models,
     assert (cli >= 0).any(), "the model labels nothing here: the comparison would prove little"
 
 
-def test_stream_bad_frame_is_invalid_argument_after_the_good_ones(model_dir, frames, expected):
+def test_stream_bad_frame_is_invalid_argument_after_the_good_ones(shared_server, frames, expected):
     clouds, axis = frames
     bad = 5
 
@@ -223,7 +229,8 @@ def test_stream_bad_frame_is_invalid_argument_after_the_good_ones(model_dir, fra
                 cloud=pb2.Cloud(xyz=xyz, vertical_axis=axis + 1),
             )
 
-    with _server(model_dir) as srv, Labeller(srv.target, api_key=srv.key) as labeller:
+    srv = shared_server
+    with Labeller(srv.target, api_key=srv.key) as labeller:
         got = []
         with pytest.raises(grpc.RpcError) as info:
             for resp in labeller.stub.StreamLabels(requests()):
@@ -336,7 +343,7 @@ def _worker_pids(server_pid: int) -> list[int]:
     return [int(pid) for pid in children if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()]
 
 
-def test_many_concurrent_streams_each_keep_their_order(model_dir, frames, expected):
+def test_many_concurrent_streams_each_keep_their_order(shared_server, frames, expected):
     clouds, axis = frames
     n = 120
     errors: list[BaseException] = []
@@ -353,12 +360,12 @@ def test_many_concurrent_streams_each_keep_their_order(model_dir, frames, expect
         except BaseException as exc:
             errors.append(exc)
 
-    with _server(model_dir, "--workers", "2") as srv:
-        threads = [threading.Thread(target=one, args=(k,)) for k in range(4)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+    srv = shared_server
+    threads = [threading.Thread(target=one, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
     assert not errors, errors
 
 
