@@ -16,7 +16,7 @@ import uuid
 import httpx
 import pytest
 
-from tests.conftest import TRAIN_TRIALS, data_path
+from tests.conftest import TRAIN_TRIALS, data_path, trained_model_bytes
 from tests.support.api_stack import ApiStack
 
 pytestmark = pytest.mark.services
@@ -42,16 +42,12 @@ def stack(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def base_version(stack) -> int:
-    """A small shared version (two walkNorm subjects, fast settings) that lists its training trials."""
-    from mocaplabel import model_io
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
-    from mocaplabel.training import TrainConfig, train
+    """A small shared version (two walkNorm subjects, fast settings) that lists its training trials;
+    trained once per session (tests/cli/test_cli_calibrate.py calibrates the same model)."""
+    from mocaplabel.training import TrainConfig
 
-    trials = [read_trial(data_path("gait-walknorm", n)) for n in TRAIN_TRIALS[:2]]
-    config = dataclasses.replace(TrainConfig.fast(), step=12)
-    model = train(trials, load_marker_model("helen-hayes-15"), config)
-    return stack.store.models.register("gait", model_io.dumps(model), marker_model="helen-hayes-15").version
+    blob = trained_model_bytes(TRAIN_TRIALS[:2], dataclasses.replace(TrainConfig.fast(), step=12))
+    return stack.store.models.register("gait", blob, marker_model="helen-hayes-15").version
 
 
 def _trial(stack, clinic: str, verified: bool) -> str:

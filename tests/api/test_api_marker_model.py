@@ -15,7 +15,7 @@ import shutil
 import pytest
 
 from tests.api.test_api_e2e import _problem
-from tests.conftest import TRAIN_TRIALS, data_path
+from tests.conftest import TRAIN_TRIALS, data_path, trained_model_bytes
 from tests.support.api_stack import ApiStack, post_trial, stored_rows, unlabelled_capture
 
 pytestmark = pytest.mark.services
@@ -25,13 +25,8 @@ NOT_FOUND = "urn:mocaplabel:problem:marker-model-not-found"
 
 
 def _lower_body_model() -> bytes:
-    from mocaplabel import model_io
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
-    from mocaplabel.training import TrainConfig, train
-
-    trials = [read_trial(data_path("gait-walknorm", name)) for name in TRAIN_TRIALS[:2]]
-    return model_io.dumps(train(trials, load_marker_model(LOWER), TrainConfig.fast()))
+    """Trained once per session: tests/rpc/test_rpc_marker_model.py serves the same model."""
+    return trained_model_bytes(TRAIN_TRIALS[:2], marker_model=LOWER)
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ import pytest
 from services.rpc.client import Labeller, cloud_pb
 from services.rpc.process import ServerProcess
 from services.rpc.stubs import pb2
-from tests.conftest import TRAIN_TRIALS, data_path
+from tests.conftest import TRAIN_TRIALS, data_path, trained_model_bytes
 
 MOTION = "gait"
 LOWER = "plug-in-gait-lower-16"
@@ -27,12 +27,10 @@ LOWER = "plug-in-gait-lower-16"
 
 @pytest.fixture(scope="module")
 def lower_model():
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
-    from mocaplabel.training import TrainConfig, train
+    """Trained once per session: tests/api/test_api_marker_model.py registers the same model."""
+    from mocaplabel import model_io
 
-    trials = [read_trial(data_path("gait-walknorm", name)) for name in TRAIN_TRIALS[:2]]
-    return train(trials, load_marker_model(LOWER), TrainConfig.fast())
+    return model_io.loads(trained_model_bytes(TRAIN_TRIALS[:2], marker_model=LOWER))
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import pytest
 from services.rpc.client import Labeller, cloud_pb
 from services.rpc.process import ServerProcess
 from services.rpc.stubs import pb2
-from tests.conftest import HELD_OUT_TRIALS, complete_frames, data_path
+from tests.conftest import HELD_OUT_TRIALS, complete_frames, data_path, trained_model_bytes
 
 MOTION = "gait"
 TRAIN = ("walkNorm_NP1002a07.c3d", "walkNorm_NP1003a09.c3d", "walkNorm_NP1004a05.c3d")
@@ -26,16 +26,13 @@ def models():
     the occlusion search, a verifier and a subject prior."""
     import copy
 
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
+    from mocaplabel import model_io
     from mocaplabel.model import LabellingRules
     from mocaplabel.subject import fit_subject_prior
-    from mocaplabel.training import TrainConfig, train
     from mocaplabel.training.occlusion import add_pair_classifiers
     from mocaplabel.verify import fit_verifier
 
-    trials = [read_trial(data_path("gait-walknorm", n)) for n in TRAIN]
-    plain = train(trials, load_marker_model("helen-hayes-15"), TrainConfig.fast())
+    plain = model_io.loads(trained_model_bytes(TRAIN))  # trained once per session
     adapt = copy.deepcopy(plain)
     frames, groups = complete_frames(TRAIN, 4)
     add_pair_classifiers(adapt.solvers[0], frames, groups)
