@@ -27,7 +27,7 @@ LOWER = "plug-in-gait-lower-16"
 
 @pytest.fixture(scope="module")
 def lower_model():
-    """Trained once per session: tests/api/test_api_marker_model.py registers the same model."""
+    """Trained once per session (``trained_model_bytes``): the same small model for every test here."""
     from mocaplabel import model_io
 
     return model_io.loads(trained_model_bytes(TRAIN_TRIALS[:2], marker_model=LOWER))
