@@ -65,6 +65,8 @@ def _problem(r: httpx.Response, status: int) -> dict:
 
 
 def test_calibration_refuses_what_it_cannot_use(stack, base_version):
+    versions = [v.version for v in stack.store.models.list_versions("gait")]  # the shipped ones + the base
+    assert versions[-1] == base_version
     mine, unverified = _trial(stack, stack.CLINIC, True), _trial(stack, stack.CLINIC, False)
     theirs, missing = _trial(stack, OTHER_CLINIC, True), str(uuid.uuid4())
     body = {"clinic": stack.CLINIC, "trial_ids": [mine], "base_version": str(base_version)}
@@ -83,7 +85,7 @@ def test_calibration_refuses_what_it_cannot_use(stack, base_version):
     _problem(post(stack.admin, base_version="999"), 404)
     assert stack.admin.post("/v1/models/nosuch/calibrate", json=body).status_code == 404
     # none of these queued a job or a version
-    assert [v.version for v in stack.store.models.list_versions("gait")] == [1, base_version]
+    assert [v.version for v in stack.store.models.list_versions("gait")] == versions
 
 
 def test_calibration_job_registers_a_candidate_with_lineage_through_the_gate(stack, base_version):
