@@ -16,7 +16,7 @@ import uuid
 import httpx
 import pytest
 
-from tests.conftest import TRAIN_TRIALS, data_path
+from tests.conftest import TRAIN_TRIALS, data_path, trained_model_bytes
 from tests.support.api_stack import ApiStack
 
 pytestmark = pytest.mark.services
@@ -42,16 +42,12 @@ def stack(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def base_version(stack) -> int:
-    """A small shared version (two walkNorm subjects, fast settings) that lists its training trials."""
-    from mocaplabel import model_io
-    from mocaplabel.io import read_trial
-    from mocaplabel.markers import load_marker_model
-    from mocaplabel.training import TrainConfig, train
+    """A small shared version (two walkNorm subjects, fast settings) that lists its training trials;
+    trained once per session (tests/cli/test_cli_calibrate.py calibrates the same model)."""
+    from mocaplabel.training import TrainConfig
 
-    trials = [read_trial(data_path("gait-walknorm", n)) for n in TRAIN_TRIALS[:2]]
-    config = dataclasses.replace(TrainConfig.fast(), step=12)
-    model = train(trials, load_marker_model("helen-hayes-15"), config)
-    return stack.store.models.register("gait", model_io.dumps(model), marker_model="helen-hayes-15").version
+    blob = trained_model_bytes(TRAIN_TRIALS[:2], dataclasses.replace(TrainConfig.fast(), step=12))
+    return stack.store.models.register("gait", blob, marker_model="helen-hayes-15").version
 
 
 def _trial(stack, clinic: str, verified: bool) -> str:
@@ -69,6 +65,8 @@ def _problem(r: httpx.Response, status: int) -> dict:
 
 
 def test_calibration_refuses_what_it_cannot_use(stack, base_version):
+    versions = [v.version for v in stack.store.models.list_versions("gait")]  # the shipped ones + the base
+    assert versions[-1] == base_version
     mine, unverified = _trial(stack, stack.CLINIC, True), _trial(stack, stack.CLINIC, False)
     theirs, missing = _trial(stack, OTHER_CLINIC, True), str(uuid.uuid4())
     body = {"clinic": stack.CLINIC, "trial_ids": [mine], "base_version": str(base_version)}
@@ -87,7 +85,7 @@ def test_calibration_refuses_what_it_cannot_use(stack, base_version):
     _problem(post(stack.admin, base_version="999"), 404)
     assert stack.admin.post("/v1/models/nosuch/calibrate", json=body).status_code == 404
     # none of these queued a job or a version
-    assert [v.version for v in stack.store.models.list_versions("gait")] == [1, base_version]
+    assert [v.version for v in stack.store.models.list_versions("gait")] == versions
 
 
 def test_calibration_job_registers_a_candidate_with_lineage_through_the_gate(stack, base_version):
