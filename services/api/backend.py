@@ -218,8 +218,9 @@ class Backend:
         data = report_mod.build_report(
             labels["markers"], labels["assignment"], labels["confidence"], labels["rate"], **about
         )
-        # temporal consolidation: what it filled and withdrew; subject adaptation: the person's profile
-        for key in ("temporal", "subject_adaptation", "explanation"):
+        # temporal consolidation: what it filled and withdrew; subject adaptation: the person's profile;
+        # why the upload went to another marker model than production's (markers.choice)
+        for key in ("temporal", "subject_adaptation", "explanation", "marker_model_choice"):
             if key in stored:
                 data[key] = stored[key]
         base = self._base(request)

@@ -151,6 +151,8 @@ def render_html(report: dict[str, Any], plots: dict[str, str], links: dict[str, 
     facts = [
         ("motion", report.get("motion")),
         ("model version", report.get("model_version")),
+        ("marker model", report.get("marker_model")),
+        ("why this marker model", report.get("marker_model_choice")),  # the upload named none
         ("file", report.get("original_name")),
         ("frames", report["n_frames"]),
         ("rate", f"{report['rate']:g} Hz"),

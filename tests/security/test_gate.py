@@ -70,7 +70,8 @@ def test_promoting_the_worse_model_is_refused_with_both_figures(stack, refused_j
     ev = body["evaluation"]
     assert ev["version"] == int(bad) and ev["production_version"] == production and not ev["passed"]
     assert {"fa", "fo"} <= set(ev["candidate"]) and {"fa", "fo"} <= set(ev["production"])
-    assert "missed new" in ev["rule"] and ev["validation"]["occlusions"] == 0 and ev["validation"]["ghosts"] == 2
+    assert "missed new" in ev["rule"]
+    assert ev["validation"]["occlusions"] == 0 and ev["validation"]["ghosts"] == 2
     assert stack.store.models.resolve("gait", "production").version == production
     assert len(gate.list_evaluations(stack.store, "gait", int(bad))) == 2  # each attempt is recorded
 
