@@ -3,11 +3,13 @@
 Each shipped model is ``mocaplabel train FILES --markers M`` with no other flag (the defaults: occlusion
 search, capture mining, the subject prior, adaptation on), on the walkNorm trials of every subject but
 the six test subjects below; then ``mocaplabel eval --adapt-subject`` on the test subjects' nine trials
-(4 hidden + 2 ghosts, and clean) gives the figures its lineage carries. The model and its lineage JSON
-are written to ``mocaplabel/data/gait-<marker model>.model`` / ``.json``, which a fresh store installs
-(``models_store/default.py``).
+(4 hidden + 2 ghosts, and clean) gives the figures its lineage carries. A model by body part
+(``plug-in-gait-39``: what a full-body capture is labelled with) is measured as such captures come, by
+``bench_captures.py --answers trajectories`` on the same trials: every physical marker in the cloud.
+The model and its lineage JSON are written to ``mocaplabel/data/gait-<marker model>.model`` /
+``.json``, which a fresh store installs (``models_store/default.py``).
 
-    python benchmarks/train_shipped.py helen-hayes-15 plug-in-gait-lower-16 [--model-dir DIR]
+    python benchmarks/train_shipped.py helen-hayes-15 plug-in-gait-lower-16 plug-in-gait-39 [--model-dir DIR]
 
 ``--model-dir`` takes already trained ``<marker model>.model`` files from DIR instead of training (the
 same command line, run earlier); the lineage is the model file's own (trials, config) either way.
@@ -52,6 +54,22 @@ def measure(model: Path, test: list[Path], occlusions: int, ghosts: int) -> dict
             "labelled_of_present": t["correct"] / max(t["present"], 1), "labels": t["assigned"]}
 
 
+def measure_capture(model: Path, test: list[Path]) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "captures.jsonl"
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        trials = [a for t in test for a in ("--trial", t.name)]
+        bench = str(ROOT / "benchmarks" / "bench_captures.py")
+        subprocess.run([sys.executable, bench, "--model", str(model), "--answers", "trajectories", *trials,
+                        "--json", str(out)], check=True, env=env, cwd=ROOT)
+        row = json.loads(out.read_text().splitlines()[-1])
+    w = row["whole_trial_trajectories"]
+    parts = row.get("parts", {}).get("whole_trial_trajectories", {})
+    return {"fa": w["fa"], "fo": w["fo"], "labelled_of_present": w["recall"], "labels": w["assigned"],
+            "parts": {k.split(".")[-1]: {"fa": v["fa"], "fo": v["fo"], "labelled_of_present": v["recall"]}
+                      for k, v in parts.items()}}
+
+
 def main() -> None:
     from models_store.default import lineage_from_model
 
@@ -72,13 +90,21 @@ def main() -> None:
             data = model.read_bytes()
             lineage = lineage_from_model(data)
             lineage["params"]["training"]["test_subjects"] = list(TEST_SUBJECTS)
-            lineage["metrics"] = {
-                "measured_by": f"benchmarks/train_shipped.py {mm}: mocaplabel eval --adapt-subject on the "
-                               f"{len(test)} walkNorm trials of the test subjects",
-                "held_out_subjects": list(TEST_SUBJECTS),
-                "four_hidden_two_ghosts": measure(model, test, 4, 2),
-                "clean": measure(model, test, 0, 0),
-            }
+            if json.loads(data).get("payload", {}).get("parts"):
+                lineage["metrics"] = {
+                    "measured_by": f"benchmarks/train_shipped.py {mm}: bench_captures.py --answers "
+                                   f"trajectories on the {len(test)} walkNorm trials of the test subjects",
+                    "held_out_subjects": list(TEST_SUBJECTS),
+                    "full_capture_four_hidden_two_ghosts": measure_capture(model, test),
+                }
+            else:
+                lineage["metrics"] = {
+                    "measured_by": f"benchmarks/train_shipped.py {mm}: mocaplabel eval --adapt-subject on "
+                                   f"the {len(test)} walkNorm trials of the test subjects",
+                    "held_out_subjects": list(TEST_SUBJECTS),
+                    "four_hidden_two_ghosts": measure(model, test, 4, 2),
+                    "clean": measure(model, test, 0, 0),
+                }
             print(mm, json.dumps(lineage["metrics"]))
             (args.out / f"gait-{mm}.model").write_bytes(data)
             (args.out / f"gait-{mm}.json").write_text(json.dumps(lineage, indent=1) + "\n")

@@ -20,10 +20,12 @@ from .registry import PRODUCTION, ModelVersion
 
 log = logging.getLogger(__name__)
 
-# per motion, the shipped marker models, the production default first (issue 15: a capture system hands
-# over the whole Plug-in Gait set, so the full-body model is what an upload gets unless it asks)
+# per motion, the shipped marker models, the production default first. Production stays Helen Hayes:
+# gRPC `LabelFrame` labels frames on their own, where the 15-marker model labels 94 % of a lower-body
+# cloud and the full-body model by body part 15 % of a full one (BENCHMARKS.md); a whole full-body
+# capture uploaded without a marker model goes to plug-in-gait-39 by mocaplabel.markers.choice.
 DEFAULTS: dict[str, tuple[str, ...]] = {
-    "gait": ("plug-in-gait-39", "helen-hayes-15", "plug-in-gait-lower-16"),
+    "gait": ("helen-hayes-15", "plug-in-gait-lower-16", "plug-in-gait-39"),
 }
 
 

@@ -13,6 +13,7 @@ import shutil
 
 import pytest
 
+from models_store.default import shipped_marker_models
 from tests.api.test_api_e2e import _problem
 from tests.conftest import data_path
 from tests.support.api_stack import ApiStack, post_trial, stored_rows, unlabelled_capture
@@ -20,6 +21,7 @@ from tests.support.api_stack import ApiStack, post_trial, stored_rows, unlabelle
 pytestmark = pytest.mark.services
 
 LOWER = "plug-in-gait-lower-16"
+SHIPPED = shipped_marker_models("gait")  # versions 1, 2, ... of a fresh store, in this order
 NOT_FOUND = "urn:mocaplabel:problem:marker-model-not-found"
 
 
@@ -78,10 +80,10 @@ def test_marker_model_picks_its_model_and_is_recorded_on_the_trial_and_job(stack
 
 def test_a_marker_model_the_motion_has_no_model_for_is_404_naming_those_it_has(stack, capture):
     before = stored_rows(stack)
-    body = _problem(post_trial(stack, capture, marker_model="plug-in-gait-39"), 404)
+    body = _problem(post_trial(stack, capture, marker_model="my-lab-62"), 404)
     assert body["type"] == NOT_FOUND, body
-    assert body["marker_models"] == ["helen-hayes-15", LOWER], body
-    assert "no model for marker model 'plug-in-gait-39'" in body["detail"] and LOWER in body["detail"]
+    assert body["marker_models"] == sorted(SHIPPED), body
+    assert "no model for marker model 'my-lab-62'" in body["detail"] and LOWER in body["detail"]
     assert stored_rows(stack) == before
 
 
@@ -97,14 +99,15 @@ def test_marker_model_and_a_version_of_another_marker_model_disagree(stack, capt
 def test_models_list_the_marker_model_of_every_version(stack):
     (gait,) = [m for m in stack.client.get("/v1/models").json() if m["motion"] == "gait"]
     assert gait["production"] == "1"
-    assert gait["marker_models"] == {"helen-hayes-15": "1", LOWER: "2"}, gait
+    assert gait["marker_models"] == {mm: str(v) for v, mm in enumerate(SHIPPED, start=1)}, gait
     versions = stack.client.get("/v1/models/gait/versions").json()
-    assert [(v["version"], v["marker_model"]) for v in versions] == [("1", "helen-hayes-15"), ("2", LOWER)]
+    assert [(v["version"], v["marker_model"]) for v in versions] == [
+        (str(v), mm) for v, mm in enumerate(SHIPPED, start=1)]
 
 
 def test_an_explicit_alias_is_never_substituted_and_the_fallback_skips_lab_and_refused(stack, capture):
     """Review of the fallback: an unset or mistyped ``model_version`` with marker_model is the same 409 as
-    without it; the production fallback never takes clinic A's lab calibration (v3, newer) nor a version
+    without it; the production fallback never takes clinic A's lab calibration (newer) nor a version
     the gate refused, and with nothing left it is 404 naming what exists. Nothing is stored on a refusal."""
     from models_store.db import utcnow
     from models_store.schema import evaluations
@@ -121,9 +124,9 @@ def test_an_explicit_alias_is_never_substituted_and_the_fallback_skips_lab_and_r
         params={"lab_calibration": {"clinic": "clinic-a", "trial_ids": ["t1"], "base_version": 2}},
     )
     try:
-        assert lab.version == 3
+        assert lab.version == len(SHIPPED) + 1
         (gait,) = [m for m in stack.client.get("/v1/models").json() if m["motion"] == "gait"]
-        assert gait["marker_models"] == {"helen-hayes-15": "1", LOWER: "2"}, gait
+        assert gait["marker_models"] == {mm: str(v) for v, mm in enumerate(SHIPPED, start=1)}, gait
         r = post_trial(stack, capture, marker_model=LOWER)
         assert r.status_code == 202, r.text
         assert (r.json()["model_version"], r.json()["marker_model"]) == ("2", LOWER)
@@ -137,8 +140,8 @@ def test_an_explicit_alias_is_never_substituted_and_the_fallback_skips_lab_and_r
                 rule="test: worse than production", forced=False, by="test (admin)", created=utcnow()))
         before = stored_rows(stack)
         body = _problem(post_trial(stack, capture, marker_model=LOWER), 404)
-        assert body["type"] == NOT_FOUND and body["marker_models"] == ["helen-hayes-15"], body
-        assert "v3 is clinic-a's lab calibration" in body["detail"], body
+        assert body["type"] == NOT_FOUND and body["marker_models"] == sorted(set(SHIPPED) - {LOWER}), body
+        assert f"v{lab.version} is clinic-a's lab calibration" in body["detail"], body
         assert "v2 was refused by the gate" in body["detail"], body
         assert stored_rows(stack) == before
     finally:

@@ -42,13 +42,14 @@ def test_label_markers_needs_a_motion_of_the_store(tmp_path: Path) -> None:
 
 
 def test_label_markers_without_a_model_for_them_says_how_to_train_one(tmp_path: Path) -> None:
-    """A fresh store ships a Helen Hayes gait model only: asking for Plug-in Gait is a clear refusal."""
+    """A fresh store ships the built-in marker models' gait models only: asking for a lab's own marker
+    model nobody trained is a clear refusal."""
     src = data_path("gait-other-labs", "sample_25__analogfpscale03.c3d")
     store = f"sqlite:///{tmp_path / 'store.db'}"
-    res = run("label", str(src), "--motion", "gait", "--markers", "plug-in-gait-39", "--store", store,
+    res = run("label", str(src), "--motion", "gait", "--markers", "my-lab-62", "--store", store,
               "-o", str(tmp_path / "o.c3d"))
     assert res.returncode == 2 and "Traceback" not in res.stderr
-    assert "no model for marker model 'plug-in-gait-39'" in res.stderr.strip().splitlines()[-1]
+    assert "no model for marker model 'my-lab-62'" in res.stderr.strip().splitlines()[-1]
 
 
 def test_label_prints_why_coverage_is_low(tmp_path: Path, small_model_path: Path) -> None:

@@ -97,14 +97,14 @@ def test_a_marker_model_the_motion_has_no_model_for_is_not_found(server, frames)
     _srv, client = server
     clouds, axis, _truth = frames
     code, details = _code(lambda: client.label(clouds[0], MOTION, vertical_axis=axis,
-                                               marker_model="plug-in-gait-39"))
+                                               marker_model="my-lab-62"))
     assert code == grpc.StatusCode.NOT_FOUND
-    assert "no model for marker model 'plug-in-gait-39'" in details and f"helen-hayes-15, {LOWER}" in details
+    assert "no model for marker model 'my-lab-62'" in details and f"helen-hayes-15, {LOWER}" in details
     code, details = _code(lambda: client.label(clouds[0], MOTION, version="1", vertical_axis=axis,
                                                marker_model=LOWER))
     assert code == grpc.StatusCode.NOT_FOUND and "is for marker model helen-hayes-15" in details
     code, _ = _code(lambda: list(client.stream(clouds[:2], MOTION, vertical_axis=axis,
-                                               marker_model="plug-in-gait-39")))
+                                               marker_model="my-lab-62")))
     assert code == grpc.StatusCode.NOT_FOUND
     code, _ = _code(lambda: client.label(clouds[0], "running", vertical_axis=axis, marker_model=LOWER))
     assert code == grpc.StatusCode.NOT_FOUND
@@ -150,7 +150,7 @@ def test_a_models_folder_resolves_marker_models_by_asking_its_files(tmp_path, sm
     with pytest.raises(UnknownVersionError, match="is for marker model plug-in-gait-lower-16"):
         source.resolve_marker_model(MOTION, "helen-hayes-15", "2")
     with pytest.raises(UnknownMarkerModelError, match=f"has models for: helen-hayes-15, {LOWER}"):
-        source.resolve_marker_model(MOTION, "plug-in-gait-39")
+        source.resolve_marker_model(MOTION, "my-lab-62")
 
 
 def test_folder_and_store_sources_agree_on_named_versions_and_lab_calibrations(tmp_path, small_model_path,
