@@ -93,6 +93,11 @@ def solve_occluded_many(solver: Solver, points: np.ndarray, offsets: np.ndarray,
     if pins is not None:
         if solver.n_model_ > 64:
             raise ValueError(f"pinned occlusion search needs at most 64 model markers, not {solver.n_model_}")
+        pins = np.asarray(pins, dtype=np.int64)
+        sizes = np.diff(np.asarray(offsets, dtype=np.int64))
+        if pins.shape != (len(sizes), solver.n_model_) or ((pins < -1) | (pins >= sizes[:, None])).any():
+            # the kernel does not check bounds: a pin past its frame's cloud would write out of them
+            raise ValueError("pins must be (frames, model markers), each -1 or a candidate of its frame")
         return search_occluded_pinned_many(np.ascontiguousarray(points, dtype=np.float64),
                                            np.ascontiguousarray(offsets, dtype=np.int64),
                                            np.ascontiguousarray(pins, dtype=np.int64), solver.order_, ptr,

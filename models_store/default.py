@@ -2,10 +2,12 @@
 
 A motion ships one model per built-in marker model, ``mocaplabel/data/<motion>-<marker model>.model``
 with an optional ``.json`` lineage beside it (marker model, params, training-data file hashes, code
-version, metrics). :data:`DEFAULTS` lists them production first. A store gets every shipped marker model
-its motion has no version of yet (so an upgrade brings new marker models to an existing store), but
-``production`` is set only on a motion that has none: once a store's owner has a production model, what
-it is stays the owner's choice.
+version, metrics). :data:`DEFAULTS` lists them production first. A motion with no version gets them all
+when a store is opened, the first one as ``production`` (the one move besides a rollback that skips the
+gate: there is nothing to compare with). A motion that has any version is left alone, so what the
+store's owner deleted stays deleted and production stays the owner's; ``mocaplabel models
+install-shipped`` adds the shipped marker models the motion has no usable version of, never touching an
+alias (an upgrade brings new marker models that way).
 """
 
 from __future__ import annotations
@@ -80,28 +82,33 @@ def lineage_from_model(data: bytes) -> dict:
     }
 
 
-def install_default(store, motion: str = "gait") -> list[ModelVersion]:
-    """Register each shipped ``motion`` model whose marker model the motion has no version of; make the
-    first of :data:`DEFAULTS` installed ``production`` when the motion has no production version.
+def install_default(store, motion: str = "gait", *, upgrade: bool = False) -> list[ModelVersion]:
+    """Register the shipped ``motion`` models; returns the versions installed.
 
-    Idempotent and race-safe: each registration carries a fixed source id derived from the artifact, so
-    two processes installing at once produce one version. Returns the versions installed.
+    Without ``upgrade``: only into a motion with no version, the first of :data:`DEFAULTS` made
+    ``production``. With ``upgrade``: each shipped marker model the motion has no version of that an
+    upload may get (:meth:`ModelRegistry.marker_model_versions`: no lab calibration, none the gate
+    refused), no alias moved. Idempotent and race-safe: each registration carries a fixed source id
+    derived from the artifact, so two processes installing at once produce one version.
     """
     import uuid
 
     from .artifacts import sha256_hex
 
-    have = ({v.marker_model for v in store.models.list_versions(motion)}
-            if store.models.has_motion(motion) else set())
-    installed = []
+    exists = store.models.has_motion(motion) and bool(store.models.list_versions(motion))
+    if exists and not upgrade:
+        return []
+    have = set(store.models.marker_model_versions(motion)) if exists else set()
+    installed, sources = [], {}
     for marker_model in shipped_marker_models(motion):
-        if marker_model in have:
-            continue
         model_path, lineage_path = default_model_files(motion, marker_model)
         data = model_path.read_bytes()
-        lineage = json.loads(lineage_path.read_text()) if lineage_path.is_file() else lineage_from_model(data)
         # one deterministic id per shipped artifact: concurrent installs collide on it instead of duplicating
-        source = str(uuid.uuid5(uuid.NAMESPACE_URL, f"mocaplabel-default:{motion}:{sha256_hex(data)}"))
+        key = f"mocaplabel-default:{motion}:{sha256_hex(data)}"
+        sources[marker_model] = str(uuid.uuid5(uuid.NAMESPACE_URL, key))
+        if marker_model in have:
+            continue
+        lineage = json.loads(lineage_path.read_text()) if lineage_path.is_file() else lineage_from_model(data)
         try:
             mv = store.models.register(
                 motion,
@@ -111,20 +118,20 @@ def install_default(store, motion: str = "gait") -> list[ModelVersion]:
                 training_files=lineage.get("training_files", []),
                 code_version=lineage.get("code_version"),
                 metrics=lineage.get("metrics", {}),
-                source_job_id=source,
+                source_job_id=sources[marker_model],
                 note=f"shipped default {model_path.name}",
             )
         except StoreError as exc:
             log.warning("could not install the shipped %s model %s: %s", motion, model_path.name, exc)
             continue
         installed.append(mv)
-    versions = store.models.list_versions(motion) if installed else []
-    if installed and not any(PRODUCTION in v.aliases for v in versions):
-        # the first shipped marker model's version, whichever process registered it
-        have = {v.marker_model for v in versions}
-        first = next(mm for mm in shipped_marker_models(motion) if mm in have)
-        pick = min(v.version for v in versions if v.marker_model == first)
-        store.models.promote(motion, pick, PRODUCTION, reason={"by": "install-default"})
+    versions = store.models.list_versions(motion) if installed and not exists else []
+    if versions and not any(PRODUCTION in v.aliases for v in versions):
+        # the first shipped model's version, whichever of two racing processes registered it
+        first = sources[shipped_marker_models(motion)[0]]
+        pick = [v.version for v in versions if v.source_job_id == first]
+        if pick:
+            store.models.promote(motion, pick[0], PRODUCTION, reason={"by": "install-default"})
     return [store.models.get(motion, mv.version) for mv in installed]
 
 

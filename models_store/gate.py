@@ -3,13 +3,13 @@
 A promotion evaluates the candidate and the current production version on the same held validation set
 (``Settings.gate_validation``: labelled trials of subjects kept out of training), the same frames and the
 same fixed corruption (``gate_occlusions`` hidden markers and ``gate_ghosts`` ghosts per frame, seed
-``gate_seed``), and records both FA/FO (thesis chapter 5) in ``evaluations``. A candidate worse than
+``gate_seed``), and records both FA/FO/missed (thesis chapter 5) in ``evaluations``. A candidate worse than
 production (:func:`not_worse`), or one trained on a validation trial, is refused; an admin may force it,
 and the forcing is recorded in the evaluation, the alias event and the audit log. Every way into
 production goes through :func:`promote`: the REST and CLI promote, training jobs asking for
-``alias: production``, and scheduled retraining. Two moves do not: the shipped default installed into
-an empty store (there is no production to compare it with), and a rollback, which returns to the version
-production named before (one that already served).
+``alias: production``, and scheduled retraining. Two moves do not: the shipped defaults installed
+into a motion with no version (there is no production to compare them with), and a rollback, which
+returns to the version production named before (one that already served).
 """
 
 from __future__ import annotations

@@ -159,8 +159,8 @@ api_keys = sa.Table(
     sa.Column("is_admin", sa.Boolean, nullable=False, server_default=sa.false()),
 )
 
-# The evaluation gate (0003): a candidate's FA/FO on the held validation set beside production's, on the
-# same corrupted frames; a promotion to production needs one that passed, or an admin's recorded force.
+# The evaluation gate (0003): a candidate's FA/FO/missed on the held validation set beside production's,
+# on the same corrupted frames; a promotion to production needs one that passed, or an admin's recorded force.
 evaluations = sa.Table(
     "evaluations",
     metadata,

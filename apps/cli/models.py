@@ -175,6 +175,21 @@ def rollback_cmd(motion: str, alias: str, store_url: str | None) -> None:
     click.echo(f"{motion} {alias} -> v{mv.version}")
 
 
+@models.command("install-shipped")
+@click.option("--motion", default="gait", show_default=True)
+@_STORE
+def install_shipped_cmd(motion: str, store_url: str | None) -> None:
+    """Add the models this release ships for MOTION's marker models the store has no usable version of
+    (an upgrade's new marker models); no alias is moved, production stays yours."""
+    from models_store.default import install_default
+
+    got = install_default(open_cli_store(store_url), motion, upgrade=True)
+    for mv in got:
+        click.echo(f"installed {motion} v{mv.version} ({mv.marker_model})")
+    if not got:
+        click.echo(f"{motion}: every shipped marker model is in the store already")
+
+
 @models.command("delete")
 @click.argument("motion")
 @click.argument("version", type=int)

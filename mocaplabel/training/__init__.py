@@ -140,7 +140,10 @@ def _train_parts(trials: Sequence[Trial], marker_model: MarkerModel, config: Tra
     meta = {"code_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "training": {"parts": names, "seconds": round(time.time() - started, 1),
                          "trials": parts[0].meta["training"]["trials"],
-                         "subjects": parts[0].meta["training"]["subjects"]}}
+                         "subjects": parts[0].meta["training"]["subjects"],
+                         # what lab calibration and the lineage read as the model's training settings
+                         "config": parts[0].meta["training"]["config"],
+                         "frames": parts[0].meta["training"]["frames"]}}
     return LabellingModel.composite(marker_model, parts, motion, meta)
 
 

@@ -277,10 +277,12 @@ class Backend:
         trial = read_upload(upload.path)
         choice = None
         if marker_model is None and version is None and trial is not None:
-            # a full-body capture sent to a small production model: the motion's full-body model
-            chosen, choice = choose_marker_model(trial, mv.marker_model, self.registry.marker_models(motion))
+            # a full-body capture sent to a small production model: the motion's full-body model (only
+            # marker models an upload may get: no lab calibration, none the gate refused)
+            usable = self.registry.marker_model_versions(motion)
+            chosen, choice = choose_marker_model(trial, mv.marker_model, list(usable))
             if chosen != mv.marker_model:
-                mv = self.resolve(motion, None, chosen)
+                mv = self.registry.get(motion, usable[chosen])
         resolved = mv.version
         self.labeller(motion, str(resolved), LabellingOptions(adapt_subject=adapt_subject, temporal=temporal))
         data = upload.path.read_bytes()

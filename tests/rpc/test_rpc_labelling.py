@@ -392,9 +392,7 @@ def test_store_backed_server_follows_promote_and_rollback(model_bytes, frames, e
             result = labeller.label(clouds[0], MOTION, vertical_axis=axis)
             assert result.version == "1"
             np.testing.assert_array_equal(result.candidate_marker, expected["1"][0])
-            # the server's store open also installs the shipped marker models the store lacks (v3...)
-            listed = {(m.version, tuple(m.aliases)) for m in labeller.list_models(MOTION)
-                      if m.marker_model in ("helen-hayes-15", "")}
+            listed = {(m.version, tuple(m.aliases)) for m in labeller.list_models(MOTION)}
             assert listed == {("1", ("production",)), ("2", ())}
 
             store.models.promote(MOTION, 2)

@@ -223,7 +223,7 @@ def test_default_model_install_mechanism(store_url):
 
     shipped = shipped_marker_models("gait")
     assert shipped, "mocaplabel/data ships no gait model"
-    assert shipped == [mm for mm in DEFAULTS["gait"] if mm in shipped]
+    assert shipped[0] == DEFAULTS["gait"][0], "the production default ships"
     store = open_store(store_url, install_default=True)
     versions = store.models.list_versions("gait")
     assert sorted(v.marker_model for v in versions) == sorted(shipped), "one version per shipped marker model"
@@ -245,15 +245,25 @@ def test_default_model_install_mechanism(store_url):
     assert install_default(store, "gait") == []
 
 
-def test_an_upgrade_brings_new_marker_models_but_keeps_production(store_url):
-    """A store made before a marker model shipped gets it on the next open; its production stays."""
+def test_a_store_with_versions_is_left_alone_and_install_shipped_adds_without_moving_aliases(store_url):
+    """A store that has versions gets nothing on open (what its owner deleted stays deleted, and a lab
+    calibration without production is never promoted); ``models install-shipped`` adds the shipped
+    marker models it has no usable version of and moves no alias."""
+    from click.testing import CliRunner
+
+    from apps.cli import main
     from models_store.default import install_default, shipped_marker_models
 
     shipped = shipped_marker_models("gait")
     store = open_store(store_url, install_default=False)
-    own = store.models.register("gait", b"a lab's own model", marker_model="my-lab-20")
-    store.models.promote("gait", own.version, "production")
-    got = install_default(store, "gait")
-    assert sorted(v.marker_model for v in got) == sorted(shipped)
-    assert store.models.resolve("gait", "production").version == own.version
+    lab = store.models.register("gait", b"clinic A's model", marker_model=shipped[0],
+                                params={"lab_calibration": {"clinic": "clinic-a"}})
     assert install_default(store, "gait") == []
+    assert [v.version for v in store.models.list_versions("gait")] == [lab.version]
+    res = CliRunner().invoke(main, ["models", "install-shipped", "--store", store_url])
+    assert res.exit_code == 0, res.output
+    got = store.models.list_versions("gait")
+    assert sorted(v.marker_model for v in got[1:]) == sorted(shipped), "a lab calibration is not usable"
+    assert not any(v.aliases for v in got), "no alias moved"
+    assert "every shipped marker model is in the store already" in CliRunner().invoke(
+        main, ["models", "install-shipped", "--store", store_url]).output

@@ -58,7 +58,9 @@ _UPLOAD_BODY = {
                         "a lab calibration nor a gate-refused version; with model_version that version, or "
                         "404/409 as without marker_model). "
                         "404 `marker-model-not-found` naming the marker models the motion has. Absent: the "
-                        "motion's production model, whatever its marker model",
+                        "motion's production model, unless (with no model_version either) the capture holds "
+                        "more than 1.5x production's markers and a larger shipped marker model fits it: then "
+                        "that one, and the job's `marker_model_choice` says why",
                         "example": "helen-hayes-15",
                     },
                     "temporal": {
