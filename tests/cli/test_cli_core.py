@@ -153,9 +153,12 @@ def test_train_registers_in_the_store_and_label_uses_the_motions_production(tmp_
     files = [str(data_path("gait-walknorm", n)) for n in TRAIN_TRIALS[:4]]
     res = run("train", "--fast", "--store", store, *files)
     assert res.returncode == 0, res.stderr
-    assert "registered gait version 2" in res.stdout  # v1 is the shipped default, installed on first use
+    from models_store.default import shipped_marker_models
+
+    shipped = len(shipped_marker_models("gait"))  # v1.. are the shipped models, installed on first use
+    assert f"registered gait version {shipped + 1}" in res.stdout
     listing = run("models", "list", "--store", store)
-    assert "production=v1" in listing.stdout and " 2 " in listing.stdout
+    assert "production=v1" in listing.stdout and f" {shipped + 1} " in listing.stdout
     _src, anon = _anonymous_input(tmp_path)
     out = tmp_path / "by-motion.c3d"
     res = run("label", str(anon), "--motion", "gait", "--store", store, "-o", str(out))
