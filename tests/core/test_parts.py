@@ -22,13 +22,10 @@ from mocaplabel.evaluation import make_clouds, score
 from mocaplabel.labelling import Labeller, LabellingOptions
 from mocaplabel.labelling.parts import merge
 from mocaplabel.markers import MarkerModel, load_marker_model
-from mocaplabel.model import LabellingRules
-from mocaplabel.subject import fit_subject_prior
 from mocaplabel.training import TrainConfig
-from mocaplabel.training.occlusion import add_pair_classifiers
 from mocaplabel.trial import Trial
-from mocaplabel.verify import fit_verifier
 from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, trained_model_bytes, walknorm_trial
+from tests.support.occlusion_models import make_occlusion_capable
 
 # the core's shipped models: version-1 files written before models by body part existed
 SHIPPED = sorted((Path(__file__).resolve().parents[2] / "mocaplabel" / "data").glob("gait-*.model"))
@@ -97,12 +94,7 @@ def occlusion_model(model_bytes: bytes):
         frames, groups = labelled_frames(trials, p.marker_model, 16)
         keep = np.isfinite(frames).all(axis=(1, 2))
         frames, groups = frames[keep], groups[keep]
-        add_pair_classifiers(p.solvers[0], frames, groups)
-        p.verifier = fit_verifier(p.solvers[0], frames, groups)
-        p.subject_prior = fit_subject_prior(p.solvers[0], frames, groups)
-        p.rules = LabellingRules(occlusion_search=True, occlusion_ratio=0.1, max_deviation=-3.0,
-                                 subject_max_deviation=4.0)
-        p.meta["labelling_rules"] = p.rules.to_dict()
+        make_occlusion_capable(p, frames, groups)
     return m
 
 

@@ -21,12 +21,9 @@ from mocaplabel.labelling import Labeller
 from mocaplabel.labelling.trajectories import voting_pays
 from mocaplabel.markers import load_marker_model
 from mocaplabel.markers.auto import physical_markers
-from mocaplabel.model import LabellingRules
-from mocaplabel.subject import fit_subject_prior
-from mocaplabel.training.occlusion import add_pair_classifiers
 from mocaplabel.trial import Trial
-from mocaplabel.verify import fit_verifier
 from tests.conftest import HELD_OUT_TRIALS, TRAIN_TRIALS, complete_frames, data_path
+from tests.support.occlusion_models import make_occlusion_capable
 
 FRAMES = 300
 
@@ -37,13 +34,7 @@ def model(small_model_path: Path):
     (thresholds of tests/core/test_subject.py)."""
     m = model_io.load(small_model_path)
     frames, groups = complete_frames(TRAIN_TRIALS, 4)
-    add_pair_classifiers(m.solvers[0], frames, groups)
-    m.verifier = fit_verifier(m.solvers[0], frames, groups)
-    m.subject_prior = fit_subject_prior(m.solvers[0], frames, groups)
-    m.rules = LabellingRules(occlusion_search=True, occlusion_ratio=0.1, max_deviation=-3.0,
-                             subject_max_deviation=4.0)
-    m.meta["labelling_rules"] = m.rules.to_dict()
-    return m
+    return make_occlusion_capable(m, frames, groups)
 
 
 def _anonymous_capture(name: str, frames: int) -> tuple[Trial, np.ndarray]:
