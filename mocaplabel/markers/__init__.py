@@ -50,6 +50,20 @@ def _norm(name: str) -> str:
     return name.split(":")[-1].strip().lower()
 
 
+def _parts_without(parts: dict[str, tuple[str, ...]], keep: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
+    """``parts`` restricted to ``keep``. A part left with fewer than 2 markers cannot be a model of its
+    own, so its last marker joins the largest remaining part (a marker in no part would never be
+    labelled); with one part left the model is labelled whole (no parts)."""
+    kept = {k: tuple(m for m in v if m in keep) for k, v in parts.items()}
+    big = {k: v for k, v in kept.items() if len(v) >= 2}
+    if len(big) < 2:
+        return {}
+    lone = [m for v in kept.values() if len(v) < 2 for m in v if not any(m in b for b in big.values())]
+    host = max(big, key=lambda k: len(big[k]))
+    big[host] = tuple(m for m in keep if m in big[host] or m in lone)
+    return big
+
+
 @dataclass(frozen=True)
 class MarkerModel:
     """An ordered marker set with aliases and derivation rules (see module docstring for the file)."""
@@ -160,10 +174,9 @@ class MarkerModel:
                                    f"{', '.join(sorted(set(markers) - set(self.optional)))}")
         keep = tuple(m for m in self.markers if m not in markers)
         gone = [m for m in self.markers if m in markers]
-        parts = {k: tuple(m for m in v if m in keep) for k, v in self.parts.items()}
         return dataclasses.replace(
             self, markers=keep, optional=tuple(m for m in self.optional if m in keep),
-            parts={k: v for k, v in parts.items() if len(v) >= 2},
+            parts=_parts_without(self.parts, keep),
             aliases={k: v for k, v in self.aliases.items() if k not in markers},
             description=f"{self.description} (without {', '.join(gone)}: not in the training trials)".strip())
 

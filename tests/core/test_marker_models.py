@@ -75,3 +75,18 @@ def test_auto_marker_model_of_walknorm_trials() -> None:
         assert np.isfinite(pts).all(axis=2).mean() > 0.9
     prefixed = read_trial(data_path("gait-other-labs", "sample_25__analogfpscale03.c3d"))
     assert auto_marker_model([prefixed]).markers[:2] == ("LASI", "RASI")  # Vicon's Subject: prefix gone
+
+
+def test_leaving_out_optional_markers_never_leaves_a_marker_in_no_part() -> None:
+    """A part shrunk below 2 markers cannot be a model of its own: its last marker joins the largest part
+    (else it would never be labelled); with one part left the model is labelled whole."""
+    mm = MarkerModel("x", ("A", "B", "C", "D", "E", "F", "G"), optional=("E", "F", "G"),
+                     parts={"p": ("A", "B", "C"), "q": ("C", "D", "E"), "r": ("F", "G")})
+    one = mm.without({"F"})
+    assert one.parts == {"p": ("A", "B", "C", "G"), "q": ("C", "D", "E")}
+    assert all(any(m in p for p in one.parts.values()) for m in one.markers)
+    two = mm.without({"E", "F", "G"})
+    assert two.parts == {"p": ("A", "B", "C"), "q": ("C", "D")}
+    whole = MarkerModel("y", ("A", "B", "C", "E", "F"), optional=("F",),
+                        parts={"p": ("A", "B", "C"), "r": ("E", "F")}).without({"F"})
+    assert whole.parts == {} and whole.markers == ("A", "B", "C", "E")
