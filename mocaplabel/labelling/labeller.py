@@ -25,7 +25,7 @@ from .consolidate import consolidate_trial
 from .matrix import full_answers, matrix_labels
 from .occlusion import occlusion_labels
 from .options import LabellingOptions, Resolved, resolve
-from .parts import merge
+from .parts import merge, merge_channel_maps
 from .result import TrialLabels
 from .subject import StreamAdapter, label_subject
 from .trajectories import label_trajectories, voting_pays
@@ -173,10 +173,8 @@ class Labeller:
             return a, c, None
         summary = self._subject_summary([s for _, _, s in done])
         if any(s is not None and "channel_map" in s for _, _, s in done):  # a part that could not vote: -1
-            cmap = np.full(self.model.marker_model.n, -1, dtype=np.int64)
-            for cols, (_, _, s) in zip(self.columns, done, strict=True):
-                if s is not None and "channel_map" in s:
-                    cmap[cols] = np.where(cmap[cols] < 0, s["channel_map"], cmap[cols])
+            cmap = merge_channel_maps(self.model.marker_model.n, self.columns,
+                                      [None if s is None else s.get("channel_map") for _, _, s in done])
             summary["channel_map"] = [int(x) for x in cmap]
             summary["mapped_markers"] = int((cmap >= 0).sum())
             summary["vote_frames"] = [(s or {}).get("vote_frames", 0) for _, _, s in done]

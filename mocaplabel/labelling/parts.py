@@ -49,6 +49,23 @@ def merge(n: int, columns: Sequence[np.ndarray], assignments: Sequence[np.ndarra
     return out, conf
 
 
+def merge_channel_maps(n: int, columns: Sequence[np.ndarray],
+                       maps: Sequence[Sequence[int] | None]) -> np.ndarray:
+    """(n,) the parts' channel maps (part k's, in its own order, or None: it did not vote) in the whole
+    marker order, -1 unmapped. As :func:`merge` does with labels, an anchor the parts map to different
+    channels is mapped by neither: the summary must not claim a channel the labels do not use."""
+    out = np.full(n, -1, dtype=np.int64)
+    clash = np.zeros(n, dtype=bool)
+    for cols, m in zip(columns, maps, strict=True):
+        if m is None:
+            continue
+        new, cur = np.asarray(m, dtype=np.int64), out[cols]
+        clash[cols] |= (new >= 0) & (cur >= 0) & (new != cur)
+        out[cols] = np.where(cur < 0, new, cur)
+    out[clash] = -1
+    return out
+
+
 def _settle_points(out: np.ndarray, conf: np.ndarray, conflict: str) -> None:
     """In place: a point held by two markers (of two parts) in one frame is settled by ``conflict``."""
     f, m = np.nonzero(out >= 0)

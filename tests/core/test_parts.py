@@ -20,7 +20,7 @@ from mocaplabel.dataset import labelled_frames
 from mocaplabel.errors import MarkerModelError, ModelFormatError
 from mocaplabel.evaluation import make_clouds, score
 from mocaplabel.labelling import Labeller, LabellingOptions
-from mocaplabel.labelling.parts import merge
+from mocaplabel.labelling.parts import merge, merge_channel_maps
 from mocaplabel.markers import MarkerModel, load_marker_model
 from mocaplabel.training import TrainConfig
 from mocaplabel.trial import Trial
@@ -52,6 +52,14 @@ def test_merge_puts_each_part_in_its_columns_and_settles_what_two_parts_claim() 
     assert out[2].tolist() == [5, 6, -1, -1]  # point 6 stays with the more confident marker 1
     with pytest.raises(ValueError, match="conflict"):
         merge(4, cols, [a, b], [ca, cb], "vote")
+
+
+def test_channel_maps_merge_like_labels_an_anchor_the_parts_disagree_on_is_unmapped() -> None:
+    cols = [np.array([0, 1, 2]), np.array([2, 3])]
+    assert merge_channel_maps(4, cols, [[10, 11, 12], [12, 13]]).tolist() == [10, 11, 12, 13]
+    assert merge_channel_maps(4, cols, [[10, 11, 12], [14, 13]]).tolist() == [10, 11, -1, 13]
+    assert merge_channel_maps(4, cols, [[10, -1, -1], [12, 13]]).tolist() == [10, -1, 12, 13]
+    assert merge_channel_maps(4, cols, [None, [12, -1]]).tolist() == [-1, -1, 12, -1]
 
 
 # -- the marker model ------------------------------------------------------------------------------------
