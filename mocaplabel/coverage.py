@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .markers import MarkerModel
+from .markers.auto import computed_channels
 from .trial import Trial
 
 LOW_COVERAGE = 0.8  # below this share of marker-frames labelled, the result says why
@@ -43,7 +44,9 @@ def explain_coverage(trial: Trial, marker_model: MarkerModel, assignment: np.nda
     if coverage >= threshold:
         return []
     out = [f"{100 * coverage:.0f} % of the model's marker positions were labelled"]
-    seen = np.isfinite(trial.points).all(axis=2)
+    # the candidates label_trial saw: a processed export's computed channels (PELO, LKJC...) are none,
+    # so counting them would blame 'markers of a larger set or ghosts' for points nobody labels
+    seen = np.isfinite(trial.points).all(axis=2) & ~computed_channels(trial.labels)
     counts = seen.sum(axis=1)
     empty = float((counts == 0).mean())
     if empty > 0.05:

@@ -19,6 +19,7 @@ import numpy as np
 
 from mocaplabel.errors import MocapError
 from mocaplabel.io import OUTPUT_FORMATS, read_trial
+from mocaplabel.markers.auto import computed_channels
 from mocaplabel.pipeline import TrialLabels
 from mocaplabel.trial import MAX_CANDIDATES, Trial
 
@@ -90,7 +91,8 @@ def why_low(trial: Trial, labels: TrialLabels) -> str:
     if not len(cov) or cov.mean() >= LOW_COVERAGE:
         return ""
     n = len(labels.markers)
-    present = np.isfinite(trial.points).all(axis=2).sum(axis=1)  # points per frame
+    # candidate points per frame: a processed export's computed channels (PELO...) are not candidates
+    present = (np.isfinite(trial.points).all(axis=2) & ~computed_channels(trial.labels)).sum(axis=1)
     reasons: list[str] = []
     crowded = float((present > MAX_CANDIDATES).mean())
     if crowded > 0:
@@ -100,7 +102,8 @@ def why_low(trial: Trial, labels: TrialLabels) -> str:
         reasons.append(f"{short:.0%} of frames hold fewer points than the model's {n} markers")
     surplus = int(np.median(present)) - n
     if surplus > 0:
-        reasons.append(f"{surplus} points beyond the model's markers in a typical frame (ghosts, others)")
+        points = "point" if surplus == 1 else "points"
+        reasons.append(f"{surplus} {points} beyond the model's markers in a typical frame (ghosts, others)")
     worst = np.argsort(cov)[:3]
     reasons.append("least covered " + ", ".join(f"{labels.markers[j]} {cov[j]:.0%}" for j in worst))
     return "; ".join(reasons)
