@@ -10,7 +10,7 @@ import click
 from tqdm import tqdm
 
 from mocaplabel.errors import MocapError, NotFoundError
-from mocaplabel.io import OUTPUT_FORMATS, output_format
+from mocaplabel.io import OUTPUT_FORMATS, output_format, read_trial
 
 from . import batch, main
 
@@ -74,6 +74,9 @@ def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, v
     for target in (output, json_path):
         if target and not Path(target).resolve().parent.is_dir():
             raise MocapError(f"cannot write {target}: its folder does not exist")
+    # read before the model loads and the progress bar starts: an unreadable input fails at once, on one
+    # line of stderr (a fresh store would otherwise install the shipped models first)
+    trial = None if pairs is not None or calibration else read_trial(input_file)
     if model_path:
         model = model_io.load(model_path)
     else:
@@ -94,7 +97,7 @@ def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, v
             up = "xyz".index(vertical_axis)
             labels = label_2d_file(input_file, calibration, output, labeller, up, progress)
         else:
-            labels = label_file(input_file, output, labeller, progress)
+            labels = label_file(input_file, output, labeller, progress, trial)
     if json_path:
         Path(json_path).write_text(json.dumps(labels.to_json()))
     cov = labels.coverage

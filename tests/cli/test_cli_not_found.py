@@ -35,3 +35,32 @@ def test_unknown_motion_and_version_in_the_store(tmp_path: Path) -> None:
     store = f"sqlite:///{tmp_path / 'store.db'}"
     _one_line_exit_2(run("models", "show", "juggling", "--store", store), "juggling")
     _one_line_exit_2(run("models", "show", "gait", "99", "--store", store), "no version 99")
+
+
+SHIPPED = Path(__file__).resolve().parents[2] / "mocaplabel" / "data" / "gait-helen-hayes-15.model"
+
+
+def test_unreadable_inputs_fail_on_one_line_before_any_progress(tmp_path: Path) -> None:
+    """A file that is no C3D, one with no point channels (written by ezc3d), a force-plate and EMG file
+    of the corpus with no 3D points, and one whose every sample is a gap: exit 2 and the reader's one
+    line, with no progress bar printed first (the input is read before labelling starts)."""
+    import ezc3d
+    import numpy as np
+
+    text = tmp_path / "notes.c3d"
+    text.write_text("hello\n")
+    emg = "sample_35__Mega_Electronics_Isokinetic_EMG_Angle_Torque_Sample_File.c3d"
+    cases = [(text, "is neither a C3D file"), (data_path("c3d-corpus", emg), "holds no 3D point channels")]
+    for name, points, needle in (("nopoints.c3d", np.zeros((4, 0, 10)), "holds no 3D point channels"),
+                                 ("gaps.c3d", np.full((4, 2, 5), np.nan), "has no valid sample")):
+        c = ezc3d.c3d()
+        c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+        c["parameters"]["POINT"]["LABELS"]["value"] = [f"M{i}" for i in range(points.shape[1])]
+        c["data"]["points"] = points
+        c.write(str(tmp_path / name))
+        cases.append((tmp_path / name, needle))
+    for src, needle in cases:
+        res = run("label", str(src), "--model", str(SHIPPED), "-o", str(tmp_path / "o.c3d"))
+        _one_line_exit_2(res, needle)
+        assert "labelling" not in res.stderr
+    assert not (tmp_path / "o.c3d").exists()
