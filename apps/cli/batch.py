@@ -10,6 +10,7 @@ command ends with exit code 2 after the others are written.
 from __future__ import annotations
 
 import csv
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,8 +44,10 @@ class Row:
 
 
 def is_batch(inputs: Sequence[str], output: str) -> bool:
-    """Several inputs, a folder, or an ``-o`` that is a folder: the batch path, which writes into it."""
-    return len(inputs) > 1 or Path(inputs[0]).is_dir() or Path(output).is_dir()
+    """Several inputs, a folder, or an ``-o`` that is a folder or ends in a slash (``-o OUT/``, as the
+    README writes it, names a folder even before it exists): the batch path, which writes into it."""
+    return (len(inputs) > 1 or Path(inputs[0]).is_dir() or Path(output).is_dir()
+            or output.endswith(("/", os.sep)))
 
 
 def plan(inputs: Sequence[str], out_dir: str, fmt: str | None) -> list[tuple[Path, Path]]:
@@ -70,6 +73,9 @@ def plan(inputs: Sequence[str], out_dir: str, fmt: str | None) -> list[tuple[Pat
     target = Path(out_dir)
     if target.exists() and not target.is_dir():
         raise MocapError(f"with several inputs -o names a folder, and {out_dir} is a file")
+    if not target.exists() and target.suffix.lower() in TRIAL_SUFFIXES:  # -o x.c3d would become a folder
+        raise MocapError(f"with several inputs or a folder -o names a folder, and {out_dir} looks like a "
+                         "file name; pass a folder, e.g. -o OUT/")
     if not target.resolve().parent.is_dir():
         raise MocapError(f"cannot write into {out_dir}: its parent folder does not exist")
     pairs = [(src, target / f"{src.stem}.{fmt}") for src in sources]

@@ -155,3 +155,26 @@ def test_why_low_counts_a_processed_export_by_its_markers() -> None:
                          confidence=np.zeros((trial.n_frames, 15)))
     text = why_low(trial, labels)
     assert "13 points beyond the model's markers in a typical frame" in text, text
+
+
+SHIPPED = Path(__file__).resolve().parents[2] / "mocaplabel" / "data" / "gait-helen-hayes-15.model"
+
+
+def test_o_with_a_slash_is_a_folder_and_a_folder_input_refuses_a_file_name(tmp_path: Path) -> None:
+    """`-o OUT/` (the README's spelling) with one file writes OUT/<stem>.c3d and its summary, not a file
+    named OUT; a folder input with `-o x.c3d` is refused before anything is written, not made a folder
+    called x.c3d."""
+    src = data_path("c3d-corpus", "sample_03__gait-pig.c3d")
+    out = tmp_path / "OUT"
+    res = run("label", str(src), "--model", str(SHIPPED), "-o", f"{out}/")
+    assert res.returncode == 0, res.stderr
+    assert out.is_dir() and (out / "summary.csv").is_file()
+    c = ezc3d.c3d(str(out / "sample_03__gait-pig.c3d"))
+    assert c["data"]["points"].shape[2] == 142
+    session = tmp_path / "session"
+    session.mkdir()
+    shutil.copy(src, session / src.name)
+    res = run("label", str(session), "--model", str(SHIPPED), "-o", str(tmp_path / "x.c3d"))
+    assert res.returncode == 2 and "looks like a file name" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.c3d").exists()
