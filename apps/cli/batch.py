@@ -20,7 +20,6 @@ import numpy as np
 
 from mocaplabel.errors import MocapError
 from mocaplabel.io import OUTPUT_FORMATS, read_trial
-from mocaplabel.markers.auto import computed_channels
 from mocaplabel.pipeline import TrialLabels
 from mocaplabel.trial import MAX_CANDIDATES, Trial
 
@@ -93,6 +92,8 @@ def plan(inputs: Sequence[str], out_dir: str, fmt: str | None) -> list[tuple[Pat
 
 def why_low(trial: Trial, labels: TrialLabels) -> str:
     """The likeliest reasons, most telling first, for a trial whose coverage is low ('' when it is not)."""
+    from mocaplabel.markers.auto import computed_channels
+
     cov = labels.coverage
     if not len(cov) or cov.mean() >= LOW_COVERAGE:
         return ""
