@@ -128,8 +128,22 @@ def trial_from_raw(path: Path, points: np.ndarray, residuals: np.ndarray, info: 
     )
 
 
+# ezc3d's own words for a file it cannot read, and what they mean to whoever holds the file: the parser's
+# advice (open a GitHub issue, set ignoreBadFormatting) is for a programmer, and a clinician cannot act on it
+_PLAIN = (
+    ("MIPS processor type not supported",
+     "it was written on an SGI/MIPS machine, whose number format the C3D reader (ezc3d) does not support"),
+    ("std::bad_alloc",
+     "its parameters describe far more data than the file holds (std::bad_alloc): the file is malformed"),
+    ("The format is not standard",
+     "its layout is not standard C3D, which the C3D reader (ezc3d) refuses"),
+)
+
+
 def _child_error(path: Path, exc: Exception) -> TrialFormatError:
-    return TrialFormatError(one_line(path, f"cannot be read as C3D: {exc}"))
+    text = str(exc)
+    plain = next((words for marker, words in _PLAIN if marker in text), text)
+    return TrialFormatError(one_line(path, f"cannot be read as C3D: {plain}"))
 
 
 def read_c3d(path: Path | str, *, timeout: float = 60.0) -> Trial:

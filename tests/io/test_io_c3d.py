@@ -312,3 +312,18 @@ def test_a_file_that_makes_ezc3d_allocate_without_bound_fails_fast() -> None:
     with pytest.raises(TrialFormatError, match=r"sample_18__bad_parameter_section\.c3d: .*bad_alloc"):
         read_trial(data_path("c3d-corpus", "sample_18__bad_parameter_section.c3d"))
     assert time.monotonic() - t0 < 5
+
+
+@pytest.mark.parametrize(("name", "words"), [
+    ("sample_01__Eb015si.c3d", "written on an SGI/MIPS machine"),
+    ("sample_18__bad_parameter_section.c3d", "describe far more data than the file holds"),
+    ("sample_29__Facial-Sing.c3d", "not standard C3D"),
+])
+def test_files_ezc3d_refuses_are_named_in_plain_words(name: str, words: str) -> None:
+    """Three corpus files ezc3d cannot read: the one line says what is wrong with the file, not the
+    parser's advice to its programmers (open a GitHub issue, set ignoreBadFormatting)."""
+    with pytest.raises(TrialFormatError) as err:
+        read_trial(data_path("c3d-corpus", name))
+    msg = str(err.value)
+    assert words in msg and "cannot be read as C3D" in msg, msg
+    assert not any(s in msg for s in ("GitHub", "ignoreBadFormatting", "RuntimeError", "OSError")), msg
