@@ -100,13 +100,14 @@ def show_cmd(motion: str, version: str | None, store_url: str | None, as_json: b
         if as_json:
             click.echo(json.dumps([v.to_dict() for v in versions], indent=2))
             return
+        width = max([16, *(len(v.marker_model) for v in versions)])  # plug-in-gait-lower-16 is 21
         click.echo(
-            f"{'version':>7}  {'created (UTC)':<19}  {'marker model':<16} {'parent':>6}  "
+            f"{'version':>7}  {'created (UTC)':<19}  {'marker model':<{width}} {'parent':>6}  "
             f"{'sha256':<12}  aliases"
         )
         for v in versions:
             click.echo(
-                f"{v.version:>7}  {v.created:%Y-%m-%d %H:%M:%S}  {v.marker_model:<16} "
+                f"{v.version:>7}  {v.created:%Y-%m-%d %H:%M:%S}  {v.marker_model:<{width}} "
                 f"{v.parent_version if v.parent_version is not None else '-':>6}  {v.artifact_sha256[:12]}  "
                 f"{', '.join(v.aliases) or '-'}"
             )

@@ -39,3 +39,17 @@ def test_models_commands(tmp_path, monkeypatch):
     out = run(main, ["models", "rollback", "gait", "--store", url])
     assert out.exit_code == 2 and "no earlier version" in out.output
     assert run(main, ["worker", "--help"]).exit_code == 0
+
+
+def test_models_show_aligns_the_shipped_marker_models(tmp_path):
+    """A fresh store gets the three shipped gait models; plug-in-gait-lower-16 (21 characters) no longer
+    pushes its row's parent, sha256 and aliases out of their columns."""
+    url = f"sqlite:///{tmp_path / 'store.db'}"
+    out = CliRunner().invoke(main, ["models", "show", "gait", "--store", url])
+    assert out.exit_code == 0, out.output
+    head, *rows = out.output.splitlines()
+    assert any("plug-in-gait-lower-16" in r for r in rows) and len(rows) == 3
+    col = head.index("sha256")
+    for r in rows:
+        sha = r.split()[-2]  # version, date, time, marker model, parent, sha256, aliases
+        assert r.index(sha) == col, out.output
