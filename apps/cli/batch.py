@@ -10,6 +10,7 @@ command ends with exit code 2 after the others are written.
 from __future__ import annotations
 
 import csv
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,8 +43,10 @@ class Row:
 
 
 def is_batch(inputs: Sequence[str], output: str) -> bool:
-    """Several inputs, a folder, or an ``-o`` that is a folder: the batch path, which writes into it."""
-    return len(inputs) > 1 or Path(inputs[0]).is_dir() or Path(output).is_dir()
+    """Several inputs, a folder, or an ``-o`` that is a folder or ends in a slash (``-o OUT/``, as the
+    README writes it, names a folder even before it exists): the batch path, which writes into it."""
+    return (len(inputs) > 1 or Path(inputs[0]).is_dir() or Path(output).is_dir()
+            or output.endswith(("/", os.sep)))
 
 
 def plan(inputs: Sequence[str], out_dir: str, fmt: str | None) -> list[tuple[Path, Path]]:
@@ -69,6 +72,9 @@ def plan(inputs: Sequence[str], out_dir: str, fmt: str | None) -> list[tuple[Pat
     target = Path(out_dir)
     if target.exists() and not target.is_dir():
         raise MocapError(f"with several inputs -o names a folder, and {out_dir} is a file")
+    if not target.exists() and target.suffix.lower() in TRIAL_SUFFIXES:  # -o x.c3d would become a folder
+        raise MocapError(f"with several inputs or a folder -o names a folder, and {out_dir} looks like a "
+                         "file name; pass a folder, e.g. -o OUT/")
     if not target.resolve().parent.is_dir():
         raise MocapError(f"cannot write into {out_dir}: its parent folder does not exist")
     pairs = [(src, target / f"{src.stem}.{fmt}") for src in sources]
@@ -86,11 +92,14 @@ def plan(inputs: Sequence[str], out_dir: str, fmt: str | None) -> list[tuple[Pat
 
 def why_low(trial: Trial, labels: TrialLabels) -> str:
     """The likeliest reasons, most telling first, for a trial whose coverage is low ('' when it is not)."""
+    from mocaplabel.markers.auto import computed_channels
+
     cov = labels.coverage
     if not len(cov) or cov.mean() >= LOW_COVERAGE:
         return ""
     n = len(labels.markers)
-    present = np.isfinite(trial.points).all(axis=2).sum(axis=1)  # points per frame
+    # candidate points per frame: a processed export's computed channels (PELO...) are not candidates
+    present = (np.isfinite(trial.points).all(axis=2) & ~computed_channels(trial.labels)).sum(axis=1)
     reasons: list[str] = []
     crowded = float((present > MAX_CANDIDATES).mean())
     if crowded > 0:
@@ -100,7 +109,8 @@ def why_low(trial: Trial, labels: TrialLabels) -> str:
         reasons.append(f"{short:.0%} of frames hold fewer points than the model's {n} markers")
     surplus = int(np.median(present)) - n
     if surplus > 0:
-        reasons.append(f"{surplus} points beyond the model's markers in a typical frame (ghosts, others)")
+        points = "point" if surplus == 1 else "points"
+        reasons.append(f"{surplus} {points} beyond the model's markers in a typical frame (ghosts, others)")
     worst = np.argsort(cov)[:3]
     reasons.append("least covered " + ", ".join(f"{labels.markers[j]} {cov[j]:.0%}" for j in worst))
     return "; ".join(reasons)
