@@ -104,14 +104,16 @@ def measure(model_path: Path, trials: list[str], occlusions: int, ghosts: int, s
             whole.append(adapted.label_sequence(cl.points, cl.offsets)[0])
             t_whole += time.perf_counter() - t
         if adapted is not None and "trajectories" in answers:
-            t = time.perf_counter()
+            t, cpu = time.perf_counter(), time.process_time()
             a, _, summary = adapted.label_sequence(cl.points, cl.offsets, channels=cl.channels)
             t_traj += time.perf_counter() - t
+            cpu = time.process_time() - cpu
             traj.append(a)
             # marker m's own channel is m in these clouds; no map: no vote frame could vote
             cmap = np.array(summary.get("channel_map", np.full(model.marker_model.n, -1)))
-            keys = ("vote_frames", "first_round_markers", "pinned_rounds", "mapped_markers", "frames")
-            votes.append({**{k: summary.get(k) for k in keys},
+            keys = ("vote_frames", "vote_searched", "first_round_markers", "pinned_rounds", "mapped_markers",
+                    "frames")
+            votes.append({**{k: summary.get(k) for k in keys}, "cpu_seconds": round(cpu, 2),
                           "wrong_channels": int(((cmap >= 0) & (cmap != np.arange(len(cmap)))).sum())})
         truth.append(cl.truth)
         points.append(np.diff(cl.offsets))

@@ -135,7 +135,8 @@ class Labeller:
         s = self.settings
         voted = None
         if s.adapt_subject and channels is not None and voting_pays(self.model, offsets, s.rules):
-            voted = label_trajectories(self.model, points, offsets, channels, s.rules, progress)
+            voted = label_trajectories(self.model, points, offsets, channels, s.rules, progress,
+                                       node_budget=s.node_budget)
         if voted is not None:
             a, c, profile, votes = voted
             summary = profile.summary() if profile is not None else \

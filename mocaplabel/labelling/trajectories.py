@@ -42,7 +42,7 @@ import numpy as np
 from ..model import LabellingModel, LabellingRules
 from ..occluded import solve_occluded_many, typicality_many
 from ..pool import FeaturePool, evaluate_pool
-from ..solver import Solver
+from ..solver import NODE_BUDGET, Solver
 from ..subject import SubjectProfile, adapted_deviations, fit_profile
 from ..verify import cross_deviations, marker_deviations
 from .matrix import trusted_rates
@@ -55,6 +55,11 @@ _VOTE_NODES = 2_000_000
 _VOTERS = 20
 # vote frames of each pinned round (mapped markers pinned: a far smaller search per frame)
 _PINNED_FRAMES = 24
+# the free vote is searched in batches of this many frames, each batch spread over the whole trial; it
+# stops once a batch leaves the channel map as it was (more frames would not change it), and gives up
+# when no frame of the first batch could vote (every search cut short or empty: a capture the vote
+# cannot settle; sample_34 of the corpus, 64 points, spends 2 M nodes on each of 24 frames for nothing)
+_VOTE_BATCH = 8
 # checked_map: channels tried per unmapped marker, their least vote share, frames the checks run on
 _CANDIDATES = 3
 _MIN_CANDIDATE = 0.15
@@ -87,6 +92,9 @@ class ChannelVotes:
     labellings: list[np.ndarray]
     present: np.ndarray
     voters: int = _VOTERS
+    searched: int = 0  # vote frames searched, of them cut short (out of nodes or room)
+    cut_short: int = 0
+    gave_up: bool = False  # the first batch held no frame that could vote (channel_votes)
 
     @property
     def frames(self) -> int:
@@ -190,55 +198,91 @@ def _vote_frames(offsets: np.ndarray, n: int, count: int) -> np.ndarray:
     return usable[np.linspace(0, len(usable) - 1, count).round().astype(np.int64)]
 
 
+def _batches(count: int, batch: int) -> list[np.ndarray]:
+    """Positions 0..count-1 in batches of about ``batch``, each batch spread over the whole range
+    (0, 3, 6, ... then 1, 4, 7, ... for 24 in 8s), so that any prefix of batches samples the whole trial."""
+    if batch <= 0 or batch >= count:
+        return [np.arange(count)]
+    stride = -(-count // batch)
+    return [np.arange(k, count, stride) for k in range(stride)]
+
+
 def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
                   rules: LabellingRules, *, vote_frames: int = _VOTE_FRAMES,
                   labellings: int = _VOTE_LABELLINGS, nodes: int = _VOTE_NODES,
                   voters: int = _VOTERS, keep: int = _KEEP, rerank: int = _RERANK,
-                  rank_by: str = "typicality", pinned: np.ndarray | None = None) -> ChannelVotes:
+                  rank_by: str = "typicality", pinned: np.ndarray | None = None, batch: int = 0,
+                  settled: Callable[[ChannelVotes], np.ndarray] | None = None) -> ChannelVotes:
     """The vote frames of the trial's clouds (frame f = points[offsets[f]:offsets[f+1]], channel of
     each point ``channels``): each searched for every maximal labelling, the ``keep`` most typical
     kept. A vote frame whose search ran out of nodes or of room does not vote: what it kept is the start
     of a depth-first order, not a sample. ``pinned`` (n,) channel id per marker (-1 none): each marker
     whose channel the frame holds is pinned to that channel's point (the pinned search,
-    :func:`mocaplabel.occluded.solve_occluded_many`), so only the rest is searched."""
+    :func:`mocaplabel.occluded.solve_occluded_many`), so only the rest is searched. ``batch`` > 0: the
+    frames are searched in spread batches (:func:`_batches`); the search stops after the first batch
+    when none of its frames could vote (``gave_up``), and, with ``settled`` (the channel map of the votes
+    so far), once a batch leaves that map unchanged."""
     solver = model.solvers[0]
     n = solver.n_model_
     ids, inverse = np.unique(channels, return_inverse=True)
     kept, present = [], []
-    for f in _vote_frames(offsets, n, vote_frames):
-        lo, hi = int(offsets[f]), int(offsets[f + 1])
-        cloud = points[lo:hi]
-        one = np.array([0, hi - lo], dtype=np.int64)
-        pins = None
-        if pinned is not None:
-            pins = np.full((1, n), -1, dtype=np.int64)
-            for m in np.flatnonzero(pinned >= 0):
-                at = np.flatnonzero(channels[lo:hi] == pinned[m])
-                if len(at):
-                    pins[0, m] = at[0]
-        sols, _sup, nsol, _best, _nodes, status = solve_occluded_many(solver, cloud, one, rules.max_hidden,
-                                                                     labellings, nodes, pins)
-        if int(nsol[0]) == 0 or status[0]:
-            continue
-        scores = typicality_many(solver, cloud, one, sols, nsol, np.array([0], dtype=np.int64))
-        top = np.argsort(scores, kind="stable")[:keep]
-        if model.verifier is not None and rank_by != "typicality" and rerank > 0:
-            head = top[:rerank]
-            score = np.empty(len(head))
-            for i, r in enumerate(head):
-                lab = np.full(n, -1, dtype=np.int64)
-                lab[solver.order_] = sols[0, r]
-                dev = marker_deviations(model.verifier, solver, cloud, lab, solver.reads_)
-                score[i] = np.nanmax(dev) if rank_by == "verifier-max" else np.nanmean(dev)
-            top = np.r_[head[np.argsort(score, kind="stable")], top[rerank:]]
-        chan = inverse[lo:hi]
-        labs = np.full((len(top), n), -1, dtype=np.int64)
-        labs[:, solver.order_] = np.where(sols[0, top] >= 0, chan[np.maximum(sols[0, top], 0)], -1)
-        kept.append(labs)
-        here = np.zeros(len(ids), dtype=bool)
-        here[chan] = True
-        present.append(here)
-    return ChannelVotes(ids, kept, np.array(present, dtype=bool).reshape(len(present), len(ids)), voters)
+    frames = _vote_frames(offsets, n, vote_frames)
+    searched = cut_short = 0
+    gave_up = False
+    before = None
+
+    def votes() -> ChannelVotes:
+        return ChannelVotes(ids, list(kept), np.array(present, dtype=bool).reshape(len(present), len(ids)),
+                            voters, searched, cut_short, gave_up)
+
+    for k, part in enumerate(_batches(len(frames), batch)):
+        for f in frames[part]:
+            searched += 1
+            lo, hi = int(offsets[f]), int(offsets[f + 1])
+            cloud = points[lo:hi]
+            one = np.array([0, hi - lo], dtype=np.int64)
+            pins = None
+            if pinned is not None:
+                pins = np.full((1, n), -1, dtype=np.int64)
+                for m in np.flatnonzero(pinned >= 0):
+                    at = np.flatnonzero(channels[lo:hi] == pinned[m])
+                    if len(at):
+                        pins[0, m] = at[0]
+            sols, _sup, nsol, _best, _nodes, status = solve_occluded_many(
+                solver, cloud, one, rules.max_hidden, labellings, nodes, pins)
+            if status[0]:
+                cut_short += 1
+            if int(nsol[0]) == 0 or status[0]:
+                continue
+            scores = typicality_many(solver, cloud, one, sols, nsol, np.array([0], dtype=np.int64))
+            top = np.argsort(scores, kind="stable")[:keep]
+            if model.verifier is not None and rank_by != "typicality" and rerank > 0:
+                head = top[:rerank]
+                score = np.empty(len(head))
+                for i, r in enumerate(head):
+                    lab = np.full(n, -1, dtype=np.int64)
+                    lab[solver.order_] = sols[0, r]
+                    dev = marker_deviations(model.verifier, solver, cloud, lab, solver.reads_)
+                    score[i] = np.nanmax(dev) if rank_by == "verifier-max" else np.nanmean(dev)
+                top = np.r_[head[np.argsort(score, kind="stable")], top[rerank:]]
+            chan = inverse[lo:hi]
+            labs = np.full((len(top), n), -1, dtype=np.int64)
+            labs[:, solver.order_] = np.where(sols[0, top] >= 0, chan[np.maximum(sols[0, top], 0)], -1)
+            kept.append(labs)
+            here = np.zeros(len(ids), dtype=bool)
+            here[chan] = True
+            present.append(here)
+        if batch <= 0:
+            break
+        if k == 0 and not kept:
+            gave_up = True
+            break
+        if settled is not None and kept:
+            now = settled(votes())
+            if before is not None and np.array_equal(now, before):
+                break
+            before = now
+    return votes()
 
 
 def mapped_assignment(offsets: np.ndarray, channels: np.ndarray, channel_map: np.ndarray) -> np.ndarray:
@@ -314,20 +358,35 @@ def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.nd
                        min_share: float = 0.5, min_lead: float = 0.4, vote_frames: int = _VOTE_FRAMES,
                        voters: int = _VOTERS, pinned_frames: int = _PINNED_FRAMES,
                        nodes: int = _VOTE_NODES, labellings: int = _VOTE_LABELLINGS, checked: bool = True,
+                       batch: int = _VOTE_BATCH, node_budget: int = NODE_BUDGET,
                        ) -> tuple[np.ndarray, np.ndarray, SubjectProfile | None, dict] | None:
     """Label one person's canonical clouds whose points keep their channels (a trial): the channel map
     from the vote, then every frame on its mapped channels (module docstring). Returns (assignment,
     confidence, profile, summary of the vote), or None when no vote frame could vote (every search ran
-    out of nodes or found nothing): the caller labels the frames another way."""
+    out of nodes or found nothing): the caller labels the frames another way. When the vote gave up
+    (the first batch of vote frames, spread over the trial, held no frame that could vote) at ``nodes``
+    of at least the per-frame search's ``node_budget``, that search cannot finish those frames either,
+    so it would label nothing there (a frame cut short is never labelled); the trial is returned
+    unlabelled, the summary's ``gave_up`` saying why, instead of searching every frame for nothing."""
     offsets = np.asarray(offsets, dtype=np.int64)
     channels = np.asarray(channels, dtype=np.int64)
     votes = channel_votes(model, points, offsets, channels, rules, vote_frames=vote_frames, voters=voters,
-                          nodes=nodes, labellings=labellings)
+                          nodes=nodes, labellings=labellings, batch=batch,
+                          settled=lambda v: v.channel_map(min_share, min_lead))
+    summary: dict = {"vote_frames": votes.frames, "vote_searched": votes.searched,
+                     "vote_cut_short": votes.cut_short}
     if votes.frames == 0:
-        return None
+        if not (votes.gave_up and nodes >= node_budget):
+            return None
+        n, n_frames = model.solvers[0].n_model_, len(offsets) - 1
+        summary["gave_up"] = (f"no vote frame could vote: {votes.cut_short} of {votes.searched} frames "
+                              f"spread over the trial cut short at {nodes:,} nodes, the rest with no "
+                              "labelling; the per-frame search cannot label them either")
+        summary["mapped_markers"] = 0
+        summary["channel_map"] = [-1] * n
+        return np.full((n_frames, n), -1, dtype=np.int64), np.zeros((n_frames, n)), None, summary
     if progress:
         progress(0.3, f"voted on the trial's channels in {votes.frames} frames")
-    summary = {"vote_frames": votes.frames}
     # the audit (label_audited) withdraws a wrong channel; the map is then voted again without it, since
     # the later rounds' channels were voted by labellings that agreed with the wrong one. Each round bans
     # at least one pair; n rounds bound the time a hard capture can take.

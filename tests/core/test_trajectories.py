@@ -114,3 +114,24 @@ def test_pinned_and_checked_rounds_map_channels_the_first_vote_left_open(model) 
     assert summary["mapped_markers"] > summary["first_round_markers"]  # measured: 7 against 6 (LKNE)
     counts = score(a, cl.truth)["total"]
     assert counts["wrong"] == 0  # measured: 1,544 of 3,300 present right (first vote alone: 1,325)
+
+
+def test_a_capture_the_vote_cannot_settle_is_given_up_after_one_batch() -> None:
+    """Corpus sample_34 (64 points a frame, not gait) with the shipped plug-in-gait-39's lower body:
+    every vote frame's exhaustive search runs out of its 2 M nodes. The vote gives up after its first
+    batch of frames spread over the trial instead of searching all 24, and the trial comes back
+    unlabelled with the reason, not searched frame by frame (at 100,000 nodes a frame the vote's 2 M
+    could not finish is never labelled; before, that fallback searched all 4,921 frames and labelled
+    none of them)."""
+    from mocaplabel.labelling import trajectories
+
+    shipped = model_io.load(Path(__file__).resolve().parents[2] / "mocaplabel" / "data"
+                            / "gait-plug-in-gait-39.model")
+    lower = next(p for p in shipped.parts if p.marker_model.name.endswith("lower"))
+    labels = Labeller(lower).label_trial(read_trial(data_path("c3d-corpus", "sample_34__AlbertoREAL.c3d")))
+    subject = labels.subject
+    assert subject is not None and subject["vote_frames"] == 0
+    assert subject["vote_searched"] == trajectories._VOTE_BATCH < trajectories._VOTE_FRAMES
+    assert subject["vote_cut_short"] == subject["vote_searched"]
+    assert "cut short" in subject["gave_up"]
+    assert (labels.assignment < 0).all()
