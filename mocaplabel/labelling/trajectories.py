@@ -9,7 +9,9 @@ as long as it lasts, so the trial decides what the frame cannot:
 1. *Votes.* A few frames spread over the trial are searched exhaustively (every maximal labelling, within
    a bounded count and node budget; a frame cut short does not vote); each frame's most typical
    labellings (the covariance score, :func:`mocaplabel.occluded.typicality_many`) vote, by rank, for the
-   channel each marker takes.
+   channel each marker takes. The frames are searched in batches spread over the trial: when no frame
+   of the first batch can vote the vote gives up (the per-frame search could not label those frames
+   either), and once a batch leaves a complete channel map unchanged the rest is not searched.
 2. *The channel map* (:meth:`ChannelVotes.channel_map`), in rounds: a marker is given the channel that
    carries it in at least ``min_share`` of the vote frames that hold that channel, when it leads every
    close rival channel by ``min_lead`` in the frames that hold both (where the model marker is hidden a
@@ -56,9 +58,11 @@ _VOTERS = 20
 # vote frames of each pinned round (mapped markers pinned: a far smaller search per frame)
 _PINNED_FRAMES = 24
 # the free vote is searched in batches of this many frames, each batch spread over the whole trial; it
-# stops once a batch leaves the channel map as it was (more frames would not change it), and gives up
-# when no frame of the first batch could vote (every search cut short or empty: a capture the vote
-# cannot settle; sample_34 of the corpus, 64 points, spends 2 M nodes on each of 24 frames for nothing)
+# stops once a batch leaves a channel map that gives every marker a channel as it was, and gives up when
+# no frame of the first batch could vote (every search cut short or empty: a capture the vote cannot
+# settle; sample_34 of the corpus, 64 points, spent 2 M nodes on each of 24 frames for nothing). Stopping
+# on an unchanged map that leaves markers open lost a marker on NP1027a18 (validation; 10 mapped at 16
+# frames against 11 at 24), so an open map always takes every vote frame.
 _VOTE_BATCH = 8
 # checked_map: channels tried per unmapped marker, their least vote share, frames the checks run on
 _CANDIDATES = 3
@@ -95,6 +99,7 @@ class ChannelVotes:
     searched: int = 0  # vote frames searched, of them cut short (out of nodes or room)
     cut_short: int = 0
     gave_up: bool = False  # the first batch held no frame that could vote (channel_votes)
+    nodes: int = _VOTE_NODES  # the search budget of each vote frame
 
     @property
     def frames(self) -> int:
@@ -221,7 +226,8 @@ def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray
     :func:`mocaplabel.occluded.solve_occluded_many`), so only the rest is searched. ``batch`` > 0: the
     frames are searched in spread batches (:func:`_batches`); the search stops after the first batch
     when none of its frames could vote (``gave_up``), and, with ``settled`` (the channel map of the votes
-    so far), once a batch leaves that map unchanged."""
+    so far), once a batch leaves that map unchanged with every marker mapped (more frames cannot add a
+    marker)."""
     solver = model.solvers[0]
     n = solver.n_model_
     ids, inverse = np.unique(channels, return_inverse=True)
@@ -233,7 +239,7 @@ def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray
 
     def votes() -> ChannelVotes:
         return ChannelVotes(ids, list(kept), np.array(present, dtype=bool).reshape(len(present), len(ids)),
-                            voters, searched, cut_short, gave_up)
+                            voters, searched, cut_short, gave_up, nodes)
 
     for k, part in enumerate(_batches(len(frames), batch)):
         for f in frames[part]:
@@ -279,7 +285,7 @@ def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray
             break
         if settled is not None and kept:
             now = settled(votes())
-            if before is not None and np.array_equal(now, before):
+            if before is not None and np.array_equal(now, before) and (now >= 0).all():
                 break
             before = now
     return votes()
@@ -365,9 +371,10 @@ def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.nd
     confidence, profile, summary of the vote), or None when no vote frame could vote (every search ran
     out of nodes or found nothing): the caller labels the frames another way. When the vote gave up
     (the first batch of vote frames, spread over the trial, held no frame that could vote) at ``nodes``
-    of at least the per-frame search's ``node_budget``, that search cannot finish those frames either,
-    so it would label nothing there (a frame cut short is never labelled); the trial is returned
-    unlabelled, the summary's ``gave_up`` saying why, instead of searching every frame for nothing."""
+    (its frames' budget) of at least the per-frame search's ``node_budget``, that search cannot finish
+    those frames either, so it would label nothing there (a frame cut short is never labelled); the
+    trial is returned unlabelled, the summary's ``gave_up`` saying why, instead of searching every frame
+    for nothing."""
     offsets = np.asarray(offsets, dtype=np.int64)
     channels = np.asarray(channels, dtype=np.int64)
     votes = channel_votes(model, points, offsets, channels, rules, vote_frames=vote_frames, voters=voters,
@@ -376,11 +383,11 @@ def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.nd
     summary: dict = {"vote_frames": votes.frames, "vote_searched": votes.searched,
                      "vote_cut_short": votes.cut_short}
     if votes.frames == 0:
-        if not (votes.gave_up and nodes >= node_budget):
+        if not (votes.gave_up and votes.nodes >= node_budget):
             return None
         n, n_frames = model.solvers[0].n_model_, len(offsets) - 1
         summary["gave_up"] = (f"no vote frame could vote: {votes.cut_short} of {votes.searched} frames "
-                              f"spread over the trial cut short at {nodes:,} nodes, the rest with no "
+                              f"spread over the trial cut short at {votes.nodes:,} nodes, the rest with no "
                               "labelling; the per-frame search cannot label them either")
         summary["mapped_markers"] = 0
         summary["channel_map"] = [-1] * n
