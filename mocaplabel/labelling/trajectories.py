@@ -31,7 +31,10 @@ as long as it lasts, so the trial decides what the frame cannot:
 
 Tuned on validation subjects (NP1010a15, NP1023a03, NP1025a16; seeds 0-2, 4 hidden + 2 ghosts):
 ``min_share`` 0.5, ``min_lead`` 0.4 gave 87 channels right and none wrong before the audit (0.3: 95 and
-10 wrong). Memory is bounded by ``_VOTE_FRAMES`` x ``_KEEP`` x n; the vote searches are most of the time.
+10 wrong). Memory is bounded by ``_VOTE_FRAMES`` x ``_KEEP`` x n. With markers hidden the vote searches
+are most of the time, over half of it in frames cut short at ``_VOTE_NODES`` (finished frames need up to
+1.99 M nodes; a 1 M cap lost markers on validation); on a clean capture the checks take longer than the
+searches (``benchmarks/results/captures.md``, session 4).
 """
 
 from __future__ import annotations
