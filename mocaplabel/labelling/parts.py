@@ -52,8 +52,9 @@ def merge(n: int, columns: Sequence[np.ndarray], assignments: Sequence[np.ndarra
 def merge_channel_maps(n: int, columns: Sequence[np.ndarray],
                        maps: Sequence[Sequence[int] | None]) -> np.ndarray:
     """(n,) the parts' channel maps (part k's, in its own order, or None: it did not vote) in the whole
-    marker order, -1 unmapped. As :func:`merge` does with labels, an anchor the parts map to different
-    channels is mapped by neither: the summary must not claim a channel the labels do not use."""
+    marker order, -1 unmapped. As :func:`merge` does with labels (``"drop"``), an anchor the parts map
+    to different channels, and a channel two markers of different parts claim, are mapped by neither:
+    the summary must not claim a channel the labels do not use."""
     out = np.full(n, -1, dtype=np.int64)
     clash = np.zeros(n, dtype=bool)
     for cols, m in zip(columns, maps, strict=True):
@@ -63,6 +64,8 @@ def merge_channel_maps(n: int, columns: Sequence[np.ndarray],
         clash[cols] |= (new >= 0) & (cur >= 0) & (new != cur)
         out[cols] = np.where(cur < 0, new, cur)
     out[clash] = -1
+    chans, counts = np.unique(out[out >= 0], return_counts=True)
+    out[np.isin(out, chans[counts > 1])] = -1
     return out
 
 

@@ -10,8 +10,9 @@ as long as it lasts, so the trial decides what the frame cannot:
    a bounded count and node budget; a frame cut short does not vote); each frame's most typical
    labellings (the covariance score, :func:`mocaplabel.occluded.typicality_many`) vote, by rank, for the
    channel each marker takes. The frames are searched in batches spread over the trial: when no frame
-   of the first batch can vote the vote gives up (the per-frame search could not label those frames
-   either), and once a batch leaves a complete channel map unchanged the rest is not searched.
+   of the first batch can vote and the per-frame search labels nothing in other frames spread over the
+   trial either, the vote gives up, and once a batch leaves a complete channel map unchanged the rest is
+   not searched.
 2. *The channel map* (:meth:`ChannelVotes.channel_map`), in rounds: a marker is given the channel that
    carries it in at least ``min_share`` of the vote frames that hold that channel, when it leads every
    close rival channel by ``min_lead`` in the frames that hold both (where the model marker is hidden a
@@ -45,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model import LabellingModel, LabellingRules
-from ..occluded import solve_occluded_many, typicality_many
+from ..occluded import occluded_labellings, solve_occluded_many, typicality_many
 from ..pool import FeaturePool, evaluate_pool
 from ..solver import NODE_BUDGET, Solver
 from ..subject import SubjectProfile, adapted_deviations, fit_profile
@@ -67,6 +68,9 @@ _PINNED_FRAMES = 24
 # on an unchanged map that leaves markers open lost a marker on NP1027a18 (validation; 10 mapped at 16
 # frames against 11 at 24), so an open map always takes every vote frame.
 _VOTE_BATCH = 8
+# ... but only when the per-frame search labels nothing in this many frames spread over the trial either
+# (labels_per_frame: sample_34's lower part, 48 frames in about 1 s)
+_PROBE_FRAMES = 48
 # checked_map: channels tried per unmapped marker, their least vote share, frames the checks run on
 _CANDIDATES = 3
 _MIN_CANDIDATE = 0.15
@@ -215,12 +219,28 @@ def _batches(count: int, batch: int) -> list[np.ndarray]:
     return [np.arange(k, count, stride) for k in range(stride)]
 
 
+def labels_per_frame(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, rules: LabellingRules,
+                     node_budget: int, count: int = _PROBE_FRAMES) -> int:
+    """Labels the per-frame search gives ``count`` frames spread over the trial: the probe before the vote
+    gives up. A first vote batch that cannot vote says nothing of the frames between its own (a clean
+    stretch of the trial), so the vote gives up only when these frames, too, get no label."""
+    frames = _vote_frames(offsets, model.solvers[0].n_model_, count)
+    if not len(frames):
+        return 0
+    sizes = offsets[frames + 1] - offsets[frames]
+    cloud = np.concatenate([points[offsets[f]:offsets[f + 1]] for f in frames])
+    sub = np.r_[0, np.cumsum(sizes)].astype(np.int64)
+    assignment, _ = occluded_labellings(model.solvers[0], cloud, sub, rules, node_budget)
+    return int((assignment >= 0).sum())
+
+
 def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray, channels: np.ndarray,
                   rules: LabellingRules, *, vote_frames: int = _VOTE_FRAMES,
                   labellings: int = _VOTE_LABELLINGS, nodes: int = _VOTE_NODES,
                   voters: int = _VOTERS, keep: int = _KEEP, rerank: int = _RERANK,
                   rank_by: str = "typicality", pinned: np.ndarray | None = None, batch: int = 0,
-                  settled: Callable[[ChannelVotes], np.ndarray] | None = None) -> ChannelVotes:
+                  settled: Callable[[ChannelVotes], np.ndarray] | None = None,
+                  hopeless: Callable[[], bool] | None = None) -> ChannelVotes:
     """The vote frames of the trial's clouds (frame f = points[offsets[f]:offsets[f+1]], channel of
     each point ``channels``): each searched for every maximal labelling, the ``keep`` most typical
     kept. A vote frame whose search ran out of nodes or of room does not vote: what it kept is the start
@@ -228,9 +248,9 @@ def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray
     whose channel the frame holds is pinned to that channel's point (the pinned search,
     :func:`mocaplabel.occluded.solve_occluded_many`), so only the rest is searched. ``batch`` > 0: the
     frames are searched in spread batches (:func:`_batches`); the search stops after the first batch
-    when none of its frames could vote (``gave_up``), and, with ``settled`` (the channel map of the votes
-    so far), once a batch leaves that map unchanged with every marker mapped (more frames cannot add a
-    marker)."""
+    when none of its frames could vote and ``hopeless()`` (None: always) agrees (``gave_up``), and, with
+    ``settled`` (the channel map of the votes so far), once a batch leaves that map unchanged with every
+    marker mapped (more frames cannot add a marker)."""
     solver = model.solvers[0]
     n = solver.n_model_
     ids, inverse = np.unique(channels, return_inverse=True)
@@ -283,7 +303,7 @@ def channel_votes(model: LabellingModel, points: np.ndarray, offsets: np.ndarray
             present.append(here)
         if batch <= 0:
             break
-        if k == 0 and not kept:
+        if k == 0 and not kept and (hopeless is None or hopeless()):
             gave_up = True
             break
         if settled is not None and kept:
@@ -372,26 +392,29 @@ def label_trajectories(model: LabellingModel, points: np.ndarray, offsets: np.nd
     """Label one person's canonical clouds whose points keep their channels (a trial): the channel map
     from the vote, then every frame on its mapped channels (module docstring). Returns (assignment,
     confidence, profile, summary of the vote), or None when no vote frame could vote (every search ran
-    out of nodes or found nothing): the caller labels the frames another way. When the vote gave up
-    (the first batch of vote frames, spread over the trial, held no frame that could vote) at ``nodes``
-    (its frames' budget) of at least the per-frame search's ``node_budget``, that search cannot finish
-    those frames either, so it would label nothing there (a frame cut short is never labelled); the
-    trial is returned unlabelled, the summary's ``gave_up`` saying why, instead of searching every frame
+    out of nodes or found nothing): the caller labels the frames another way. The vote gives up when the
+    first batch of vote frames, spread over the trial, held no frame that could vote at ``nodes`` (its
+    frames' budget) of at least the per-frame search's ``node_budget``, and that search labels nothing
+    in :data:`_PROBE_FRAMES` other frames spread over the trial (:func:`labels_per_frame`): the trial is
+    then returned unlabelled, the summary's ``gave_up`` saying why, instead of searching every frame
     for nothing."""
     offsets = np.asarray(offsets, dtype=np.int64)
     channels = np.asarray(channels, dtype=np.int64)
     votes = channel_votes(model, points, offsets, channels, rules, vote_frames=vote_frames, voters=voters,
                           nodes=nodes, labellings=labellings, batch=batch,
-                          settled=lambda v: v.channel_map(min_share, min_lead))
+                          settled=lambda v: v.channel_map(min_share, min_lead),
+                          hopeless=lambda: nodes >= node_budget
+                          and labels_per_frame(model, points, offsets, rules, node_budget) == 0)
     summary: dict = {"vote_frames": votes.frames, "vote_searched": votes.searched,
                      "vote_cut_short": votes.cut_short}
     if votes.frames == 0:
-        if not (votes.gave_up and votes.nodes >= node_budget):
+        if not votes.gave_up:
             return None
         n, n_frames = model.solvers[0].n_model_, len(offsets) - 1
         summary["gave_up"] = (f"no vote frame could vote: {votes.cut_short} of {votes.searched} frames "
                               f"spread over the trial cut short at {votes.nodes:,} nodes, the rest with no "
-                              "labelling; the per-frame search cannot label them either")
+                              f"labelling, and the per-frame search labelled none of {_PROBE_FRAMES} other "
+                              "frames spread over it")
         summary["mapped_markers"] = 0
         summary["channel_map"] = [-1] * n
         return np.full((n_frames, n), -1, dtype=np.int64), np.zeros((n_frames, n)), None, summary

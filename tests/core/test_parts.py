@@ -60,6 +60,7 @@ def test_channel_maps_merge_like_labels_an_anchor_the_parts_disagree_on_is_unmap
     assert merge_channel_maps(4, cols, [[10, 11, 12], [14, 13]]).tolist() == [10, 11, -1, 13]
     assert merge_channel_maps(4, cols, [[10, -1, -1], [12, 13]]).tolist() == [10, -1, 12, 13]
     assert merge_channel_maps(4, cols, [None, [12, -1]]).tolist() == [-1, -1, 12, -1]
+    assert merge_channel_maps(4, cols, [[10, 11, -1], [-1, 11]]).tolist() == [10, -1, -1, -1]
 
 
 # -- the marker model ------------------------------------------------------------------------------------

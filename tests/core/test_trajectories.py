@@ -120,9 +120,10 @@ def test_a_capture_the_vote_cannot_settle_is_given_up_after_one_batch() -> None:
     """Corpus sample_34 (64 points a frame, not gait) with the shipped plug-in-gait-39's lower body:
     every vote frame's exhaustive search runs out of its 2 M nodes. The vote gives up after its first
     batch of frames spread over the trial instead of searching all 24, and the trial comes back
-    unlabelled with the reason, not searched frame by frame (at 100,000 nodes a frame the vote's 2 M
-    could not finish is never labelled; before, that fallback searched all 4,921 frames and labelled
-    none of them)."""
+    unlabelled with the reason, not searched frame by frame (before, that fallback searched all 4,921
+    frames and labelled none of them), once the per-frame search has labelled nothing in 48 other frames
+    spread over the trial. A capture the per-frame search does label is never given up: a walkNorm
+    full capture's frames get labels from it."""
     from mocaplabel.labelling import trajectories
 
     shipped = model_io.load(Path(__file__).resolve().parents[2] / "mocaplabel" / "data"
@@ -135,3 +136,8 @@ def test_a_capture_the_vote_cannot_settle_is_given_up_after_one_batch() -> None:
     assert subject["vote_cut_short"] == subject["vote_searched"]
     assert "cut short" in subject["gave_up"]
     assert (labels.assignment < 0).all()
+    cl = capture_clouds(read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0])),
+                        shipped.parts[0].marker_model, 0, occlusions=4, ghosts=2, first=FRAMES)
+    rules = Labeller(shipped.parts[0]).settings
+    assert trajectories.labels_per_frame(shipped.parts[0], cl.points, cl.offsets, rules.rules,
+                                         rules.node_budget) > 0
