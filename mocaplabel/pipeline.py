@@ -35,10 +35,11 @@ def labelled_points(trial: Trial, labels: TrialLabels) -> tuple[np.ndarray, np.n
 
 
 def label_file(in_path: str | Path, out_path: str | Path, labeller: Labeller,
-               progress: Progress | None = None) -> TrialLabels:
+               progress: Progress | None = None, trial: Trial | None = None) -> TrialLabels:
     """Read a C3D/TRC (parsed in a child process), label it (``Labeller.label_trial``), write the
-    labelled C3D (or TRC, by ``out_path``'s suffix) atomically, with each label's confidence."""
-    trial = read_trial(in_path)
+    labelled C3D (or TRC, by ``out_path``'s suffix) atomically, with each label's confidence.
+    ``trial``: ``in_path`` already read (a caller that chose the model from it reads it once)."""
+    trial = read_trial(in_path) if trial is None else trial
     labels = labeller.label_trial(trial, progress)
     labelled, extra = labelled_points(trial, labels)
     write_labelled(

@@ -34,6 +34,7 @@ from .schema import alias_events, aliases, model_versions, motion_types
 
 if TYPE_CHECKING:
     from mocaplabel.model_io import LabellingModel
+    from mocaplabel.trial import Trial
 
 PRODUCTION = "production"
 CANDIDATE = "candidate"
@@ -448,6 +449,24 @@ class ModelRegistry:
                 except MarkerModelNotFoundError:  # only lab calibrations or refused versions: none
                     continue
             return out
+
+    def for_capture(self, motion: str, trial: Trial) -> tuple[ModelVersion, str | None]:
+        """(version, why or None) for a whole trial whose request names no marker model and no version:
+        production, unless the capture is far larger than production's marker model and the motion has a
+        larger built-in one that fits (``mocaplabel.markers.choice``); ``why`` then says so in words.
+
+        The one place this decision is made: the REST upload and ``mocaplabel label --motion`` both call
+        it, so a file gets the same model whichever way it comes in. Only marker models an upload may get
+        are candidates (:meth:`marker_model_versions`: no lab calibration, none the gate refused)."""
+        from mocaplabel.markers.choice import choose_marker_model
+
+        with self.engine.connect() as conn:
+            mv = self._resolve(conn, motion, PRODUCTION)
+        usable = self.marker_model_versions(motion)
+        chosen, why = choose_marker_model(trial, mv.marker_model, list(usable))
+        if chosen == mv.marker_model:
+            return mv, None
+        return self.get(motion, usable[chosen]), why
 
     @staticmethod
     def _marker_models(conn: Connection, motion: str) -> list[str]:

@@ -18,7 +18,7 @@ import click
 import numpy as np
 
 from mocaplabel.errors import MocapError
-from mocaplabel.io import OUTPUT_FORMATS, read_trial
+from mocaplabel.io import OUTPUT_FORMATS
 from mocaplabel.pipeline import TrialLabels
 from mocaplabel.trial import MAX_CANDIDATES, Trial
 
@@ -39,6 +39,19 @@ class Row:
     mean_confidence: float | None = None
     why: str = ""
     error: str | None = None
+    marker_model: str = ""
+    model_why: str = ""  # why that marker model labelled it (ModelUsed.why)
+    model_chosen: bool = False
+
+
+@dataclass(frozen=True)
+class ModelUsed:
+    """Which marker model labelled a trial, and why, in a clinician's words (``label``'s summary line,
+    ``--json`` and summary.csv)."""
+
+    marker_model: str
+    why: str
+    chosen: bool = False  # picked from the capture itself (the store's for_capture), not asked for
 
 
 def is_batch(inputs: Sequence[str], output: str) -> bool:
@@ -108,11 +121,11 @@ def why_low(trial: Trial, labels: TrialLabels) -> str:
 
 def label_many(
     pairs: Sequence[tuple[Path, Path]],
-    label_one: Callable[[Path, Path], TrialLabels],
+    label_one: Callable[[Path, Path], tuple[TrialLabels, Trial, ModelUsed]],
     echo: Callable[[str], None] = click.echo,
 ) -> list[Row]:
-    """Label each pair with ``label_one(input, output)``, print the table, write summary.csv beside the
-    outputs; raise MocapError at the end when any trial failed."""
+    """Label each pair with ``label_one(input, output)`` → (labels, the trial read, the model used), print
+    the table, write summary.csv beside the outputs; raise MocapError at the end when any trial failed."""
     rows: list[Row] = []
     out_dir = pairs[0][1].parent
     out_dir.mkdir(exist_ok=True)
@@ -120,8 +133,7 @@ def label_many(
                            item_show_func=lambda p: p[0].name if p else None) as bar:
         for src, out in bar:
             try:
-                labels = label_one(src, out)
-                trial = read_trial(src)  # the input's point counts explain a low coverage (~0.1 s again)
+                labels, trial, used = label_one(src, out)  # the input's point counts explain a low coverage
             except MocapError as exc:
                 rows.append(Row(src, out, error=str(exc)))
                 continue
@@ -130,9 +142,13 @@ def label_many(
             rows.append(Row(src, out, frames=int(seen.shape[0]), coverage=float(labels.coverage.mean()),
                             full_frames=float(seen.all(axis=1).mean()) if seen.size else 0.0,
                             mean_confidence=float(conf.mean()) if conf.size else None,
-                            why=why_low(trial, labels)))
+                            why=why_low(trial, labels), marker_model=used.marker_model,
+                            model_why=used.why, model_chosen=used.chosen))
     for line in table(rows):
         echo(line)
+    for r in rows:  # a trial the capture rule sent to another marker model than production's: why
+        if r.model_chosen:
+            echo(f"{r.source.name}: {r.model_why}")
     write_summary(rows, out_dir / SUMMARY_NAME)
     echo(f"wrote {sum(r.error is None for r in rows)} labelled trials and {out_dir / SUMMARY_NAME}")
     failed = [r for r in rows if r.error is not None]
@@ -141,14 +157,15 @@ def label_many(
     return rows
 
 
-_HEAD = ("trial", "frames", "coverage", "full frames", "confidence", "why low")
+_HEAD = ("trial", "frames", "coverage", "full frames", "confidence", "marker model", "why low")
 
 
 def _cells(r: Row) -> tuple[str, ...]:
     if r.error is not None:
-        return (r.source.name, "-", "-", "-", "-", f"FAILED: {r.error}")
+        return (r.source.name, "-", "-", "-", "-", "-", f"FAILED: {r.error}")
     conf = "-" if r.mean_confidence is None else f"{r.mean_confidence:.2f}"
-    return (r.source.name, str(r.frames), f"{r.coverage:.1%}", f"{r.full_frames:.1%}", conf, r.why)
+    return (r.source.name, str(r.frames), f"{r.coverage:.1%}", f"{r.full_frames:.1%}", conf, r.marker_model,
+            r.why)
 
 
 def table(rows: Sequence[Row]) -> list[str]:
@@ -162,9 +179,9 @@ def write_summary(rows: Sequence[Row], path: Path) -> None:
     """The same table as CSV (numbers unformatted), for a spreadsheet or a lab's own scripts."""
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
-        w.writerow(["trial", "output", "frames", "coverage", "full_frames", "mean_confidence", "why_low",
-                    "error"])
+        w.writerow(["trial", "output", "marker_model", "why_marker_model", "frames", "coverage",
+                    "full_frames", "mean_confidence", "why_low", "error"])
         for r in rows:
             conf = "" if r.mean_confidence is None else round(r.mean_confidence, 4)
-            w.writerow([str(r.source), str(r.output) if r.error is None else "", r.frames,
-                        round(r.coverage, 4), round(r.full_frames, 4), conf, r.why, r.error or ""])
+            w.writerow([str(r.source), str(r.output) if r.error is None else "", r.marker_model, r.model_why,
+                        r.frames, round(r.coverage, 4), round(r.full_frames, 4), conf, r.why, r.error or ""])

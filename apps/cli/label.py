@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 from tqdm import tqdm
@@ -13,16 +14,23 @@ from mocaplabel.errors import MocapError, NotFoundError
 from mocaplabel.io import OUTPUT_FORMATS, output_format
 
 from . import batch, main
+from .batch import ModelUsed
+
+if TYPE_CHECKING:
+    from mocaplabel.labelling import Labeller, LabellingOptions
+    from mocaplabel.trial import Trial
 
 
 @main.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path())
 @click.option("--model", "model_path", type=click.Path(dir_okay=False), help="Model file.")
 @click.option("--motion", help="Use this motion's model from the store instead of a file.")
-@click.option("--version", "version_ref", default="production", show_default=True,
-              help="With --motion: a version number or alias.")
+@click.option("--version", "version_ref",
+              help="With --motion: a version number or alias [default: production, or the motion's "
+              "full-body model for a whole capture far larger than production's marker model].")
 @click.option("--markers", "marker_model", help="With --motion: the model for this marker model "
-              "(e.g. plug-in-gait-39, helen-hayes-15); default: the motion's production model.")
+              "(e.g. plug-in-gait-39, helen-hayes-15); default: production's, unless the capture holds "
+              "far more points than it knows and a larger built-in marker model fits (as an upload).")
 @click.option("--store", "store_url", envvar="MOCAPLABEL_DATABASE_URL", help="Model store URL.")
 @click.option("-o", "--output", type=click.Path(), required=True,
               help="Labelled file to write (.trc: TRC for OpenSim, else C3D); with several inputs or a "
@@ -46,15 +54,15 @@ from . import batch, main
               "chains, or channels when they are continuous in time.")
 @click.option("--gate", type=click.FloatRange(min=0, min_open=True),
               help="With --temporal: tracklet gate in mm (default: 20 mm at 300 Hz, scaled by the rate).")
-def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, version_ref: str,
+def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, version_ref: str | None,
           marker_model: str | None, store_url: str | None, output: str, fmt: str | None,
           json_path: str | None, calibration: str | None,
           vertical_axis: str, adapt_subject: bool | None, temporal: bool, tracklets: str,
           gate: float | None) -> None:
     """Label INPUTS (C3D or TRC files or folders of them, or 2D frames with --calibration): their points are
     anonymous candidates."""
-    from mocaplabel import model_io
-    from mocaplabel.labelling import Labeller, LabellingOptions
+    from mocaplabel.io import read_trial
+    from mocaplabel.labelling import LabellingOptions
     from mocaplabel.pipeline import label_2d_file, label_file
 
     if marker_model and not motion:
@@ -74,16 +82,17 @@ def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, v
     for target in (output, json_path):
         if target and not Path(target).resolve().parent.is_dir():
             raise MocapError(f"cannot write {target}: its folder does not exist")
-    if model_path:
-        model = model_io.load(model_path)
-    else:
-        from .models import load_from_store
-
-        _version, model = load_from_store(motion, version_ref, store_url, marker_model)
-    labeller = Labeller(model, LabellingOptions(adapt_subject=adapt_subject, temporal=temporal,
-                                                tracklets=tracklets, gate=gate))
+    options = LabellingOptions(adapt_subject=adapt_subject, temporal=temporal, tracklets=tracklets, gate=gate)
+    # 2D frames are triangulated inside label_2d_file: production (or what was asked for) labels them
+    models = Models(options, model_path, motion, version_ref or ("production" if calibration else None),
+                    store_url, marker_model)
     if pairs is not None:
-        batch.label_many(pairs, lambda src, out: label_file(src, out, labeller))
+        def label_one(src: Path, out: Path):
+            trial = read_trial(src)
+            labeller, used = models.for_trial(trial)
+            return label_file(src, out, labeller, trial=trial), trial, used
+
+        batch.label_many(pairs, label_one)
         return
     with tqdm(total=100, desc="labelling", unit="%") as bar:
         def progress(frac: float, _msg: str) -> None:
@@ -92,11 +101,17 @@ def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, v
 
         if calibration:
             up = "xyz".index(vertical_axis)
+            labeller, used = models.for_trial(None)
             labels = label_2d_file(input_file, calibration, output, labeller, up, progress)
         else:
-            labels = label_file(input_file, output, labeller, progress)
+            trial = read_trial(input_file)
+            labeller, used = models.for_trial(trial)
+            labels = label_file(input_file, output, labeller, progress, trial=trial)
     if json_path:
-        Path(json_path).write_text(json.dumps(labels.to_json()))
+        doc = {**labels.to_json(), "marker_model": used.marker_model, "marker_model_why": used.why}
+        if used.chosen:  # the upload's key for the same sentence (the REST job result and report)
+            doc["marker_model_choice"] = used.why
+        Path(json_path).write_text(json.dumps(doc))
     cov = labels.coverage
     extra = ""
     if labels.temporal is not None:
@@ -108,5 +123,49 @@ def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, v
                   else "; too few labelled frames to adapt to the subject")
     click.echo(f"wrote {output}: {labels.assignment.shape[0]} frames, mean marker coverage {cov.mean():.1%}"
                + extra)
+    click.echo(f"  marker model {used.marker_model}: {used.why}")
     for sentence in labels.explanation:  # why coverage is low (mocaplabel.coverage)
         click.echo(f"  why: {sentence}")
+
+
+class Models:
+    """The Labeller for each trial and which marker model it is, with why in words. A model file or an
+    explicit ``--markers``/``--version`` labels every trial; otherwise the store's
+    ``ModelRegistry.for_capture`` (the rule REST uploads get) picks per trial, each version loaded once."""
+
+    def __init__(self, options: LabellingOptions, model_path: str | None, motion: str | None,
+                 ref: str | None, store_url: str | None, marker_model: str | None) -> None:
+        from mocaplabel import model_io
+        from mocaplabel.labelling import Labeller
+
+        self.options, self.motion = options, motion
+        self._labellers: dict[int, Labeller] = {}
+        self._fixed: tuple[Labeller, ModelUsed] | None = None
+        if model_path:
+            model = model_io.load(model_path)
+            self._fixed = (Labeller(model, options),
+                           ModelUsed(model.marker_model.name, f"the model file {Path(model_path).name}"))
+            return
+        from .models import open_cli_store
+
+        self.store = open_cli_store(store_url)
+        if marker_model or ref:
+            mv, model = self.store.models.load(motion, ref or "production", marker_model)
+            asked = (f"asked for with --markers {marker_model}" if marker_model
+                     else f"{motion} version {mv.version}, asked for with --version {ref}")
+            self._fixed = (Labeller(model, options), ModelUsed(mv.marker_model, asked))
+
+    def for_trial(self, trial: Trial | None) -> tuple[Labeller, ModelUsed]:
+        """(Labeller, model used) for ``trial`` (None: a 2D input, which always has a fixed model)."""
+        if self._fixed is not None:
+            return self._fixed
+        assert trial is not None and self.motion is not None
+        from mocaplabel.labelling import Labeller
+
+        mv, why = self.store.models.for_capture(self.motion, trial)
+        if mv.version not in self._labellers:
+            _mv, model = self.store.models.load(self.motion, mv.version)
+            self._labellers[mv.version] = Labeller(model, self.options)
+        why_not = f"the production model of {self.motion} (version {mv.version})"
+        used = ModelUsed(mv.marker_model, why or why_not, chosen=why is not None)
+        return self._labellers[mv.version], used

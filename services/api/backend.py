@@ -21,7 +21,6 @@ from fastapi import Request
 
 from mocaplabel.errors import NotFoundError
 from mocaplabel.labelling import Labeller, LabellingOptions, UnsupportedOptionError
-from mocaplabel.markers.choice import choose_marker_model
 from models_store import db as store_db
 from models_store import gate
 from models_store.audit import Principal
@@ -277,12 +276,9 @@ class Backend:
         trial = read_upload(upload.path)
         choice = None
         if marker_model is None and version is None and trial is not None:
-            # a full-body capture sent to a small production model: the motion's full-body model (only
-            # marker models an upload may get: no lab calibration, none the gate refused)
-            usable = self.registry.marker_model_versions(motion)
-            chosen, choice = choose_marker_model(trial, mv.marker_model, list(usable))
-            if chosen != mv.marker_model:
-                mv = self.registry.get(motion, usable[chosen])
+            # a full-body capture sent to a small production model: the motion's full-body model (the
+            # store's one rule, as `mocaplabel label --motion` applies it)
+            mv, choice = self.registry.for_capture(motion, trial)
         resolved = mv.version
         self.labeller(motion, str(resolved), LabellingOptions(adapt_subject=adapt_subject, temporal=temporal))
         data = upload.path.read_bytes()
