@@ -8,6 +8,7 @@ here, on those tables; everything about model versions goes through the store's 
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import re
 import threading
@@ -262,12 +263,16 @@ class Backend:
 
         ``idempotency`` = (caller, Idempotency-Key): the trial and job ids are derived from it, so the
         database's primary key makes a retry (after a lost answer, a crash of this process, or two
-        retries racing) find the first upload's job instead of storing the trial twice."""
+        retries racing) find the first upload's job instead of storing the trial twice. The job keeps
+        the request's fingerprint (:func:`request_fingerprint`): the same key with another file or other
+        options is refused with 422 rather than answered with a job that is not what was asked."""
         if who is None:
             raise ValueError("submit_trial needs the caller")
+        fingerprint = request_fingerprint(upload.sha256, motion, version, marker_model, temporal,
+                                          adapt_subject, upload.fields.get("session"))
         if idempotency is not None:
             trial_id, job_id = _idempotent_ids(*idempotency)
-            first = self._replay(trial_id, upload, motion, who)
+            first = self._replay(trial_id, fingerprint, upload, motion, who)
             if first is not None:
                 return first
         else:
@@ -285,7 +290,8 @@ class Backend:
         now = store_db.utcnow()
         params = {"trial_id": trial_id, "model_version": resolved, "marker_model": mv.marker_model,
                   "format": upload.kind, "temporal": bool(temporal), "adapt_subject": adapt_subject,
-                  "meta": upload_meta(trial, upload.fields)}  # subject, session: the trial list
+                  "meta": upload_meta(trial, upload.fields),  # subject, session: the trial list
+                  "request_fingerprint": fingerprint}
         if choice:
             params["marker_model_choice"] = choice
         # The worker picks the reader from the name's suffix: make it agree with the sniffed content.
@@ -295,27 +301,35 @@ class Backend:
         try:
             self._insert_trial(trial_id, job_id, motion, name, data, upload.sha256, mv, params, now, who)
         except sa.exc.IntegrityError:
-            first = self._replay(trial_id, upload, motion, who) if idempotency is not None else None
+            first = None if idempotency is None else self._replay(trial_id, fingerprint, upload, motion, who)
             if first is None:
                 raise
             return first  # a retry with the same key won the race
         self._enqueue("label_trial", job_id)
         return self.job(job_id, who)
 
-    def _replay(self, trial_id: str, upload: StoredUpload, motion: str, who: Principal) -> dict | None:
+    def _replay(self, trial_id: str, fingerprint: str, upload: StoredUpload, motion: str,
+                who: Principal) -> dict | None:
         """The job of the trial a first upload with this idempotency key stored (marked ``replayed``),
-        None when there is none; 422 when that key came with another file or motion."""
+        None when there is none; 422 when that key came with another request: another file, motion or
+        options (the IETF httpapi Idempotency-Key draft: a key reused for a different payload is 422).
+        A job stored before fingerprints were kept is compared on its file and motion only."""
         with self.engine.connect() as conn:
             row = conn.execute(
-                sa.select(trials.c.input_sha256, trials.c.motion, trials.c.job_id)
+                sa.select(trials.c.input_sha256, trials.c.motion, trials.c.job_id, jobs.c.params)
+                .select_from(trials.outerjoin(jobs, jobs.c.id == trials.c.job_id))
                 .where(trials.c.id == trial_id)
             ).first()
         if row is None:
             return None
-        if row.input_sha256 != upload.sha256 or row.motion != motion:
+        stored = (row.params or {}).get("request_fingerprint")
+        same = stored == fingerprint if stored else (row.input_sha256, row.motion) == (upload.sha256, motion)
+        if not same:
             raise ApiProblem(
                 422, "idempotency-key-reused",
-                "this Idempotency-Key was already used for another upload; use a new key for a new trial",
+                "this Idempotency-Key was already used for a different request (another file, motion or "
+                "options); resend that request unchanged to get its job, or use a new key for a new one",
+                title="Idempotency-Key is already used",
             )
         job = self.job(row.job_id, who)
         if job["status"] == "queued":
@@ -689,6 +703,17 @@ def _idempotent_ids(caller: str, key: str) -> tuple[str, str]:
     """(trial id, job id) of an upload with this caller's Idempotency-Key: the same on every retry."""
     trial, job = (str(uuid.uuid5(_IDEMPOTENCY_NS, f"{kind}\0{caller}\0{key}")) for kind in ("trial", "job"))
     return trial, job
+
+
+def request_fingerprint(sha256: str, motion: str, version: str | None, marker_model: str | None,
+                        temporal: bool, adapt_subject: bool | None, session: str | None) -> str:
+    """sha256 of what decides an upload's outcome: the file's digest and its options, normalised (an
+    absent field and an empty one are the same request; ``model_version`` unset differs from
+    ``production``, because only an unset one lets the capture choose its marker model)."""
+    doc = {"file": sha256, "motion": motion, "model_version": version or None,
+           "marker_model": marker_model or None, "temporal": bool(temporal), "adapt_subject": adapt_subject,
+           "session": (session or "").strip() or None}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
 def _s(value: object) -> str | None:

@@ -26,11 +26,14 @@ PROBLEM = "application/problem+json"
 UPLOAD_TIMEOUT = 4.0
 
 
-def multipart(filename: bytes, data: bytes, motion: str = "gait") -> tuple[bytes, str]:
-    """A multipart/form-data body with raw bytes as the file name (what a hostile client can send)."""
+def multipart(filename: bytes, data: bytes, motion: str = "gait", **fields: str) -> tuple[bytes, str]:
+    """A multipart/form-data body with raw bytes as the file name (what a hostile client can send), and
+    ``fields`` as further form fields (upload options)."""
     b = uuid.uuid4().hex
     body = (
         f"--{b}\r\nContent-Disposition: form-data; name=\"motion\"\r\n\r\n{motion}\r\n".encode()
+        + b"".join(f"--{b}\r\nContent-Disposition: form-data; name=\"{k}\"\r\n\r\n{v}\r\n".encode()
+                   for k, v in fields.items())
         + f"--{b}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"".encode()
         + filename
         + b"\"\r\nContent-Type: application/octet-stream\r\n\r\n"
@@ -175,6 +178,38 @@ def test_idempotency_key_returns_the_first_answer_and_refuses_reuse(stack, captu
     assert reused.json()["type"].endswith("idempotency-key-reused")
     bad = _post(stack, body, ctype, "a key with spaces")
     assert bad.status_code == 422 and bad.headers["content-type"] == PROBLEM
+
+
+def test_idempotency_key_reused_with_other_options_is_refused(stack, capture):
+    """The same file with other options under a used key is a different request: 422 (the IETF httpapi
+    Idempotency-Key draft), nothing stored; the same request again still gets the first job."""
+    import sqlalchemy as sa
+
+    from models_store.schema import trials
+
+    key = uuid.uuid4().hex
+    body, ctype = multipart(b"options.c3d", capture, temporal="true")
+    first = _post(stack, body, ctype, key)
+    assert first.status_code == 202, first.text
+    for fields in ({}, {"temporal": "false"}, {"temporal": "true", "marker_model": "plug-in-gait-39"},
+                   {"temporal": "true", "model_version": "1"}, {"temporal": "true", "adapt_subject": "false"},
+                   {"temporal": "true", "session": "another session"}):
+        other, octype = multipart(b"options.c3d", capture, **fields)
+        reused = _post(stack, other, octype, key)
+        assert reused.status_code == 422 and reused.headers["content-type"] == PROBLEM, (fields, reused.text)
+        problem = reused.json()
+        assert problem["type"].endswith("idempotency-key-reused"), problem
+        assert "different request" in problem["detail"] and problem["status"] == 422
+    again = _post(stack, *multipart(b"options.c3d", capture, temporal="true"), key)  # a fresh boundary
+    assert again.status_code == 202 and again.json()["id"] == first.json()["id"]
+    assert again.headers["Idempotent-Replayed"] == "true"
+    with stack.store.engine.connect() as conn:
+        n = conn.execute(sa.select(sa.func.count()).select_from(trials)
+                         .where(trials.c.original_name == "options.c3d")).scalar()
+    assert n == 1
+    # a new key with those other options is a new upload
+    fresh = _post(stack, *multipart(b"options.c3d", capture), uuid.uuid4().hex)
+    assert fresh.status_code == 202 and fresh.json()["id"] != first.json()["id"]
 
 
 def test_kill_9_of_the_api_during_uploads(stack, capture):
