@@ -1,6 +1,8 @@
 """The evaluation gate: no model version becomes ``production`` without an evaluation recorded here.
 
-A promotion evaluates the candidate and the current production version on the same held validation set
+A promotion evaluates the candidate and the production of its own marker model (the motion's production
+when it is that marker model's, else the version serving that marker model's uploads; none: the candidate
+is judged on its own) on the same held validation set
 (``Settings.gate_validation``: labelled trials of subjects kept out of training), the same frames and the
 same fixed corruption (``gate_occlusions`` hidden markers and ``gate_ghosts`` ghosts per frame, seed
 ``gate_seed``), and records both FA/FO/missed (thesis chapter 5) in ``evaluations``. A candidate worse than
@@ -176,21 +178,37 @@ def _contaminated(mv: ModelVersion, validation: dict) -> list[str]:
     return sorted(f.get("name", "?") for f in mv.training_files if f.get("sha256") in held)
 
 
+def _production_of(store, motion: str, candidate: ModelVersion) -> ModelVersion | None:
+    """What the candidate is compared with: the production of its own marker model (the motion's
+    production when it is that marker model's, the candidate itself when it is production, else the
+    version that serves that marker model's uploads: ``ModelRegistry.production_for``), None when that
+    marker model has none. Another marker model's figures are on other markers: no comparison."""
+    try:
+        prod = store.models.resolve(motion, PRODUCTION)
+    except AliasNotSetError:
+        prod = None
+    if prod is not None and prod.version == candidate.version:
+        return prod
+    return store.models.production_for(motion, candidate.marker_model, excluding=candidate.version)
+
+
 def evaluate_for_production(store, motion: str, version: int, by: Principal) -> Evaluation:
-    """Evaluate ``version`` beside the current production on the validation set and record it."""
+    """Evaluate ``version`` beside the production of its marker model (:func:`_production_of`) on the
+    validation set and record it; with none, it passes on its own (a model trained on the validation
+    set is still refused)."""
     store.models.get(motion, version)  # an unknown motion or version is NotFound before anything else
     paths, validation = validation_set(store.settings, motion)
     candidate_mv, candidate = store.models.load(motion, version)
-    try:
-        prod_mv, prod_model = store.models.load(motion, PRODUCTION)
-    except AliasNotSetError:
-        prod_mv, prod_model = None, None
+    prod_mv = _production_of(store, motion, candidate_mv)
     trials = _trials(paths)
     new = measure(candidate, trials, validation)
     old = None
     if prod_mv is not None:
-        old = new if prod_mv.version == version else measure(prod_model, trials, validation)
+        old = new if prod_mv.version == version else \
+            measure(store.models.load(motion, prod_mv.version)[1], trials, validation)
     passed, rule = not_worse(new, old)
+    if old is None:
+        rule = f"no production version for marker model {candidate_mv.marker_model}: accept"
     leaked = _contaminated(candidate_mv, validation)
     if leaked:
         passed, rule = False, f"trained on validation trials {', '.join(leaked)}: its figures mean nothing"

@@ -379,10 +379,29 @@ class ModelRegistry:
             has,
         )
 
+    def production_for(self, motion: str, marker_model: str, excluding: int | None = None,
+                       ) -> ModelVersion | None:
+        """The version that labels ``marker_model``'s uploads by default, leaving out version
+        ``excluding``: production when it is that marker model's, else :meth:`_fallback_for`'s pick among
+        the other versions; None when there is none (only lab calibrations, refused versions, or nothing).
+
+        What the evaluation gate compares a candidate with: the model it would replace for those uploads,
+        never another marker model's (their figures are on other markers)."""
+        with self.engine.connect() as conn:
+            try:
+                prod = self._resolve(conn, motion, PRODUCTION)
+            except AliasNotSetError:
+                prod = None
+            if prod is not None and prod.marker_model == marker_model and prod.version != excluding:
+                return prod
+            picks, _skipped = self._fallback_picks(conn, motion, excluding)
+            return self._get(conn, motion, picks[marker_model]) if marker_model in picks else None
+
     def _fallback_picks(
-        self, conn: Connection, motion: str
+        self, conn: Connection, motion: str, excluding: int | None = None
     ) -> tuple[dict[str, int], dict[str, list[tuple[int, str]]]]:
-        """(marker model -> its fallback version, marker model -> [(version, why it is not one)]).
+        """(marker model -> its fallback version, marker model -> [(version, why it is not one)]), the
+        version ``excluding`` left out.
 
         Refused: the latest evaluation of the version failed and no admin forced it. Trusted: it passed
         (or was forced) or an alias event ever made it production."""
@@ -392,6 +411,7 @@ class ModelRegistry:
         rows = conn.execute(
             sa.select(mv_.version, mv_.marker_model, mv_.params, mv_.created).where(mv_.motion == motion)
         ).all()
+        rows = [r for r in rows if r.version != excluding]
         # a deleted newest version's number is given again: its records must not pass to the new one
         born = {r.version: as_utc(r.created) for r in rows}
 

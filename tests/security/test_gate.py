@@ -9,6 +9,7 @@ import dataclasses
 import pytest
 
 from models_store import gate
+from models_store.audit import Principal
 from tests.security.conftest import problem
 from tests.support.worker_process import WorkerProcess
 
@@ -116,3 +117,56 @@ def test_an_equal_model_passes_and_a_model_trained_on_the_validation_set_is_refu
     body = problem(stack.admin.post("/v1/models/gait/promote", json={"version": str(leaked.version)}), 409)
     assert "trained on validation trials" in body["detail"]
     stack.admin.post("/v1/models/gait/promote", json={"version": str(production)}).raise_for_status()
+
+
+@pytest.fixture
+def own_store(tmp_path):
+    """A store of its own on PostgreSQL (a throw-away schema), for gate tests that change production."""
+    from models_store import open_store
+    from tests.support.store_schema import postgres_available, postgres_schema
+
+    if not postgres_available():
+        pytest.skip("needs PostgreSQL on 127.0.0.1:5432")
+    with postgres_schema(prefix="gate") as url:
+        yield lambda install: open_store(url, artifact_dir=tmp_path / "artifacts", install_default=install)
+
+
+def _shipped(marker_model: str) -> bytes:
+    from models_store.default import default_model_files
+
+    return default_model_files("gait", marker_model)[0].read_bytes()
+
+
+ADMIN = Principal("test-admin", None, True)
+
+
+def test_a_candidate_is_compared_with_the_production_of_its_own_marker_model(own_store):
+    """Production is helen-hayes-15; a plug-in-gait-39 candidate is measured beside the shipped
+    plug-in-gait-39 model that serves its uploads, on the same frames, not beside the 15-marker one (which
+    misses far fewer of its own markers and would refuse any full-body model)."""
+    store = own_store(True)  # the shipped models: helen-hayes-15 production, plug-in-gait-39 beside it
+    assert store.models.resolve("gait", "production").marker_model == "helen-hayes-15"
+    serving = store.models.resolve_for("gait", "plug-in-gait-39").version
+    candidate = store.models.register("gait", _shipped("plug-in-gait-39"), marker_model="plug-in-gait-39")
+    ev = gate.evaluate_for_production(store, "gait", candidate.version, ADMIN)
+    assert ev.production_version == serving != store.models.resolve("gait", "production").version
+    assert ev.candidate == ev.production and ev.candidate["frames"] > 0  # the same model on the same frames
+    assert ev.passed, ev.rule
+    # and one of the production's own marker model still meets production
+    hh = store.models.register("gait", _shipped("helen-hayes-15"), marker_model="helen-hayes-15")
+    ev = gate.evaluate_for_production(store, "gait", hh.version, ADMIN)
+    assert ev.production_version == store.models.resolve("gait", "production").version and ev.passed
+
+
+def test_a_marker_model_with_no_production_passes_on_its_own(own_store):
+    """The motion's only other model is the 15-marker production: a first plug-in-gait-39 model has
+    nothing of its own marker model to meet, and is promoted on its own figures."""
+    store = own_store(False)
+    hh = store.models.register("gait", _shipped("helen-hayes-15"), marker_model="helen-hayes-15")
+    store.models.promote("gait", hh.version, "production", reason={"by": "test setup"})
+    full = store.models.register("gait", _shipped("plug-in-gait-39"), marker_model="plug-in-gait-39")
+    mv, ev = gate.promote(store, "gait", full.version, ADMIN)
+    assert ev.production_version is None and ev.production is None and ev.passed
+    assert ev.rule == "no production version for marker model plug-in-gait-39: accept"
+    assert ev.candidate["frames"] > 0 and mv.version == full.version
+    assert store.models.resolve("gait", "production").version == full.version
