@@ -88,9 +88,11 @@ MODELS = ModelCache()  # the process's cache: every transport of this process sh
 
 
 def store_model(store: Store, motion: str, ref: int | str = PRODUCTION, *, warmed: bool = True,
-                ) -> tuple[ModelVersion, LabellingModel]:
-    """(version, model) that ``ref`` (a number or an alias) names in ``store``, through :data:`MODELS`:
-    the alias is resolved on every call (one query), the model loaded once per artifact."""
-    mv = store.models.resolve(motion, ref)
+                marker_model: str | None = None) -> tuple[ModelVersion, LabellingModel]:
+    """(version, model) that ``ref`` (a number or an alias; for ``marker_model`` when given: the store's
+    ``resolve_for``) names in ``store``, through :data:`MODELS`: the alias is resolved on every call (one
+    query), the model loaded once per artifact."""
+    models = store.models
+    mv = models.resolve_for(motion, marker_model, ref) if marker_model else models.resolve(motion, ref)
     return mv, MODELS.model(("sha256", mv.artifact_sha256), lambda: store.models.load(motion, mv.version)[1],
                             warmed=warmed)

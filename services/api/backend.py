@@ -57,7 +57,7 @@ class Backend:
         self.store = store or open_store()  # migrates and installs the shipped default model on first use
         self.store_settings: StoreSettings = self.store.settings or StoreSettings()
         self.engine = self.store.engine
-        self._refs: dict[tuple[str, str], tuple[int, float]] = {}
+        self._refs: dict[tuple[str, str, str | None], tuple[int, float]] = {}  # (motion, ref, marker model)
         self._shas: dict[tuple[str, int], str] = {}  # (motion, version) -> artifact sha256: MODELS' key
         self._keys: dict[str, tuple[Principal, float]] = {}
         self._plots: dict[str, dict[str, str]] = {}
@@ -526,17 +526,18 @@ class Backend:
         try:
             return self.registry.resolve_for(motion, marker_model, ref)
         except MarkerModelNotFoundError as exc:
-            raise ApiProblem(404, "marker-model-not-found", str(exc), title="No model for this marker model",
-                             marker_models=exc.available) from None
+            raise _no_marker_model(exc) from None
 
-    def cached_model(self, motion: str, version: str | None) -> tuple[int, Any] | None:
+    def cached_model(self, motion: str, version: str | None, marker_model: str | None = None,
+                     ) -> tuple[int, Any] | None:
         """(version number, model) without touching the database, or None when that needs a lookup: the
-        model is not loaded yet, or the alias was last resolved more than ``_ALIAS_TTL`` seconds ago."""
+        model is not loaded yet, or the alias (or, with ``marker_model``, which version serves that marker
+        model) was last resolved more than ``_ALIAS_TTL`` seconds ago."""
         ref = version or "production"
-        if ref.isdigit():
+        if ref.isdigit() and marker_model is None:
             number = int(ref)
         else:
-            hit = self._refs.get((motion, ref))
+            hit = self._refs.get((motion, ref, marker_model))
             if hit is None or time.monotonic() - hit[1] > _ALIAS_TTL:
                 return None
             number = hit[0]
@@ -544,23 +545,29 @@ class Backend:
         model = None if sha is None else MODELS.peek(("sha256", sha))
         return None if model is None else (number, model)
 
-    def model(self, motion: str, version: str | None) -> tuple[int, Any]:
+    def model(self, motion: str, version: str | None, marker_model: str | None = None) -> tuple[int, Any]:
         """(version number, LabellingModel) from the process's model cache (``models_store.cache``): a
         version is immutable, so its model is too. Which version an alias names is re-read at most every
-        ``_ALIAS_TTL`` seconds by :meth:`cached_model` callers."""
+        ``_ALIAS_TTL`` seconds by :meth:`cached_model` callers. ``marker_model``: the motion's model for
+        it (the store's ``resolve_for``; none → 404 ``marker-model-not-found``)."""
         ref = version or "production"
         if not _REF.match(ref):
             raise ApiProblem(422, "model-version", f"model_version {ref!r} is neither a number nor an alias")
-        mv, model = store_model(self.store, motion, ref, warmed=False)  # compiled on first use, as before
-        self._refs[(motion, ref)] = (mv.version, time.monotonic())
+        try:  # compiled on first use, as before
+            mv, model = store_model(self.store, motion, ref, warmed=False, marker_model=marker_model)
+        except MarkerModelNotFoundError as exc:
+            raise _no_marker_model(exc) from None
+        self._refs[(motion, ref, marker_model)] = (mv.version, time.monotonic())
         self._shas[(motion, mv.version)] = mv.artifact_sha256
         return mv.version, model
 
     def labeller(self, motion: str, version: str | None, options: LabellingOptions | None = None,
-                 ) -> tuple[int, Labeller]:
-        """(version number, Labeller) of a model version with ``options``; options it cannot honour →
-        409 naming the version (other bad options: 422 through the MocapError handler)."""
-        number, model = self.cached_model(motion, version) or self.model(motion, version)
+                 marker_model: str | None = None) -> tuple[int, Labeller]:
+        """(version number, Labeller) of a model version (for ``marker_model`` when given) with
+        ``options``; options it cannot honour → 409 naming the version (other bad options: 422 through the
+        MocapError handler)."""
+        number, model = (self.cached_model(motion, version, marker_model)
+                         or self.model(motion, version, marker_model))
         try:
             return number, Labeller(model, options)
         except UnsupportedOptionError as exc:
@@ -681,6 +688,12 @@ class Backend:
         except Exception as exc:
             checks["model"] = _unready("model", exc)
         return checks
+
+
+def _no_marker_model(exc: MarkerModelNotFoundError) -> ApiProblem:
+    """404 naming the marker models the motion has models for (a typo or an untrained marker model)."""
+    return ApiProblem(404, "marker-model-not-found", str(exc), title="No model for this marker model",
+                      marker_models=exc.available)
 
 
 def _client_error(error: str | None) -> str | None:

@@ -60,6 +60,11 @@ class LabelRequest(BaseModel):
     model_version: str | None = Field(
         None, max_length=64, description="a version number or alias; default: production"
     )
+    marker_model: str | None = Field(
+        None, max_length=128, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}$",
+        description="label with the motion's model for this marker model (e.g. plug-in-gait-39), as an "
+        "upload's `marker_model`; 404 `marker-model-not-found` naming the ones it has",
+    )
     vertical_axis: int = Field(2, ge=0, le=2, description="0, 1, 2 = x, y, z points up")
     frames: list[Frame3D] = Field(min_length=1, description="one or a few frames")
 
@@ -73,6 +78,7 @@ class FrameResult(BaseModel):
 class LabelResponse(BaseModel):
     motion: str
     model_version: str
+    marker_model: str | None = Field(None, description="the marker model of the version that labelled")
     markers: list[str]
     frames: list[FrameResult]
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import shutil
 
+import numpy as np
 import pytest
 
 from models_store.default import shipped_marker_models
@@ -149,3 +150,37 @@ def test_an_explicit_alias_is_never_substituted_and_the_fallback_skips_lab_and_r
             ev = evaluations.c
             conn.execute(evaluations.delete().where(ev.motion == "gait", ev.version == 2))
         stack.store.models.delete("gait", lab.version)
+
+
+def test_label_frames_json_takes_a_marker_model(stack):
+    """POST /v1/label with ``marker_model`` labels with that marker model's model, as an upload does; an
+    unknown marker model is 404 naming the ones the motion has, a malformed one 422."""
+    from mocaplabel.markers import load_marker_model
+    from tests.conftest import HELD_OUT_TRIALS, walknorm_trial
+
+    pts, vertical = load_marker_model(LOWER).extract(walknorm_trial(HELD_OUT_TRIALS[0]))
+    complete = np.flatnonzero(np.isfinite(pts).all(axis=(1, 2)))
+    cloud = pts[complete[len(complete) // 2]]
+    perm = np.random.default_rng(0).permutation(len(cloud))
+    frame = {"points": cloud[perm].tolist()}
+    r = stack.client.post("/v1/label", json={"marker_model": LOWER, "vertical_axis": vertical,
+                                             "frames": [frame]})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert (body["model_version"], body["marker_model"]) == ("2", LOWER), body
+    assert body["markers"] == list(load_marker_model(LOWER).markers)
+    (got,) = body["frames"]
+    hits = sum(perm[a] == j for j, a in enumerate(got["assignment"]) if a >= 0)
+    assert hits >= 14, got  # the candidate given to marker j is the point that was marker j
+    plain = stack.client.post("/v1/label", json={"vertical_axis": vertical, "frames": [frame]}).json()
+    assert (plain["model_version"], plain["marker_model"]) == ("1", "helen-hayes-15")
+    again = stack.client.post("/v1/label", json={"marker_model": LOWER, "frames": [frame]}).json()
+    assert again["model_version"] == "2"  # the cached answer is the marker model's, not production's
+
+    body = _problem(stack.client.post("/v1/label", json={"marker_model": "my-lab-62", "frames": [frame]}),
+                    404)
+    assert body["type"] == NOT_FOUND and body["marker_models"] == sorted(SHIPPED), body
+    body = _problem(stack.client.post("/v1/label", json={"marker_model": LOWER, "model_version": "1",
+                                                         "frames": [frame]}), 404)
+    assert "is for marker model helen-hayes-15, not plug-in-gait-lower-16" in body["detail"], body
+    _problem(stack.client.post("/v1/label", json={"marker_model": "../etc/passwd", "frames": [frame]}), 422)

@@ -41,9 +41,8 @@ async def label_frames(body: LabelRequest, backend: BackendDep, settings: Settin
     # Labelling a frame takes tens of microseconds: done on the event loop, without a thread hop. Only a
     # model not loaded yet, or an alias not re-read for a while, goes to the database (in a thread).
     _check_count(len(body.frames), settings)
-    version, model = backend.cached_model(body.motion, body.model_version) or await run_in_threadpool(
-        backend.model, body.motion, body.model_version
-    )
+    version, model = backend.cached_model(body.motion, body.model_version, body.marker_model) or \
+        await run_in_threadpool(backend.model, body.motion, body.model_version, body.marker_model)
     labeller = Labeller(model)  # single frames: never adapted to a subject
     markers = labeller.markers
     clouds = [as_cloud(f.points) for f in body.frames]  # InvalidFrameError → 422 problem
@@ -56,7 +55,8 @@ async def label_frames(body: LabelRequest, backend: BackendDep, settings: Settin
     # which must not stall every other request on the loop: those go to a thread.
     results = run() if sum(len(c) for c in clouds) <= INLINE_CANDIDATES else await run_in_threadpool(run)
     return LabelResponse(
-        motion=body.motion, model_version=str(version), markers=list(markers), frames=results
+        motion=body.motion, model_version=str(version), marker_model=model.marker_model.name,
+        markers=list(markers), frames=results,
     )
 
 
