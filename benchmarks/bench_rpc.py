@@ -17,6 +17,17 @@ server that is already running instead), then measures:
 
 Frames are a held-out walkNorm trial run through the thesis' test protocol: 4 markers hidden and 2 ghosts
 added per frame (``mocaplabel.corruption.corrupt``), shuffled.
+
+    python benchmarks/bench_rpc.py --full-body [--full-rate 250 --seconds 4 --full-trial NAME]
+
+``--full-body`` (issue 15: a stream of a full-body capture at 250 Hz keeps up, no frame later than 20 ms)
+measures something else: a model store with the shipped gait models (SQLite, temporary), ``mocaplabel rpc
+--store`` serving it, and one ``StreamLabels`` stream per marker model (``plug-in-gait-39``, and
+``helen-hayes-15`` for comparison) sending a walkNorm capture as the capture system hands it over (every
+physical marker of each frame, anonymous and shuffled: 60-80 points) at the capture rate. Each frame's
+latency runs from the moment the capture would have produced it (the stream's start + index / rate), not
+from when the client got to send it, so a server that falls behind shows its whole backlog. Each marker
+model is streamed adapted (the default: adapt_subject unset) and frame by frame (adapt_subject false).
 """
 
 from __future__ import annotations
@@ -300,6 +311,116 @@ def local_labels(model, clouds: list[np.ndarray], axis: int) -> np.ndarray:
     return CoreLabeller(model, LabellingOptions(adapt_subject=False)).label_trial(trial).assignment
 
 
+# -- full-body stream at the capture rate (--full-body) ------------------------------------------------------
+
+
+def full_capture_clouds(path: Path) -> tuple[list[np.ndarray], int]:
+    """Each frame's physical markers (``markers.auto.physical_markers``: no model outputs, no computed
+    points) that the capture saw, shuffled: what a capture system streams of a full-body trial."""
+    from mocaplabel.io import read_trial
+    from mocaplabel.markers.auto import physical_markers
+
+    trial = read_trial(path)
+    pts = trial.points[:, [trial.labels.index(m) for m in physical_markers(trial)]]
+    rng = np.random.default_rng(0)
+    clouds = []
+    for frame in pts:
+        seen = frame[np.isfinite(frame).all(axis=1)]
+        if len(seen):
+            clouds.append(seen[rng.permutation(len(seen))])
+    return clouds, int(trial.vertical_axis)
+
+
+async def _capture_stream(target: str, clouds: list[np.ndarray], axis: int, rate: float, marker_model: str,
+                          adapt: bool | None) -> dict:
+    """One stream sending ``clouds`` at ``rate`` frames/s; latency of each answer from its frame's capture
+    time, and the model the server pinned."""
+    first = {"motion": MOTION, "marker_model": marker_model}
+    if adapt is not None:
+        first["adapt_subject"] = adapt
+    reqs = [pb2.StreamLabelsRequest(frame_index=i, cloud=cloud_pb(c, axis), **(first if i == 0 else {}))
+            for i, c in enumerate(clouds)]
+    lat = np.full(len(reqs), np.nan)
+    labelled = 0
+    adapted = 0
+    info = None
+    clock = time.perf_counter
+    async with grpc.aio.insecure_channel(target) as channel:
+        stub = pb2_grpc.LabellingServiceStub(channel)
+        t0 = clock() + 0.05
+
+        async def gen():
+            for i, req in enumerate(reqs):
+                await asyncio.sleep(max(0.0, t0 + i / rate - clock()))
+                yield req
+
+        async for resp in stub.StreamLabels(gen(), metadata=_key_metadata()):
+            lat[resp.frame_index] = clock() - (t0 + resp.frame_index / rate)
+            labelled += sum(c >= 0 for c in resp.labels.marker_candidate)
+            adapted += resp.adapted
+            if resp.HasField("model"):
+                info = (resp.model.version, resp.model.marker_model, len(resp.labels.marker_candidate))
+        span = clock() - t0
+    ms = lat * 1e3
+    return {
+        "frames": len(reqs),
+        "points_per_frame": float(np.mean([len(c) for c in clouds])),
+        "version": info[0] if info else None,
+        "marker_model": info[1] if info else None,
+        "model_markers": info[2] if info else None,
+        "labelled_per_frame": labelled / len(reqs),
+        "adapted_frames": adapted,
+        "median_ms": round(float(np.median(ms)), 2),
+        "p95_ms": round(float(np.percentile(ms, 95)), 2),
+        "p99_ms": round(float(np.percentile(ms, 99)), 2),
+        "max_ms": round(float(np.max(ms)), 2),
+        "later_than_20ms": int((ms > 20.0).sum()),
+        "answered_fps": round(len(reqs) / span, 1),
+    }
+
+
+def full_body(args) -> None:
+    """The ``--full-body`` measurement (module docstring): prints one markdown row per stream."""
+    from models_store import open_store
+
+    path = args.data / "gait-walknorm" / args.full_trial
+    clouds, axis = full_capture_clouds(path)
+    n = int(args.seconds * args.full_rate)
+    frames = (clouds * int(np.ceil(n / len(clouds))))[:n]
+    tmp = Path(tempfile.mkdtemp(prefix="bench-rpc-full-"))
+    url = f"sqlite:///{tmp / 'store.db'}"
+    open_store(url)  # installs the shipped gait models
+    load0 = os.getloadavg()
+    rows = []
+    with ServerProcess(["--store", url]) as srv:
+        os.environ["MOCAPLABEL_API_KEY"] = srv.key
+        for marker_model in args.full_marker_models.split(","):
+            for adapt in (None, False):
+                # warm-up: the model loaded, the kernels compiled, the worker pool started (not timed)
+                asyncio.run(_capture_stream(srv.target, frames[:50], axis, 1e6, marker_model, adapt))
+                cpu0 = server_cpu_s(srv.proc.pid)
+                r = asyncio.run(_capture_stream(srv.target, frames, axis, args.full_rate, marker_model,
+                                                adapt))
+                r["server_cpu_s"] = round(server_cpu_s(srv.proc.pid) - cpu0, 2)
+                r["adapt_subject"] = "unset (adapts)" if adapt is None else "false"
+                rows.append(r)
+                print(json.dumps(r), file=sys.stderr)
+    load1 = os.getloadavg()
+    print(f"trial {path.name}: {len(clouds)} frames, {np.mean([len(c) for c in clouds]):.1f} points a frame "
+          f"(min {min(len(c) for c in clouds)}, max {max(len(c) for c in clouds)}), sent at "
+          f"{args.full_rate:g} Hz for {n} frames; {os.cpu_count()} cores, 1-min load {load0[0]:.1f} before, "
+          f"{load1[0]:.1f} after; Python {platform.python_version()}, grpcio {grpc.__version__}\n")
+    print("| marker model (version) | adapt_subject | points a frame | labelled a frame | median / p95 / "
+          "p99 / max latency, ms | frames later than 20 ms | answered frames/s | server CPU, s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['marker_model']} (v{r['version']}) | {r['adapt_subject']} | "
+              f"{r['points_per_frame']:.1f} | {r['labelled_per_frame']:.1f} of {r['model_markers']} | "
+              f"{r['median_ms']} / {r['p95_ms']} / {r['p99_ms']} / {r['max_ms']} | "
+              f"{r['later_than_20ms']} of {r['frames']} | "
+              f"{r['answered_fps']} | {r['server_cpu_s']} |")
+
+
 # -- driver ------------------------------------------------------------------------------------------------
 
 
@@ -438,7 +559,19 @@ def main() -> None:
     ap.add_argument("--paced-seconds", type=float, default=6.0)
     ap.add_argument("--repeat", type=int, default=3, help="runs per engine; the table shows medians")
     ap.add_argument("--json", type=Path, default=None, help="also write every run as JSON to this file")
+    ap.add_argument("--full-body", action="store_true",
+                    help="instead: stream a full-body capture at --full-rate through the shipped models")
+    ap.add_argument("--full-trial", default="walkNorm_NP1005a05.c3d",
+                    help="with --full-body: the walkNorm capture (default: a test subject's, held out of the "
+                    "shipped models; timing only)")
+    ap.add_argument("--full-rate", type=float, default=250.0, help="with --full-body: frames/s sent")
+    ap.add_argument("--seconds", type=float, default=4.0, help="with --full-body: seconds of capture sent")
+    ap.add_argument("--full-marker-models", default="plug-in-gait-39,helen-hayes-15",
+                    help="with --full-body: the marker models streamed, one stream each")
     args = ap.parse_args()
+    if args.full_body:
+        full_body(args)
+        return
 
     load_at_start = os.getloadavg()[0]
     model, model_path = load_model(args.model, args.data)
