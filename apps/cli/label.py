@@ -154,6 +154,8 @@ class Models:
             asked = (f"asked for with --markers {marker_model}" if marker_model
                      else f"{motion} version {mv.version}, asked for with --version {ref}")
             self._fixed = (Labeller(model, options), ModelUsed(mv.marker_model, asked))
+        else:
+            self.store.models.resolve(motion, "production")  # an unknown motion fails before any labelling
 
     def for_trial(self, trial: Trial | None) -> tuple[Labeller, ModelUsed]:
         """(Labeller, model used) for ``trial`` (None: a 2D input, which always has a fixed model)."""
