@@ -83,9 +83,8 @@ def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, v
         if target and not Path(target).resolve().parent.is_dir():
             raise MocapError(f"cannot write {target}: its folder does not exist")
     options = LabellingOptions(adapt_subject=adapt_subject, temporal=temporal, tracklets=tracklets, gate=gate)
-    # 2D frames are triangulated inside label_2d_file: production (or what was asked for) labels them
-    models = Models(options, model_path, motion, version_ref or ("production" if calibration else None),
-                    store_url, marker_model)
+    models = Models(options, model_path, motion, version_ref, store_url, marker_model,
+                    two_d=bool(calibration))
     if pairs is not None:
         def label_one(src: Path, out: Path):
             trial = read_trial(src)
@@ -134,7 +133,8 @@ class Models:
     ``ModelRegistry.for_capture`` (the rule REST uploads get) picks per trial, each version loaded once."""
 
     def __init__(self, options: LabellingOptions, model_path: str | None, motion: str | None,
-                 ref: str | None, store_url: str | None, marker_model: str | None) -> None:
+                 ref: str | None, store_url: str | None, marker_model: str | None,
+                 two_d: bool = False) -> None:
         from mocaplabel import model_io
         from mocaplabel.labelling import Labeller
 
@@ -149,10 +149,12 @@ class Models:
         from .models import open_cli_store
 
         self.store = open_cli_store(store_url)
-        if marker_model or ref:
+        if marker_model or ref or two_d:
             mv, model = self.store.models.load(motion, ref or "production", marker_model)
             asked = (f"asked for with --markers {marker_model}" if marker_model
-                     else f"{motion} version {mv.version}, asked for with --version {ref}")
+                     else f"{motion} version {mv.version}, asked for with --version {ref}" if ref
+                     # 2D frames are triangulated inside label_2d_file, after the model is chosen
+                     else f"the production model of {motion} (version {mv.version}; 2D input)")
             self._fixed = (Labeller(model, options), ModelUsed(mv.marker_model, asked))
         else:
             self.store.models.resolve(motion, "production")  # an unknown motion fails before any labelling
