@@ -8,6 +8,7 @@ here, on those tables; everything about model versions goes through the store's 
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import re
 import threading
@@ -21,7 +22,6 @@ from fastapi import Request
 
 from mocaplabel.errors import NotFoundError
 from mocaplabel.labelling import Labeller, LabellingOptions, UnsupportedOptionError
-from mocaplabel.markers.choice import choose_marker_model
 from models_store import db as store_db
 from models_store import gate
 from models_store.audit import Principal
@@ -57,7 +57,7 @@ class Backend:
         self.store = store or open_store()  # migrates and installs the shipped default model on first use
         self.store_settings: StoreSettings = self.store.settings or StoreSettings()
         self.engine = self.store.engine
-        self._refs: dict[tuple[str, str], tuple[int, float]] = {}
+        self._refs: dict[tuple[str, str, str | None], tuple[int, float]] = {}  # (motion, ref, marker model)
         self._shas: dict[tuple[str, int], str] = {}  # (motion, version) -> artifact sha256: MODELS' key
         self._keys: dict[str, tuple[Principal, float]] = {}
         self._plots: dict[str, dict[str, str]] = {}
@@ -263,12 +263,16 @@ class Backend:
 
         ``idempotency`` = (caller, Idempotency-Key): the trial and job ids are derived from it, so the
         database's primary key makes a retry (after a lost answer, a crash of this process, or two
-        retries racing) find the first upload's job instead of storing the trial twice."""
+        retries racing) find the first upload's job instead of storing the trial twice. The job keeps
+        the request's fingerprint (:func:`request_fingerprint`): the same key with another file or other
+        options is refused with 422 rather than answered with a job that is not what was asked."""
         if who is None:
             raise ValueError("submit_trial needs the caller")
+        fingerprint = request_fingerprint(upload.sha256, motion, version, marker_model, temporal,
+                                          adapt_subject, upload.fields.get("session"))
         if idempotency is not None:
             trial_id, job_id = _idempotent_ids(*idempotency)
-            first = self._replay(trial_id, upload, motion, who)
+            first = self._replay(trial_id, fingerprint, upload, motion, who)
             if first is not None:
                 return first
         else:
@@ -277,19 +281,17 @@ class Backend:
         trial = read_upload(upload.path)
         choice = None
         if marker_model is None and version is None and trial is not None:
-            # a full-body capture sent to a small production model: the motion's full-body model (only
-            # marker models an upload may get: no lab calibration, none the gate refused)
-            usable = self.registry.marker_model_versions(motion)
-            chosen, choice = choose_marker_model(trial, mv.marker_model, list(usable))
-            if chosen != mv.marker_model:
-                mv = self.registry.get(motion, usable[chosen])
+            # a full-body capture sent to a small production model: the motion's full-body model (the
+            # store's one rule, as `mocaplabel label --motion` applies it)
+            mv, choice = self.registry.for_capture(motion, trial)
         resolved = mv.version
         self.labeller(motion, str(resolved), LabellingOptions(adapt_subject=adapt_subject, temporal=temporal))
         data = upload.path.read_bytes()
         now = store_db.utcnow()
         params = {"trial_id": trial_id, "model_version": resolved, "marker_model": mv.marker_model,
                   "format": upload.kind, "temporal": bool(temporal), "adapt_subject": adapt_subject,
-                  "meta": upload_meta(trial, upload.fields)}  # subject, session: the trial list
+                  "meta": upload_meta(trial, upload.fields),  # subject, session: the trial list
+                  "request_fingerprint": fingerprint}
         if choice:
             params["marker_model_choice"] = choice
         # The worker picks the reader from the name's suffix: make it agree with the sniffed content.
@@ -299,27 +301,35 @@ class Backend:
         try:
             self._insert_trial(trial_id, job_id, motion, name, data, upload.sha256, mv, params, now, who)
         except sa.exc.IntegrityError:
-            first = self._replay(trial_id, upload, motion, who) if idempotency is not None else None
+            first = None if idempotency is None else self._replay(trial_id, fingerprint, upload, motion, who)
             if first is None:
                 raise
             return first  # a retry with the same key won the race
         self._enqueue("label_trial", job_id)
         return self.job(job_id, who)
 
-    def _replay(self, trial_id: str, upload: StoredUpload, motion: str, who: Principal) -> dict | None:
+    def _replay(self, trial_id: str, fingerprint: str, upload: StoredUpload, motion: str,
+                who: Principal) -> dict | None:
         """The job of the trial a first upload with this idempotency key stored (marked ``replayed``),
-        None when there is none; 422 when that key came with another file or motion."""
+        None when there is none; 422 when that key came with another request: another file, motion or
+        options (the IETF httpapi Idempotency-Key draft: a key reused for a different payload is 422).
+        A job stored before fingerprints were kept is compared on its file and motion only."""
         with self.engine.connect() as conn:
             row = conn.execute(
-                sa.select(trials.c.input_sha256, trials.c.motion, trials.c.job_id)
+                sa.select(trials.c.input_sha256, trials.c.motion, trials.c.job_id, jobs.c.params)
+                .select_from(trials.outerjoin(jobs, jobs.c.id == trials.c.job_id))
                 .where(trials.c.id == trial_id)
             ).first()
         if row is None:
             return None
-        if row.input_sha256 != upload.sha256 or row.motion != motion:
+        stored = (row.params or {}).get("request_fingerprint")
+        same = stored == fingerprint if stored else (row.input_sha256, row.motion) == (upload.sha256, motion)
+        if not same:
             raise ApiProblem(
                 422, "idempotency-key-reused",
-                "this Idempotency-Key was already used for another upload; use a new key for a new trial",
+                "this Idempotency-Key was already used for a different request (another file, motion or "
+                "options); resend that request unchanged to get its job, or use a new key for a new one",
+                title="Idempotency-Key is already used",
             )
         job = self.job(row.job_id, who)
         if job["status"] == "queued":
@@ -516,17 +526,18 @@ class Backend:
         try:
             return self.registry.resolve_for(motion, marker_model, ref)
         except MarkerModelNotFoundError as exc:
-            raise ApiProblem(404, "marker-model-not-found", str(exc), title="No model for this marker model",
-                             marker_models=exc.available) from None
+            raise _no_marker_model(exc) from None
 
-    def cached_model(self, motion: str, version: str | None) -> tuple[int, Any] | None:
+    def cached_model(self, motion: str, version: str | None, marker_model: str | None = None,
+                     ) -> tuple[int, Any] | None:
         """(version number, model) without touching the database, or None when that needs a lookup: the
-        model is not loaded yet, or the alias was last resolved more than ``_ALIAS_TTL`` seconds ago."""
+        model is not loaded yet, or the alias (or, with ``marker_model``, which version serves that marker
+        model) was last resolved more than ``_ALIAS_TTL`` seconds ago."""
         ref = version or "production"
-        if ref.isdigit():
+        if ref.isdigit() and marker_model is None:
             number = int(ref)
         else:
-            hit = self._refs.get((motion, ref))
+            hit = self._refs.get((motion, ref, marker_model))
             if hit is None or time.monotonic() - hit[1] > _ALIAS_TTL:
                 return None
             number = hit[0]
@@ -534,23 +545,29 @@ class Backend:
         model = None if sha is None else MODELS.peek(("sha256", sha))
         return None if model is None else (number, model)
 
-    def model(self, motion: str, version: str | None) -> tuple[int, Any]:
+    def model(self, motion: str, version: str | None, marker_model: str | None = None) -> tuple[int, Any]:
         """(version number, LabellingModel) from the process's model cache (``models_store.cache``): a
         version is immutable, so its model is too. Which version an alias names is re-read at most every
-        ``_ALIAS_TTL`` seconds by :meth:`cached_model` callers."""
+        ``_ALIAS_TTL`` seconds by :meth:`cached_model` callers. ``marker_model``: the motion's model for
+        it (the store's ``resolve_for``; none → 404 ``marker-model-not-found``)."""
         ref = version or "production"
         if not _REF.match(ref):
             raise ApiProblem(422, "model-version", f"model_version {ref!r} is neither a number nor an alias")
-        mv, model = store_model(self.store, motion, ref, warmed=False)  # compiled on first use, as before
-        self._refs[(motion, ref)] = (mv.version, time.monotonic())
+        try:  # compiled on first use, as before
+            mv, model = store_model(self.store, motion, ref, warmed=False, marker_model=marker_model)
+        except MarkerModelNotFoundError as exc:
+            raise _no_marker_model(exc) from None
+        self._refs[(motion, ref, marker_model)] = (mv.version, time.monotonic())
         self._shas[(motion, mv.version)] = mv.artifact_sha256
         return mv.version, model
 
     def labeller(self, motion: str, version: str | None, options: LabellingOptions | None = None,
-                 ) -> tuple[int, Labeller]:
-        """(version number, Labeller) of a model version with ``options``; options it cannot honour →
-        409 naming the version (other bad options: 422 through the MocapError handler)."""
-        number, model = self.cached_model(motion, version) or self.model(motion, version)
+                 marker_model: str | None = None) -> tuple[int, Labeller]:
+        """(version number, Labeller) of a model version (for ``marker_model`` when given) with
+        ``options``; options it cannot honour → 409 naming the version (other bad options: 422 through the
+        MocapError handler)."""
+        number, model = (self.cached_model(motion, version, marker_model)
+                         or self.model(motion, version, marker_model))
         try:
             return number, Labeller(model, options)
         except UnsupportedOptionError as exc:
@@ -673,6 +690,12 @@ class Backend:
         return checks
 
 
+def _no_marker_model(exc: MarkerModelNotFoundError) -> ApiProblem:
+    """404 naming the marker models the motion has models for (a typo or an untrained marker model)."""
+    return ApiProblem(404, "marker-model-not-found", str(exc), title="No model for this marker model",
+                      marker_models=exc.available)
+
+
 def _client_error(error: str | None) -> str | None:
     """A job's error as a client may read it: the worker's copy named as the file they sent, and no
     other server path."""
@@ -693,6 +716,17 @@ def _idempotent_ids(caller: str, key: str) -> tuple[str, str]:
     """(trial id, job id) of an upload with this caller's Idempotency-Key: the same on every retry."""
     trial, job = (str(uuid.uuid5(_IDEMPOTENCY_NS, f"{kind}\0{caller}\0{key}")) for kind in ("trial", "job"))
     return trial, job
+
+
+def request_fingerprint(sha256: str, motion: str, version: str | None, marker_model: str | None,
+                        temporal: bool, adapt_subject: bool | None, session: str | None) -> str:
+    """sha256 of what decides an upload's outcome: the file's digest and its options, normalised (an
+    absent field and an empty one are the same request; ``model_version`` unset differs from
+    ``production``, because only an unset one lets the capture choose its marker model)."""
+    doc = {"file": sha256, "motion": motion, "model_version": version or None,
+           "marker_model": marker_model or None, "temporal": bool(temporal), "adapt_subject": adapt_subject,
+           "session": (session or "").strip() or None}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
 def _s(value: object) -> str | None:
