@@ -85,7 +85,8 @@ def plan(inputs: Sequence[str], out_dir: str, fmt: str | None) -> list[tuple[Pat
     target = Path(out_dir)
     if target.exists() and not target.is_dir():
         raise MocapError(f"with several inputs -o names a folder, and {out_dir} is a file")
-    if not target.exists() and target.suffix.lower() in TRIAL_SUFFIXES:  # -o x.c3d would become a folder
+    asked_folder = out_dir.endswith(("/", os.sep))  # -o x.c3d/ is a folder, whatever its name
+    if not target.exists() and target.suffix.lower() in TRIAL_SUFFIXES and not asked_folder:
         raise MocapError(f"with several inputs or a folder -o names a folder, and {out_dir} looks like a "
                          "file name; pass a folder, e.g. -o OUT/")
     if not target.resolve().parent.is_dir():

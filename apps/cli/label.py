@@ -72,7 +72,8 @@ def label(inputs: tuple[str, ...], model_path: str | None, motion: str | None, v
     pairs = None
     if batch.is_batch(inputs, output):
         if json_path or calibration:
-            raise MocapError("--json and --calibration take one input file; label those one at a time")
+            raise MocapError("--json and --calibration write one file: give one input and -o a file name "
+                             "(not a folder), one trial at a time")
         pairs = batch.plan(inputs, output, fmt)
     input_file = inputs[0]
     if pairs is None and fmt and output_format(output) != fmt:

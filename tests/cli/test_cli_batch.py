@@ -103,7 +103,7 @@ def test_batch_refusals_are_one_line_exit_2(small_model_path: Path, tmp_path: Pa
         (["label", str(a), str(tmp_path / "missing.c3d"), "--model", model, "-o", str(tmp_path / "o")],
          "no such file or folder"),
         (["label", str(a), "--model", model, "-o", str(tmp_path / "o"), "--json", "x.json"],
-         "take one input file"),
+         "write one file"),
         (["label", str(a / "t.c3d"), "--model", model, "-o", str(tmp_path / "x.c3d"), "--format", "trc"],
          "does not end in .trc"),
     ]
@@ -178,3 +178,6 @@ def test_o_with_a_slash_is_a_folder_and_a_folder_input_refuses_a_file_name(tmp_p
     assert res.returncode == 2 and "looks like a file name" in res.stderr, res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x.c3d").exists()
+    res = run("label", str(session), "--model", str(SHIPPED), "-o", f"{tmp_path / 'y.c3d'}/")  # asked for
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "y.c3d" / src.name).is_file()
