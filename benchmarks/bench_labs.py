@@ -127,13 +127,13 @@ def train_config(args, variation: dict | None):
 def label_lab(model, trials, mm, *, occlusions: int, ghosts: int, step: int = 1) -> dict:
     """The lab's trials labelled whole with subject adaptation; pooled rates and counts."""
     from mocaplabel.evaluation import score, trial_clouds
-    from mocaplabel.subject import label_subject
+    from mocaplabel.labelling import Labeller, LabellingOptions
 
-    rules = dataclasses.replace(model.rules, adapt_subject=True)
+    labeller = Labeller(model, LabellingOptions(adapt_subject=True))  # the model's rules, adapted
     got, truth = [], []
     for i, trial in enumerate(trials):
         cl = trial_clouds(trial, mm, i, occlusions=occlusions, ghosts=ghosts, seed=0, step=step)
-        a, _, _ = label_subject(model, cl.points, cl.offsets, rules)
+        a, _, _ = labeller.label_sequence(cl.points, cl.offsets)
         got.append(a)
         truth.append(cl.truth)
     r = score(np.concatenate(got), np.concatenate(truth))
