@@ -48,9 +48,10 @@ leave-one-lab-out: for each held-out lab, train on every other lab (``--step``-t
 settings, occlusion search, short occlusion mining: a first figure, not the shipped settings), the
 variation's ranges measured on the training labs only (the held-out lab's placement never enters).
 Then every trial of the held-out lab is labelled whole, as a clinic uploads it, with the best
-configuration (occlusion search + subject adaptation, ``mocaplabel.subject.label_subject``, the model's
-own rules): at 4 hidden + 2 ghosts per frame (``evaluation.trial_clouds``, seed 0) and on clean frames
-(nothing hidden, no ghost). FA / FO as in ``mocaplabel.evaluation``, pooled over the lab's frames.
+configuration (occlusion search + subject adaptation: ``Labeller(model,
+LabellingOptions(adapt_subject=True))``, the model's own rules): at 4 hidden + 2 ghosts per frame
+(``evaluation.trial_clouds``, seed 0) and on clean frames (nothing hidden, no ghost). FA / FO as in
+``mocaplabel.evaluation``, pooled over the lab's frames.
 
 walknorm: the 12 / 6 subject split of ``bench_subject.py`` (first 12 sorted subject ids train), the
 same fast settings, ranges from every lab; the 6 held-out subjects' trials at 4 + 2 and clean.
