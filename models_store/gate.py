@@ -6,7 +6,8 @@ is judged on its own) on the same held validation set
 (``Settings.gate_validation``: labelled trials of subjects kept out of training), the same frames and the
 same fixed corruption (``gate_occlusions`` hidden markers and ``gate_ghosts`` ghosts per frame, seed
 ``gate_seed``), and records both FA/FO/missed (thesis chapter 5) in ``evaluations``. A candidate worse than
-production (:func:`not_worse`), or one trained on a validation trial, is refused; an admin may force it,
+that (:func:`not_worse`), one trained on a validation trial, or one that would move production to another
+marker model (production labels every upload and gRPC frame naming none) is refused; an admin may force it,
 and the forcing is recorded in the evaluation, the alias event and the audit log. Every way into
 production goes through :func:`promote`: the REST and CLI promote, training jobs asking for
 ``alias: production``, and scheduled retraining. Two moves do not: the shipped defaults installed
@@ -43,7 +44,8 @@ class GateError(StoreError):
 
 
 class GateRefusedError(StoreError):
-    """The candidate is worse than production on the validation set (or was trained on it)."""
+    """The candidate is worse than the production of its marker model on the validation set, was
+    trained on it, or would move production to another marker model."""
 
     def __init__(self, message: str, evaluation: Evaluation) -> None:
         super().__init__(message)
@@ -266,7 +268,8 @@ def promote(
     store, motion: str, version: int, by: Principal, *, force: bool = False, reason: dict | None = None
 ) -> tuple[ModelVersion, Evaluation]:
     """Make ``version`` production through the gate: evaluated and recorded first; refused
-    (GateRefusedError) when worse than production, unless ``force`` by an admin (recorded)."""
+    (GateRefusedError) when worse than the production of its marker model, or when it would move
+    production to another marker model, unless ``force`` by an admin (recorded)."""
     if force and not by.is_admin:
         raise StoreError("only an admin key may force a promotion past the evaluation gate")
     ev = evaluate_for_production(store, motion, version, by)
@@ -274,7 +277,23 @@ def promote(
         raise GateRefusedError(
             f"{motion} v{version} is not promoted: {ev.rule} (evaluation {ev.id}; an admin may force it)", ev
         )
-    forced = force and not ev.passed
+    # The evaluation judged the candidate among models of its own marker model, but production labels
+    # every upload and gRPC frame that names none: moving it to another marker model is a decision the
+    # figures cannot make (they are on other markers), so it takes an admin's force, recorded.
+    try:
+        current = store.models.resolve(motion, PRODUCTION)
+    except AliasNotSetError:
+        current = None
+    candidate_mm = store.models.get(motion, version).marker_model
+    switch = current is not None and current.version != version and current.marker_model != candidate_mm
+    if switch and not force:
+        raise GateRefusedError(
+            f"{motion} v{version} is not promoted: production is v{current.version} of marker model "
+            f"{current.marker_model}, and promoting this {candidate_mm} model would make it label every "
+            f"upload and gRPC frame that names no marker model (evaluation {ev.id}: {ev.rule}; uploads "
+            f"naming marker_model={candidate_mm} get it without a promotion; an admin may force it)", ev
+        )
+    forced = force and (switch or not ev.passed)
     with store.engine.begin() as conn:
         if forced:
             conn.execute(evaluations.update().where(evaluations.c.id == ev.id).values(forced=True))
@@ -282,7 +301,9 @@ def promote(
             by,
             "model.promote.forced" if forced else "model.promote",
             f"{motion}/v{version}",
-            {"evaluation": ev.id, "rule": ev.rule, "from": ev.production_version},
+            {"evaluation": ev.id, "rule": ev.rule, "from": current.version if current else None,
+             "compared_with": ev.production_version,
+             **({"marker_model": f"{current.marker_model} -> {candidate_mm}"} if switch else {})},
             conn=conn,
         )
     mv = store.models.promote(

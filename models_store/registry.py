@@ -156,6 +156,17 @@ def _version_from_row(row, alias_names: tuple[str, ...] = ()) -> ModelVersion:
     )
 
 
+def _train_hint(motion: str, marker_model: str) -> str:
+    """How to get a model for ``marker_model``: a train command only when ``train --markers`` takes that
+    name (a built-in marker model); else the names it does take."""
+    from mocaplabel.markers import builtin_names
+
+    names = builtin_names()
+    if marker_model in names:
+        return f"train one: `mocaplabel train --motion {motion} --markers {marker_model} FILES`"
+    return f"{marker_model!r} is not a built-in marker model either (built in: {', '.join(names)})"
+
+
 class ModelRegistry:
     def __init__(self, engine: Engine, artifacts: ArtifactStore) -> None:
         self.engine = engine
@@ -374,8 +385,7 @@ class ModelRegistry:
         raise MarkerModelNotFoundError(
             f"{motion} has no model for marker model {marker_model!r}"
             f"{f' that may serve every upload ({why})' if why else ''} (it has models for: "
-            f"{', '.join(has) or 'none'}; train one: `mocaplabel train --motion {motion} --markers "
-            f"{marker_model} FILES`)",
+            f"{', '.join(has) or 'none'}; {_train_hint(motion, marker_model)})",
             has,
         )
 

@@ -146,11 +146,13 @@ def register_cmd(
 @click.argument("motion")
 @click.argument("version", type=int)
 @click.option("--alias", default="production", show_default=True)
-@click.option("--force", is_flag=True, help="promote to production even if the gate finds it worse")
+@click.option("--force", is_flag=True, help="promote to production even if the gate finds it worse, or "
+              "it would move production to another marker model")
 @_STORE
 def promote_cmd(motion: str, version: int, alias: str, force: bool, store_url: str | None) -> None:
     """Point ALIAS (default production) of MOTION at VERSION; production only through the evaluation
-    gate (VERSION and the current production evaluated on the held validation set, and recorded)."""
+    gate (VERSION and the production of its marker model evaluated on the held validation set, and
+    recorded; another marker model than production's needs --force)."""
     store = open_cli_store(store_url)
     if alias != "production":
         store.models.promote(motion, version, alias, reason={"by": "cli promote"})

@@ -77,11 +77,9 @@ def run_demo(
         f"coverage {100 * ov['coverage']:.1f}%, mean confidence "
         f"{ov['mean_confidence'] if ov['mean_confidence'] is None else round(ov['mean_confidence'], 3)}"
     )
-    worst = sorted(report["markers"], key=lambda m: m["coverage"])[:3]
-    echo(
-        "demo: least covered markers: "
-        + ", ".join(f"{m['marker']} {100 * m['coverage']:.0f}%" for m in worst)
-    )
+    worst = [m for m in sorted(report["markers"], key=lambda m: m["coverage"]) if m["coverage"] < 1.0][:3]
+    shown = ", ".join(f"{m['marker']} {100 * m['coverage']:.0f}%" for m in worst)
+    echo(f"demo: least covered markers: {shown}" if worst else "demo: every marker labelled in every frame")
     echo(f"demo: labelled C3D written to {out}")
     if page is None:
         # every read needs a key: the browser signs in to the web app with the demo's clinic key

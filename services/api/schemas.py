@@ -142,7 +142,8 @@ class PromoteRequest(BaseModel):
     version: str = Field(min_length=1, max_length=64, description="version to make 'production'")
     force: bool = Field(
         False,
-        description="promote even when the evaluation gate finds the version worse than production "
+        description="promote even when the evaluation gate finds the version worse than the production "
+        "of its marker model, or it would move production to another marker model "
         "(admin only; the forcing is recorded in the evaluation, the alias event and the audit log)",
     )
 
@@ -167,7 +168,8 @@ class CalibrateRequest(BaseModel):
                                      description="a built-in marker model (default: the base version's)")
     variants: int = Field(2, ge=1, le=4, description="synthetic people per real subject in the retraining")
     promote: bool = Field(False, description="ask the evaluation gate to make the candidate 'production'; "
-                          "it is promoted only if the gate finds it not worse than production")
+                          "it is promoted only if the gate finds it not worse than the production of "
+                          "its marker model, and production is of that marker model")
 
 
 class AuditEntryOut(BaseModel):

@@ -34,6 +34,9 @@ def test_serve_demo_on_embedded_defaults(tmp_path):
     summary = re.search(r"demo: 300 frames at 150 Hz, 15 markers, coverage ([\d.]+)%", out)
     assert summary and float(summary.group(1)) > 90, out[-4000:]
     assert "demo: report: http" not in out  # --exit-after-demo: a URL would be dead when it is read
+    worst = re.search(r"demo: least covered markers: (.*)", out)  # never a marker covered in every frame
+    assert (worst is None) == ("demo: every marker labelled in every frame" in out), out[-4000:]
+    assert worst is None or "100%" not in worst.group(1), worst.group(1)
     # a short summary: no access-log line from the demo's polling, no worker chatter
     assert len(out.splitlines()) < 20 and '"GET /v1/' not in out, out[-4000:]
     # written under the home, not into the folder serve was started in; the report saved, as its URL dies

@@ -158,15 +158,25 @@ def test_a_candidate_is_compared_with_the_production_of_its_own_marker_model(own
     assert ev.production_version == store.models.resolve("gait", "production").version and ev.passed
 
 
-def test_a_marker_model_with_no_production_passes_on_its_own(own_store):
+def test_a_marker_model_with_no_production_passes_on_its_own_but_takes_production_only_by_force(own_store):
     """The motion's only other model is the 15-marker production: a first plug-in-gait-39 model has
-    nothing of its own marker model to meet, and is promoted on its own figures."""
+    nothing of its own marker model to meet and passes on its own figures (so uploads naming it may get
+    it), but promoting it would make it label every upload and gRPC frame naming no marker model: that
+    takes an admin's force, and the audit log says production changed marker model."""
     store = own_store(False)
     hh = store.models.register("gait", _shipped("helen-hayes-15"), marker_model="helen-hayes-15")
     store.models.promote("gait", hh.version, "production", reason={"by": "test setup"})
     full = store.models.register("gait", _shipped("plug-in-gait-39"), marker_model="plug-in-gait-39")
-    mv, ev = gate.promote(store, "gait", full.version, ADMIN)
+    with pytest.raises(gate.GateRefusedError, match="production is v1 of marker model helen-hayes-15") as exc:
+        gate.promote(store, "gait", full.version, ADMIN)
+    ev = exc.value.evaluation
     assert ev.production_version is None and ev.production is None and ev.passed
     assert ev.rule == "no production version for marker model plug-in-gait-39: accept"
-    assert ev.candidate["frames"] > 0 and mv.version == full.version
-    assert store.models.resolve("gait", "production").version == full.version
+    assert ev.candidate["frames"] > 0
+    assert store.models.resolve("gait", "production").version == hh.version
+    assert store.models.resolve_for("gait", "plug-in-gait-39").version == full.version
+    mv, _ = gate.promote(store, "gait", full.version, ADMIN, force=True)
+    assert mv.version == full.version == store.models.resolve("gait", "production").version
+    entry = store.audit.list(action="model.promote")[0]  # newest first
+    assert entry.action == "model.promote.forced" and entry.detail["from"] == hh.version
+    assert entry.detail["marker_model"] == "helen-hayes-15 -> plug-in-gait-39"

@@ -115,6 +115,11 @@ def test_only_lab_calibrations_is_404_naming_what_exists(store) -> None:
     assert f"v{lab.version} is clinic-a's lab calibration" in str(exc.value)
     assert "it has models for: helen-hayes-15" in str(exc.value)
     assert store.models.marker_model_versions("gait") == {HH: 1}
+    assert f"`mocaplabel train --motion gait --markers {PIG} FILES`" in str(exc.value)
+    with pytest.raises(MarkerModelNotFoundError) as exc:  # a name train would refuse too: no train hint
+        store.models.resolve_for("gait", "nope")
+    assert "'nope' is not a built-in marker model either (built in: " in str(exc.value)
+    assert "mocaplabel train" not in str(exc.value)
 
 
 def test_the_fallback_prefers_gate_passed_or_once_production_and_skips_refused(store) -> None:

@@ -117,9 +117,11 @@ def calibrate(
     response_model=MotionOut,
     responses=_R,
     summary="Point the motion's 'production' alias at a version, through the evaluation gate (admin)",
-    description="The version and the current production are evaluated on the motion's held validation "
-    "set (FA/FO per frame at a fixed corruption) and the evaluation is recorded. A version worse than "
-    "production is refused with 409 `gate-refused` (the problem carries both figures) unless `force`.",
+    description="The version and the production of its marker model are evaluated on the motion's held "
+    "validation set (FA/FO per frame at a fixed corruption) and the evaluation is recorded. A version "
+    "worse than that, or one of another marker model than the current production's (production labels "
+    "every upload naming no marker model), is refused with 409 `gate-refused` (the problem carries the "
+    "figures) unless `force`.",
 )
 def promote(
     motion: Motion, body: PromoteRequest, request: Request, backend: BackendDep, who: AdminDep
