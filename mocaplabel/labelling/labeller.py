@@ -37,6 +37,16 @@ def _offsets(sizes: Sequence[int]) -> np.ndarray:
     return np.r_[0, np.cumsum(np.asarray(sizes, dtype=np.int64))].astype(np.int64)
 
 
+def _gave_up(subject: dict | None, why: list[str], whose: str = "the model's markers") -> list[str]:
+    """The trajectory vote's give-up (:func:`.trajectories.label_trajectories`) in a clinician's words,
+    for the low-coverage explanation (none when coverage was fine: ``why`` empty)."""
+    if not why or not subject or not subject.get("gave_up"):
+        return []
+    return [f"{whose} could not be found in any frame tried: the search gave up on this capture, whose "
+            "points do not take the shape of this marker set on a person (another marker set, another "
+            "motion, or points that are not markers)"]
+
+
 class Labeller:
     """Labels with ``model`` under ``options`` (default: the model's own rules; subject adaptation when
     the model can adapt). Raises :class:`~mocaplabel.labelling.OptionsError` at construction for options
@@ -207,7 +217,7 @@ class Labeller:
         if s.temporal:
             labels = consolidate_trial(trial, labels, s.tracklets, s.gate, self.model)
         why = explain_coverage(trial, self.model.marker_model, labels.assignment, vertical)
-        return replace(labels, explanation=tuple(why))
+        return replace(labels, explanation=tuple(why + _gave_up(subject, why)))
 
     def _label_trial_parts(self, trial: Trial, progress: Progress | None) -> TrialLabels:
         """:meth:`label_trial` of a model by body part: each part labels the whole trial (its own
@@ -232,6 +242,8 @@ class Labeller:
         subject = None if all(x is None for x in subjects) else self._subject_summary(subjects)
         vertical = self.model.marker_model.vertical_axis_for(trial)
         why = explain_coverage(trial, self.model.marker_model, a, vertical)
+        why += [w for k, d in zip(self._part_names(), done, strict=True)
+                for w in _gave_up(d.subject, why, f"the {k} part's markers")]
         return TrialLabels(self.markers, a, c, None if temporal is None else temporal & (a >= 0),
                            done[0].tracklets, flags("removed"), subject, float(trial.rate), tuple(why))
 

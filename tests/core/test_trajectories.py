@@ -136,6 +136,7 @@ def test_a_capture_the_vote_cannot_settle_is_given_up_after_one_batch() -> None:
     assert subject["vote_cut_short"] == subject["vote_searched"]
     assert "cut short" in subject["gave_up"]
     assert (labels.assignment < 0).all()
+    assert any("the search gave up on this capture" in w for w in labels.explanation), labels.explanation
     cl = capture_clouds(read_trial(data_path("gait-walknorm", HELD_OUT_TRIALS[0])),
                         shipped.parts[0].marker_model, 0, occlusions=4, ghosts=2, first=FRAMES)
     rules = Labeller(shipped.parts[0]).settings
