@@ -53,13 +53,14 @@ def test_label_markers_without_a_model_for_them_says_how_to_train_one(tmp_path: 
 
 
 def test_label_prints_why_coverage_is_low(tmp_path: Path, small_model_path: Path) -> None:
-    """The raw walkNorm export (140 points a frame) through the 15-marker model: the summary line is followed
-    by the core's own sentences (TrialLabels.explanation), and --json carries the same list."""
+    """The raw walkNorm export (140 channels a frame, 64 of them physical markers; the computed points such
+    as PELO are no candidates and are not counted) through the 15-marker model: the summary line is
+    followed by the core's own sentences (TrialLabels.explanation), and --json carries the same list."""
     src = data_path("gait-walknorm", "walkNorm_NP1005a05.c3d")
     out, js = tmp_path / "o.c3d", tmp_path / "o.json"
     res = run("label", str(src), "--model", str(small_model_path), "-o", str(out), "--json", str(js))
     assert res.returncode == 0, res.stderr
     lines = [line.strip() for line in res.stdout.splitlines()]
     why = [line[len("why: "):] for line in lines if line.startswith("why: ")]
-    assert any("frames hold 140 points while the model knows 15 markers" in s for s in why), res.stdout
+    assert any("frames hold 64 points while the model knows 15 markers" in s for s in why), res.stdout
     assert json.loads(js.read_text())["explanation"] == why
