@@ -30,13 +30,6 @@ def open_cli_store(url: str | None):
     return open_store(url or None)
 
 
-def load_from_store(motion: str, ref: str = "production", store_url: str | None = None,
-                    marker_model: str | None = None):
-    """(ModelVersion, LabellingModel) of MOTION's ``ref`` (alias or number; for ``marker_model`` when
-    given), checksum-verified: what ``mocaplabel label IN --motion gait [--markers M]`` labels with."""
-    return open_cli_store(store_url).models.load(motion, ref, marker_model)
-
-
 def register_in_store(
     model,
     *,
